@@ -1,0 +1,34 @@
+"""Shared CLI plumbing: map HDTF3DError to a one-line message and its exit code."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+
+from hdtf3d.errors import HDTF3DError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def one_line_errors(func: F) -> F:
+    """Decorator: an HDTF3DError becomes ``hdtf3d: error: <file>: <reason>`` on stderr + its exit code."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except HDTF3DError as err:
+            click.echo(f"hdtf3d: error: {err}", err=True)
+            sys.exit(err.exit_code)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def emit_json(obj: Any) -> None:
+    """Print one JSON document on stdout (for --json)."""
+    click.echo(json.dumps(obj, indent=2, sort_keys=True, default=str))

@@ -1,0 +1,53 @@
+"""The one place that decides how many threads each runtime may use in this process.
+
+N dataset workers on C cores each get ``max(1, C // N)`` threads for onnxruntime, LiteRT, BLAS,
+OpenCV and torch, so workers never oversubscribe the machine.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ThreadBudget:
+    """Threads granted to one process."""
+
+    intra_op: int = 1  #: threads per inference session (onnxruntime intra-op, LiteRT, torch)
+
+
+_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+_current = ThreadBudget(intra_op=max(1, os.cpu_count() or 1))
+
+
+def budget_for_workers(workers: int, cores: int | None = None) -> ThreadBudget:
+    """Split ``cores`` (default: this machine's) evenly over ``workers`` processes."""
+    cores = cores or os.cpu_count() or 1
+    return ThreadBudget(intra_op=max(1, cores // max(1, workers)))
+
+
+def apply(budget: ThreadBudget) -> ThreadBudget:
+    """Apply a budget to this process (env vars for BLAS, OpenCV and torch); returns it."""
+    global _current
+    for var in _ENV_VARS:
+        os.environ[var] = str(budget.intra_op)
+    try:
+        import cv2
+
+        cv2.setNumThreads(budget.intra_op)
+    except ImportError:  # pragma: no cover - opencv is a hard dependency
+        pass
+    try:
+        import torch
+
+        torch.set_num_threads(budget.intra_op)
+    except ImportError:  # pragma: no cover
+        pass
+    _current = budget
+    return budget
+
+
+def current() -> ThreadBudget:
+    """The budget in force (what inference sessions should use)."""
+    return _current

@@ -1,7 +1,112 @@
-"""CLI: track commands (not built yet)."""
+"""CLI: ``hdtf3d track VIDEO`` — one video -> one validated shard."""
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 import click
 
-COMMANDS: list[click.Command] = []
+from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.errors import EXIT_CODES_HELP, EXIT_PROBLEMS
+
+if TYPE_CHECKING:
+    from pipelines.track import TrackResult
+
+
+def _summary_lines(r: TrackResult) -> list[str]:
+    lines = [
+        f"clip            {r.clip_id}",
+        f"shard           {r.shard_path}",
+        f"audio           {r.wav_path or 'none (no audio stream)'}",
+        f"frames          {r.num_frames} ({r.duration_s:.2f} s)",
+        f"face found      {100 * r.face_ratio:.1f} %",
+        f"residual px     median {r.residual_median_px:.2f}, p95 {r.residual_p95_px:.2f}",
+        f"jitter          raw {r.jitter_raw:.4f} -> smoothed {r.jitter_smoothed:.4f} (|d[psi,jaw]| per frame)",
+        f"wall time       {r.wall_s:.1f} s ({r.fps:.1f} fps)",
+    ]
+    if r.truncated:
+        lines.append(f"TRUNCATED INPUT {r.truncated}")
+    return lines
+
+
+@click.command(
+    "track",
+    help=(
+        "Track one video into OUT_DIR/<clip_id>.parquet (+ <clip_id>.wav, 16 kHz mono) and update "
+        "OUT_DIR/_manifest.json.\n\n"
+        "Stages: decode (PyAV) -> face detection + 478 MediaPipe landmarks -> 224x224 crops -> EMOCA "
+        "encoders (E_c, E_e) -> perspective camera fit -> RTS smoothing -> shard. The shard passes "
+        "`hdtf3d validate OUT_DIR`.\n\n"
+        "With the bundled demo assets the encoder outputs are NOT meaningful (a loud line says so, and "
+        "so does every shard's metadata); install real ones with `hdtf3d assets`.\n\n" + EXIT_CODES_HELP
+    ),
+)
+@click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("shards"), show_default=True, help="Shard directory.")
+@click.option("--clip-id", default=None, help="Clip id (default: the video's file stem).")
+@click.option("--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Asset directory searched first (then $HDTF3D_ASSETS, the user cache, the bundled demo).")
+@click.option("--start", "start_s", type=float, default=None, help="Clip start, seconds.")
+@click.option("--end", "end_s", type=float, default=None, help="Clip end (exclusive), seconds.")
+@click.option("--batch-size", type=click.IntRange(1, 1024), default=32, show_default=True,
+              help="Frames per batch through perception and the encoders.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
+              help="Execution provider for the encoders (auto: CUDA when onnxruntime has it).")
+@click.option("--threads", type=click.IntRange(1, 256), default=None,
+              help="Threads per inference session (default: all cores).")
+@click.option("--split", type=click.Choice(["train", "test"]), default=None,
+              help="Split recorded for this clip in the manifest.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@one_line_errors
+def track_command(
+    video: Path, out_dir: Path, clip_id: str | None, assets_dir: Path | None, start_s: float | None,
+    end_s: float | None, batch_size: int, device: str, threads: int | None, split: str | None,
+    as_json: bool, no_progress: bool,
+) -> None:
+    from tqdm import tqdm
+
+    from hdtf3d import threads as thread_budget
+    from hdtf3d.assets.registry import resolve_assets
+    from hdtf3d.errors import MediaError
+    from hdtf3d.media.decode import probe_video
+    from hdtf3d.shards.manifest import manifest_entry, update_manifest
+    from hdtf3d.shards.validate import validate_shard
+    from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip
+
+    if not video.exists():
+        raise MediaError(video, "no such file")
+    if threads is not None:
+        thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
+    assets = resolve_assets(assets_dir)
+    if assets.any_demo:
+        click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
+    config = TrackConfig(batch_size=batch_size)
+    config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, device=device))
+    spec = ClipSpec(video=video, clip_id=clip_id or video.stem, start_s=start_s, end_s=end_s)
+    info = probe_video(video)
+    span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
+    total = max(1, round(span * info.fps)) if info.fps > 0 else None
+    with tqdm(total=total, unit="frame", desc=spec.clip_id, disable=no_progress or as_json,
+              dynamic_ncols=True) as bar:
+        result = track_clip(spec, out_dir, config, assets, progress=bar.update)
+    problems = validate_shard(result.shard_path)
+    update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})
+    if as_json:
+        emit_json({**result.to_json(), "problems": [str(p) for p in problems]})
+    else:
+        for line in _summary_lines(result):
+            click.echo(line)
+        if assets.any_demo:
+            click.secho("DEMO ASSETS WERE USED: shape/expression/albedo/light are NOT meaningful.",
+                        fg="yellow", bold=True)
+    if problems:
+        for p in problems:
+            click.echo(f"hdtf3d: invalid shard: {p}", err=True)
+        raise SystemExit(EXIT_PROBLEMS)
+
+
+COMMANDS: list[click.Command] = [track_command]

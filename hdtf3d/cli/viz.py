@@ -1,7 +1,78 @@
-"""CLI: viz commands (not built yet)."""
+"""CLI: ``hdtf3d render`` (overlay video / contact sheet) and ``hdtf3d report`` (plots + index.html)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-COMMANDS: list[click.Command] = []
+from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
+
+
+@click.command(
+    "render",
+    help=(
+        "Overlay a shard on its source video: detected MediaPipe landmarks (green), the fitted model's "
+        "landmarks projected with the optimised camera (magenta) and the fitted mesh wireframe (blue); "
+        "frames flagged interpolated (amber) or low-confidence (red) get a border and a tag. The clip's "
+        "audio is muxed back in (when --every is 1).\n\n"
+        "Example: hdtf3d render shards/clip.parquet --video clip.mp4 -o overlay.mp4 --png-grid sheet.png\n\n"
+        + EXIT_CODES_HELP
+    ),
+)
+@click.argument("shard", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--video", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True,
+              help="The source video the shard was made from.")
+@click.option("-o", "--out", "out_video", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Overlay video to write (H.264 mp4).")
+@click.option("--png-grid", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write a contact sheet of 12 evenly spaced frames (PNG).")
+@click.option("--every", type=click.IntRange(1, 10_000), default=1, show_default=True,
+              help="Render every K-th frame only.")
+@click.option("--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Asset directory (must hold the face model the shard was made with).")
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable result.")
+@one_line_errors
+def render_command(shard: Path, video: Path, out_video: Path | None, png_grid: Path | None, every: int,
+                   assets_dir: Path | None, as_json: bool) -> None:
+    from hdtf3d.assets.registry import resolve_assets
+    from pipelines.render import render_shard
+
+    if out_video is None and png_grid is None:
+        raise HDTF3DError(None, "nothing to do: give -o OUT.mp4 and/or --png-grid SHEET.png")
+    res = render_shard(shard, video, resolve_assets(assets_dir), out_video, png_grid, every)
+    payload = {"video": str(res.video_path) if res.video_path else None,
+               "png_grid": str(res.png_path) if res.png_path else None, "frames": res.frames_written}
+    if as_json:
+        emit_json(payload)
+    else:
+        click.echo(f"wrote {payload['video'] or '-'} ({res.frames_written} frames), grid {payload['png_grid'] or '-'}")
+
+
+@click.command(
+    "report",
+    help=(
+        "QA report for a shard directory: per clip and overall — residual over time, detection score, "
+        "face-found ratio, per-parameter velocity (jitter) and the tracker's raw-vs-smoothed jitter — as "
+        "PNG plots, one static OUT/index.html (no server) and the same numbers in OUT/report.json.\n\n"
+        + EXIT_CODES_HELP
+    ),
+)
+@click.argument("shards", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Report directory.")
+@click.option("--json", "as_json", is_flag=True, help="Print report.json on stdout too.")
+@one_line_errors
+def report_command(shards: Path, out_dir: Path, as_json: bool) -> None:
+    from hdtf3d.viz.report import write_report
+
+    report = write_report(shards, out_dir)
+    if as_json:
+        emit_json(report)
+    else:
+        ov = report["overall"]
+        click.echo(f"{ov['clips']} clips, {ov['frames']} frames -> {out_dir / 'index.html'}")
+
+
+COMMANDS: list[click.Command] = [render_command, report_command]

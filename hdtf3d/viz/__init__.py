@@ -1,0 +1,1 @@
+"""Visual QA: overlay drawing (render) and per-clip plots + static HTML (report)."""

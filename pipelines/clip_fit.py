@@ -1,0 +1,232 @@
+"""Whole-clip stages of `track`: gather per-frame measurements, fit the camera, smooth, summarise.
+
+Everything here works on parameters only (never pixels), so memory is O(frames x params).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hdtf3d.assets.registry import AssetSet
+from hdtf3d.encoders.runtime import EmocaEncoders
+from hdtf3d.face_model.flame import FaceModel, load_face_model
+from hdtf3d.face_model.landmarks import load_mediapipe_embedding, vertices_to_landmarks
+from hdtf3d.fitting.camera import fit_camera, weak_perspective_full
+from hdtf3d.fitting.identity import clip_identity
+from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
+from hdtf3d.fitting.weights import mediapipe_landmark_weights
+from hdtf3d.types import EncoderCrops, FaceTrack, FlameCodes, FrameBatch
+
+if TYPE_CHECKING:
+    from pipelines.track import TrackConfig
+
+CODE_FIELDS = (
+    "shape", "expression", "expression_coarse", "pose_global", "pose_jaw", "albedo", "light_sh", "cam_weak"
+)
+#: face-model forward is chunked to bound memory on long clips
+FORWARD_CHUNK = 512
+
+
+@dataclass
+class StageTimer:
+    """Accumulates wall time per named stage."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def __call__(self, stage: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
+
+
+def encode_valid(encoders: EmocaEncoders, crops: EncoderCrops) -> FlameCodes:
+    """Run the encoders on the crops of tracked frames only; other rows are NaN.  Shapes (B, K)."""
+    valid = np.asarray(crops.valid, dtype=bool)
+    n = valid.shape[0]
+    if valid.all():
+        return encoders.run(crops)
+    if not valid.any():
+        sizes = encoders.output_sizes
+        return FlameCodes(**{f: np.full((n, sizes[f]), np.nan, np.float32) for f in CODE_FIELDS})
+    sub = encoders.run(EncoderCrops(crops.images[valid], crops.affine[valid], valid[valid]))
+    out: dict[str, np.ndarray] = {}
+    for name in CODE_FIELDS:
+        part = np.asarray(getattr(sub, name), dtype=np.float32)
+        full = np.full((n, part.shape[1]), np.nan, np.float32)
+        full[valid] = part
+        out[name] = full
+    return FlameCodes(**out)
+
+
+@dataclass
+class ClipMeasurements:
+    """Per-frame perception + encoder outputs of one clip, appended batch by batch."""
+
+    parts: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    num_frames: int = 0
+
+    def _add(self, name: str, value: np.ndarray) -> None:
+        self.parts.setdefault(name, []).append(np.asarray(value))
+
+    def append(self, batch: FrameBatch, track: FaceTrack, crops: EncoderCrops, codes: FlameCodes) -> None:
+        self._add("timestamps_s", batch.timestamps_s.astype(np.float64))
+        self._add("face_found", track.found.astype(bool))
+        self._add("boxes_xyxy", track.boxes_xyxy.astype(np.float32))
+        self._add("det_scores", track.det_scores.astype(np.float32))
+        self._add("num_faces", track.num_faces.astype(np.int16))
+        self._add("landmarks", track.landmarks.astype(np.float32))
+        self._add("confidence", track.confidence.astype(np.float32))
+        self._add("crop_affine", crops.affine.astype(np.float64))
+        for name in CODE_FIELDS:
+            self._add(name, np.asarray(getattr(codes, name), dtype=np.float32))
+        self.num_frames += len(batch)
+
+    def finish(self) -> dict[str, np.ndarray]:
+        """Concatenate into whole-clip arrays, shapes (N, ...)."""
+        arrays = {k: np.concatenate(v, axis=0) for k, v in self.parts.items()}
+        self.parts = {}
+        return arrays
+
+
+@dataclass(frozen=True)
+class FittedClip:
+    """Camera fit + smoothed parameters for a clip (columns shaped (N, ...)), identity and stats."""
+
+    columns: dict[str, np.ndarray]
+    identity: dict[str, Any]
+    stats: dict[str, Any]
+
+
+def _model_landmarks(
+    model: FaceModel, faces: np.ndarray, emb: Any, shape: np.ndarray, expression: np.ndarray, jaw: np.ndarray
+) -> np.ndarray:
+    """Face-model landmarks (N, K, 3) in model space, clip shape + per-frame expression and jaw."""
+    n = expression.shape[0]
+    out = np.zeros((n, len(emb.landmark_ids), 3), np.float64)
+    for s in range(0, n, FORWARD_CHUNK):
+        e = slice(s, min(n, s + FORWARD_CHUNK))
+        b = e.stop - e.start
+        res = model.forward(
+            shape=np.broadcast_to(shape, (b, shape.shape[0])),
+            expression=expression[e],
+            pose_jaw=jaw[e],
+        )
+        out[e] = vertices_to_landmarks(res.vertices, faces, emb)
+    return out
+
+
+def _frame_jitter(values: np.ndarray, valid: np.ndarray) -> float:
+    """Mean L2 norm of frame-to-frame change over consecutive valid frames (values (N, D))."""
+    pair = valid[1:] & valid[:-1]
+    if not pair.any():
+        return float("nan")
+    d = np.linalg.norm(np.diff(values, axis=0)[pair], axis=1)
+    return float(d.mean())
+
+
+def fit_and_smooth(
+    arrays: dict[str, np.ndarray],
+    image_size: tuple[int, int],
+    assets: AssetSet,
+    config: TrackConfig,
+    timer: StageTimer,
+) -> FittedClip:
+    """Fit the perspective camera against the 2D landmarks, then RTS-smooth every parameter group."""
+    found = arrays["face_found"]
+    n = found.shape[0]
+    with timer("fit"):
+        data = load_face_model(assets.path("face_model"))
+        emb = load_mediapipe_embedding(assets.path("mediapipe_embedding"))
+        model = FaceModel(data, n_shape=arrays["shape"].shape[1], n_expr=arrays["expression"].shape[1])
+        identity_shape = clip_identity(arrays["shape"], found)
+        expr_meas = np.nan_to_num(arrays["expression"])
+        jaw_meas = np.nan_to_num(arrays["pose_jaw"])
+        model_pts = _model_landmarks(model, data.faces, emb, identity_shape, expr_meas, jaw_meas)
+        image_pts = arrays["landmarks"][:, emb.landmark_ids].astype(np.float64)
+        weights = mediapipe_landmark_weights()[emb.landmark_ids]
+        cam = fit_camera(model_pts, image_pts, found, weights, image_size, config.camera)
+    fit_ok = found & cam.ok
+
+    with timer("smooth"):
+        ts = arrays["timestamps_s"]
+        groups = {
+            "expression": (arrays["expression"], found),
+            "expression_coarse": (arrays["expression_coarse"], found),
+            "jaw": (arrays["pose_jaw"], found),
+            "cam_rotation": (unwrap_axis_angle(np.where(fit_ok[:, None], cam.rotation, np.nan)), fit_ok),
+            "cam_translation": (cam.translation, fit_ok),
+        }
+        smoothed: dict[str, np.ndarray] = {}
+        filled = np.zeros(n, bool)
+        gated = np.zeros(n, bool)
+        missing = np.zeros(n, bool)
+        for name, (values, valid) in groups.items():
+            cfg = config.smoothing["expression" if name == "expression_coarse" else name]
+            res = rts_smooth(np.asarray(values, np.float64), valid, cfg, timestamps_s=ts)
+            smoothed[name] = res.mean
+            filled |= res.filled & ~valid
+            gated |= res.gated
+            missing |= ~np.isfinite(res.mean).all(axis=1)
+        smoothed["cam_rotation"] = wrap_axis_angle(smoothed["cam_rotation"])
+
+    have_values = ~missing
+    interpolated = ~found & have_values
+    low_conf = found & (gated | ~cam.ok | (arrays["confidence"] < config.perception.min_presence))
+    zeros3 = np.where(have_values[:, None], 0.0, np.nan)
+    rot_for_weak = np.nan_to_num(smoothed["cam_rotation"])
+    tr_for_weak = np.nan_to_num(smoothed["cam_translation"], nan=1.0)
+    cam_weak_full = weak_perspective_full(
+        model_pts, rot_for_weak, tr_for_weak, cam.focal_px, cam.principal_point
+    )
+    cam_weak_full[~have_values] = np.nan
+    columns = {
+        "expression": smoothed["expression"],
+        "expression_coarse": smoothed["expression_coarse"],
+        "pose_jaw": smoothed["jaw"],
+        "pose_neck": zeros3,
+        "pose_eye_left": zeros3,
+        "pose_eye_right": zeros3,
+        "cam_rotation": smoothed["cam_rotation"],
+        "cam_translation": smoothed["cam_translation"],
+        "cam_weak_full": cam_weak_full,
+        "focal_px": np.full(n, cam.focal_px, np.float64),
+        "principal_point_px": np.broadcast_to(np.asarray(cam.principal_point, np.float64), (n, 2)),
+        "reprojection_px": np.where(found, cam.residual_px, np.nan),
+        "fit_ok": fit_ok,
+        "interpolated": interpolated,
+        "low_confidence": low_conf,
+        "have_values": have_values,
+    }
+    ok_res = cam.residual_px[fit_ok]
+    motion = np.concatenate([arrays["expression"], arrays["pose_jaw"]], axis=1)
+    motion_s = np.concatenate([smoothed["expression"], smoothed["jaw"]], axis=1)
+    stats = {
+        "frames": int(n),
+        "face_found_ratio": float(found.mean()),
+        "fit_ok_ratio": float(fit_ok.mean()),
+        "interpolated_frames": int(interpolated.sum()),
+        "low_confidence_frames": int(low_conf.sum()),
+        "residual_median_px": float(np.median(ok_res)) if ok_res.size else float("nan"),
+        "residual_p95_px": float(np.percentile(ok_res, 95)) if ok_res.size else float("nan"),
+        "jitter_raw": _frame_jitter(np.nan_to_num(motion), found),
+        "jitter_smoothed": _frame_jitter(np.nan_to_num(motion_s), found),
+        "jitter_units": "mean L2 norm of frame-to-frame change of [expression, jaw]",
+        "focal_px": float(cam.focal_px),
+        "max_faces_seen": int(arrays["num_faces"].max(initial=0)),
+    }
+    identity = {
+        "shape": [float(x) for x in identity_shape],
+        "albedo": [float(x) for x in clip_identity(arrays["albedo"], found)],
+        "light_sh": [float(x) for x in clip_identity(arrays["light_sh"], found)],
+        "method": "median over frames with a tracked face; the trainer uses these clip values",
+    }
+    return FittedClip(columns=columns, identity=identity, stats=stats)

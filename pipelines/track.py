@@ -1,0 +1,230 @@
+"""One clip: decode -> detect -> landmarks -> crop -> encode -> fit camera -> smooth -> shard (+ wav).
+
+Only this module wires stages together and touches files; every stage is a pure function or a small
+class holding its loaded models. Per-frame work flows in batches; only the parameters (a few hundred
+floats per frame, never pixels) are kept for the whole clip, because the camera fit's shared focal
+length and the RTS smoother need the whole sequence.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hdtf3d
+from hdtf3d.assets.registry import AssetSet
+from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
+from hdtf3d.errors import MediaError, NoFaceError
+from hdtf3d.fitting.camera import CameraConfig
+from hdtf3d.fitting.kalman import KalmanGroupConfig, default_group_configs
+from hdtf3d.media.audio import load_audio, wav_bytes
+from hdtf3d.media.decode import TruncatedMediaError, iter_frame_batches, probe_video
+from hdtf3d.perception.crop import CropConfig, make_encoder_crops
+from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.shards.schema import load_schema
+from hdtf3d.shards.writer import atomic_write_bytes
+from pipelines.clip_fit import ClipMeasurements, StageTimer, encode_valid, fit_and_smooth
+from pipelines.shard_out import write_clip_shard
+
+
+@dataclass(frozen=True)
+class ClipSpec:
+    """What to track: a video file, the clip's id, and an optional [start_s, end_s) interval."""
+
+    video: Path
+    clip_id: str
+    start_s: float | None = None
+    end_s: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict)  #: caller metadata stored in the shard (e.g. HDTF crop)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Every stage's configuration; hashed into each shard so resume knows when a shard is stale."""
+
+    batch_size: int = 32  #: frames per batch through perception and the encoders
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    crop: CropConfig = field(default_factory=CropConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    smoothing: dict[str, KalmanGroupConfig] = field(default_factory=default_group_configs)
+    min_face_frames: int = 1  #: fewer tracked frames than this -> NoFaceError (no shard is written)
+    keep_expression_coarse: bool = True  #: also store E_c's expression (column expression_coarse)
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """Summary of one tracked clip (what `hdtf3d track` prints and the dataset ledger records)."""
+
+    clip_id: str
+    shard_path: Path
+    wav_path: Path | None
+    num_frames: int
+    face_ratio: float
+    residual_median_px: float
+    residual_p95_px: float
+    jitter_raw: float
+    jitter_smoothed: float
+    wall_s: float
+    fps: float
+    demo_assets: bool
+    config_hash: str
+    duration_s: float
+    truncated: str | None = None  #: the decode error message when the source was cut short
+    stage_seconds: dict[str, float] = field(default_factory=dict)  #: wall time per stage
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["shard_path"] = str(self.shard_path)
+        out["wav_path"] = str(self.wav_path) if self.wav_path else None
+        return out
+
+
+def config_hash(config: TrackConfig, assets: AssetSet) -> str:
+    """sha256 over the config, the asset checksums, the schema version and the hdtf3d version."""
+    payload = {
+        "config": asdict(config),
+        "assets": {k: v["sha256"] for k, v in sorted(assets.describe().items())},
+        "schema": load_schema().version,
+        "hdtf3d": hdtf3d.__version__,
+    }
+    blob = json.dumps(payload, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
+    """Streaming sha256 of a file."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+ProgressFn = Callable[[int], None]
+
+
+def track_clip(
+    spec: ClipSpec,
+    out_dir: Path,
+    config: TrackConfig,
+    assets: AssetSet,
+    progress: ProgressFn | None = None,
+) -> TrackResult:
+    """Track one clip and write ``<clip_id>.parquet`` (+ ``<clip_id>.wav``) atomically into ``out_dir``.
+
+    ``progress(n)`` is called with the number of frames finished after every batch. Raises MediaError for
+    undecodable input and NoFaceError when no face is tracked; in both cases nothing is written.
+    The manifest is not touched: the caller (CLI or dataset orchestrator) updates it.
+    """
+    t0 = time.perf_counter()
+    video = Path(spec.video)
+    info = probe_video(video)
+    chash = config_hash(config, assets)
+    tracker = FaceTracker(PerceptionModels.from_assets(assets), config.perception)
+    encoders = EmocaEncoders(
+        assets.path("encoder_coarse"), assets.path("encoder_expression"), config.encoder
+    )
+    meas = ClipMeasurements()
+    timer = StageTimer()
+    truncated: str | None = None
+    batches = iter_frame_batches(video, config.batch_size, spec.start_s, spec.end_s)
+    try:
+        while True:
+            with timer("decode"):
+                batch = next(batches, None)
+            if batch is None:
+                break
+            with timer("perception"):
+                track = tracker.run(batch)
+            with timer("crop"):
+                crops = make_encoder_crops(batch, track, config.crop)
+            with timer("encode"):
+                codes = encode_valid(encoders, crops)
+            meas.append(batch, track, crops, codes)
+            if progress is not None:
+                progress(len(batch))
+    except TruncatedMediaError as err:
+        truncated = str(err)
+    if meas.num_frames == 0:
+        raise MediaError(video, f"no frames decoded in the requested interval ({truncated or 'empty'})")
+    arrays = meas.finish()
+    if int(arrays["face_found"].sum()) < config.min_face_frames:
+        raise NoFaceError(video, f"no face tracked in any of {meas.num_frames} frames")
+
+    fitted = fit_and_smooth(arrays, (info.width, info.height), assets, config, timer)
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    audio = load_audio(video, spec.start_s, spec.end_s)
+    wav_path: Path | None = None
+    if audio is not None:
+        wav_path = out_dir / f"{spec.clip_id}.wav"
+    metadata = {
+        "clip_id": spec.clip_id,
+        "hdtf3d_version": hdtf3d.__version__,
+        "source": {
+            "path": str(video),
+            "sha256": file_sha256(video),
+            "start_s": spec.start_s,
+            "end_s": spec.end_s,
+            "codec": info.codec,
+            "rotation_deg": info.rotation_deg,
+            **({"truncated": truncated} if truncated else {}),
+            **spec.extra,
+        },
+        "fps": float(info.fps),
+        "width": int(info.width),
+        "height": int(info.height),
+        "num_frames": meas.num_frames,
+        "assets": assets.describe(),
+        "demo_assets": bool(assets.any_demo),
+        "config_hash": chash,
+        "config": json.loads(json.dumps(asdict(config), default=str)),
+        "identity": fitted.identity,
+        "audio": {
+            "present": audio is not None,
+            "file": wav_path.name if wav_path else None,
+            "sample_rate": audio.sample_rate if audio is not None else None,
+            "num_samples": int(audio.samples.shape[0]) if audio is not None else 0,
+        },
+        "stats": fitted.stats,
+    }
+    if assets.any_demo:
+        metadata["demo_warning"] = DEMO_WARNING
+    shard_path = out_dir / f"{spec.clip_id}.parquet"
+    with timer("write"):
+        if audio is not None and wav_path is not None:
+            atomic_write_bytes(wav_path, wav_bytes(audio.samples, audio.sample_rate))
+        write_clip_shard(shard_path, spec.clip_id, arrays, fitted, (info.width, info.height), metadata)
+
+    wall = time.perf_counter() - t0
+    return TrackResult(
+        clip_id=spec.clip_id,
+        shard_path=shard_path,
+        wav_path=wav_path,
+        num_frames=meas.num_frames,
+        face_ratio=float(arrays["face_found"].mean()),
+        residual_median_px=fitted.stats["residual_median_px"],
+        residual_p95_px=fitted.stats["residual_p95_px"],
+        jitter_raw=fitted.stats["jitter_raw"],
+        jitter_smoothed=fitted.stats["jitter_smoothed"],
+        wall_s=wall,
+        fps=meas.num_frames / wall if wall > 0 else float("nan"),
+        demo_assets=bool(assets.any_demo),
+        config_hash=chash,
+        duration_s=float(arrays["timestamps_s"][-1] + 1.0 / max(info.fps, 1e-6)),
+        truncated=truncated,
+        stage_seconds=dict(timer.seconds),
+    )
+
+
+DEMO_WARNING = (
+    "DEMO ASSETS: the encoder weights are fixed-seed random (NOT meaningful) and the face model is "
+    "MediaPipe's canonical mesh, NOT FLAME. Detection, landmarks, head pose and camera are real; "
+    "shape/expression/albedo/light are not. Install real assets with `hdtf3d assets`."
+)

@@ -1,0 +1,1 @@
+"""Media I/O: streaming video decode and audio features."""

@@ -1,0 +1,383 @@
+"""Streaming video decode with PyAV: RGB frames, exact timestamps, rotation applied.
+
+Timeline conventions
+--------------------
+* ``start_s`` / ``end_s`` are seconds on the file's presentation timeline (``pts × time_base`` of the
+  video stream), rounded to the nearest stream tick; the interval is half-open ``[start_s, end_s)``.
+* ``FrameBatch.timestamps_s`` are ``(pts - origin) × time_base`` where the origin is ``start_s`` when
+  given, else the video stream's start time (its first presentation timestamp). They come from each
+  frame's own pts, so variable-frame-rate video keeps its real timing (never ``i / fps``).
+  :func:`hdtf3d.media.audio.load_audio` uses the same origin, so sample ``k`` of the clip's audio sits
+  at ``k / sample_rate`` on this timeline.
+* Rotation/flip metadata (the display matrix, e.g. portrait phone video) is applied to the pixels the
+  way ``ffmpeg`` auto-rotates; ``VideoInfo.width/height`` are the displayed (rotated) sizes.
+
+Failures
+--------
+Unreadable input (missing, empty, not a media file, no video stream, broken header) raises
+:class:`~hdtf3d.errors.MediaError`. A failure *after* frames were decoded (a decode error mid-stream, or
+the stream ending well before the duration its header announces, i.e. a truncated file) first yields
+the frames decoded so far and then raises :class:`TruncatedMediaError`, which carries
+``frames_decoded`` so the caller can decide to keep the partial clip.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import av.container
+import av.video.stream
+import numpy as np
+from av.sidedata.sidedata import Type as SideDataType
+
+from hdtf3d.errors import MediaError
+from hdtf3d.threads import current as current_threads
+from hdtf3d.types import FrameBatch
+
+
+class TruncatedMediaError(MediaError):
+    """The video stopped decoding part-way; the frames before the failure were already yielded.
+
+    ``frames_decoded`` counts the frames yielded for the requested interval before the failure.
+    """
+
+    def __init__(self, path: str | Path | None, reason: str, frames_decoded: int) -> None:
+        super().__init__(path, reason)
+        self.frames_decoded = frames_decoded
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Decoder options."""
+
+    thread_type: str = "AUTO"  #: FFmpeg decoder threading: "AUTO", "FRAME", "SLICE" or "NONE"
+    thread_count: int | None = None  #: decoder threads; None = hdtf3d.threads.current().intra_op, 0 = FFmpeg
+    truncation_tolerance_frames: float = 2.0  #: frames the stream may end early before it counts as truncated
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What :func:`probe_video` learns from the header and the first frame.
+
+    ``width``/``height`` are the displayed sizes (after rotation). ``num_frames`` is the container's
+    count or ``duration × fps`` (an estimate for VFR or index-less files). ``start_time_s`` is the
+    absolute time of the first frame, the timestamp origin when no ``start_s`` is requested.
+    """
+
+    path: Path
+    width: int
+    height: int
+    fps: float
+    duration_s: float
+    num_frames: int
+    rotation_deg: int
+    has_audio: bool
+    codec: str
+    start_time_s: float
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """Right-angle display transform of stored frames: transpose first, then flip rows/columns."""
+
+    transpose: bool = False
+    flip_rows: bool = False
+    flip_cols: bool = False
+
+    @property
+    def rotation_deg(self) -> int:
+        """Counter-clockwise rotation in degrees, ignoring any mirror component (0, 90, 180, 270)."""
+        if self.transpose:
+            return 90 if self.flip_rows else 270
+        return 180 if self.flip_rows and self.flip_cols else 0
+
+
+def orientation_from_display_matrix(matrix: np.ndarray | None) -> Orientation | None:
+    """Display transform from an FFmpeg display matrix.
+
+    matrix: (9,) int32 16.16 fixed point ``[a b u c d v x y w]`` (None = no metadata). A stored pixel at
+    column ``p``, row ``q`` is shown at ``(a·p + c·q, b·p + d·q)`` (+ offset), which is the convention
+    ``ffmpeg`` uses to auto-rotate. Returns None for a non-right-angle rotation.
+    """
+    if matrix is None:
+        return Orientation()
+    a, b, c, d = (float(matrix[i]) / 65536.0 for i in (0, 1, 3, 4))
+    sa, sb, sc, sd = (int(round(x)) for x in (a, b, c, d))
+    if max(abs(a - sa), abs(b - sb), abs(c - sc), abs(d - sd)) > 1e-3:
+        return None
+    if sa == 0 and sd == 0 and abs(sb) == 1 and abs(sc) == 1:  # axes swapped: out[b·p, c·q] = src[q, p]
+        return Orientation(transpose=True, flip_rows=sb < 0, flip_cols=sc < 0)
+    if sb == 0 and sc == 0 and abs(sa) == 1 and abs(sd) == 1:  # out[d·q, a·p] = src[q, p]
+        return Orientation(transpose=False, flip_rows=sd < 0, flip_cols=sa < 0)
+    return None
+
+
+def orient_images(images: np.ndarray, orientation: Orientation) -> np.ndarray:
+    """Apply a display transform to a batch.
+
+    images: (B, H, W, C) -> (B, H', W', C) C-contiguous ((W, H) swapped when ``orientation.transpose``).
+    """
+    out = images
+    if orientation.transpose:
+        out = out.transpose(0, 2, 1, 3)
+    if orientation.flip_rows:
+        out = out[:, ::-1]
+    if orientation.flip_cols:
+        out = out[:, :, ::-1]
+    return np.ascontiguousarray(out) if out is not images else images
+
+
+def one_line_reason(exc: BaseException) -> str:
+    """One-line reason from an FFmpeg/OS error (without repeating the file name)."""
+    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return " ".join(str(text).split())
+
+
+def open_media(path: str | Path) -> av.container.InputContainer:
+    """Open a media file for reading or raise MediaError with the reason (missing, empty, not media)."""
+    p = Path(path)
+    if not p.exists():
+        raise MediaError(p, "file does not exist")
+    if not p.is_file():
+        raise MediaError(p, "not a regular file")
+    if p.stat().st_size == 0:
+        raise MediaError(p, "file is empty (0 bytes)")
+    try:
+        return av.open(str(p), mode="r")
+    except (av.FFmpegError, OSError, UnicodeDecodeError) as exc:
+        raise MediaError(p, f"cannot open as media: {one_line_reason(exc)}") from exc
+
+
+def _video_stream(container: av.container.InputContainer, path: Path) -> av.video.stream.VideoStream:
+    if not container.streams.video:
+        raise MediaError(path, "no video stream")
+    return container.streams.video[0]
+
+
+def _configure_threads(stream: av.video.stream.VideoStream, config: DecodeConfig) -> None:
+    stream.thread_type = config.thread_type
+    count = current_threads().intra_op if config.thread_count is None else config.thread_count
+    stream.codec_context.thread_count = count
+
+
+def _frame_orientation(frame: av.VideoFrame, path: Path) -> Orientation:
+    side = frame.side_data.get(SideDataType.DISPLAYMATRIX) if frame.side_data else None
+    matrix = np.frombuffer(bytes(side), dtype="<i4")[:9] if side is not None else None
+    orientation = orientation_from_display_matrix(matrix)
+    if orientation is None:
+        raise MediaError(path, f"unsupported display rotation {frame.rotation} deg (not a right angle)")
+    return orientation
+
+
+def _stream_start_ticks(stream: av.video.stream.VideoStream) -> int | None:
+    return int(stream.start_time) if stream.start_time is not None else None
+
+
+def _nominal_fps(stream: av.video.stream.VideoStream) -> float:
+    rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+    return float(rate) if rate else 0.0
+
+
+def probe_video(path: str | Path) -> VideoInfo:
+    """Header facts plus the display orientation (read from the first decoded frame)."""
+    p = Path(path)
+    container = open_media(p)
+    try:
+        stream = _video_stream(container, p)
+        tb = stream.time_base
+        if tb is None:
+            raise MediaError(p, "video stream has no time base")
+        try:
+            first = next(container.decode(stream), None)
+        except av.FFmpegError as exc:
+            raise MediaError(p, f"cannot decode the first video frame: {one_line_reason(exc)}") from exc
+        if first is None:
+            raise MediaError(p, "video stream has no decodable frame")
+        orientation = _frame_orientation(first, p)
+        width, height = (first.height, first.width) if orientation.transpose else (first.width, first.height)
+        fps = _nominal_fps(stream)
+        if stream.duration is not None:
+            duration = float(stream.duration * tb)
+        elif container.duration is not None:
+            duration = container.duration / av.time_base
+        else:
+            duration = 0.0
+        num_frames = int(stream.frames) if stream.frames else int(round(duration * fps))
+        start_ticks = _stream_start_ticks(stream)
+        if start_ticks is None:
+            start_ticks = first.pts if first.pts is not None else 0
+        return VideoInfo(
+            path=p,
+            width=int(width),
+            height=int(height),
+            fps=fps,
+            duration_s=duration,
+            num_frames=num_frames,
+            rotation_deg=orientation.rotation_deg,
+            has_audio=bool(container.streams.audio),
+            codec=stream.codec_context.name,
+            start_time_s=float(start_ticks * tb),
+        )
+    finally:
+        container.close()
+
+
+def _to_ticks(seconds: float, tb: Fraction) -> int:
+    return int(round(Fraction(seconds) / tb))
+
+
+class _BatchBuilder:
+    """Collects decoded frames into FrameBatch objects of a fixed size."""
+
+    def __init__(self, batch_size: int, tb: Fraction, origin_ticks: int) -> None:
+        self.batch_size = batch_size
+        self.tb = tb
+        self.origin = origin_ticks
+        self.images: list[np.ndarray] = []
+        self.pts: list[int] = []
+        self.count = 0
+
+    def add(self, image: np.ndarray, pts: int) -> None:
+        self.images.append(image)
+        self.pts.append(pts)
+
+    @property
+    def full(self) -> bool:
+        return len(self.images) >= self.batch_size
+
+    def flush(self, orientation: Orientation) -> FrameBatch | None:
+        if not self.images:
+            return None
+        images = orient_images(np.stack(self.images), orientation)
+        rel = np.asarray(self.pts, dtype=np.int64) - self.origin
+        timestamps = rel.astype(np.float64) * (self.tb.numerator / self.tb.denominator)
+        indices = np.arange(self.count, self.count + len(self.images), dtype=np.int64)
+        self.count += len(self.images)
+        self.images, self.pts = [], []
+        return FrameBatch(images=images, timestamps_s=timestamps, frame_indices=indices)
+
+
+def _check_interval(path: Path, batch_size: int, start_s: float | None, end_s: float | None) -> None:
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    for name, value in (("start_s", start_s), ("end_s", end_s)):
+        if value is not None and not math.isfinite(value):
+            raise MediaError(path, f"{name} must be finite, got {value}")
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        raise MediaError(path, f"empty interval: end_s={end_s} <= start_s={start_s}")
+
+
+def iter_frame_batches(
+    path: str | Path,
+    batch_size: int = 32,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    config: DecodeConfig | None = None,
+) -> Iterator[FrameBatch]:
+    """Stream the frames of ``[start_s, end_s)`` as batches.
+
+    Yields FrameBatch(images (B, H, W, 3) uint8 RGB rotated for display, timestamps_s (B,) float64 from
+    the clip origin, frame_indices (B,) int64 from 0); the last batch may be shorter. Only one batch of
+    frames is held in memory. Seeks to the keyframe before ``start_s`` and decodes-and-discards up to it.
+
+    Raises MediaError before the first batch for unreadable input or an empty interval, and
+    TruncatedMediaError after the frames decoded so far when decoding fails part-way (see module doc).
+    """
+    p = Path(path)
+    cfg = config or DecodeConfig()
+    _check_interval(p, batch_size, start_s, end_s)
+    container = open_media(p)
+    try:
+        stream = _video_stream(container, p)
+        _configure_threads(stream, cfg)
+        tb = stream.time_base
+        if tb is None:
+            raise MediaError(p, "video stream has no time base")
+        start_ticks = _to_ticks(start_s, tb) if start_s is not None else None
+        end_ticks = _to_ticks(end_s, tb) if end_s is not None else None
+        stream_start = _stream_start_ticks(stream)
+        if start_ticks is not None and start_ticks > (stream_start or 0):
+            try:
+                container.seek(start_ticks, stream=stream, backward=True, any_frame=False)
+            except av.FFmpegError as exc:
+                raise MediaError(p, f"cannot seek to {start_s} s: {one_line_reason(exc)}") from exc
+        yield from _decode_loop(container, stream, p, batch_size, start_ticks, end_ticks, stream_start, cfg)
+    finally:
+        container.close()
+
+
+def _decode_loop(
+    container: av.container.InputContainer,
+    stream: av.video.stream.VideoStream,
+    path: Path,
+    batch_size: int,
+    start_ticks: int | None,
+    end_ticks: int | None,
+    stream_start: int | None,
+    cfg: DecodeConfig,
+) -> Iterator[FrameBatch]:
+    tb = stream.time_base
+    assert tb is not None
+    fps = _nominal_fps(stream)
+    nominal_dur = max(1, int(round(1.0 / (fps * tb)))) if fps > 0 else 1
+    origin = start_ticks if start_ticks is not None else stream_start
+    builder: _BatchBuilder | None = None
+    orientation = Orientation()
+    size: tuple[int, int] | None = None
+    max_end: int | None = None
+    frames = container.decode(stream)
+    reached_end = False
+    while True:
+        try:
+            frame = next(frames, None)
+        except av.FFmpegError as exc:
+            if builder is not None and (batch := builder.flush(orientation)) is not None:
+                yield batch
+            done = builder.count if builder is not None else 0
+            reason = f"decode error after {done} frames: {one_line_reason(exc)}"
+            raise TruncatedMediaError(path, reason, done) from exc
+        if frame is None:
+            break
+        pts = frame.pts
+        if pts is None:
+            raise MediaError(path, "video frame without a presentation timestamp")
+        if start_ticks is not None and pts < start_ticks:
+            continue
+        if end_ticks is not None and pts >= end_ticks:
+            reached_end = True
+            break
+        if builder is None:
+            origin = pts if origin is None else origin
+            builder = _BatchBuilder(batch_size, tb, origin)
+            orientation = _frame_orientation(frame, path)
+            size = (frame.width, frame.height)
+        elif (frame.width, frame.height) != size:
+            new_size = (frame.width, frame.height)
+            raise MediaError(path, f"frame size changed mid-stream from {size} to {new_size}")
+        builder.add(frame.to_ndarray(format="rgb24"), pts)
+        frame_end = pts + max(int(frame.duration or 0), nominal_dur)
+        max_end = frame_end if max_end is None else max(max_end, frame_end)
+        if builder.full:
+            batch = builder.flush(orientation)
+            assert batch is not None
+            yield batch
+    if builder is None:
+        raise MediaError(path, "no video frames in the requested interval")
+    if (batch := builder.flush(orientation)) is not None:
+        yield batch
+    if not reached_end and stream.duration is not None and max_end is not None:
+        expected = (stream_start or 0) + int(stream.duration)
+        if end_ticks is not None:
+            expected = min(expected, end_ticks)
+        if expected - max_end > cfg.truncation_tolerance_frames * nominal_dur:
+            raise TruncatedMediaError(
+                path,
+                f"video stream ends at {float(max_end * tb):.3f} s but its header says "
+                f"{float(expected * tb):.3f} s (file truncated?)",
+                builder.count,
+            )

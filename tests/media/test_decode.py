@@ -1,0 +1,169 @@
+"""Streaming decode: timestamps (CFR/VFR), rotation, trimming, errors, real clips."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdtf3d.errors import MediaError
+from hdtf3d.media.decode import (
+    DecodeConfig,
+    Orientation,
+    TruncatedMediaError,
+    iter_frame_batches,
+    orientation_from_display_matrix,
+    probe_video,
+)
+from tests.conftest import shared_media
+
+
+def decode_all(path: Path, **kwargs: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """(N,H,W,3) images, (N,) timestamps, (N,) indices, batch lengths."""
+    batches = list(iter_frame_batches(path, **kwargs))  # type: ignore[arg-type]
+    return (np.concatenate([b.images for b in batches]), np.concatenate([b.timestamps_s for b in batches]),
+            np.concatenate([b.frame_indices for b in batches]), [len(b) for b in batches])
+
+
+def grey_index(images: np.ndarray) -> np.ndarray:
+    """Frame index decoded from the grey level written by synth.level_frame (6·i)."""
+    return np.rint(images.reshape(len(images), -1).mean(axis=1) / 6).astype(int)
+
+
+def test_cfr_timestamps_batches_and_probe(cfr_clip: Path, synth) -> None:
+    images, ts, idx, sizes = decode_all(cfr_clip, batch_size=16)
+    n = synth.cfr_frames
+    assert images.shape == (n, synth.height, synth.width, 3) and images.dtype == np.uint8
+    assert sizes == [16, 16, 8]
+    np.testing.assert_allclose(ts, np.arange(n) / 25, atol=1e-9)
+    np.testing.assert_array_equal(idx, np.arange(n))
+    np.testing.assert_array_equal(grey_index(images), np.arange(n))
+    info = probe_video(cfr_clip)
+    assert (info.width, info.height, info.rotation_deg) == (synth.width, synth.height, 0)
+    assert info.fps == pytest.approx(25.0) and info.num_frames == n and info.has_audio
+    assert info.duration_s == pytest.approx(n / 25, abs=0.05)
+
+
+def test_vfr_keeps_exact_timestamps(vfr_clip: Path, synth) -> None:
+    images, ts, _, _ = decode_all(vfr_clip, batch_size=5, config=DecodeConfig(thread_type="NONE"))
+    np.testing.assert_allclose(ts, np.asarray(synth.vfr_pts_ms) / 1000, atol=1e-9)
+    np.testing.assert_array_equal(grey_index(images), np.arange(len(synth.vfr_pts_ms)))
+
+
+def test_trim_half_open_interval(cfr_clip: Path) -> None:
+    # frames at 0.40 .. 0.96 s: [0.4, 1.0) keeps indices 10..24; timestamps count from start_s
+    images, ts, idx, _ = decode_all(cfr_clip, batch_size=4, start_s=0.4, end_s=1.0)
+    np.testing.assert_array_equal(grey_index(images), np.arange(10, 25))
+    np.testing.assert_allclose(ts, np.arange(15) / 25, atol=1e-9)
+    np.testing.assert_array_equal(idx, np.arange(15))
+    images, ts, _, _ = decode_all(cfr_clip, start_s=0.5)  # 0.5 s lies between frames 12 and 13
+    assert grey_index(images)[0] == 13 and ts[0] == pytest.approx(0.02, abs=1e-9)
+
+
+def test_vfr_trim(vfr_clip: Path, synth) -> None:
+    _, ts, _, _ = decode_all(vfr_clip, start_s=0.16, end_s=0.52)
+    kept = [p for p in synth.vfr_pts_ms if 160 <= p < 520]
+    np.testing.assert_allclose(ts, (np.asarray(kept) - 160) / 1000, atol=1e-9)
+
+
+@pytest.mark.parametrize("rotation", [90, 180, 270, -90])
+def test_rotation_metadata_applied(make_video, synth, rotation: int) -> None:
+    path = make_video(f"rot{rotation}.mp4", [synth.pattern_frame()] * 3, rotation=rotation)
+    expected = np.rot90(synth.pattern_frame(), k=rotation // 90)  # display = stored turned CCW
+    info = probe_video(path)
+    assert info.rotation_deg == rotation % 360
+    assert (info.height, info.width) == expected.shape[:2]
+    images, _, _, _ = decode_all(path)
+    assert images.shape[1:] == expected.shape
+    assert np.abs(images.astype(int) - expected).mean() < 4.0
+
+
+def test_mirror_metadata_applied(make_video, synth) -> None:
+    path = make_video("hflip.mp4", [synth.pattern_frame()] * 2, hflip=True)
+    images, _, _, _ = decode_all(path)
+    assert np.abs(images[0].astype(int) - synth.pattern_frame()[:, ::-1]).mean() < 4.0
+
+
+def test_display_matrix_parsing() -> None:
+    q = 65536
+    assert orientation_from_display_matrix(None) == Orientation()
+    ccw90 = np.array([0, -q, 0, q, 0, 0, 0, 0, 1 << 30])
+    assert orientation_from_display_matrix(ccw90) == Orientation(transpose=True, flip_rows=True)
+    c, s = int(q * np.cos(0.5)), int(q * np.sin(0.5))
+    assert orientation_from_display_matrix(np.array([c, -s, 0, s, c, 0, 0, 0, 1 << 30])) is None
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "reason"),
+    [("empty.mp4", b"", "empty"), ("text.mp4", b"not a video\n" * 50, "cannot open")],
+)
+def test_unreadable_inputs(tmp_path: Path, name: str, content: bytes, reason: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    for call in (lambda: probe_video(path), lambda: list(iter_frame_batches(path))):
+        with pytest.raises(MediaError, match=reason) as err:
+            call()
+        assert str(path) in str(err.value) and "\n" not in str(err.value)
+        assert not isinstance(err.value, TruncatedMediaError)
+
+
+def test_missing_file_and_no_video_stream(tmp_path: Path, make_audio, synth) -> None:
+    with pytest.raises(MediaError, match="does not exist"):
+        probe_video(tmp_path / "nope.mp4")
+    wav = make_audio("only_audio.wav", synth.sine(16000, 0.2)[None], 16000, "pcm_s16le", "s16")
+    with pytest.raises(MediaError, match="no video stream"):
+        list(iter_frame_batches(wav))
+
+
+def test_header_cut_off_is_media_error(tmp_path: Path, cfr_clip: Path) -> None:
+    data = cfr_clip.read_bytes()  # moov atom at the end: the first half has no header
+    cut = tmp_path / "no_header.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(MediaError, match="cannot open"):
+        list(iter_frame_batches(cut))
+
+
+def test_truncated_file_yields_then_raises(tmp_path: Path, make_video, synth) -> None:
+    rng = np.random.default_rng(0)
+    noise = [rng.integers(0, 256, (synth.height, synth.width, 3), dtype=np.uint8) for _ in range(50)]
+    data = make_video("noise_faststart.mp4", noise, faststart=True).read_bytes()
+    cut = tmp_path / "truncated.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    got = 0
+    with pytest.raises(TruncatedMediaError) as err:
+        for batch in iter_frame_batches(cut, batch_size=8):
+            got += len(batch)
+    assert 0 < got < 50 and err.value.frames_decoded == got
+    assert str(cut) in str(err.value)
+
+
+def test_empty_interval_and_bad_batch(cfr_clip: Path) -> None:
+    with pytest.raises(MediaError, match="no video frames"):
+        list(iter_frame_batches(cfr_clip, start_s=5.0))
+    with pytest.raises(MediaError, match="empty interval"):
+        list(iter_frame_batches(cfr_clip, start_s=1.0, end_s=0.5))
+    with pytest.raises(ValueError):
+        list(iter_frame_batches(cfr_clip, batch_size=0))
+
+
+def test_demo_clip() -> None:
+    path = shared_media("hdtf_RD_Radio34_000.mp4")
+    info = probe_video(path)
+    assert (info.width, info.height, info.num_frames, info.fps) == (512, 512, 200, 25.0)
+    count, last_ts = 0, []
+    for batch in iter_frame_batches(path, batch_size=32):
+        assert batch.images.shape[1:] == (512, 512, 3)
+        np.testing.assert_allclose(batch.timestamps_s, batch.frame_indices / 25, atol=1e-9)
+        count += len(batch)
+        last_ts.append(batch.timestamps_s[-1])
+    assert count == 200 and last_ts[-1] == pytest.approx(7.96)
+
+
+def test_720p_clip_probe_and_trim() -> None:
+    path = shared_media("lp_s18_1280x720.mp4")
+    info = probe_video(path)
+    assert (info.width, info.height, info.num_frames) == (1280, 720, 282)
+    images, ts, _, _ = decode_all(path, start_s=4.0, end_s=4.5)  # seeks past the start
+    assert images.shape == (15, 720, 1280, 3)
+    np.testing.assert_allclose(ts, np.arange(15) / 30, atol=1e-6)

@@ -1,7 +1,188 @@
-"""CLI: train commands (not built yet)."""
+"""CLI: ``hdtf3d train``, ``evaluate``, ``animate`` and ``emotion-template`` (the audio-driven trainer)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import click
 
-COMMANDS: list[click.Command] = []
+from hdtf3d.cli.common import emit_json, one_line_errors
+
+_EXIT = ("Exit codes: 0 ok; 2 usage or I/O error (bad options, unreadable labels/checkpoint options); "
+         "3 unreadable audio; 5 face-model asset missing or corrupt; 6 shard, manifest or checkpoint "
+         "unreadable or unusable.")
+_ASSETS = click.option(
+    "--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+    help="Asset folder with the face model + MediaPipe embedding (default: $HDTF3D_ASSETS, the user cache, "
+         "then the bundled demo model).")
+_DIR = click.Path(exists=True, file_okay=False, path_type=Path)
+_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
+
+
+def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
+    from hdtf3d.assets.registry import resolve_assets
+    from hdtf3d.train.geometry import load_geometry
+
+    assets = resolve_assets(assets_dir)
+    return load_geometry(assets.path("face_model"), assets.path("mediapipe_embedding")), assets
+
+
+@click.command("train", help=(
+    "Train the audio-driven animation network (paper §3.2) on the train split of a shard directory "
+    "(clips whose manifest split is null count as train). Each sample is a window of T = 12 frames: per "
+    "frame the 16x80 log-mel window of the clip's wav; targets are the expression psi (50) and jaw pose "
+    "(3); the style code is one-hot over the training speakers (speaker = clip id without its trailing "
+    "'_<k>').\n\n"
+    "Stage 1: L2 regression on psi and jaw (eq. 9). Stage 2 adds the mouth-closure loss (eq. 10, weight "
+    "0.1): the predicted inner-lip landmarks, re-projected with each frame's camera, against the "
+    "detected ones (landmarks_px), on every frame that has both. The paper's photometric and "
+    "emotion-consistency losses are NOT implemented: they need a differentiable renderer and a "
+    "pretrained emotion network.\n\n"
+    "RUN_DIR gets last.pt (model, optimiser, step, RNG state), metrics.jsonl (one JSON line per step: "
+    "step, loss, reg[, mc]) and config.json. --resume continues the same loss curve exactly (the batch "
+    "of each step depends only on --seed and the step). Typical: hdtf3d train shards/ --out runs/s1 "
+    "--steps 20000 --batch-size 128; then hdtf3d train shards/ --out runs/s2 --stage 2 --init "
+    "runs/s1/last.pt --batch-size 16.\n\n" + _EXIT))
+@click.argument("shards", type=_DIR)
+@click.option("--out", "run_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Run directory (created).")
+@click.option("--steps", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="Total optimiser steps (a resumed run continues up to this number).")
+@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True,
+              help="Windows per step (paper: 128 in stage 1, 16 in stage 2).")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-4, show_default=True,
+              help="Adam learning rate.")
+@click.option("--stage", type=click.IntRange(1, 2), default=1, show_default=True,
+              help="1: regression only; 2: + mouth closure (needs the face model).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds weights, data order, dropout.")
+@click.option("--resume", is_flag=True, help="Continue RUN_DIR/last.pt (same --stage/--seed/--batch-size).")
+@click.option("--init", "init", type=_FILE, default=None,
+              help="Start a new run from this checkpoint's weights (e.g. stage 2 from stage 1).")
+@click.option("--checkpoint-every", type=click.IntRange(min=1), default=100, show_default=True,
+              help="Steps between checkpoints (one is always written at the end).")
+@click.option("--paper-size", is_flag=True, help="Use the paper-like 512-d network instead of the small "
+                                                 "CPU default (ignored with --resume/--init).")
+@_ASSETS
+@click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
+@one_line_errors
+def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int, lr: float, stage: int, seed: int,
+              resume: bool, init: Path | None, checkpoint_every: int, paper_size: bool,
+              assets_dir: Path | None, as_json: bool) -> None:
+    from hdtf3d.train.config import ModelConfig, TrainConfig
+    from hdtf3d.train.trainer import train
+
+    if resume and init is not None:
+        raise click.UsageError("--resume and --init exclude each other")
+    config = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, stage=stage, seed=seed,
+                         checkpoint_every=checkpoint_every)
+    geometry = _geometry(assets_dir)[0] if stage == 2 else None
+    model_config = ModelConfig.paper(num_styles=1) if paper_size else ModelConfig()
+    result = train(shards, run_dir, config, model_config, geometry, resume=resume, init=init,
+                   progress=not as_json)
+    summary = {"step": result.step, **result.losses, "checkpoint": str(result.checkpoint),
+               "log": str(result.log)}
+    if as_json:
+        emit_json(summary)
+    else:
+        click.echo(f"step {result.step}: " + ", ".join(f"{k} {v:.5g}" for k, v in result.losses.items())
+                   + f"; checkpoint {result.checkpoint}")
+
+
+@click.command("evaluate", help=(
+    "Score a checkpoint on the test split of a shard directory with the paper's metrics (§4.2), in "
+    "metres of face-model space: LDE (mean over frames of the L2 norm of the inner-lip vertex error, "
+    "MediaPipe inner upper + inner lower lip), LVE (L2 norm of the lip velocity error over a window / "
+    "(T-1)), EDE and EVE (the same over all vertices). Predicted and ground-truth meshes share the "
+    "clip identity; clips are cut into non-overlapping windows of T frames and the per-window values "
+    "averaged. Clips of training speakers use their style; others use --style.\n\n" + _EXIT))
+@click.argument("checkpoint", type=_FILE)
+@click.argument("shards", type=_DIR)
+@click.option("--style", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Style index for test speakers not seen in training.")
+@_ASSETS
+@click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
+@one_line_errors
+def evaluate_cmd(checkpoint: Path, shards: Path, style: int, assets_dir: Path | None, as_json: bool) -> None:
+    from hdtf3d.train.trainer import evaluate
+
+    result = evaluate(checkpoint, shards, _geometry(assets_dir)[0], style=style)
+    if as_json:
+        emit_json(result)
+    else:
+        click.echo(" ".join(f"{k} {result[k]:.6f}" for k in ("LDE", "LVE", "EDE", "EVE"))
+                   + f"  ({result['windows']} windows of {result['window']} frames, {result['clips']} clips)")
+
+
+@click.command("animate", help=(
+    "Synthesise per-frame FLAME parameters from an audio file (paper §3.4) into a shard of the frame "
+    "schema (validates with hdtf3d validate), plus OUT's .wav next to it. Frames: round(duration x "
+    "--fps) at t = i/fps. Expression and jaw come from the network with style --style; identity "
+    "(shape, albedo, light, neck and eye poses) from --reference; every camera column is the median "
+    "camera of --camera-from (head pose from an external video, repeated); landmarks_px are the face "
+    "model's landmarks projected with it (ids the embedding lacks keep the camera shard's median "
+    "landmark). --emotion NAME adds --emotion-weight x the template from --templates (eq. 16) with "
+    "the mouth components 1 and 4 masked out.\n\n" + _EXIT))
+@click.argument("audio", type=_FILE)
+@click.option("--checkpoint", required=True, type=_FILE, help="Trained checkpoint (RUN_DIR/last.pt).")
+@click.option("--style", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Style index (the checkpoint's config.json lists the speakers in order).")
+@click.option("--reference", required=True, type=_FILE, help="Shard giving the identity.")
+@click.option("--camera-from", required=True, type=_FILE, help="Shard giving the camera (median).")
+@click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output shard (.parquet); its stem is the clip id.")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=25.0, show_default=True,
+              help="Output frame rate.")
+@click.option("--emotion", default=None, help="Emotion template name (e.g. angry).")
+@click.option("--emotion-weight", type=click.FloatRange(0.0, 1.0), default=0.5, show_default=True,
+              help="Emotion intensity w in [0, 1].")
+@click.option("--templates", type=_FILE, default=None, help="templates.npz from hdtf3d emotion-template.")
+@_ASSETS
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
+@one_line_errors
+def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, camera_from: Path, out_path: Path,
+                fps: float, emotion: str | None, emotion_weight: float, templates: Path | None,
+                assets_dir: Path | None, as_json: bool) -> None:
+    from hdtf3d.train.animate import AnimateConfig, animate
+    from hdtf3d.train.emotion import load_templates
+
+    template = None
+    if emotion is not None:
+        if templates is None:
+            raise click.UsageError("--emotion needs --templates")
+        template = load_templates(templates).template(emotion, templates)
+    geometry, assets = _geometry(assets_dir)
+    config = AnimateConfig(fps=fps, style=style, emotion=emotion, emotion_weight=emotion_weight)
+    summary = animate(audio, checkpoint, reference, camera_from, out_path, geometry, config, template,
+                      assets=assets.describe(), demo_assets=assets.any_demo)
+    if as_json:
+        emit_json(summary)
+    else:
+        click.echo(f"wrote {summary['shard']} ({summary['frames']} frames at {fps:g} fps), {summary['wav']}")
+
+
+@click.command("emotion-template", help=(
+    "Build emotion templates (paper §3.5): for each emotion in LABELS (CSV with header "
+    "clip_id,frame_index,emotion, e.g. from any per-frame emotion classifier), the mean expression psi "
+    "over the labelled frames of SHARDS that have a measured face. Writes an .npz with names, "
+    "templates (E, 50) and counts, for hdtf3d animate --emotion.\n\n" + _EXIT))
+@click.argument("shards", type=_DIR)
+@click.option("--labels", required=True, type=_FILE, help="CSV: clip_id,frame_index,emotion.")
+@click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output templates.npz.")
+@click.option("--json", "as_json", is_flag=True, help="Print frame counts per emotion as JSON.")
+@one_line_errors
+def emotion_template_cmd(shards: Path, labels: Path, out_path: Path, as_json: bool) -> None:
+    from hdtf3d.shards.writer import atomic_write_bytes
+    from hdtf3d.train.emotion import build_templates, save_templates
+
+    t = build_templates(shards, labels)
+    atomic_write_bytes(out_path, save_templates(t))
+    counts = {n: int(c) for n, c in zip(t.names, t.counts, strict=True)}
+    if as_json:
+        emit_json({"out": str(out_path), "counts": counts})
+    else:
+        click.echo(f"wrote {out_path}: " + ", ".join(f"{n} ({c} frames)" for n, c in counts.items()))
+
+
+COMMANDS: list[click.Command] = [train_cmd, evaluate_cmd, animate_cmd, emotion_template_cmd]

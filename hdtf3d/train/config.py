@@ -1,0 +1,81 @@
+"""Typed configs of the trainer: one dataclass per concern, each field documented once with its default."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the animation network (paper §3.2). The default is small enough to train on a CPU;
+    ``ModelConfig.paper()`` gives the paper's 512-d audio feature."""
+
+    mel_frames: int = 16  #: mel frames per video frame window (0.2 s at 80 mel frames/s)
+    mel_bins: int = 80  #: mel bins
+    conv_channels: tuple[int, ...] = (16, 32, 64)  #: channels of each conv stage of the audio encoder
+    res_blocks: int = 1  #: residual blocks after each strided conv stage
+    audio_dim: int = 128  #: per-frame audio feature a'_t (paper: 512)
+    model_dim: int = 128  #: transformer width d
+    heads: int = 4  #: attention heads
+    layers: int = 2  #: temporal self-attention (transformer encoder) layers
+    ff_dim: int = 256  #: transformer feed-forward width
+    dropout: float = 0.0  #: dropout in the transformer layers
+    window: int = 12  #: temporal length T (learned positional embedding size)
+    num_styles: int = 1  #: number of speaking styles (one-hot size = training speakers)
+    style_dim: int = 32  #: style embedding size s_emb
+    head_hidden: int = 128  #: hidden width of the expression and jaw MLP heads
+    n_expression: int = 50  #: expression psi size
+    n_jaw: int = 3  #: jaw pose size
+
+    @classmethod
+    def paper(cls, num_styles: int) -> ModelConfig:
+        """Sizes closer to the paper (Wav2Lip-like encoder, 512-d audio feature)."""
+        return cls(conv_channels=(32, 64, 128, 256), res_blocks=2, audio_dim=512, model_dim=512, heads=8,
+                   layers=4, ff_dim=1024, dropout=0.1, num_styles=num_styles, style_dim=64, head_hidden=256)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["conv_channels"] = list(self.conv_channels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        d = dict(d)
+        d["conv_channels"] = tuple(d["conv_channels"])
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How windows are cut from the shards."""
+
+    window: int = 12  #: frames per training window T (paper: 12)
+    stride: int = 1  #: frame step between consecutive training windows of a clip
+    cache_clips: int = 4  #: clips kept decoded in memory (the data order visits clips in blocks of this size)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (paper §4.1)."""
+
+    reg_weight: float = 1.0  #: lambda_reg, regression loss weight
+    mc_weight: float = 0.1  #: lambda_mc, mouth-closure loss weight (stage 2 only)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run."""
+
+    steps: int = 1000  #: total optimiser steps (a resumed run continues up to this number)
+    batch_size: int = 16  #: windows per step (paper: 128 in stage 1, 16 in stage 2)
+    lr: float = 1e-4  #: Adam learning rate (paper: 1e-4)
+    stage: int = 1  #: 1 = regression only; 2 = regression + mouth closure
+    seed: int = 0  #: seeds the weights, the data order and dropout
+    checkpoint_every: int = 100  #: steps between checkpoints (one is always written at the end)
+    log_every: int = 1  #: steps between metrics.jsonl lines
+    data: DataConfig = field(default_factory=DataConfig)  #: windowing
+    loss: LossConfig = field(default_factory=LossConfig)  #: loss weights
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)

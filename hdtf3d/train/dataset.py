@@ -1,0 +1,234 @@
+"""Training windows from a shard directory (``<clip>.parquet`` + ``<clip>.wav`` + ``_manifest.json``).
+
+A window is T consecutive frames of one clip that all carry usable targets (``face_found`` or
+``interpolated`` and finite expression and jaw). Per frame it holds the 16x80 log-mel window of the clip's
+audio centred on the frame's timestamp, the targets psi (50) and jaw (3), the camera and the ground-truth
+inner-lip landmarks (for the mouth-closure loss); per window the clip identity (beta from the shard
+metadata ``identity.shape`` when present, else the median of the ``shape`` column over face frames;
+albedo, light, neck and eye poses from a reference frame: the first face frame where they are all
+finite) and the one-hot style of the clip's speaker.
+
+Speaker = the clip's source video: the clip id without a trailing ``_<digits>`` (HDTF clips are named
+``<video>_<k>``, e.g. ``hdtf_RD_Radio34_000`` -> ``hdtf_RD_Radio34``). The style codes are the sorted
+speakers of the train split (clips whose manifest split is null count as train).
+
+Clips are decoded lazily: building the index reads only the flag and target columns once; a window read
+decodes its clip (parameters + audio features) into a small LRU cache of ``DataConfig.cache_clips`` clips,
+and :func:`epoch_order` visits the clips in blocks of that size so the cache hits.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from hdtf3d.errors import ShardError
+from hdtf3d.media.audio import load_audio, log_mel, mel_windows
+from hdtf3d.shards.manifest import load_manifest
+from hdtf3d.shards.reader import read_shard
+from hdtf3d.train.config import DataConfig
+from hdtf3d.train.geometry import inner_lip_ids
+
+IDENTITY_COLUMNS = ("albedo", "light_sh", "pose_neck", "pose_eye_left", "pose_eye_right")
+CAMERA_COLUMNS = ("cam_rotation", "cam_translation", "focal_px", "principal_point_px")
+_SPEAKER_SUFFIX = re.compile(r"_\d+$")
+
+
+def speaker_of(clip_id: str) -> str:
+    """The speaker (source video) of a clip id: the id without a trailing ``_<digits>``."""
+    return _SPEAKER_SUFFIX.sub("", clip_id)
+
+
+@dataclass(frozen=True)
+class ClipInfo:
+    """One clip of the shard directory and its window start frames (W,)."""
+
+    clip_id: str
+    shard_path: Path
+    wav_path: Path
+    split: str
+    speaker: str
+    num_frames: int
+    starts: np.ndarray
+
+
+def usable_frames(face_found: np.ndarray, interpolated: np.ndarray, expression: np.ndarray,
+                  jaw: np.ndarray) -> np.ndarray:
+    """(N,) flags, (N, 50), (N, 3) -> (N,) bool: frames with usable targets."""
+    finite = np.isfinite(expression).all(1) & np.isfinite(jaw).all(1)
+    return (face_found | interpolated) & finite
+
+
+def window_starts(usable: np.ndarray, window: int, stride: int) -> np.ndarray:
+    """usable (N,) bool -> (W,) start frames s (multiples of ``stride``) with usable[s:s+window] all true."""
+    bad = np.concatenate([[0], np.cumsum(~usable)])
+    starts = np.arange(0, max(0, len(usable) - window + 1), stride)
+    return starts[bad[starts + window] - bad[starts] == 0]
+
+
+def manifest_clips(shard_dir: Path) -> list[tuple[str, Path, Path, str]]:
+    """(clip_id, shard, wav, split) of every manifest entry, sorted by clip id; a null split is train."""
+    manifest = load_manifest(shard_dir)
+    entries = manifest.get("clips", manifest)
+    out = []
+    for clip_id in sorted(entries):
+        entry = entries[clip_id]
+        shard = shard_dir / entry["shard"]
+        if not entry.get("wav"):
+            raise ShardError(shard, "manifest entry has no wav file: audio is needed for training")
+        out.append((clip_id, shard, shard_dir / entry["wav"], entry.get("split") or "train"))
+    return out
+
+
+def clip_identity(shard_metadata: dict, columns: dict[str, np.ndarray], face_found: np.ndarray,
+                  where: Path) -> dict[str, np.ndarray]:
+    """Identity inputs of a clip: shape (100,), albedo (50,), light_sh (27,), neck/eye poses (3,) float32.
+
+    columns: the shard's ``shape`` (N, 100) and IDENTITY_COLUMNS arrays; face_found: (N,) bool.
+    """
+    meta_shape = (shard_metadata.get("identity") or {}).get("shape")
+    if meta_shape is not None:
+        shape = np.asarray(meta_shape, np.float32)
+    else:
+        rows = columns["shape"][face_found]
+        rows = rows[np.isfinite(rows).all(1)]
+        if not len(rows):
+            raise ShardError(where, "no face frame with a finite shape to take the identity from")
+        shape = np.median(rows, axis=0).astype(np.float32)
+    ok = face_found.copy()
+    for name in IDENTITY_COLUMNS:
+        ok &= np.isfinite(columns[name].reshape(len(ok), -1)).all(1)
+    if not ok.any():
+        raise ShardError(where, "no face frame with finite albedo, light, neck and eye poses")
+    ref = int(np.argmax(ok))
+    out = {name: columns[name][ref].astype(np.float32) for name in IDENTITY_COLUMNS}
+    out["shape"] = shape
+    return out
+
+
+class ShardWindows(Dataset):
+    """Windows of T frames over the clips of one split of a shard directory.
+
+    ``speakers`` fixes the style order (pass the checkpoint's list at evaluation); default: the sorted
+    speakers of the train split. A clip whose speaker is not in the list gets ``unknown_style`` (an error
+    when None). ``lip_ids`` are the MediaPipe ids of the ground-truth lip landmarks returned per frame.
+    """
+
+    def __init__(self, shard_dir: Path, split: str = "train", config: DataConfig | None = None,
+                 speakers: list[str] | None = None, unknown_style: int | None = None,
+                 lip_ids: np.ndarray | None = None) -> None:
+        self.shard_dir = Path(shard_dir)
+        self.config = config or DataConfig()
+        self.lip_ids = inner_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
+        all_clips = manifest_clips(self.shard_dir)
+        if speakers is None:
+            speakers = sorted({speaker_of(c[0]) for c in all_clips if c[3] == "train"})
+        self.speakers = list(speakers)
+        self.unknown_style = unknown_style
+        self.clips = [self._index(*c) for c in all_clips if c[3] == split]
+        self.clips = [c for c in self.clips if len(c.starts)]
+        if not self.clips:
+            raise ShardError(self.shard_dir,
+                             f"no '{split}' clip has {self.config.window} usable frames in a row")
+        counts = np.array([len(c.starts) for c in self.clips])
+        self._offsets = np.concatenate([[0], np.cumsum(counts)])
+        self._cache: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
+
+    def _index(self, clip_id: str, shard: Path, wav: Path, split: str) -> ClipInfo:
+        s = read_shard(shard)
+        usable = usable_frames(s.array("face_found"), s.array("interpolated"), s.array("expression"),
+                               s.array("pose_jaw"))
+        starts = window_starts(usable, self.config.window, self.config.stride)
+        return ClipInfo(clip_id, shard, wav, split, speaker_of(clip_id), s.num_frames, starts)
+
+    def style_of(self, clip: ClipInfo) -> int:
+        """Style index of a clip's speaker (``unknown_style`` for speakers not trained on)."""
+        if clip.speaker in self.speakers:
+            return self.speakers.index(clip.speaker)
+        if self.unknown_style is None:
+            raise ShardError(clip.shard_path, f"speaker '{clip.speaker}' has no style code (not in training)")
+        return self.unknown_style
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """Window index -> (clip number, start frame)."""
+        c = int(np.searchsorted(self._offsets, index, side="right") - 1)
+        return c, int(self.clips[c].starts[index - self._offsets[c]])
+
+    def clip_arrays(self, c: int) -> dict[str, np.ndarray]:
+        """Decoded arrays of clip ``c`` (cached): mel (N, 16, 80), targets, camera, lips_px, identity."""
+        clip = self.clips[c]
+        if clip.clip_id in self._cache:
+            self._cache.move_to_end(clip.clip_id)
+            return self._cache[clip.clip_id]
+        s = read_shard(clip.shard_path)
+        audio = load_audio(clip.wav_path)
+        if audio is None:
+            raise ShardError(clip.wav_path, "wav file has no audio samples")
+        mel = log_mel(audio.samples, audio.sample_rate)
+        cols = {name: s.array(name) for name in ("shape", *IDENTITY_COLUMNS)}
+        face_found = s.array("face_found")
+        arrays: dict[str, np.ndarray] = {
+            "mel": mel_windows(mel, s.array("timestamp_s"), window=16).astype(np.float32),
+            "expression": s.array("expression").astype(np.float32),
+            "pose_jaw": s.array("pose_jaw").astype(np.float32),
+            "image_size": s.array("image_size").astype(np.float32),
+            "lips_px": s.array("landmarks_px")[:, self.lip_ids].astype(np.float32),
+        }
+        for name in CAMERA_COLUMNS:
+            arrays[name] = s.array(name).astype(np.float32)
+        cam_ok = np.ones(clip.num_frames, bool)
+        for name in (*CAMERA_COLUMNS, "lips_px"):
+            cam_ok &= np.isfinite(arrays[name].reshape(clip.num_frames, -1)).all(1)
+        arrays["lip_mask"] = face_found & cam_ok
+        identity = clip_identity(s.metadata, cols, face_found, clip.shard_path)
+        arrays.update({f"id_{k}": v for k, v in identity.items()})
+        self._cache[clip.clip_id] = arrays
+        while len(self._cache) > self.config.cache_clips:
+            self._cache.popitem(last=False)
+        return arrays
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        c, start = self.locate(index)
+        a = self.clip_arrays(c)
+        sl = slice(start, start + self.config.window)
+        item = {k[3:] if k.startswith("id_") else k: torch.from_numpy(np.ascontiguousarray(
+            v if k.startswith("id_") else v[sl])) for k, v in a.items()}
+        item["style"] = torch.tensor(self.style_of(self.clips[c]), dtype=torch.int64)
+        return item
+
+
+@functools.lru_cache(maxsize=4)
+def epoch_order(dataset: ShardWindows, seed: int, epoch: int) -> np.ndarray:
+    """A deterministic permutation of the dataset's windows for one epoch (W,).
+
+    Clips are shuffled, then grouped into blocks of ``cache_clips`` clips; the windows of a block are
+    shuffled among themselves, so a block is decoded once per epoch.
+    """
+    rng = np.random.default_rng([seed, epoch])
+    clip_order = rng.permutation(len(dataset.clips))
+    block = max(1, dataset.config.cache_clips)
+    out = []
+    for b in range(0, len(clip_order), block):
+        idx = np.concatenate([np.arange(dataset._offsets[c], dataset._offsets[c + 1])
+                              for c in clip_order[b:b + block]])
+        out.append(rng.permutation(idx))
+    return np.concatenate(out)
+
+
+def step_indices(dataset: ShardWindows, seed: int, step: int, batch_size: int) -> np.ndarray:
+    """Window indices of optimiser step ``step`` (B,): a pure function of (seed, step), so resume is exact."""
+    n = len(dataset)
+    pos = np.arange(step * batch_size, (step + 1) * batch_size)
+    epochs, rows = np.divmod(pos, n)
+    orders = {int(e): epoch_order(dataset, seed, int(e)) for e in np.unique(epochs)}
+    return np.array([orders[int(e)][r] for e, r in zip(epochs, rows, strict=True)])

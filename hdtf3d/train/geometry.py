@@ -1,0 +1,110 @@
+"""Face-model geometry for the losses and metrics: vertices, inner-lip points and the schema's camera.
+
+Camera convention (schemas/frame.v1.json, conventions.camera): ``X_cam = F @ R(cam_rotation) @ X +
+cam_translation`` with F = diag(1, -1, -1); ``u = focal * X_cam.x / X_cam.z + cx`` (v likewise). FLAME's
+global pose is applied as zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hdtf3d.errors import AssetError
+from hdtf3d.face_model.flame import load_face_model
+from hdtf3d.face_model.landmarks import (
+    MP_INNER_LIP_LOWER,
+    MP_INNER_LIP_UPPER,
+    LandmarkEmbedding,
+    load_mediapipe_embedding,
+    vertices_to_landmarks_torch,
+)
+from hdtf3d.face_model.lbs import rodrigues
+from hdtf3d.face_model.torch_model import FaceModelTorch
+
+_FLIP = torch.tensor([1.0, -1.0, -1.0])
+
+
+def inner_lip_ids() -> np.ndarray:
+    """(K,) MediaPipe ids of the inner upper lip followed by the inner lower lip (shared corners once)."""
+    ids = list(dict.fromkeys([*MP_INNER_LIP_UPPER, *MP_INNER_LIP_LOWER]))
+    return np.asarray(ids, dtype=np.int64)
+
+
+@dataclass
+class FaceGeometry:
+    """A torch face model with its MediaPipe landmark embedding.
+
+    lip_rows: (K,) rows of the embedding's landmarks that are inner-lip ids (only the ids it embeds);
+    lip_ids: (K,) the MediaPipe ids of those rows.
+    """
+
+    model: FaceModelTorch
+    faces: torch.Tensor
+    embedding: LandmarkEmbedding
+    lip_rows: np.ndarray
+    lip_ids: np.ndarray
+    name: str
+
+    def vertices(self, shape: torch.Tensor, expression: torch.Tensor, jaw: torch.Tensor, neck: torch.Tensor,
+                 eye_left: torch.Tensor, eye_right: torch.Tensor) -> torch.Tensor:
+        """shape (B, 100), expression (B, 50), jaw/neck/eye_left/eye_right (B, 3) -> vertices (B, V, 3)."""
+        dtype = self.model.v_template.dtype
+        out = self.model.forward(shape=shape.to(dtype), expression=expression.to(dtype),
+                                 pose_global=torch.zeros_like(jaw, dtype=dtype), pose_neck=neck.to(dtype),
+                                 pose_jaw=jaw.to(dtype), pose_eye_left=eye_left.to(dtype),
+                                 pose_eye_right=eye_right.to(dtype))
+        return out.vertices.to(torch.float32)
+
+    def window_vertices(self, identity: dict[str, torch.Tensor], expression: torch.Tensor,
+                        jaw: torch.Tensor) -> torch.Tensor:
+        """Meshes of windows: identity ``shape`` (B, 100), ``pose_neck``/``pose_eye_left``/``pose_eye_right``
+        (B, 3) shared by the window's frames; expression (B, T, 50), jaw (B, T, 3) -> (B*T, V, 3)."""
+        b, t = jaw.shape[:2]
+
+        def per_frame(name: str) -> torch.Tensor:
+            return identity[name].repeat_interleave(t, 0)
+
+        return self.vertices(per_frame("shape"), expression.reshape(b * t, -1), jaw.reshape(b * t, -1),
+                             per_frame("pose_neck"), per_frame("pose_eye_left"), per_frame("pose_eye_right"))
+
+    def landmarks(self, vertices: torch.Tensor) -> torch.Tensor:
+        """vertices (B, V, 3) -> the embedding's landmarks (B, L, 3) (rows ordered as the embedding's ids)."""
+        return vertices_to_landmarks_torch(vertices, self.faces, self.embedding).to(torch.float32)
+
+    def lips(self, vertices: torch.Tensor) -> torch.Tensor:
+        """vertices (B, V, 3) -> inner-lip points (B, K, 3)."""
+        return self.landmarks(vertices)[:, torch.as_tensor(self.lip_rows)]
+
+
+def load_geometry(face_model_path: Path, embedding_path: Path) -> FaceGeometry:
+    """Load a face model (.pkl/.npz) and its MediaPipe embedding; fails if it embeds no inner-lip id."""
+    data = load_face_model(face_model_path)
+    emb = load_mediapipe_embedding(embedding_path)
+    ids = np.asarray(emb.landmark_ids, dtype=np.int64)
+    row_of = {int(i): r for r, i in enumerate(ids)}
+    wanted = inner_lip_ids()
+    present = [w for w in wanted if int(w) in row_of]
+    if not present:
+        raise AssetError(embedding_path, "the landmark embedding holds none of the MediaPipe inner-lip ids")
+    rows = np.asarray([row_of[int(w)] for w in present], dtype=np.int64)
+    model = FaceModelTorch(data, n_shape=100, n_expr=50)
+    model.eval()
+    faces = torch.as_tensor(np.asarray(data.faces, dtype=np.int64))
+    return FaceGeometry(model=model, faces=faces, embedding=emb, lip_rows=rows,
+                        lip_ids=np.asarray(present, dtype=np.int64), name=data.name)
+
+
+def project(points: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,
+            principal_point: torch.Tensor) -> torch.Tensor:
+    """Model-space points (B, K, 3) -> pixels (B, K, 2) with the schema camera.
+
+    rotation, translation: (B, 3); focal: (B,); principal_point: (B, 2).
+    """
+    x_cam = points @ rodrigues(rotation).transpose(1, 2)
+    x_cam = x_cam * _FLIP.to(points) + translation[:, None, :]
+    uv = x_cam[..., :2] / x_cam[..., 2:3]
+    return uv * focal[:, None, None] + principal_point[:, None, :]

@@ -1,0 +1,219 @@
+"""Training and evaluation loops, checkpoints and the metrics log.
+
+A run directory holds ``last.pt`` (model + optimiser + step + RNG state + configs + style speakers),
+``metrics.jsonl`` (one JSON line per logged step) and ``config.json``. The batch of step ``s`` is a pure
+function of (seed, s) (see :func:`hdtf3d.train.dataset.step_indices`) and the torch RNG state is saved, so
+a resumed run continues exactly the loss curve of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import default_collate
+from tqdm import tqdm
+
+from hdtf3d.errors import ShardError
+from hdtf3d.shards.writer import atomic_write_bytes
+from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
+from hdtf3d.train.dataset import ShardWindows, step_indices
+from hdtf3d.train.geometry import FaceGeometry
+from hdtf3d.train.losses import mouth_closure_loss, predicted_lips_px, regression_loss
+from hdtf3d.train.metrics import mean_metrics, window_metrics
+from hdtf3d.train.model import AnimationNet, one_hot
+
+CHECKPOINT_FORMAT = "hdtf3d.train.checkpoint.v1"
+CHECKPOINT_NAME = "last.pt"
+LOG_NAME = "metrics.jsonl"
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Outcome of :func:`train`: final step, last logged losses, run files."""
+
+    step: int
+    loss: float
+    losses: dict[str, float]
+    checkpoint: Path
+    log: Path
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: the network (eval mode), its style speakers and the raw state dict."""
+
+    model: AnimationNet
+    speakers: list[str]
+    state: dict[str, Any]
+
+
+def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Optimizer, step: int,
+                    config: TrainConfig, speakers: list[str]) -> None:
+    """Write a checkpoint atomically (temp file + fsync + rename)."""
+    state = {
+        "format": CHECKPOINT_FORMAT, "step": step, "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(), "model_config": model.config.to_dict(),
+        "train_config": config.to_dict(), "speakers": speakers, "torch_rng": torch.get_rng_state(),
+    }
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: Path) -> Checkpoint:
+    """Read a checkpoint written by :func:`save_checkpoint` (ShardError when unreadable or foreign)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, EOFError) as exc:
+        raise ShardError(path, f"cannot read checkpoint: {exc}") from exc
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ShardError(path, f"not an hdtf3d training checkpoint (expected format {CHECKPOINT_FORMAT})")
+    model = AnimationNet(ModelConfig.from_dict(state["model_config"]))
+    model.load_state_dict(state["model"])
+    model.eval()
+    return Checkpoint(model=model, speakers=list(state["speakers"]), state=state)
+
+
+def _truncate_log(log: Path, step: int) -> None:
+    """Keep only the log lines up to ``step`` (lines written after the last checkpoint are replayed)."""
+    if not log.exists():
+        return
+    lines = [ln for ln in log.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
+    atomic_write_bytes(log, "".join(ln + "\n" for ln in lines).encode())
+
+
+def _batch(dataset: ShardWindows, indices: np.ndarray) -> dict[str, torch.Tensor]:
+    return default_collate([dataset[int(i)] for i in indices])
+
+
+def batch_losses(model: AnimationNet, batch: dict[str, torch.Tensor], config: TrainConfig,
+                 geometry: FaceGeometry | None) -> dict[str, torch.Tensor]:
+    """Forward one collated batch; returns ``loss`` (weighted total), ``reg`` and, in stage 2, ``mc``."""
+    pred_e, pred_j = model(batch["mel"], one_hot(batch["style"], model.config.num_styles))
+    out = {"reg": regression_loss(pred_e, pred_j, batch["expression"], batch["pose_jaw"])}
+    total = config.loss.reg_weight * out["reg"]
+    if config.stage == 2:
+        if geometry is None:
+            raise ValueError("stage 2 needs the face-model geometry")
+        b, t = pred_j.shape[:2]
+        pred_px = predicted_lips_px(geometry, batch, pred_e, pred_j)
+        out["mc"] = mouth_closure_loss(pred_px, batch["lips_px"].reshape(b * t, *batch["lips_px"].shape[2:]),
+                                       batch["image_size"].reshape(b * t, 2), batch["lip_mask"].reshape(-1))
+        total = total + config.loss.mc_weight * out["mc"]
+    out["loss"] = total
+    return out
+
+
+def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
+          geometry: FaceGeometry | None = None, resume: bool = False, init: Path | None = None,
+          progress: bool = False) -> TrainResult:
+    """Train (or resume) a run in ``run_dir`` on the train split of ``shard_dir``.
+
+    model_config: network sizes (num_styles and window are set from the data); ignored on resume.
+    geometry: face model + landmark embedding, required for stage 2 (mouth closure).
+    init: a checkpoint whose weights start a new run (e.g. stage 2 from a stage-1 run).
+    """
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path, log_path = run_dir / CHECKPOINT_NAME, run_dir / LOG_NAME
+    lip_ids = geometry.lip_ids if geometry is not None else None
+    dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids)
+    start = 0
+    if resume:
+        if not ckpt_path.exists():
+            raise ShardError(ckpt_path, "--resume given but the run has no checkpoint")
+        ckpt = load_checkpoint(ckpt_path)
+        saved = ckpt.state["train_config"]
+        if any(saved[k] != getattr(config, k) for k in ("stage", "seed", "batch_size")):
+            raise ShardError(ckpt_path, "resume needs the same --stage, --seed and --batch-size as the run")
+        if ckpt.speakers != dataset.speakers:
+            raise ShardError(ckpt_path, "the shard directory's training speakers differ from the run's")
+        model, start = ckpt.model, int(ckpt.state["step"])
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        optimizer.load_state_dict(ckpt.state["optimizer"])
+        torch.set_rng_state(ckpt.state["torch_rng"])
+        _truncate_log(log_path, start)
+    else:
+        torch.manual_seed(config.seed)
+        if init is not None:
+            base = load_checkpoint(init)
+            if base.speakers != dataset.speakers:
+                raise ShardError(init, "the shard directory's training speakers differ from the checkpoint's")
+            model = base.model
+        else:
+            mc = model_config or ModelConfig()
+            mc = ModelConfig.from_dict({**mc.to_dict(), "num_styles": len(dataset.speakers),
+                                        "window": config.data.window})
+            model = AnimationNet(mc)
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        log_path.unlink(missing_ok=True)
+        atomic_write_bytes(run_dir / "config.json", json.dumps(
+            {"train": config.to_dict(), "model": model.config.to_dict(), "speakers": dataset.speakers,
+             "shards": str(shard_dir), "init": str(init) if init else None}, indent=2).encode())
+    model.train()
+    last: dict[str, float] = {}
+    bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress,
+               desc=f"train stage {config.stage}")
+    with open(log_path, "a") as log:
+        for step in bar:
+            batch = _batch(dataset, step_indices(dataset, config.seed, step, config.batch_size))
+            losses = batch_losses(model, batch, config, geometry)
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            optimizer.step()
+            last = {k: float(v.detach()) for k, v in losses.items()}
+            bar.set_postfix(loss=f"{last['loss']:.4g}")
+            done = step + 1
+            if done % config.log_every == 0 or done == config.steps:
+                log.write(json.dumps({"step": done, **last}) + "\n")
+                log.flush()
+            if done % config.checkpoint_every == 0 or done == config.steps:
+                save_checkpoint(ckpt_path, model, optimizer, done, config, dataset.speakers)
+    if not last:  # nothing left to do: report the checkpoint's state
+        save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers)
+    return TrainResult(step=max(start, config.steps), loss=last.get("loss", float("nan")), losses=last,
+                       checkpoint=ckpt_path, log=log_path)
+
+
+def _windows(dataset: ShardWindows, batch_size: int) -> Iterator[dict[str, torch.Tensor]]:
+    for b in range(0, len(dataset), batch_size):
+        yield _batch(dataset, np.arange(b, min(len(dataset), b + batch_size)))
+
+
+def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, style: int = 0,
+             batch_size: int = 16) -> dict[str, Any]:
+    """LDE, LVE, EDE, EVE (metres, face-model space) of a checkpoint on the test split.
+
+    Each test clip is cut into non-overlapping windows of the model's T frames (paper: T = 12 at test
+    time; frames after the last full window, or in windows with unusable frames, are not scored). A clip
+    of a training speaker uses that speaker's style; other clips use ``style``. Predicted and
+    ground-truth meshes share the clip identity (beta, neck, eyes), so only psi and jaw differ.
+    """
+    ckpt = load_checkpoint(checkpoint)
+    t = ckpt.model.config.window
+    if not 0 <= style < ckpt.model.config.num_styles:
+        raise ShardError(checkpoint, f"style {style} outside 0..{ckpt.model.config.num_styles - 1}")
+    dataset = ShardWindows(shard_dir, "test", DataConfig(window=t, stride=t), speakers=ckpt.speakers,
+                           unknown_style=style, lip_ids=geometry.lip_ids)
+    per_window: list[dict[str, float]] = []
+    with torch.no_grad():
+        for batch in _windows(dataset, batch_size):
+            pred_e, pred_j = ckpt.model(batch["mel"], one_hot(batch["style"], ckpt.model.config.num_styles))
+            b = pred_e.shape[0]
+            pv = geometry.window_vertices(batch, pred_e, pred_j)
+            gv = geometry.window_vertices(batch, batch["expression"], batch["pose_jaw"])
+            pl, gl = geometry.lips(pv), geometry.lips(gv)
+            for w in range(b):
+                s = slice(w * t, (w + 1) * t)
+                per_window.append(window_metrics(pl[s].numpy(), gl[s].numpy(), pv[s].numpy(), gv[s].numpy()))
+    result: dict[str, Any] = mean_metrics(per_window)
+    result.update({"windows": len(per_window), "frames": len(per_window) * t, "clips": len(dataset.clips),
+                   "window": t, "units": "metres (face-model space)", "face_model": geometry.name,
+                   "lip_ids": [int(i) for i in geometry.lip_ids]})
+    return result

@@ -1,0 +1,1 @@
+"""Model assets: the search-path registry (``registry``), demo builders and the bundled ``demo/`` folder."""

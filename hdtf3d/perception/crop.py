@@ -36,7 +36,9 @@ def crop_rects(landmarks: np.ndarray, config: CropConfig) -> tuple[np.ndarray, n
     return centre, side
 
 
-def make_encoder_crops(frames: FrameBatch, track: FaceTrack, config: CropConfig | None = None) -> EncoderCrops:
+def make_encoder_crops(
+    frames: FrameBatch, track: FaceTrack, config: CropConfig | None = None
+) -> EncoderCrops:
     """Square RGB crops ``(B, S, S, 3)`` float32 in [0, 1] and their affines ``(B, 2, 3)``.
 
     Frames without a tracked face get a zero crop, a NaN affine and ``valid = False``.

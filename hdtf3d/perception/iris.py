@@ -54,7 +54,8 @@ class IrisModel:
         for e, (a, b, mirrored) in enumerate(EYES):
             affine = rect_to_affine(eye_roi(mesh_points, a, b, self.roi_scale), self.size, self.size,
                                     flip=mirrored)
-            tensor = warp(image, affine, self.size, self.size, half_pixel=False).astype(np.float32)[None] / 255.0
+            crop = warp(image, affine, self.size, self.size, half_pixel=False)
+            tensor = crop.astype(np.float32)[None] / 255.0
             raw = self.model.output_by_size(self.model.run(tensor), 15).reshape(5, 3).astype(np.float64)
             if mirrored:
                 raw = raw[MIRRORED_ORDER]

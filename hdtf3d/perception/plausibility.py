@@ -60,7 +60,8 @@ def check_face(points: np.ndarray, config: PlausibilityConfig) -> PlausibilityRe
     axis = eye_b - eye_a
     iod = float(np.linalg.norm(axis))
     if not np.isfinite(iod) or iod < 1e-6:
-        return PlausibilityReport(False, "eyes coincide", *([np.nan] * 5), 0)
+        nan = float("nan")
+        return PlausibilityReport(False, "eyes coincide", nan, nan, nan, nan, nan, 0)
     ux = axis / iod
     uy = np.array([-ux[1], ux[0]])  # image y is down, so this points down the face
     mid = 0.5 * (eye_a + eye_b)
@@ -72,8 +73,8 @@ def check_face(points: np.ndarray, config: PlausibilityConfig) -> PlausibilityRe
     face_width = float(np.linalg.norm(points[CHEEKS[1]] - points[CHEEKS[0]]) / iod)
     nose = local(points[NOSE_TIP])
     mouth = local(points[list(MOUTH)].mean(0))
-    width_a = np.linalg.norm(points[EYE_A[1]] - points[EYE_A[0]])
-    width_b = np.linalg.norm(points[EYE_B[1]] - points[EYE_B[0]])
+    width_a = float(np.linalg.norm(points[EYE_A[1]] - points[EYE_A[0]]))
+    width_b = float(np.linalg.norm(points[EYE_B[1]] - points[EYE_B[0]]))
     asym = float(max(width_a, width_b) / max(min(width_a, width_b), 1e-6))
     iris_inside = 0
     iris_checked = np.isfinite(points[list(IRIS_CENTRES)]).all()

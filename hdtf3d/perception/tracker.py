@@ -60,7 +60,8 @@ class PerceptionModels:
     @staticmethod
     def bundled(num_threads: int | None = None) -> PerceptionModels:
         """The MediaPipe models shipped in ``hdtf3d/assets/demo/mediapipe``."""
-        return PerceptionModels.from_paths({k: BUNDLED_DIR / f for k, f in BUNDLED_FILES.items()}, num_threads)
+        paths = {k: BUNDLED_DIR / f for k, f in BUNDLED_FILES.items()}
+        return PerceptionModels.from_paths(paths, num_threads)
 
 
 @dataclass(frozen=True)
@@ -122,7 +123,8 @@ class FaceTracker:
             self._since_detect += 1
             if cfg.detect_every > 0 and self._since_detect >= cfg.detect_every:
                 num_faces, self._since_detect = len(self.detect(image)), 0
-            face = self._accept(image, self.mesh.run(image, roi_from_landmarks(self._prev, cfg.roi_scale_landmarks)))
+            roi = roi_from_landmarks(self._prev, cfg.roi_scale_landmarks)
+            face = self._accept(image, self.mesh.run(image, roi))
         if face is None:
             dets = self.detect(image)
             num_faces, self._since_detect = len(dets), 0
@@ -170,6 +172,7 @@ class FaceTracker:
             key = np.where(matched, -iou, dist + 1.0)
             return [int(k) for k in np.argsort(key, kind="stable")]
         area = np.prod(dets.boxes[:, 2:] - dets.boxes[:, :2], axis=1)
-        off = np.linalg.norm(centres - np.array([width, height]) / 2.0, axis=1) / (0.5 * np.hypot(width, height))
+        off = np.linalg.norm(centres - np.array([width, height]) / 2.0, axis=1)
+        off = off / (0.5 * np.hypot(width, height))
         rank = area * (1.0 - self.config.centre_weight * np.clip(off, 0.0, 1.0))
         return [int(k) for k in np.argsort(-rank, kind="stable")]

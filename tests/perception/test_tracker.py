@@ -106,7 +106,9 @@ def test_shared_media_clips(models: PerceptionModels, name: str, count: int, rea
 
 def test_shared_media_still_image(models: PerceptionModels) -> None:
     path = shared_media("lp_s12_einstein_bw.jpg")
-    image = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+    bgr = cv2.imread(str(path))
+    assert bgr is not None, path
+    image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     frames = _batch(image[None])
     tracker = FaceTracker(models)
     assert_human_face(tracker.run(frames), frames, tracker)

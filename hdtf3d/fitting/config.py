@@ -1,0 +1,85 @@
+"""Typed configs of the fitting stages (camera fit, temporal smoothing, clip identity)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Rigid perspective camera fit to the 2D landmarks (see hdtf3d.fitting.camera).
+
+    focal_mode: "estimate" (default) fits one focal length for the clip (per-frame pycolmap focal
+        refinement on a subset of frames, then a joint robust scipy refinement of focal + those
+        frames' poses); "fov" fixes it from ``fov_deg``.
+    fov_deg: horizontal field of view in degrees; the focal in "fov" mode and the starting value of
+        the estimate (default 30, a typical talking-head framing).
+    fov_range_deg: (min, max) horizontal field of view bounding the estimated focal (default 8..90).
+    principal_point: (cx, cy) in pixels, or None (default) for the image centre (w/2, h/2).
+    focal_frames: how many valid frames, evenly spread over the clip, the focal estimate uses (40).
+    copies_at_max: pycolmap has no per-point weights: a landmark of the maximum weight is fed this
+        many times, lighter ones proportionally fewer (rounded; 0 copies = dropped). Default 2 gives
+        mesh 2, face oval 1, iris 0 copies with ``mediapipe_landmark_weights``.
+    robust_scale_px: scale in pixels of the robust losses: pycolmap's Cauchy loss in the per-frame
+        refinement and scipy's soft-L1 in the focal refinement (default 2.0).
+    ransac_max_error_px: RANSAC inlier threshold in pixels (default 12.0, pycolmap's default).
+    ransac_seed: RANSAC random seed, fixed for deterministic shards (default 0).
+    max_warm_gap_frames: a frame is warm-started from the last good pose when that pose is at most
+        this many frames back (default 5); otherwise, or when the warm refinement misses the gate,
+        RANSAC PnP re-initialises (tracking-loss recovery).
+    residual_gate: a frame's fit is ok only if its RMS residual is at most this fraction of the
+        diagonal of its landmarks' 2D bounding box (default 0.05, i.e. 15 px for a 300 px face).
+    min_points: fewer usable landmarks than this and the frame is not fitted (default 12).
+    """
+
+    focal_mode: Literal["estimate", "fov"] = "estimate"
+    fov_deg: float = 30.0
+    fov_range_deg: tuple[float, float] = (8.0, 90.0)
+    principal_point: tuple[float, float] | None = None
+    focal_frames: int = 40
+    copies_at_max: int = 2
+    robust_scale_px: float = 2.0
+    ransac_max_error_px: float = 12.0
+    ransac_seed: int = 0
+    max_warm_gap_frames: int = 5
+    residual_gate: float = 0.05
+    min_points: int = 12
+
+
+@dataclass(frozen=True)
+class KalmanGroupConfig:
+    """Constant-velocity Kalman filter + RTS smoother of one parameter group (hdtf3d.fitting.kalman).
+
+    Each dimension has the state [x, dx/dt] driven by continuous white-noise acceleration.
+
+    process_std: square root of the acceleration noise spectral density, units / s^1.5; one value
+        or one per dimension. ``cv_process_std(measurement_std, response_s)`` derives it from a
+        response time.
+    measurement_std: per-frame measurement noise std, units; one value or one per dimension.
+    gate_sigma: Mahalanobis outlier gate of a frame's innovation, expressed as the two-sided
+        Gaussian sigma of equal tail probability for the group's chi-square with D dof; a gated
+        measurement is skipped and flagged. 0 disables gating (default 5).
+    max_consecutive_gated: after this many consecutive gated frames the next measurement is
+        accepted, so a genuine jump re-anchors the filter (default 3).
+    max_gap_frames: runs of frames without a usable measurement of at most this length are
+        filled by the smoother and flagged; longer runs stay NaN, and the filter restarts after
+        them (default 12, about 0.5 s at 25 fps).
+    """
+
+    process_std: float | tuple[float, ...]
+    measurement_std: float | tuple[float, ...]
+    gate_sigma: float = 5.0
+    max_consecutive_gated: int = 3
+    max_gap_frames: int = 12
+
+
+@dataclass(frozen=True)
+class IdentityConfig:
+    """Per-clip identity (shape, albedo, light) from per-frame estimates (hdtf3d.fitting.identity).
+
+    min_weight: frames whose weight (e.g. landmark confidence) is below this are not used
+        (default 0.5).
+    """
+
+    min_weight: float = 0.5

@@ -1,0 +1,297 @@
+"""Linear Kalman filter + Rauch-Tung-Striebel smoother, constant-velocity model per dimension.
+
+Every dimension d of a parameter group has the state ``[x_d, dx_d/dt]`` with transition
+``A = [[1, dt], [0, 1]]``, continuous white-noise acceleration of spectral density ``q_d``
+(``Q = q_d [[dt^3/3, dt^2/2], [dt^2/2, dt]]``) and measurement ``z_d = x_d + N(0, r_d^2)``.
+Dimensions are independent and share the frame pattern (valid / gated / dt), so the 2x2
+covariance recursion is run once per distinct ``(q_d, r_d)`` pair in Python scalars and the means
+of all D dimensions move together as ``(2, D)`` numpy arrays: the only loop is over frames.
+
+The filter starts at the first measurement of a segment with ``x = z``, ``v = 0`` and covariance
+``diag(r^2, q * 1 s)`` (the velocity spread accumulated over one second of process noise).
+Segments are separated by gaps longer than ``max_gap_frames``; each is filtered independently.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2, norm
+
+from hdtf3d.fitting.config import KalmanGroupConfig
+
+DEFAULT_FPS = 25.0  # frame spacing assumed when no timestamps are given (HDTF's frame rate)
+_VELOCITY_PRIOR_S = 1.0
+
+
+@dataclass(frozen=True)
+class SmoothResult:
+    """mean (N, D) smoothed values (NaN in unfilled gaps); filled (N,) value predicted for a frame
+    without a usable measurement; gated (N,) measurement rejected as an outlier."""
+
+    mean: np.ndarray
+    filled: np.ndarray
+    gated: np.ndarray
+
+
+def cv_process_std(measurement_std: float, response_s: float) -> float:
+    """Process std of a constant-velocity model whose response time is ``response_s`` seconds.
+
+    The response time T is where the accumulated process variance ``q T^3 / 3`` equals the
+    measurement variance ``r^2``: shorter T follows faster motion, longer T smooths more.
+    """
+    return math.sqrt(3.0) * measurement_std / response_s**1.5
+
+
+def default_group_configs() -> dict[str, KalmanGroupConfig]:
+    """Documented defaults per parameter group (units: coefficient, rad, m; response time T).
+
+    expression: r = 0.2 (E_e jitter), T = 0.06 s (lip motion must survive: ~1.5 frames at 25 fps).
+    jaw: r = 0.01 rad, T = 0.06 s. neck: r = 0.02 rad, T = 0.2 s. eyes: r = 0.05 rad, T = 0.05 s
+    (saccades). cam_rotation: r = 0.005 rad, T = 0.12 s. cam_translation: r = 2 mm in x/y and
+    10 mm in depth (the depth of a monocular fit is the weakest direction), T = 0.15 s.
+    """
+    groups: dict[str, tuple[float | tuple[float, ...], float]] = {
+        "expression": (0.2, 0.06),
+        "jaw": (0.01, 0.06),
+        "neck": (0.02, 0.2),
+        "eyes": (0.05, 0.05),
+        "cam_rotation": (0.005, 0.12),
+        "cam_translation": ((0.002, 0.002, 0.01), 0.15),
+    }
+    out: dict[str, KalmanGroupConfig] = {}
+    for name, (r, response) in groups.items():
+        if isinstance(r, tuple):
+            q: float | tuple[float, ...] = tuple(cv_process_std(x, response) for x in r)
+        else:
+            q = cv_process_std(r, response)
+        out[name] = KalmanGroupConfig(process_std=q, measurement_std=r)
+    return out
+
+
+def unwrap_axis_angle(r: np.ndarray) -> np.ndarray:
+    """Make consecutive axis-angle vectors ``r (N, 3)`` continuous, ``(N, 3)``.
+
+    Each rotation keeps its axis and gets the angle ``|r| + 2 pi k`` (k integer) closest to the
+    previous output along that axis, so a rotation crossing |r| = pi no longer jumps. Rows with
+    NaN are passed through and skipped. Undo with ``wrap_axis_angle``.
+    """
+    r = np.asarray(r, dtype=np.float64)
+    out = r.copy()
+    theta = np.linalg.norm(r, axis=1)
+    prev: np.ndarray | None = None
+    for i in range(r.shape[0]):
+        th = theta[i]
+        if not np.isfinite(th):
+            continue
+        if prev is not None and th > 1e-12:
+            axis = r[i] / th
+            k = round((float(prev @ axis) - th) / (2.0 * math.pi))
+            if k:
+                out[i] = axis * (th + 2.0 * math.pi * k)
+        prev = out[i]
+    return out
+
+
+def wrap_axis_angle(r: np.ndarray) -> np.ndarray:
+    """Equivalent axis-angle vectors with |r| <= pi, ``(N, 3) -> (N, 3)`` (NaN rows stay NaN)."""
+    r = np.asarray(r, dtype=np.float64)
+    theta = np.linalg.norm(r, axis=-1, keepdims=True)
+    wrapped = np.mod(theta + math.pi, 2.0 * math.pi) - math.pi
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(theta > 1e-12, wrapped / theta, 1.0)
+    return r * scale
+
+
+def smooth_rotations(
+    r: np.ndarray, valid: np.ndarray, config: KalmanGroupConfig, timestamps_s: np.ndarray | None = None
+) -> SmoothResult:
+    """``rts_smooth`` of axis-angle rotations ``r (N, 3)``: unwrapped before, wrapped after."""
+    res = rts_smooth(unwrap_axis_angle(r), valid, config, timestamps_s)
+    return SmoothResult(wrap_axis_angle(res.mean), res.filled, res.gated)
+
+
+def _per_dim(value: float | tuple[float, ...], d: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(d, float(arr))
+    if arr.shape != (d,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"{name} must be a positive float or one per dimension ({d})")
+    return arr.astype(np.float64)
+
+
+def _gate_threshold(gate_sigma: float, d: int) -> float:
+    if gate_sigma <= 0:
+        return math.inf
+    return float(chi2.isf(2.0 * norm.sf(gate_sigma), d))
+
+
+def rts_smooth(
+    z: np.ndarray, valid: np.ndarray, config: KalmanGroupConfig, timestamps_s: np.ndarray | None = None
+) -> SmoothResult:
+    """Smooth one parameter group over a clip.
+
+    z: (N, D) per-frame measurements; valid: (N,) bool usable measurement (rows with a non-finite
+    value are treated as missing); timestamps_s: (N,) increasing frame times, or None for a
+    uniform ``1 / DEFAULT_FPS`` spacing. Returns ``SmoothResult`` (see there).
+    """
+    z = np.asarray(z, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"z must be (N, D), got shape {z.shape}")
+    n, d = z.shape
+    valid = np.asarray(valid, dtype=bool).reshape(n) & np.all(np.isfinite(z), axis=1)
+    t = np.arange(n) / DEFAULT_FPS if timestamps_s is None else np.asarray(timestamps_s, np.float64)
+    if t.shape != (n,) or (n > 1 and not np.all(np.diff(t) > 0)):
+        raise ValueError("timestamps_s must be (N,) and strictly increasing")
+    q = _per_dim(config.process_std, d, "process_std") ** 2
+    r2 = _per_dim(config.measurement_std, d, "measurement_std") ** 2
+    mean = np.full((n, d), np.nan)
+    gated = np.zeros(n, dtype=bool)
+    idx = np.flatnonzero(valid)
+    if idx.size:
+        gap = config.max_gap_frames
+        breaks = np.flatnonzero(np.diff(idx) - 1 > gap)
+        starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+        stops = np.concatenate([idx[breaks], [idx[-1]]]) + 1
+        if n - stops[-1] <= gap:
+            stops[-1] = n
+        thr = _gate_threshold(config.gate_sigma, d)
+        for i, (a, b) in enumerate(zip(starts, stops, strict=True)):
+            states, gated[a:b] = _smooth_segment(z[a:b], valid[a:b], t[a:b], q, r2, thr, config)
+            mean[a:b] = states[:, 0]
+            if i == 0 and 0 < a <= gap:  # leading gap: constant-velocity extrapolation backwards
+                mean[:a] = states[0, 0] + (t[:a, None] - t[a]) * states[0, 1]
+    filled = ~valid & np.all(np.isfinite(mean), axis=1)
+    return SmoothResult(mean, filled, gated)
+
+
+def _forward(
+    buf: np.ndarray, valid: np.ndarray, dts: np.ndarray, qc: np.ndarray, rc: np.ndarray,
+    slices: list[slice], thr: float, config: KalmanGroupConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Forward pass of one segment that starts with a measurement, in place on ``buf``.
+
+    ``buf (n, 4, D)`` holds ``[x_k, v_k, z_{k+1}, -]`` per frame k on return (on entry rows 2 hold
+    ``z_{k+1}`` and ``buf[0, 0]`` the first measurement), so each step is one ``(2, 3) @ (3, D)``
+    product per noise class. Dimensions are sorted by class; class c is ``buf[..., slices[c]]``.
+    Returns per-class filtered and predicted covariances ``(n, C, 3)`` as [P00, P01, P11]
+    (predicted at k from k-1) and the gated flags ``(n,)``.
+    """
+    n = buf.shape[0]
+    nc = qc.size
+    gated = np.zeros(n, dtype=bool)
+    buf[0, 1] = 0.0
+    qs, rs = [float(x) for x in qc], [float(x) for x in rc]
+    cov = [(rs[c], 0.0, qs[c] * _VELOCITY_PRIOR_S) for c in range(nc)]
+    pf_list, pp_list = [cov], [cov]
+    single = nc == 1
+    gate = thr < math.inf
+    predict = np.zeros((2, 3))
+    predict[0, 0] = predict[1, 1] = 1.0
+    update = np.empty((2, 3))
+    innovation = np.array([-1.0, 0.0, 1.0])
+    matmul = np.matmul
+    valid_list = valid.tolist()
+    dt_list = dts.tolist()
+    run = 0
+    for k in range(1, n):
+        dt = dt_list[k]
+        dt2, dt3 = dt * dt, dt * dt * dt
+        cov = [(p00 + dt * (2.0 * p01 + dt * p11) + qq * dt3 / 3.0,
+                p01 + dt * p11 + qq * dt2 / 2.0, p11 + qq * dt)
+               for (p00, p01, p11), qq in zip(cov, qs, strict=True)]
+        pp_list.append(cov)
+        prev = buf[k - 1, :3]
+        accept = valid_list[k]
+        if accept and gate and run < config.max_consecutive_gated:
+            innovation[1] = -dt
+            nu = innovation @ prev
+            if single:
+                d2 = float(nu @ nu) / (cov[0][0] + rs[0])
+            else:
+                d2 = sum(float(nu[sl] @ nu[sl]) / (cov[c][0] + rs[c]) for c, sl in enumerate(slices))
+            accept = d2 <= thr
+        if not accept and valid_list[k]:
+            run += 1
+            gated[k] = True
+        if not accept:
+            predict[0, 1] = dt
+            matmul(predict, prev, out=buf[k, :2])
+            pf_list.append(cov)
+            continue
+        run = 0
+        new = []
+        for c, sl in enumerate(slices):
+            p00, p01, p11 = cov[c]
+            s = p00 + rs[c]
+            k0, k1 = p00 / s, p01 / s
+            update[0] = (1.0 - k0, dt * (1.0 - k0), k0)
+            update[1] = (-k1, 1.0 - k1 * dt, k1)
+            matmul(update, prev[:, sl], out=buf[k, :2, sl])
+            new.append(((1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01))
+        cov = new
+        pf_list.append(cov)
+    return np.asarray(pf_list), np.asarray(pp_list), gated
+
+
+def _backward(
+    buf: np.ndarray, pf: np.ndarray, pp: np.ndarray, dts: np.ndarray, slices: list[slice]
+) -> np.ndarray:
+    """RTS backward pass over a forward-filtered ``buf``; returns the smoothed states ``(n, 2, D)``.
+
+    ``x_s[k] = H_k @ [x_f[k]; x_s[k+1]]`` with ``H_k = [I - G_k A_{k+1}, G_k]`` and the RTS gain
+    ``G_k = P_f[k] A_{k+1}^T P_p[k+1]^-1``; ``x_s[k+1]`` is written into rows 2:4 of ``buf[k]``, so
+    each step is one ``(2, 4) @ (4, D)`` product per noise class.
+    """
+    n, _, d = buf.shape
+    xs = np.empty((n, 2, d))
+    xs[n - 1] = buf[n - 1, :2]
+    if n < 2:
+        return xs
+    a = np.zeros((n - 1, 2, 2))
+    a[:, 0, 0] = a[:, 1, 1] = 1.0
+    a[:, 0, 1] = dts[1:]
+    buf[n - 2, 2:] = buf[n - 1, :2]
+    for c, sl in enumerate(slices):
+        gain = _sym(pf[:-1, c]) @ np.swapaxes(a, -1, -2) @ np.linalg.inv(_sym(pp[1:, c]))
+        h = np.concatenate([np.eye(2) - gain @ a, gain], axis=-1)  # (n-1, 2, 4)
+        for k in range(n - 2, 0, -1):
+            np.matmul(h[k], buf[k, :, sl], out=buf[k - 1, 2:, sl])
+        xs[0, :, sl] = h[0] @ buf[0, :, sl]
+    xs[1:n - 1] = buf[: n - 2, 2:]
+    return xs
+
+
+def _sym(p: np.ndarray) -> np.ndarray:
+    """[P00, P01, P11] rows ``(n, 3)`` -> symmetric matrices ``(n, 2, 2)``."""
+    return np.stack([p[:, :2], p[:, 1:]], axis=-2)
+
+
+def _smooth_segment(
+    z: np.ndarray, valid: np.ndarray, t: np.ndarray, q: np.ndarray, r2: np.ndarray, thr: float,
+    config: KalmanGroupConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Smoothed states ``(n, 2, D)`` and gated flags ``(n,)`` of one segment starting with a measurement."""
+    pairs, cls = np.unique(np.stack([q, r2], axis=1), axis=0, return_inverse=True)
+    order = np.argsort(cls.reshape(-1), kind="stable")
+    counts = np.bincount(cls.reshape(-1), minlength=len(pairs))
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    slices = [slice(int(bounds[c]), int(bounds[c + 1])) for c in range(len(pairs))]
+    permuted = bool(np.any(order != np.arange(order.size)))
+    if permuted:
+        z = z[:, order]
+    n, d = z.shape
+    buf = np.empty((n, 4, d))
+    buf[0, 0] = z[0]
+    buf[:-1, 2] = z[1:]
+    buf[:-1, 2][~valid[1:]] = 0.0  # missing rows are never read; keep them finite
+    dts = np.diff(t, prepend=t[0])
+    pf, pp, gated = _forward(buf, valid, dts, pairs[:, 0], pairs[:, 1], slices, thr, config)
+    xs = _backward(buf, pf, pp, dts, slices)
+    if permuted:
+        out = np.empty_like(xs)
+        out[:, :, order] = xs
+        xs = out
+    return xs, gated

@@ -231,34 +231,55 @@ def _to_ticks(seconds: float, tb: Fraction) -> int:
     return int(round(Fraction(seconds) / tb))
 
 
-class _BatchBuilder:
-    """Collects decoded frames into FrameBatch objects of a fixed size."""
+def _rgb_into(frame: av.VideoFrame, out: np.ndarray) -> None:
+    """Convert a decoded frame to RGB24 (libswscale) and copy it into out (H, W, 3) uint8 (one copy).
 
-    def __init__(self, batch_size: int, tb: Fraction, origin_ticks: int) -> None:
+    The frame's own colour matrix (BT.601/709...) and range (limited/full; unspecified = limited) are used.
+    """
+    if frame.format.name == "rgb24":
+        rgb = frame
+    else:
+        src_range = int(frame.color_range) or None
+        rgb = frame.reformat(format="rgb24", src_color_range=src_range, dst_color_range="JPEG")
+    plane = rgb.planes[0]
+    h, w = out.shape[:2]
+    rows = np.frombuffer(memoryview(plane), dtype=np.uint8).reshape(h, plane.line_size)
+    out[...] = rows[:, : w * 3].reshape(h, w, 3)
+
+
+class _BatchBuilder:
+    """Fills preallocated (B, H, W, 3) buffers with decoded frames and emits FrameBatch objects."""
+
+    def __init__(self, batch_size: int, tb: Fraction, origin_ticks: int, width: int, height: int) -> None:
         self.batch_size = batch_size
         self.tb = tb
         self.origin = origin_ticks
-        self.images: list[np.ndarray] = []
+        self.shape = (batch_size, height, width, 3)
+        self.buffer: np.ndarray | None = None
         self.pts: list[int] = []
         self.count = 0
 
-    def add(self, image: np.ndarray, pts: int) -> None:
-        self.images.append(image)
+    def add(self, frame: av.VideoFrame, pts: int) -> None:
+        if self.buffer is None:
+            self.buffer = np.empty(self.shape, dtype=np.uint8)
+        _rgb_into(frame, self.buffer[len(self.pts)])
         self.pts.append(pts)
 
     @property
     def full(self) -> bool:
-        return len(self.images) >= self.batch_size
+        return len(self.pts) >= self.batch_size
 
     def flush(self, orientation: Orientation) -> FrameBatch | None:
-        if not self.images:
+        n = len(self.pts)
+        if n == 0 or self.buffer is None:
             return None
-        images = orient_images(np.stack(self.images), orientation)
+        images = orient_images(self.buffer[:n], orientation)
         rel = np.asarray(self.pts, dtype=np.int64) - self.origin
         timestamps = rel.astype(np.float64) * (self.tb.numerator / self.tb.denominator)
-        indices = np.arange(self.count, self.count + len(self.images), dtype=np.int64)
-        self.count += len(self.images)
-        self.images, self.pts = [], []
+        indices = np.arange(self.count, self.count + n, dtype=np.int64)
+        self.count += n
+        self.pts = []
+        self.buffer = None  # the emitted batch owns the old buffer
         return FrameBatch(images=images, timestamps_s=timestamps, frame_indices=indices)
 
 
@@ -353,13 +374,13 @@ def _decode_loop(
             break
         if builder is None:
             origin = pts if origin is None else origin
-            builder = _BatchBuilder(batch_size, tb, origin)
+            builder = _BatchBuilder(batch_size, tb, origin, frame.width, frame.height)
             orientation = _frame_orientation(frame, path)
             size = (frame.width, frame.height)
         elif (frame.width, frame.height) != size:
             new_size = (frame.width, frame.height)
             raise MediaError(path, f"frame size changed mid-stream from {size} to {new_size}")
-        builder.add(frame.to_ndarray(format="rgb24"), pts)
+        builder.add(frame, pts)
         frame_end = pts + max(int(frame.duration or 0), nominal_dur)
         max_end = frame_end if max_end is None else max(max_end, frame_end)
         if builder.full:

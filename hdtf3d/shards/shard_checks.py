@@ -228,7 +228,9 @@ def check_shard(path: Path, out: Problems) -> ShardInfo | None:
         out.add(None, "shard has no rows")
     _check_identity(cols, path.stem, out)
     _check_finite(cols, schema, nulls, out)
-    _check_ranges(cols, schema, meta, out)
+    # range checks see infinities as NaN: those are reported once, as "infinite value"
+    no_inf = {k: np.where(np.isinf(v), np.nan, v) if v.dtype.kind == "f" else v for k, v in cols.items()}
+    _check_ranges(no_inf, schema, meta, out)
     ts = cols.get("timestamp_s")
     last = float(ts[-1]) if ts is not None and len(ts) else math.nan
     return ShardInfo(num_rows, meta, last)

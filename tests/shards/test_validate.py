@@ -324,3 +324,9 @@ def test_every_problem_reported_with_cap(shard_dir: Path) -> None:
     assert [p.frame for p in found[:5]] == [0, 1, 2, 3, 4]
     assert found[5].frame is None and "35 more frames not listed, 40 in total" in found[5].reason
     assert len([p for p in validate_dir(shard_dir, max_frames=0).problems if p.column == "focal_px"]) == 40
+
+
+def test_problem_line_format(shard_dir: Path) -> None:
+    _edit_values(shard_dir, "focal_px", 14, -1.0)
+    result = CliRunner().invoke(validate, [str(shard_dir)])
+    assert result.output.splitlines()[0] == "clip_a.parquet: focal_px: frame 14: focal length not positive"

@@ -29,7 +29,7 @@ import av.audio.stream
 import numpy as np
 
 from hdtf3d.errors import MediaError
-from hdtf3d.media.decode import one_line_reason, open_media
+from hdtf3d.media.decode import TruncatedMediaError, one_line_reason, open_media
 
 
 @dataclass(frozen=True)
@@ -69,6 +69,7 @@ def load_audio(
     start_s: float | None = None,
     end_s: float | None = None,
     sample_rate: int = 16000,
+    allow_truncated: bool = False,
 ) -> Audio | None:
     """Decode the first audio stream of a file to mono float32 at ``sample_rate``; None without audio.
 
@@ -76,38 +77,91 @@ def load_audio(
     of the channels (so identical channels keep their amplitude). Any sample format (s16, s32 incl.
     24-bit, flt, fltp) and rate. The returned samples start at the clip origin used by
     :func:`hdtf3d.media.decode.iter_frame_batches` (``start_s``, else the video stream's start time, else
-    the audio's), zero-padded if the audio starts later, and stop at ``end_s`` or the end of the audio.
-    Silent audio is valid. Raises MediaError if the file cannot be read or the interval has no audio.
+    the audio's), zero-padded if the audio starts later, and stop at ``end_s`` or the end of the audio
+    (which may come before the end of the video). Silent audio is valid.
+
+    Raises MediaError if the file cannot be read or the interval has no audio. A truncated stream (a
+    decode error part-way, or the audio ending > 0.1 s before the end its header announces) raises
+    TruncatedMediaError (``frames_decoded`` = output samples) unless ``allow_truncated``, which returns
+    the audio decoded up to the failure (use it for clips whose video was also truncated).
     """
     p = Path(path)
     if start_s is not None and end_s is not None and end_s <= start_s:
         raise MediaError(p, f"empty interval: end_s={end_s} <= start_s={start_s}")
-    container = open_media(p)
+    decoded = _decode_file(p, start_s, end_s, sample_rate, seek=start_s is not None)
+    if decoded is None:
+        return None
+    if start_s is not None and decoded.first_s is not None and decoded.first_s > decoded.origin_s + 1e-3:
+        decoded = _decode_file(p, start_s, end_s, sample_rate, seek=False)  # seek overshot: from the top
+        assert decoded is not None
+    if decoded.first_s is None:
+        raise MediaError(p, f"audio stream has no decodable samples{_suffix(decoded.error)}")
+    offset = int(round((decoded.origin_s - decoded.first_s) * sample_rate))
+    if offset >= 0:
+        samples = decoded.samples[offset:]
+    else:
+        samples = np.concatenate([np.zeros(-offset, np.float32), decoded.samples])
+    if end_s is not None:
+        samples = samples[: max(0, int(round((end_s - decoded.origin_s) * sample_rate)))]
+    if samples.size == 0:
+        raise MediaError(p, "no audio samples in the requested interval")
+    problem = _truncation(decoded, end_s, sample_rate)
+    if problem is not None and not allow_truncated:
+        raise TruncatedMediaError(p, problem, int(samples.size))
+    return Audio(samples=np.ascontiguousarray(samples, dtype=np.float32), sample_rate=sample_rate)
+
+
+def _suffix(error: str | None) -> str:
+    return f" ({error})" if error else ""
+
+
+@dataclass(frozen=True)
+class _Decoded:
+    """Raw decode result: samples (S,) float32 mono starting at first_s (absolute seconds)."""
+
+    origin_s: float  # absolute time of the clip origin
+    first_s: float | None  # absolute time of samples[0]; None when nothing decoded
+    samples: np.ndarray
+    header_end_s: float | None  # end of the audio stream according to the container header
+    error: str | None  # mid-stream decode error, if any
+
+
+def _truncation(decoded: _Decoded, end_s: float | None, sample_rate: int) -> str | None:
+    """Why the decoded audio counts as truncated, or None."""
+    if decoded.error is not None:
+        return f"audio decode error: {decoded.error}"
+    assert decoded.first_s is not None
+    expected = decoded.header_end_s
+    if expected is None:
+        return None
+    if end_s is not None:
+        expected = min(expected, end_s)
+    got = decoded.first_s + len(decoded.samples) / sample_rate
+    if got < expected - 0.1:
+        return f"audio stream ends at {got:.3f} s but its header says {expected:.3f} s (file truncated?)"
+    return None
+
+
+def _decode_file(path: Path, start_s: float | None, end_s: float | None, sample_rate: int,
+                 seek: bool) -> _Decoded | None:
+    container = open_media(path)
     try:
         if not container.streams.audio:
             return None
         stream = container.streams.audio[0]
         origin = _origin_s(container, stream, start_s)
-        if start_s is not None:
+        if seek and start_s is not None:
             try:
                 container.seek(int(start_s * av.time_base), backward=True, any_frame=False)
             except av.FFmpegError as exc:
-                raise MediaError(p, f"cannot seek audio to {start_s} s: {one_line_reason(exc)}") from exc
-        first_s, samples = _decode_resampled(container, stream, p, sample_rate, end_s)
+                raise MediaError(path, f"cannot seek audio to {start_s} s: {one_line_reason(exc)}") from exc
+        first_s, samples, error = _decode_resampled(container, stream, sample_rate, end_s)
+        header_end = None
+        if stream.duration is not None and stream.time_base is not None:
+            header_end = float((int(stream.start_time or 0) + int(stream.duration)) * stream.time_base)
+        return _Decoded(origin, first_s, samples, header_end, error)
     finally:
         container.close()
-    if first_s is None:
-        raise MediaError(p, "audio stream has no decodable samples")
-    offset = int(round((origin - first_s) * sample_rate))
-    if offset >= 0:
-        samples = samples[offset:]
-    else:
-        samples = np.concatenate([np.zeros(-offset, np.float32), samples])
-    if end_s is not None:
-        samples = samples[: max(0, int(round((end_s - origin) * sample_rate)))]
-    if samples.size == 0:
-        raise MediaError(p, "no audio samples in the requested interval")
-    return Audio(samples=np.ascontiguousarray(samples, dtype=np.float32), sample_rate=sample_rate)
 
 
 def _origin_s(container: av.container.InputContainer, stream: av.audio.stream.AudioStream,
@@ -123,15 +177,18 @@ def _origin_s(container: av.container.InputContainer, stream: av.audio.stream.Au
 def _decode_resampled(
     container: av.container.InputContainer,
     stream: av.audio.stream.AudioStream,
-    path: Path,
     sample_rate: int,
     end_s: float | None,
-) -> tuple[float | None, np.ndarray]:
-    """Decode + resample; returns (absolute time of the first output sample, (S,) float32 mono)."""
+) -> tuple[float | None, np.ndarray, str | None]:
+    """Decode + resample until end_s (+0.1 s) or EOF.
+
+    Returns (absolute time of the first output sample, (S,) float32 mono, mid-stream error or None).
+    """
     resampler: av.AudioResampler | None = None
     chunks: list[np.ndarray] = []
     first_s: float | None = None
     produced = 0
+    error: str | None = None
 
     def take(frames: list[av.AudioFrame]) -> None:
         nonlocal produced
@@ -150,12 +207,12 @@ def _decode_resampled(
             take(resampler.resample(frame))
             if end_s is not None and first_s + produced / sample_rate > end_s + 0.1:
                 break
-        if resampler is not None:
-            take(resampler.resample(None))
     except av.FFmpegError as exc:
-        raise MediaError(path, f"audio decode error: {one_line_reason(exc)}") from exc
+        error = one_line_reason(exc)
+    if resampler is not None:
+        take(resampler.resample(None))
     samples = np.concatenate(chunks) if chunks else np.zeros(0, np.float32)
-    return first_s, samples
+    return first_s, samples, error
 
 
 def slaney_mel_filterbank(sample_rate: int, n_fft: int, n_mels: int, fmin: float, fmax: float) -> np.ndarray:

@@ -19,6 +19,7 @@ from hdtf3d.media.audio import (
     stft_magnitude,
     wav_bytes,
 )
+from hdtf3d.media.decode import TruncatedMediaError
 from tests.conftest import shared_media
 
 
@@ -186,3 +187,18 @@ def test_demo_clip_audio_and_windows() -> None:
     assert mel.shape == (641, 80)
     windows = mel_windows(mel, np.arange(200) / 25)
     assert windows.shape == (200, 16, 80) and np.isfinite(windows).all()
+
+
+def test_truncated_audio(tmp_path: Path, make_video, synth) -> None:
+    rng = np.random.default_rng(1)
+    noise = [rng.integers(0, 256, (synth.height, synth.width, 3), dtype=np.uint8) for _ in range(50)]
+    tone = synth.sine(44100, 2.0)
+    clip = make_video("av_faststart.mp4", noise, audio=(np.stack([tone, tone]), 44100), faststart=True)
+    data = clip.read_bytes()
+    cut = tmp_path / "av_truncated.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(TruncatedMediaError) as err:
+        load_audio(cut)
+    partial = load_audio(cut, allow_truncated=True)
+    assert partial is not None and 0 < len(partial.samples) < 2 * 16000
+    assert err.value.frames_decoded == len(partial.samples)

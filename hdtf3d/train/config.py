@@ -15,6 +15,7 @@ class ModelConfig:
     mel_bins: int = 80  #: mel bins
     conv_channels: tuple[int, ...] = (16, 32, 64)  #: channels of each conv stage of the audio encoder
     res_blocks: int = 1  #: residual blocks after each strided conv stage
+    first_stride: int = 1  #: stride of the first conv stage (Wav2Lip: 1; 2 makes a 4x cheaper encoder)
     audio_dim: int = 128  #: per-frame audio feature a'_t (paper: 512)
     model_dim: int = 128  #: transformer width d
     heads: int = 4  #: attention heads

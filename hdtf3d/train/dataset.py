@@ -74,16 +74,19 @@ def window_starts(usable: np.ndarray, window: int, stride: int) -> np.ndarray:
 
 
 def manifest_clips(shard_dir: Path) -> list[tuple[str, Path, Path, str]]:
-    """(clip_id, shard, wav, split) of every manifest entry, sorted by clip id; a null split is train."""
-    manifest = load_manifest(shard_dir)
-    entries = manifest.get("clips", manifest)
+    """(clip_id, shard, wav, split) of every manifest clip, sorted by clip id; a null split is train.
+
+    Files are ``<clip_id>.parquet`` and ``<clip_id>.wav`` (a null ``wav_sha256`` means no audio: an error,
+    since every window needs its audio features).
+    """
+    entries = load_manifest(shard_dir)["clips"]
     out = []
     for clip_id in sorted(entries):
         entry = entries[clip_id]
-        shard = shard_dir / entry["shard"]
-        if not entry.get("wav"):
-            raise ShardError(shard, "manifest entry has no wav file: audio is needed for training")
-        out.append((clip_id, shard, shard_dir / entry["wav"], entry.get("split") or "train"))
+        shard, wav = shard_dir / f"{clip_id}.parquet", shard_dir / f"{clip_id}.wav"
+        if entry.get("wav_sha256") is None:
+            raise ShardError(shard, "clip has no audio (manifest wav_sha256 is null): needed for training")
+        out.append((clip_id, shard, wav, entry.get("split") or "train"))
     return out
 
 

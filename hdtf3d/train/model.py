@@ -33,8 +33,9 @@ class ConvBlock(nn.Module):
 class AudioEncoder(nn.Module):
     """Mel window (N, 16, 80) -> audio feature (N, audio_dim).
 
-    The window is laid out as a one-channel image of (mel bins x time), as in Wav2Lip; every stage after
-    the first halves both axes, then a global average pool and a linear layer give the feature.
+    The window is laid out as a one-channel image of (mel bins x time), as in Wav2Lip; the first stage
+    has stride ``first_stride``, every later one halves both axes, then a global average pool and a
+    linear layer give the feature.
     """
 
     def __init__(self, config: ModelConfig) -> None:
@@ -42,7 +43,7 @@ class AudioEncoder(nn.Module):
         layers: list[nn.Module] = []
         cin = 1
         for i, cout in enumerate(config.conv_channels):
-            layers.append(ConvBlock(cin, cout, stride=1 if i == 0 else 2))
+            layers.append(ConvBlock(cin, cout, stride=config.first_stride if i == 0 else 2))
             layers.extend(ConvBlock(cout, cout, residual=True) for _ in range(config.res_blocks))
             cin = cout
         self.convs = nn.Sequential(*layers)

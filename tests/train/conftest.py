@@ -1,0 +1,141 @@
+"""Fixtures for the trainer tests: face-model assets and a tiny synthetic shard set built with ShardWriter.
+
+The synthetic clips pair audio with targets that are a function of it: each clip is a sequence of
+6-frame segments, each segment a pure tone of one of four frequencies, and the targets (psi, jaw) of a
+frame are fixed per tone. Landmarks are the exact projections of the ground-truth mesh, so the mouth
+closure loss is zero at the ground truth.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hdtf3d.face_model.flame import FaceModelData, save_face_model_npz
+from hdtf3d.face_model.landmarks import LandmarkEmbedding, save_mediapipe_embedding
+from hdtf3d.media.audio import wav_bytes
+from hdtf3d.shards.columns import empty_columns
+from hdtf3d.shards.manifest import manifest_entry, update_manifest
+from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
+from hdtf3d.train.geometry import FaceGeometry, load_geometry, project
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO_DIR = REPO / "hdtf3d" / "assets" / "demo" / "face_model"
+FPS = 25.0
+SR = 16000
+TONES_HZ = (300.0, 700.0, 1500.0, 3200.0)
+SEGMENT = 6  # frames per tone
+IMAGE = (256, 256)
+CAMERA = {"cam_rotation": [0.05, -0.1, 0.0], "cam_translation": [0.0, 0.0, 0.6], "focal_px": 600.0,
+          "principal_point_px": [128.0, 128.0]}
+CLIPS = {"spkA_000": "train", "spkA_001": "train", "spkB_000": None, "spkA_002": "test"}
+
+
+def _synthetic_face_model(directory: Path) -> tuple[Path, Path]:
+    """A 478-vertex FLAME-format model with an identity embedding (used only when the demo is absent)."""
+    rng = np.random.default_rng(7)
+    v = 478
+    verts = rng.uniform(-0.07, 0.07, (v, 3))
+    faces = np.stack([np.arange(v), (np.arange(v) + 1) % v, (np.arange(v) + 2) % v], 1)
+    weights = np.zeros((v, 5))
+    lower = verts[:, 1] < 0
+    weights[lower, 2], weights[~lower, 0] = 1.0, 1.0
+    data = FaceModelData(
+        v_template=verts, faces=faces, shapedirs=rng.normal(0, 1e-3, (v, 3, 300)),
+        exprdirs=rng.normal(0, 2e-3, (v, 3, 100)), posedirs=np.zeros((36, v * 3)),
+        j_regressor=np.full((5, v), 1.0 / v), parents=np.array([-1, 0, 1, 1, 1]), lbs_weights=weights,
+        name="synthetic-test", is_demo=True)
+    model_path, emb_path = directory / "face.npz", directory / "emb.npz"
+    save_face_model_npz(data, model_path)
+    bary = np.tile([1.0, 0.0, 0.0], (v, 1))
+    save_mediapipe_embedding(LandmarkEmbedding(np.arange(v), bary, np.arange(v)), emb_path)
+    return model_path, emb_path
+
+
+@pytest.fixture(scope="session")
+def face_assets(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(face model, embedding): the committed demo model when present, else a synthetic stand-in."""
+    demo = DEMO_DIR / "demo_face_model.npz", DEMO_DIR / "demo_mediapipe_embedding.npz"
+    if demo[0].exists() and demo[1].exists():
+        return demo
+    return _synthetic_face_model(tmp_path_factory.mktemp("face"))
+
+
+@pytest.fixture(scope="session")
+def geometry(face_assets: tuple[Path, Path]) -> FaceGeometry:
+    return load_geometry(*face_assets)
+
+
+def _targets(num_tones: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(3)
+    return (rng.normal(0, 0.6, (num_tones, 50)).astype(np.float32),
+            np.stack([np.linspace(0.0, 0.25, num_tones), np.zeros(num_tones), np.zeros(num_tones)], 1))
+
+
+def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: int,
+               geometry: FaceGeometry, nan_tail: int = 0) -> None:
+    """One synthetic clip: <clip_id>.wav + <clip_id>.parquet + its manifest entry."""
+    rng = np.random.default_rng(seed)
+    tones = rng.integers(0, len(TONES_HZ), size=(n + SEGMENT - 1) // SEGMENT).repeat(SEGMENT)[:n]
+    t_audio = np.arange(int(round(n / FPS * SR))) / SR
+    frame_of_sample = np.minimum((t_audio * FPS).astype(int), n - 1)
+    samples = 0.5 * np.sin(2 * np.pi * np.asarray(TONES_HZ)[tones[frame_of_sample]] * t_audio)
+    psi_table, jaw_table = _targets(len(TONES_HZ))
+    cols = empty_columns(n)
+    cols["clip_id"][:] = clip_id
+    cols["timestamp_s"] = np.arange(n) / FPS
+    cols["face_found"][:] = True
+    cols["fit_ok"][:] = True
+    cols["num_faces"][:] = 1
+    cols["expression"], cols["pose_jaw"] = psi_table[tones], jaw_table[tones].astype(np.float32)
+    for name in ("shape", "pose_global", "pose_neck", "pose_eye_left", "pose_eye_right", "albedo",
+                 "light_sh"):
+        cols[name][:] = 0.0
+    cols["light_sh"][:, 0] = 1.0
+    for name, value in CAMERA.items():
+        cols[name][:] = value
+    cols["cam_weak"][:] = [8.0, 0.0, 0.0]
+    cols["cam_weak_full"][:] = [600.0 / 0.6, 128.0, 128.0]
+    cols["image_size"][:] = IMAGE
+    cols["det_score"][:], cols["landmark_confidence"][:], cols["reprojection_px"][:] = 1.0, 1.0, 0.0
+    z = torch.zeros(n, 3)
+
+    def rep(x: object) -> torch.Tensor:
+        return torch.tensor(x, dtype=torch.float32).expand(n, *np.shape(x))
+
+    with torch.no_grad():
+        verts = geometry.vertices(torch.zeros(n, 100), torch.from_numpy(cols["expression"]),
+                                  torch.from_numpy(cols["pose_jaw"]), z, z, z)
+        px = project(geometry.landmarks(verts), rep(CAMERA["cam_rotation"]), rep(CAMERA["cam_translation"]),
+                     rep(CAMERA["focal_px"]), rep(CAMERA["principal_point_px"])).numpy()
+    lm = np.full((n, 478, 2), 128.0, np.float32)
+    lm[:, geometry.embedding.landmark_ids] = px
+    cols["landmarks_px"] = lm
+    cols["det_box_xyxy"] = np.concatenate([lm.min(1), lm.max(1)], 1)
+    if nan_tail:
+        cols["face_found"][-nan_tail:], cols["fit_ok"][-nan_tail:] = False, False
+        for name, value in cols.items():
+            if value.dtype.kind == "f" and name != "timestamp_s":
+                value[-nan_tail:] = np.nan
+    wav = directory / f"{clip_id}.wav"
+    atomic_write_bytes(wav, wav_bytes(samples, SR))
+    meta = {"clip_id": clip_id, "hdtf3d_version": "test", "source": {"kind": "synthetic"}, "fps": FPS,
+            "width": IMAGE[0], "height": IMAGE[1], "num_frames": n, "assets": {}, "demo_assets": True,
+            "config_hash": "test", "identity": {"shape": [0.0] * 100},
+            "audio": {"present": True, "file": wav.name, "sample_rate": SR, "num_samples": len(samples)}}
+    shard = directory / f"{clip_id}.parquet"
+    with ShardWriter(shard, meta) as writer:
+        writer.write_batch(cols)
+    update_manifest(directory, {clip_id: manifest_entry(shard, wav, split)})
+
+
+@pytest.fixture(scope="session")
+def shard_dir(tmp_path_factory: pytest.TempPathFactory, geometry: FaceGeometry) -> Path:
+    """Four clips: three training clips of speakers spkA/spkB (one with a null split), one test clip."""
+    d = tmp_path_factory.mktemp("shards")
+    for seed, (clip_id, split) in enumerate(CLIPS.items()):
+        write_clip(d, clip_id, split, n=40, seed=seed, geometry=geometry, nan_tail=4 if seed == 1 else 0)
+    return d

@@ -1,0 +1,49 @@
+"""Windows, styles, identity and the deterministic data order of ShardWindows."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hdtf3d.train.config import DataConfig
+from hdtf3d.train.dataset import ShardWindows, epoch_order, speaker_of, step_indices, window_starts
+
+
+def test_speaker_of() -> None:
+    assert speaker_of("hdtf_RD_Radio34_000") == "hdtf_RD_Radio34"
+    assert speaker_of("WDA_BarackObama_000_12") == "WDA_BarackObama_000"
+    assert speaker_of("plainname") == "plainname"
+
+
+def test_window_starts_skip_unusable() -> None:
+    usable = np.ones(20, bool)
+    usable[9] = False
+    assert window_starts(usable, 4, 1).tolist() == [0, 1, 2, 3, 4, 5, 10, 11, 12, 13, 14, 15, 16]
+    assert window_starts(usable, 4, 4).tolist() == [0, 4, 12, 16]
+    assert window_starts(np.ones(3, bool), 4, 1).tolist() == []
+
+
+def test_dataset_items(shard_dir: Path) -> None:
+    ds = ShardWindows(shard_dir, "train", DataConfig(window=12, stride=1))
+    assert ds.speakers == ["spkA", "spkB"]  # the null-split clip spkB_000 counts as train
+    assert [c.clip_id for c in ds.clips] == ["spkA_000", "spkA_001", "spkB_000"]
+    # 40 frames -> 29 windows; spkA_001 has 4 unusable frames at the end -> 25
+    assert [len(c.starts) for c in ds.clips] == [29, 25, 29] and len(ds) == 83
+    item = ds[len(ds) - 1]
+    assert item["mel"].shape == (12, 16, 80) and item["expression"].shape == (12, 50)
+    assert item["pose_jaw"].shape == (12, 3) and item["lips_px"].shape[0] == 12
+    assert item["shape"].shape == (100,) and item["light_sh"].shape == (27,)
+    assert int(item["style"]) == 1
+    assert all(np.isfinite(v.numpy()).all() for v in item.values())
+
+
+def test_data_order_is_deterministic_and_covers_epoch(shard_dir: Path) -> None:
+    ds = ShardWindows(shard_dir, "train", DataConfig(window=12, stride=4, cache_clips=2))
+    order = epoch_order(ds, 0, 0)
+    assert sorted(order.tolist()) == list(range(len(ds)))
+    assert not np.array_equal(order, epoch_order(ds, 0, 1))
+    a = step_indices(ds, seed=0, step=5, batch_size=7)
+    assert np.array_equal(a, step_indices(ds, seed=0, step=5, batch_size=7))
+    flat = np.concatenate([order, epoch_order(ds, 0, 1)])
+    assert np.array_equal(a, flat[35:42])

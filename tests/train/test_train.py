@@ -1,0 +1,105 @@
+"""Training: overfitting a tiny synthetic set, exact resume, stage-2 mouth closure, evaluation."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+from torch.utils.data import default_collate
+
+from hdtf3d.cli import main
+from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
+from hdtf3d.train.dataset import ShardWindows
+from hdtf3d.train.geometry import FaceGeometry, project
+from hdtf3d.train.losses import mouth_closure_loss, predicted_lips_px, regression_loss
+from hdtf3d.train.trainer import evaluate, load_checkpoint, train
+
+TINY = ModelConfig(conv_channels=(8, 16), res_blocks=1, first_stride=2, audio_dim=32, model_dim=32, heads=2,
+                   layers=1, ff_dim=64, style_dim=8, head_hidden=64)
+DATA = DataConfig(window=6, stride=2)
+
+
+def _losses(log: Path) -> list[float]:
+    return [json.loads(line)["loss"] for line in log.read_text().splitlines()]
+
+
+@pytest.fixture(scope="session")
+def trained_run(shard_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("run")
+    config = TrainConfig(steps=250, batch_size=8, lr=2e-3, data=DATA, checkpoint_every=1000)
+    train(shard_dir, run, config, TINY)
+    return run
+
+
+def test_overfits_tiny_set(trained_run: Path) -> None:
+    losses = _losses(trained_run / "metrics.jsonl")
+    assert len(losses) == 250
+    first, last = np.mean(losses[:5]), np.mean(losses[-5:])
+    assert first / last >= 10.0, (first, last)
+    ckpt = load_checkpoint(trained_run / "last.pt")
+    assert ckpt.state["step"] == 250 and ckpt.speakers == ["spkA", "spkB"]
+
+
+def test_resume_equals_uninterrupted(shard_dir: Path, tmp_path: Path) -> None:
+    model = ModelConfig(**{**TINY.__dict__, "dropout": 0.2})  # dropout exercises the saved RNG state
+    config = TrainConfig(steps=6, batch_size=4, lr=1e-3, seed=3, data=DATA, checkpoint_every=3)
+    train(shard_dir, tmp_path / "a", config, model)
+    half = TrainConfig(**{**config.__dict__, "steps": 3})
+    train(shard_dir, tmp_path / "b", half, model)
+    train(shard_dir, tmp_path / "b", config, resume=True)
+    a, b = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
+    for key, value in a.model.state_dict().items():
+        assert torch.equal(value, b.model.state_dict()[key]), key
+    assert _losses(tmp_path / "a" / "metrics.jsonl") == _losses(tmp_path / "b" / "metrics.jsonl")
+
+
+def test_project_hand_values() -> None:
+    pts = torch.tensor([[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]]])
+    px = project(pts, torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 1.0]]), torch.tensor([500.0]),
+                 torch.tensor([[100.0, 80.0]]))
+    # model y is up, image v is down: +y moves the point up in the image
+    expected = torch.tensor([[[100.0, 80.0], [150.0, 80.0], [100.0, 30.0]]])
+    assert torch.allclose(px, expected, atol=1e-4)
+
+
+def test_mouth_closure_zero_at_ground_truth(shard_dir: Path, geometry: FaceGeometry) -> None:
+    ds = ShardWindows(shard_dir, "train", DATA, lip_ids=geometry.lip_ids)
+    batch = default_collate([ds[i] for i in range(0, len(ds), 7)])
+    b, t = batch["pose_jaw"].shape[:2]
+    px = predicted_lips_px(geometry, batch, batch["expression"], batch["pose_jaw"])
+    gt, size = batch["lips_px"].reshape(b * t, -1, 2), batch["image_size"].reshape(b * t, 2)
+    mask = batch["lip_mask"].reshape(-1)
+    assert float(mouth_closure_loss(px, gt, size, mask)) < 1e-4  # projections agree to < 0.01 px
+    shifted = px + torch.tensor([2.56, 0.0])  # 2.56 px = 0.02 in [-1, 1] units of a 256-px image
+    k = gt.shape[1]
+    assert float(mouth_closure_loss(shifted, gt, size, mask)) == pytest.approx(0.02 * k, rel=1e-3)
+    zero = regression_loss(batch["expression"], batch["pose_jaw"], batch["expression"], batch["pose_jaw"])
+    assert float(zero) < 1e-5
+
+
+def test_stage2_trains_with_mouth_closure(shard_dir: Path, trained_run: Path, geometry: FaceGeometry,
+                                          tmp_path: Path) -> None:
+    config = TrainConfig(steps=3, batch_size=4, lr=1e-4, stage=2, data=DATA)
+    result = train(shard_dir, tmp_path, config, geometry=geometry, init=trained_run / "last.pt")
+    assert set(result.losses) == {"loss", "reg", "mc"} and np.isfinite(result.losses["mc"])
+    assert result.losses["loss"] == pytest.approx(result.losses["reg"] + 0.1 * result.losses["mc"], rel=1e-5)
+
+
+def test_evaluate_on_test_split(shard_dir: Path, trained_run: Path, geometry: FaceGeometry) -> None:
+    m = evaluate(trained_run / "last.pt", shard_dir, geometry)
+    assert m["clips"] == 1 and m["window"] == 6 and m["windows"] == 40 // 6
+    assert all(np.isfinite(m[k]) and m[k] >= 0 for k in ("LDE", "LVE", "EDE", "EVE"))
+
+
+def test_cli_train_json(shard_dir: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["train", str(shard_dir), "--out", str(tmp_path), "--steps", "2",
+                                  "--batch-size", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["step"] == 2
+    r = CliRunner().invoke(main, ["train", str(shard_dir), "--out", str(tmp_path / "x"), "--resume"])
+    assert r.exit_code == 6 and "no checkpoint" in r.output

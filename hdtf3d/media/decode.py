@@ -32,6 +32,7 @@ from pathlib import Path
 import av
 import av.container
 import av.video.stream
+import cv2
 import numpy as np
 from av.sidedata.sidedata import Type as SideDataType
 
@@ -231,30 +232,59 @@ def _to_ticks(seconds: float, tb: Fraction) -> int:
     return int(round(Fraction(seconds) / tb))
 
 
-def _rgb_into(frame: av.VideoFrame, out: np.ndarray) -> None:
-    """Convert a decoded frame to RGB24 (libswscale) and copy it into out (H, W, 3) uint8 (one copy).
+_FULL_RANGE = 2  # AVCOL_RANGE_JPEG
 
-    The frame's own colour matrix (BT.601/709...) and range (limited/full; unspecified = limited) are used.
+
+def _rgb_into(frame: av.VideoFrame, orientation: Orientation, out: np.ndarray) -> None:
+    """Convert a decoded frame to RGB24 (libswscale), orient it and write it into out (H', W', 3) uint8.
+
+    The frame's own colour matrix (BT.601/709...) and range (limited/full; unspecified = limited) are used;
+    passing the range explicitly for limited-range frames would leave swscale's fast path (3x slower).
     """
     if frame.format.name == "rgb24":
         rgb = frame
-    else:
-        src_range = int(frame.color_range) or None
-        rgb = frame.reformat(format="rgb24", src_color_range=src_range, dst_color_range="JPEG")
+    elif int(frame.color_range) == _FULL_RANGE and not frame.format.name.startswith("yuvj"):
+        rgb = frame.reformat(format="rgb24", src_color_range="JPEG", dst_color_range="JPEG")
+    else:  # limited range (or yuvj*, full range by definition): libswscale's fast default path
+        rgb = frame.reformat(format="rgb24")
     plane = rgb.planes[0]
-    h, w = out.shape[:2]
+    h, w = rgb.height, rgb.width
     rows = np.frombuffer(memoryview(plane), dtype=np.uint8).reshape(h, plane.line_size)
-    out[...] = rows[:, : w * 3].reshape(h, w, 3)
+    orient_into(rows[:, : w * 3].reshape(h, w, 3), orientation, out)
+
+
+def orient_into(image: np.ndarray, orientation: Orientation, out: np.ndarray) -> None:
+    """Write one oriented image into ``out`` (OpenCV: cache-friendly, ~10x numpy's strided transpose).
+
+    image: (H, W, 3) uint8 (rows may be padded); out: (H', W', 3) uint8 C-contiguous, the displayed size.
+    Same result as :func:`orient_images`.
+    """
+    o = orientation
+    if not o.transpose:
+        if o.flip_rows or o.flip_cols:
+            cv2.flip(image, -1 if o.flip_rows and o.flip_cols else (0 if o.flip_rows else 1), dst=out)
+        else:
+            out[...] = image
+    elif o.flip_rows != o.flip_cols:
+        code = cv2.ROTATE_90_COUNTERCLOCKWISE if o.flip_rows else cv2.ROTATE_90_CLOCKWISE
+        cv2.rotate(image, code, dst=out)
+    else:
+        cv2.transpose(image, dst=out)
+        if o.flip_rows:  # and flip_cols: a transpose followed by a half turn
+            cv2.flip(out, -1, dst=out)
 
 
 class _BatchBuilder:
     """Fills preallocated (B, H, W, 3) buffers with decoded frames and emits FrameBatch objects."""
 
-    def __init__(self, batch_size: int, tb: Fraction, origin_ticks: int, width: int, height: int) -> None:
+    def __init__(self, batch_size: int, tb: Fraction, origin_ticks: int, width: int, height: int,
+                 orientation: Orientation) -> None:
         self.batch_size = batch_size
         self.tb = tb
         self.origin = origin_ticks
-        self.shape = (batch_size, height, width, 3)
+        self.orientation = orientation
+        shown = (width, height) if orientation.transpose else (height, width)
+        self.shape = (batch_size, *shown, 3)
         self.buffer: np.ndarray | None = None
         self.pts: list[int] = []
         self.count = 0
@@ -262,18 +292,18 @@ class _BatchBuilder:
     def add(self, frame: av.VideoFrame, pts: int) -> None:
         if self.buffer is None:
             self.buffer = np.empty(self.shape, dtype=np.uint8)
-        _rgb_into(frame, self.buffer[len(self.pts)])
+        _rgb_into(frame, self.orientation, self.buffer[len(self.pts)])
         self.pts.append(pts)
 
     @property
     def full(self) -> bool:
         return len(self.pts) >= self.batch_size
 
-    def flush(self, orientation: Orientation) -> FrameBatch | None:
+    def flush(self) -> FrameBatch | None:
         n = len(self.pts)
         if n == 0 or self.buffer is None:
             return None
-        images = orient_images(self.buffer[:n], orientation)
+        images = self.buffer[:n]
         rel = np.asarray(self.pts, dtype=np.int64) - self.origin
         timestamps = rel.astype(np.float64) * (self.tb.numerator / self.tb.denominator)
         indices = np.arange(self.count, self.count + n, dtype=np.int64)
@@ -348,7 +378,6 @@ def _decode_loop(
     nominal_dur = max(1, int(round(1.0 / (fps * tb)))) if fps > 0 else 1
     origin = start_ticks if start_ticks is not None else stream_start
     builder: _BatchBuilder | None = None
-    orientation = Orientation()
     size: tuple[int, int] | None = None
     max_end: int | None = None
     frames = container.decode(stream)
@@ -357,7 +386,7 @@ def _decode_loop(
         try:
             frame = next(frames, None)
         except av.FFmpegError as exc:
-            if builder is not None and (batch := builder.flush(orientation)) is not None:
+            if builder is not None and (batch := builder.flush()) is not None:
                 yield batch
             done = builder.count if builder is not None else 0
             reason = f"decode error after {done} frames: {one_line_reason(exc)}"
@@ -374,8 +403,8 @@ def _decode_loop(
             break
         if builder is None:
             origin = pts if origin is None else origin
-            builder = _BatchBuilder(batch_size, tb, origin, frame.width, frame.height)
-            orientation = _frame_orientation(frame, path)
+            builder = _BatchBuilder(batch_size, tb, origin, frame.width, frame.height,
+                                    _frame_orientation(frame, path))
             size = (frame.width, frame.height)
         elif (frame.width, frame.height) != size:
             new_size = (frame.width, frame.height)
@@ -384,12 +413,12 @@ def _decode_loop(
         frame_end = pts + max(int(frame.duration or 0), nominal_dur)
         max_end = frame_end if max_end is None else max(max_end, frame_end)
         if builder.full:
-            batch = builder.flush(orientation)
+            batch = builder.flush()
             assert batch is not None
             yield batch
     if builder is None:
         raise MediaError(path, "no video frames in the requested interval")
-    if (batch := builder.flush(orientation)) is not None:
+    if (batch := builder.flush()) is not None:
         yield batch
     if not reached_end and stream.duration is not None and max_end is not None:
         expected = (stream_start or 0) + int(stream.duration)

@@ -13,6 +13,8 @@ from hdtf3d.media.decode import (
     Orientation,
     TruncatedMediaError,
     iter_frame_batches,
+    orient_images,
+    orient_into,
     orientation_from_display_matrix,
     probe_video,
 )
@@ -83,6 +85,19 @@ def test_mirror_metadata_applied(make_video, synth) -> None:
     path = make_video("hflip.mp4", [synth.pattern_frame()] * 2, hflip=True)
     images, _, _, _ = decode_all(path)
     assert np.abs(images[0].astype(int) - synth.pattern_frame()[:, ::-1]).mean() < 4.0
+
+
+@pytest.mark.parametrize("transpose", [False, True])
+@pytest.mark.parametrize("flip_rows", [False, True])
+@pytest.mark.parametrize("flip_cols", [False, True])
+def test_orient_into_matches_numpy(transpose: bool, flip_rows: bool, flip_cols: bool) -> None:
+    o = Orientation(transpose=transpose, flip_rows=flip_rows, flip_cols=flip_cols)
+    padded = np.random.default_rng(0).integers(0, 256, (5, 9, 3), dtype=np.uint8)
+    image = padded[:, :7]  # non-contiguous rows, like a decoder plane with line padding
+    expected = orient_images(image[None], o)[0]
+    out = np.empty_like(expected)
+    orient_into(image, o, out)
+    np.testing.assert_array_equal(out, expected)
 
 
 def test_display_matrix_parsing() -> None:
@@ -167,3 +182,29 @@ def test_720p_clip_probe_and_trim() -> None:
     images, ts, _, _ = decode_all(path, start_s=4.0, end_s=4.5)  # seeks past the start
     assert images.shape == (15, 720, 1280, 3)
     np.testing.assert_allclose(ts, np.arange(15) / 30, atol=1e-6)
+
+
+@pytest.mark.parametrize(("color_range", "expected"), [(1, 28.0), (2, 40.0)])
+def test_colour_range_respected(tmp_path: Path, color_range: int, expected: float) -> None:
+    """Luma 40 means RGB 40 in full (JPEG) range but (40 - 16) * 255 / 219 = 28 in limited range."""
+    import av
+
+    if "libx264" not in av.codecs_available:
+        pytest.skip("libx264 encoder not in this PyAV build")
+    path = tmp_path / f"range{color_range}.mp4"
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=25)
+        assert isinstance(stream, av.video.stream.VideoStream)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        stream.codec_context.color_range = color_range
+        planes = np.full((72, 64), 40, np.uint8)
+        planes[48:] = 128  # neutral chroma
+        for _ in range(2):
+            frame = av.VideoFrame.from_ndarray(planes, format="yuv420p")
+            frame.color_range = color_range
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    images, _, _, _ = decode_all(path)
+    assert images.mean() == pytest.approx(expected, abs=1.5)

@@ -260,7 +260,7 @@ def identity_embedding(num_points: int, faces: np.ndarray) -> LandmarkEmbedding:
 
 def iris_triangles() -> np.ndarray:
     """``(8, 3)`` iris-disc triangles (centre + two ring points), counter-clockwise seen from the front."""
-    tris = []
+    tris: list[list[int]] = []
     for centre, ccw in ((468, True), (473, False)):
         ring = [centre + 1 + r for r in range(4)]
         ring = ring if ccw else ring[::-1]

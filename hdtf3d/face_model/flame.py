@@ -152,6 +152,7 @@ def load_face_model(path: Path | str) -> FaceModelData:
     _check(path, all(0 <= parents[j] < j for j in range(1, NUM_JOINTS)), "kintree_table is not a tree")
     n = a["v_template"].shape[0]
     sd = a["shapedirs"].astype(np.float64)
+    weights = a["weights"].astype(np.float64)  # renormalised: float32 files sum to 1 only to ~1e-7
     return FaceModelData(
         v_template=a["v_template"].astype(np.float64),
         faces=a["f"].astype(np.int64),
@@ -160,7 +161,7 @@ def load_face_model(path: Path | str) -> FaceModelData:
         posedirs=a["posedirs"].astype(np.float64).reshape(n * 3, -1).T.copy(),
         j_regressor=a["J_regressor"].astype(np.float64),
         parents=parents,
-        lbs_weights=a["weights"].astype(np.float64),
+        lbs_weights=weights / weights.sum(1, keepdims=True),
         name=str(meta.get("name", "FLAME")),
         is_demo=is_demo,
     )

@@ -43,8 +43,10 @@ class LandmarkEmbedding:
 def _check_embedding(path: Path, emb: LandmarkEmbedding) -> LandmarkEmbedding:
     k = emb.face_idx.shape[0]
     if emb.face_idx.ndim != 1 or emb.bary.shape != (k, 3) or emb.landmark_ids.shape != (k,):
-        raise AssetError(path, f"embedding shapes disagree: {emb.face_idx.shape}, {emb.bary.shape}, "
-                               f"{emb.landmark_ids.shape}")
+        raise AssetError(
+            path,
+            f"embedding shapes disagree: {emb.face_idx.shape}, {emb.bary.shape}, {emb.landmark_ids.shape}",
+        )
     if not np.isfinite(emb.bary).all() or np.abs(emb.bary.sum(1) - 1.0).max() > 1e-3:
         raise AssetError(path, "barycentric coordinates must be finite and sum to 1")
     if k and emb.face_idx.min() < 0:
@@ -104,15 +106,22 @@ def load_deca68_embedding(path: Path | str) -> Deca68Embedding:
     if not path.is_file():
         raise AssetError(path, "landmark embedding file not found")
     raw: Any = load_pickled_npy(path)
-    keys = ("static_lmk_faces_idx", "static_lmk_bary_coords", "dynamic_lmk_faces_idx",
-            "dynamic_lmk_bary_coords", "full_lmk_faces_idx", "full_lmk_bary_coords")
+    keys = (
+        "static_lmk_faces_idx",
+        "static_lmk_bary_coords",
+        "dynamic_lmk_faces_idx",
+        "dynamic_lmk_bary_coords",
+        "full_lmk_faces_idx",
+        "full_lmk_bary_coords",
+    )
     if not isinstance(raw, dict) or any(k not in raw for k in keys):
         raise AssetError(path, f"expected a dict with keys {list(keys)}")
     a = {k: np.asarray(raw[k]) for k in keys}
 
     def emb(face_key: str, bary_key: str, ids: np.ndarray) -> LandmarkEmbedding:
-        e = LandmarkEmbedding(a[face_key].astype(np.int64).reshape(-1), a[bary_key].astype(np.float64).reshape(-1, 3),
-                              ids)
+        e = LandmarkEmbedding(
+            a[face_key].astype(np.int64).reshape(-1), a[bary_key].astype(np.float64).reshape(-1, 3), ids
+        )
         return _check_embedding(path, e)
 
     static = emb("static_lmk_faces_idx", "static_lmk_bary_coords", np.arange(17, 68))
@@ -121,7 +130,9 @@ def load_deca68_embedding(path: Path | str) -> Deca68Embedding:
     dyn_b = a["dynamic_lmk_bary_coords"].astype(np.float64)
     nbins = 2 * DECA_YAW_BINS + 1
     if dyn_f.shape != (nbins, 17) or dyn_b.shape != (nbins, 17, 3):
-        raise AssetError(path, f"dynamic contour must be ({nbins},17)/({nbins},17,3), got {dyn_f.shape}/{dyn_b.shape}")
+        raise AssetError(
+            path, f"dynamic contour must be ({nbins},17)/({nbins},17,3), got {dyn_f.shape}/{dyn_b.shape}"
+        )
     return Deca68Embedding(static=static, dynamic_face_idx=dyn_f, dynamic_bary=dyn_b, full=full)
 
 
@@ -165,6 +176,8 @@ def deca68_landmarks(
     if yaw_bins is None:
         return vertices_to_landmarks(vertices, faces, emb.full)
     inner = vertices_to_landmarks(vertices, faces, emb.static)
-    tri = vertices[np.arange(vertices.shape[0])[:, None, None], faces[emb.dynamic_face_idx[yaw_bins]]]  # (B,17,3,3)
+    tri = vertices[
+        np.arange(vertices.shape[0])[:, None, None], faces[emb.dynamic_face_idx[yaw_bins]]
+    ]  # (B,17,3,3)
     contour = np.einsum("bkcx,bkc->bkx", tri, emb.dynamic_bary[yaw_bins])
     return np.concatenate([contour, inner], axis=1)

@@ -9,14 +9,16 @@ FLAME's ``generic_model.pkl`` (Python 2 era) holds numpy arrays, ``scipy.sparse`
   while unpickling; :meth:`SparseHolder.to_dense` rebuilds the matrix from its stored arrays);
 * any ``chumpy.*`` class, mapped to a :class:`ChumpyHolder` subclass that just keeps the pickled
   state dict (a plain ``Ch`` stores its value under ``'x'``);
-* ``copy_reg._reconstructor`` (protocol 0/1 object creation) restricted to the holder classes, and
-  ``object`` / ``set`` / ``frozenset`` from builtins.
+* ``copy_reg._reconstructor`` (protocol 0/1 object creation) restricted to the holder classes,
+  ``object`` / ``set`` / ``frozenset`` from builtins, and ``_codecs.encode`` (how Python 3 writes
+  bytes in protocol 2).
 
 Every other global raises :class:`~hdtf3d.errors.AssetError` naming the file, before anything runs.
 """
 
 from __future__ import annotations
 
+import _codecs
 import io
 import pickle
 from pathlib import Path
@@ -125,6 +127,8 @@ def _allowed(module: str, name: str) -> object | None:
         return table.get(name)
     if module in ("copy_reg", "copyreg") and name == "_reconstructor":
         return _safe_reconstructor
+    if module == "_codecs" and name == "encode":  # protocol-2 pickles from Python 3 encode bytes this way
+        return _codecs.encode
     if module in ("__builtin__", "builtins"):
         return {"object": object, "set": set, "frozenset": frozenset}.get(name)
     return None

@@ -26,7 +26,14 @@ def test_two_joint_chain_by_hand() -> None:
     j_reg = np.array([[1 / 3, -4 / 3], [0.5, 0.0]])  # root = v0/3 - 4 v1/3 = 0, child = v0/2 = (1,0,0)
     pose = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, np.pi / 2]])
     verts, joints = lbs.lbs(
-        np.zeros((1, 0)), pose, v_template, np.zeros((2, 3, 0)), np.zeros((9, 6)), j_reg, np.array([-1, 0]), weights
+        np.zeros((1, 0)),
+        pose,
+        v_template,
+        np.zeros((2, 3, 0)),
+        np.zeros((9, 6)),
+        j_reg,
+        np.array([-1, 0]),
+        weights,
     )
     np.testing.assert_allclose(joints[0], [[0, 0, 0], [1, 0, 0]], atol=1e-12)
     # vertex 0: child rotation about (1,0,0): (2,0,0) -> (1,1,0)

@@ -1,0 +1,107 @@
+"""The committed demo face model: loads, validates, rebuilds byte-identically, behaves anatomically."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hdtf3d.face_model.demo import build_demo_face_model
+from hdtf3d.face_model.flame import FaceModel, FaceModelData, load_face_model
+from hdtf3d.face_model.landmarks import LandmarkEmbedding, load_mediapipe_embedding, vertices_to_landmarks
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO_DIR = REPO / "hdtf3d" / "assets" / "demo" / "face_model"
+OBJ = REPO / "hdtf3d" / "assets" / "demo" / "mediapipe" / "canonical_face_model.obj"
+
+
+@pytest.fixture(scope="module")
+def demo() -> FaceModelData:
+    return load_face_model(DEMO_DIR / "demo_face_model.npz")
+
+
+@pytest.fixture(scope="module")
+def demo_emb() -> LandmarkEmbedding:
+    return load_mediapipe_embedding(DEMO_DIR / "demo_mediapipe_embedding.npz")
+
+
+def test_committed_files_rebuild_identically(tmp_path: Path) -> None:
+    paths = build_demo_face_model(OBJ, tmp_path)
+    for p in paths:
+        assert p.read_bytes() == (DEMO_DIR / p.name).read_bytes(), p.name
+
+
+def test_demo_metadata_and_sizes(demo: FaceModelData) -> None:
+    assert demo.is_demo and demo.name == "hdtf3d-demo-face-model"
+    with np.load(DEMO_DIR / "demo_face_model.npz") as npz:
+        meta = json.loads(str(npz["meta"]))
+    assert "NOT FLAME" in meta["not_flame"] and meta["licence"] == "Apache-2.0"
+    assert demo.v_template.shape == (478, 3) and demo.faces.shape == (906, 3)
+    assert demo.shapedirs.shape == (478, 3, 300) and demo.exprdirs.shape == (478, 3, 100)
+    # metres, x = subject's left (MediaPipe 263 is the left eye's outer corner), y up, z out
+    v = demo.v_template
+    assert 0.15 < v[10, 1] - v[152, 1] < 0.20  # forehead-to-chin height
+    assert v[263, 0] > 0 > v[33, 0] and v[10, 1] > v[152, 1] and v[4, 2] == v[:, 2].max()
+
+
+def test_identity_embedding(demo: FaceModelData, demo_emb: LandmarkEmbedding) -> None:
+    np.testing.assert_array_equal(demo_emb.landmark_ids, np.arange(478))
+    rng = np.random.default_rng(0)
+    out = FaceModel(demo).forward(expression=rng.normal(size=(2, 50)), pose_jaw=np.array([[0.2, 0, 0]] * 2))
+    lmk = vertices_to_landmarks(out.vertices, demo.faces, demo_emb)
+    np.testing.assert_allclose(lmk, out.vertices, atol=1e-12)
+
+
+def test_joints_are_anatomical(demo: FaceModelData) -> None:
+    j = FaceModel(demo).forward().joints[0]
+    v = demo.v_template
+    np.testing.assert_allclose(j[3], v[473] - [0, 0, 0.012], atol=1e-9)  # left eye behind left iris
+    np.testing.assert_allclose(j[4], v[468] - [0, 0, 0.012], atol=1e-9)
+    assert j[2, 2] < v[14, 2] - 0.05 and v[152, 1] < j[2, 1] < v[13, 1] + 0.04  # hinge behind the mouth
+    assert j[1, 1] < j[2, 1] and j[1, 2] < j[2, 2]  # neck below and behind the jaw hinge
+
+
+def test_pure_jaw_rotation_moves_only_jaw_vertices_by_the_angle(demo: FaceModelData) -> None:
+    angle = 0.25
+    out = FaceModel(demo).forward(pose_jaw=np.array([[angle, 0.0, 0.0]]))
+    rest = FaceModel(demo).forward()
+    moved = np.linalg.norm(out.vertices[0] - rest.vertices[0], axis=1)
+    w = demo.lbs_weights[:, 2]
+    assert np.all(moved[w == 0] < 1e-12) and (w == 0).sum() > 250
+    full = w == 1.0
+    hinge = rest.joints[0, 2]
+    rot = Rotation.from_rotvec([angle, 0, 0]).as_matrix()
+    np.testing.assert_allclose(
+        out.vertices[0, full], (demo.v_template[full] - hinge) @ rot.T + hinge, atol=1e-12
+    )
+    # a positive x rotation opens the mouth: the chin goes down, the upper lip stays
+    assert out.vertices[0, 152, 1] < demo.v_template[152, 1] - 0.01 and moved[13] == 0.0
+    # vertices with partial weight move less than fully weighted ones at the same radius
+    r = np.linalg.norm((demo.v_template - hinge)[:, 1:], axis=1)  # distance from the hinge axis (x)
+    part = (w > 0) & (w < 1)
+    expected = 2 * r * np.sin(angle / 2) * w  # LBS blends endpoints: chord length scales with w
+    np.testing.assert_allclose(moved[part], expected[part], rtol=1e-9)
+
+
+def test_eye_rotation_moves_only_iris(demo: FaceModelData) -> None:
+    out = FaceModel(demo).forward(pose_eye_left=np.array([[0.0, 0.3, 0.0]]))
+    rest = FaceModel(demo).forward()
+    moved = np.nonzero(np.linalg.norm(out.vertices[0] - rest.vertices[0], axis=1) > 1e-12)[0]
+    assert set(moved.tolist()) <= set(range(473, 478)) and len(moved) >= 4
+
+
+def test_bases_are_smooth_and_sized(demo: FaceModelData) -> None:
+    rms = np.sqrt((np.linalg.norm(demo.shapedirs, axis=1) ** 2).mean(0))
+    np.testing.assert_allclose(rms[0], 0.004, rtol=1e-5)
+    peak = np.linalg.norm(demo.exprdirs, axis=1).max(0)
+    np.testing.assert_allclose(peak[:12], 0.006, rtol=1e-5)
+    # the first expression component moves the lips apart: lower lip down, upper lip up
+    assert demo.exprdirs[14, 1, 0] < 0 < demo.exprdirs[13, 1, 0]
+    # orthogonal directions (scaled): Gram matrix of the unit-normalised bases is the identity
+    for dirs in (demo.shapedirs, demo.exprdirs):
+        q = dirs.reshape(-1, dirs.shape[-1])
+        q = q / np.linalg.norm(q, axis=0)
+        np.testing.assert_allclose(q.T @ q, np.eye(q.shape[1]), atol=1e-5)

@@ -1,7 +1,89 @@
-"""CLI: dataset commands (not built yet)."""
+"""CLI: ``hdtf3d dataset`` — many videos (or HDTF annotations) into one resumable shard directory."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import click
 
-COMMANDS: list[click.Command] = []
+from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
+
+
+@click.command(
+    "dataset",
+    help=(
+        "Track many videos into one shard directory, in parallel, resumably.\n\n"
+        "INPUT: video files, folders (searched recursively), globs, or .txt files listing paths. With "
+        "--hdtf-annotations DIR (the HDTF_dataset folder of github.com/MRzzm/HDTF) each annotated interval "
+        "of a source video (RD_Radio11.mp4 or Radio11.mp4) becomes clip RD_Radio11_<k>.\n\n"
+        "Clips whose shard is valid and made with the same config + assets are skipped, so an "
+        "interrupted run (even kill -9) is resumed by running the same command again. Failed clips go to "
+        "SHARDS/_failures.jsonl and never stop the batch.\n\n"
+        "Exit codes: 0 every clip ok; 1 some clips failed (see _failures.jsonl); 2 usage error."
+    ),
+)
+@click.argument("inputs", nargs=-1, required=True, metavar="INPUT...")
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Shard directory (created if needed).")
+@click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Clips tracked in parallel; threads per worker = cores // workers.")
+@click.option("--backend", default="loky", show_default=True, type=click.Choice(["loky", "ray"]),
+              help="loky: local process pool; ray: Ray tasks (pip install 'hdtf3d[ray]').")
+@click.option("--ray-address", default=None, metavar="ADDR",
+              help="Ray cluster to join ('auto' after `ray start --head`, or ray://host:10001); "
+                   "default: a local Ray instance.")
+@click.option("--hdtf-annotations", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder with HDTF's <RD|WDA|WRA>_annotion_time.txt (+ crop/resolution/url files).")
+@click.option("--split-test", type=int, default=None, metavar="K",
+              help="Seeded speaker-disjoint split with about K test clips.")
+@click.option("--split-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Split file: lines '<clip_id> train|test', or JSON.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of --split-test.")
+@click.option("--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Asset folder (default: $HDTF3D_ASSETS, user cache, bundled demo).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@one_line_errors
+def dataset(
+    inputs: tuple[str, ...],
+    out_dir: Path,
+    workers: int,
+    backend: str,
+    ray_address: str | None,
+    hdtf_annotations: Path | None,
+    split_test: int | None,
+    split_file: Path | None,
+    seed: int,
+    assets_dir: Path | None,
+    as_json: bool,
+) -> None:
+    from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset
+    from pipelines.dataset_summary import format_summary
+
+    if split_test is not None and split_file is not None:
+        raise click.UsageError("--split-test and --split-file are mutually exclusive")
+    if ray_address is not None and backend != "ray":
+        raise click.UsageError("--ray-address needs --backend ray")
+    if backend == "ray":
+        from hdtf3d.errors import require
+
+        require("ray", extra="ray")
+    plan = plan_dataset(inputs, hdtf_annotations)
+    split = choose_split(plan, split_test, split_file, seed)
+
+    from hdtf3d.assets.registry import resolve_assets
+    from pipelines.track import TrackConfig
+
+    assets = resolve_assets(assets_dir)
+    options = RunOptions(workers=workers, backend=backend, ray_address=ray_address,
+                         progress=sys.stderr.isatty() or not as_json)
+    summary = run_dataset(plan, split, out_dir, TrackConfig(), assets, options)
+    if as_json:
+        emit_json(summary)
+    else:
+        click.echo(format_summary(summary))
+    sys.exit(EXIT_PROBLEMS if summary["clips"]["failed"] else EXIT_OK)
+
+
+COMMANDS: list[click.Command] = [dataset]

@@ -1,0 +1,200 @@
+"""Dataset orchestration: loky pool, failure ledger, worker crashes, resume, kill -9, split in the manifest.
+
+These use ``fake_tracker`` (a light stand-in for ``pipelines.track`` with the same interface) so they run in
+seconds; the end-to-end run of the real tracker lives in test_dataset_e2e.py.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hdtf3d.shards.manifest import load_manifest
+from hdtf3d.shards.validate import validate_dir
+from pipelines.dataset import FAILURES_NAME, RunOptions, choose_split, plan_dataset, run_dataset
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE), str(REPO), os.environ.get("PYTHONPATH", "")])
+FAKE = "fake_tracker"
+
+
+def _videos(folder: Path, spec: dict[str, str]) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, commands in spec.items():
+        (folder / name).write_text(commands)
+    return folder
+
+
+def _run(videos: Path, out: Path, workers: int = 2, tag: int = 1, **split: object) -> dict:
+    plan = plan_dataset([videos])
+    sp = choose_split(plan, split.get("split_test"), split.get("split_file"), 0)  # type: ignore[arg-type]
+    opts = RunOptions(workers=workers, progress=False, track_module=FAKE)
+    return run_dataset(plan, sp, out, {"tag": tag}, None, opts)
+
+
+def _ledger(out: Path) -> dict[str, dict]:
+    path = out / FAILURES_NAME
+    if not path.exists():
+        return {}
+    return {r["clip"]: r for r in map(json.loads, path.read_text().splitlines())}
+
+
+MIXED = {
+    "spk1_000.mp4": "ok 12",
+    "spk1_001.mp4": "ok 7",
+    "spk2_000.mp4": "ok 30",
+    "corrupt.mp4": "media",
+    "faceless.mp4": "noface",
+}
+
+
+def test_mixed_batch_ledger_split_and_resume(tmp_path: Path) -> None:
+    videos = _videos(tmp_path / "v", MIXED)
+    out = tmp_path / "out"
+    summary = _run(videos, out, split_test=1)
+    assert summary["clips"] == {"total": 5, "ok": 3, "failed": 2, "skipped": 0}
+    assert summary["frames"] == 49 and summary["video_hours"] == pytest.approx(49 / 25 / 3600)
+    ledger = _ledger(out)
+    assert {c: (r["stage"], r["error"]) for c, r in ledger.items()} == {
+        "corrupt": ("decode", "MediaError"),
+        "faceless": ("perception", "NoFaceError"),
+    }
+    assert all(r["video"].endswith(f"{c}.mp4") and r["message"] for c, r in ledger.items())
+    report = validate_dir(out)
+    assert report.ok, report.to_json()
+    manifest = load_manifest(out)
+    assert sorted(manifest["clips"]) == ["spk1_000", "spk1_001", "spk2_000"]
+    assert manifest["split"]["method"] == "speaker"
+    sides = {c: e["split"] for c, e in manifest["clips"].items()}
+    assert sides["spk1_000"] == sides["spk1_001"]  # one speaker never straddles the split
+    assert manifest["split"]["test_clips"] == 1 and manifest["split"]["train_clips"] == 4
+
+    # Rerun: nothing recomputed, same failures. Then fix one clip: it leaves the ledger.
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("*.parquet")}
+    again = _run(videos, out, split_test=1)
+    assert again["clips"] == {"total": 5, "ok": 0, "failed": 2, "skipped": 3}
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.parquet")} == before
+    (videos / "faceless.mp4").write_text("ok 5")
+    fixed = _run(videos, out, split_test=1)
+    assert fixed["clips"]["ok"] == 1 and "faceless" not in _ledger(out)
+    assert validate_dir(out).ok
+
+
+def test_worker_death_is_isolated_to_its_clip(tmp_path: Path) -> None:
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 3", "segfault.mp4": "sleep 0.2 crash", "z.mp4": "ok 2"})
+    out = tmp_path / "out"
+    res = _run(videos, out, workers=2)
+    assert res["clips"] == {"total": 3, "ok": 2, "failed": 1, "skipped": 0}
+    row = _ledger(out)["segfault"]
+    assert (row["stage"], row["error"]) == ("worker", "TerminatedWorkerError")
+    assert validate_dir(out).ok
+
+
+def test_config_change_recomputes_and_failure_drops_stale_shard(tmp_path: Path) -> None:
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4", "b.mp4": "ok 5"})
+    out = tmp_path / "out"
+    assert _run(videos, out, workers=1)["clips"]["ok"] == 2
+    (videos / "b.mp4").write_text("media")
+    res = _run(videos, out, workers=1, tag=2)
+    assert res["clips"] == {"total": 2, "ok": 1, "failed": 1, "skipped": 0}
+    assert not (out / "b.parquet").exists() and not (out / "b.wav").exists()
+    assert sorted(load_manifest(out)["clips"]) == ["a"]
+    assert validate_dir(out).ok
+
+
+def _files(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(out.iterdir()) if not p.name.endswith(".lock")}
+
+
+_SCRIPT = """
+import sys
+from pathlib import Path
+from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset
+plan = plan_dataset([sys.argv[1]])
+run_dataset(plan, choose_split(plan, 2, None, 7), Path(sys.argv[2]), {"tag": 1}, None,
+            RunOptions(workers=2, progress=False, track_module="fake_tracker"))
+"""
+
+
+def _run_like_script(videos: Path, out: Path) -> dict:
+    plan = plan_dataset([videos])
+    opts = RunOptions(workers=2, progress=False, track_module=FAKE)
+    return run_dataset(plan, choose_split(plan, 2, None, 7), out, {"tag": 1}, None, opts)
+
+
+def test_kill9_then_rerun_equals_uninterrupted(tmp_path: Path) -> None:
+    spec = {f"s{i}_000.mp4": f"sleep 0.3 ok {10 + i}" for i in range(6)}
+    spec["bad.mp4"] = "media"
+    videos = _videos(tmp_path / "v", spec)
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    _run_like_script(videos, ref)  # uninterrupted reference (in-process: same code path as the script)
+    cmd = [sys.executable, "-c", _SCRIPT, str(videos)]
+
+    proc = subprocess.Popen([*cmd, str(killed)], env=os.environ, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not list(killed.glob("*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)  # the orchestrator and its workers, mid-run
+    proc.wait()
+    done_before = {p.name: p.stat().st_mtime_ns for p in killed.glob("*.parquet")}
+    assert 1 <= len(done_before) < 6
+    _run_like_script(videos, killed)
+    assert _files(killed) == _files(ref)
+    # clips finished before the kill were not recomputed
+    assert {n: (killed / n).stat().st_mtime_ns for n in done_before} == done_before
+    assert validate_dir(killed).ok
+
+
+def test_ray_backend_local_instance(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4", "b.mp4": "media"})
+    plan = plan_dataset([videos])
+    opts = RunOptions(workers=2, backend="ray", progress=False, track_module=FAKE)
+    res = run_dataset(plan, choose_split(plan, None, None, 0), tmp_path / "out", {"tag": 1}, None, opts)
+    assert res["clips"] == {"total": 2, "ok": 1, "failed": 1, "skipped": 0}
+    assert validate_dir(tmp_path / "out").ok
+
+
+def test_ray_missing_gives_pip_line(tmp_path: Path) -> None:
+    try:
+        import ray  # noqa: F401
+
+        pytest.skip("ray is installed")
+    except ImportError:
+        pass
+    from click.testing import CliRunner
+
+    from hdtf3d.cli import main
+
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    res = CliRunner().invoke(main, ["dataset", str(videos), "-o", str(tmp_path / "o"), "--backend", "ray"])
+    assert res.exit_code == 2
+    assert "pip install 'hdtf3d[ray]'" in res.output
+
+
+@pytest.mark.parametrize("args", [
+    ["missing_dir", "-o", "o"],
+    ["VIDEOS", "-o", "o", "--split-test", "1", "--split-file", "f.txt"],
+    ["VIDEOS", "-o", "o", "--workers", "0"],
+    ["VIDEOS", "-o", "o", "--ray-address", "auto"],
+])
+def test_cli_usage_errors(tmp_path: Path, args: list[str]) -> None:
+    from click.testing import CliRunner
+
+    from hdtf3d.cli import main
+
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    argv = [str(videos) if a == "VIDEOS" else str(tmp_path / a) if a in ("missing_dir", "o") else a
+            for a in args]
+    res = CliRunner().invoke(main, ["dataset", *argv])
+    assert res.exit_code == 2, res.output

@@ -20,7 +20,9 @@ from hdtf3d.media.audio import wav_bytes
 from hdtf3d.shards.columns import empty_columns
 from hdtf3d.shards.manifest import manifest_entry, update_manifest
 from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
+from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
 from hdtf3d.train.geometry import FaceGeometry, load_geometry, project
+from hdtf3d.train.trainer import train
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO_DIR = REPO / "hdtf3d" / "assets" / "demo" / "face_model"
@@ -31,6 +33,9 @@ SEGMENT = 6  # frames per tone
 IMAGE = (256, 256)
 CAMERA = {"cam_rotation": [0.05, -0.1, 0.0], "cam_translation": [0.0, 0.0, 0.6], "focal_px": 600.0,
           "principal_point_px": [128.0, 128.0]}
+TINY = ModelConfig(conv_channels=(8, 16), res_blocks=1, first_stride=2, audio_dim=32, model_dim=32, heads=2,
+                   layers=1, ff_dim=64, style_dim=8, head_hidden=64)  # a network that trains in seconds
+DATA = DataConfig(window=6, stride=2)
 CLIPS = {"spkA_000": "train", "spkA_001": "train", "spkB_000": None, "spkA_002": "test"}
 
 
@@ -139,3 +144,13 @@ def shard_dir(tmp_path_factory: pytest.TempPathFactory, geometry: FaceGeometry) 
     for seed, (clip_id, split) in enumerate(CLIPS.items()):
         write_clip(d, clip_id, split, n=40, seed=seed, geometry=geometry, nan_tail=4 if seed == 1 else 0)
     return d
+
+
+@pytest.fixture(scope="session")
+def trained_run(shard_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run directory after 250 stage-1 steps of the tiny network on ``shard_dir``."""
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("run")
+    config = TrainConfig(steps=250, batch_size=8, lr=2e-3, data=DATA, checkpoint_every=1000)
+    train(shard_dir, run, config, TINY)
+    return run

@@ -12,28 +12,17 @@ from click.testing import CliRunner
 from torch.utils.data import default_collate
 
 from hdtf3d.cli import main
-from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
+from hdtf3d.train.config import ModelConfig, TrainConfig
 from hdtf3d.train.dataset import ShardWindows
 from hdtf3d.train.geometry import FaceGeometry, project
 from hdtf3d.train.losses import mouth_closure_loss, predicted_lips_px, regression_loss
 from hdtf3d.train.trainer import evaluate, load_checkpoint, train
 
-TINY = ModelConfig(conv_channels=(8, 16), res_blocks=1, first_stride=2, audio_dim=32, model_dim=32, heads=2,
-                   layers=1, ff_dim=64, style_dim=8, head_hidden=64)
-DATA = DataConfig(window=6, stride=2)
+from .conftest import DATA, TINY
 
 
 def _losses(log: Path) -> list[float]:
     return [json.loads(line)["loss"] for line in log.read_text().splitlines()]
-
-
-@pytest.fixture(scope="session")
-def trained_run(shard_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.set_num_threads(1)
-    run = tmp_path_factory.mktemp("run")
-    config = TrainConfig(steps=250, batch_size=8, lr=2e-3, data=DATA, checkpoint_every=1000)
-    train(shard_dir, run, config, TINY)
-    return run
 
 
 def test_overfits_tiny_set(trained_run: Path) -> None:

@@ -1,0 +1,105 @@
+"""Inference to a shard (validates) and emotion templates / manipulation."""
+
+from __future__ import annotations
+
+import wave
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from hdtf3d.cli import main
+from hdtf3d.shards.reader import read_shard
+from hdtf3d.shards.validate import validate_shard
+from hdtf3d.train.animate import AnimateConfig, animate, predict_sequence
+from hdtf3d.train.emotion import (
+    MOUTH_DIMS,
+    apply_emotion,
+    build_templates,
+    emotion_weights,
+    load_templates,
+    save_templates,
+)
+from hdtf3d.train.geometry import FaceGeometry
+from hdtf3d.train.trainer import load_checkpoint
+
+
+def _duration(wav: Path) -> float:
+    with wave.open(str(wav)) as w:
+        return w.getnframes() / w.getframerate()
+
+
+def test_animate_writes_valid_shard(shard_dir: Path, trained_run: Path, geometry: FaceGeometry,
+                                    tmp_path: Path) -> None:
+    audio = shard_dir / "spkA_002.wav"
+    out = tmp_path / "anim_000.parquet"
+    summary = animate(audio, trained_run / "last.pt", shard_dir / "spkA_000.parquet",
+                      shard_dir / "spkB_000.parquet", out, geometry, AnimateConfig(fps=30.0, style=1))
+    n = round(_duration(audio) * 30.0)
+    assert summary["frames"] == n
+    assert validate_shard(out) == []
+    s = read_shard(out)
+    assert s.num_frames == n and s.array("face_found").all()
+    assert np.allclose(np.diff(s.array("timestamp_s")), 1 / 30.0)
+    assert np.isfinite(s.array("landmarks_px")).all()
+    assert (tmp_path / "anim_000.wav").exists()
+
+
+def test_predict_sequence_covers_every_frame(trained_run: Path) -> None:
+    model = load_checkpoint(trained_run / "last.pt").model
+    mel = np.random.default_rng(0).normal(size=(14, 16, 80)).astype(np.float32)
+    e, j = predict_sequence(model, mel, 0)
+    assert e.shape == (14, 50) and j.shape == (14, 3)
+    e_head, _ = predict_sequence(model, mel[:12], 0)  # the shifted last window keeps frames < 12
+    assert np.allclose(e[:12], e_head, atol=1e-6)
+    e_short, _ = predict_sequence(model, mel[:3], 0)
+    assert e_short.shape == (3, 50)
+
+
+def test_emotion_mask_leaves_mouth_dims() -> None:
+    rng = np.random.default_rng(1)
+    psi, template = rng.normal(size=(5, 50)).astype(np.float32), rng.normal(size=50).astype(np.float32)
+    out = apply_emotion(psi, template, 0.7)
+    assert np.array_equal(out[:, list(MOUTH_DIMS)], psi[:, list(MOUTH_DIMS)])  # paper dims 1 and 4
+    others = [i for i in range(50) if i not in MOUTH_DIMS]
+    assert np.allclose(out[:, others], psi[:, others] + 0.7 * template[others], atol=1e-6)
+    for bad in (-0.1, 1.01):
+        with pytest.raises(ValueError):
+            emotion_weights(bad)
+
+
+def test_emotion_templates_average_labelled_frames(shard_dir: Path, tmp_path: Path) -> None:
+    labels = tmp_path / "labels.csv"
+    labels.write_text("clip_id,frame_index,emotion\nspkA_000,0,happy\nspkA_000,7,happy\n"
+                      "spkB_000,3,angry\nspkA_001,39,angry\n")  # frame 39 of spkA_001 has no face
+    t = build_templates(shard_dir, labels)
+    psi_a, psi_b = read_shard(shard_dir / "spkA_000.parquet"), read_shard(shard_dir / "spkB_000.parquet")
+    assert t.names == ["angry", "happy"] and t.counts.tolist() == [1, 2]
+    happy = (psi_a.array("expression")[0] + psi_a.array("expression")[7]) / 2
+    assert np.allclose(t.template("happy"), happy, atol=1e-6)
+    assert np.allclose(t.template("angry"), psi_b.array("expression")[3], atol=1e-6)
+    path = tmp_path / "t.npz"
+    path.write_bytes(save_templates(t))
+    assert np.array_equal(load_templates(path).templates, t.templates)
+
+
+def test_cli_emotion_template_and_weight_range(shard_dir: Path, tmp_path: Path) -> None:
+    labels = tmp_path / "labels.csv"
+    labels.write_text("clip_id,frame_index,emotion\nspkA_000,1,sad\n")
+    out = tmp_path / "templates.npz"
+    r = CliRunner().invoke(main, ["emotion-template", str(shard_dir), "--labels", str(labels), "-o", str(out),
+                                  "--json"])
+    assert r.exit_code == 0, r.output
+    assert load_templates(out).names == ["sad"]
+    base = ["animate", str(shard_dir / "spkA_002.wav"), "--checkpoint", str(labels), "--reference",
+            str(shard_dir / "spkA_000.parquet"), "--camera-from", str(shard_dir / "spkA_000.parquet"),
+            "-o", str(tmp_path / "x.parquet"), "--emotion", "sad", "--templates", str(out)]
+    for bad in ("1.5", "-0.2"):
+        r = CliRunner().invoke(main, [*base, "--emotion-weight", bad])
+        assert r.exit_code == 2 and "emotion-weight" in r.output
+    bad_labels = tmp_path / "bad.csv"
+    bad_labels.write_text("clip,frame\nx,1\n")
+    r = CliRunner().invoke(main, ["emotion-template", str(shard_dir), "--labels", str(bad_labels), "-o",
+                                  str(out)])
+    assert r.exit_code == 2 and "header" in r.output

@@ -1,7 +1,160 @@
-"""CLI: assets commands (not built yet)."""
+"""CLI: ``hdtf3d assets list|check|install-flame|export-emoca|build-demo``."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import click
 
-COMMANDS: list[click.Command] = []
+from hdtf3d.assets.registry import ENV_VAR, resolve_assets, user_assets_dir
+from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.errors import EXIT_ASSET, EXIT_CODES_HELP, EXIT_OK
+
+ORDER_HELP = (
+    f"Resolution order, first match per asset: --assets DIR, ${ENV_VAR}, the user cache dir "
+    f"({user_assets_dir()}), the bundled demo assets."
+)
+ASSETS_OPTION = click.option(
+    "--assets",
+    "assets_dir",
+    type=click.Path(path_type=Path, file_okay=False, exists=True),
+    help="Assets folder (with a manifest.json) searched first.",
+)
+
+
+@click.group(
+    "assets",
+    help=(
+        "Model files the pipeline uses: FLAME face model + MediaPipe embedding, EMOCA-v2 encoders, "
+        "MediaPipe detector/mesh/iris. Real FLAME/EMOCA weights are registration-only: install them with "
+        "install-flame / export-emoca; otherwise the bundled, clearly labelled demo assets are used.\n\n"
+        + ORDER_HELP
+    ),
+)
+def assets() -> None:
+    pass
+
+
+def _print_table(describe: dict[str, dict[str, object]], problems: dict[str, str | None]) -> None:
+    for asset_id, info in describe.items():
+        kind = "DEMO" if info["demo"] else "real"
+        sha = str(info["sha256"] or "-")[:12]
+        status = "" if problems.get(asset_id, None) is None else "  PROBLEM"
+        click.echo(f"{asset_id:20s} {kind:4s} {str(info['source']):15s} {sha:12s} {info['file']}{status}")
+
+
+@assets.command("list", help="List the asset in use for each id: demo or real, where from, sha256.\n\n"
+                + ORDER_HELP + "\n\nExit codes: 0 ok; 5 a manifest is unreadable.")  # fmt: skip
+@ASSETS_OPTION
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+@one_line_errors
+def list_assets(assets_dir: Path | None, as_json: bool) -> None:
+    found = resolve_assets(assets_dir)
+    if as_json:
+        emit_json({"assets": found.describe(), "any_demo": found.any_demo, "problems": found.problems})
+        return
+    _print_table(found.describe(), dict(found.problems))
+    for problem in found.problems.values():
+        click.echo(problem, err=True)
+
+
+@assets.command(
+    "check",
+    help=(
+        "Verify every asset the pipeline needs: present and matching its manifest sha256 (cached by size "
+        "and mtime). Prints one line per problem, with the command that fixes it.\n\n"
+        + ORDER_HELP
+        + "\n\nExit codes: 0 all assets usable; 5 something is missing or corrupt."
+    ),
+)
+@ASSETS_OPTION
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+@one_line_errors
+def check(assets_dir: Path | None, as_json: bool) -> None:
+    found = resolve_assets(assets_dir)
+    problems = found.check()
+    bad = {k: v for k, v in problems.items() if v is not None}
+    if as_json:
+        emit_json({"assets": found.describe(), "any_demo": found.any_demo, "problems": bad, "ok": not bad})
+    else:
+        _print_table(found.describe(), dict(problems))
+        for line in bad.values():
+            click.echo(f"hdtf3d: error: {line}", err=True)
+        click.echo(f"{len(problems) - len(bad)}/{len(problems)} assets ok" + (
+            "; DEMO assets in use (outputs are not meaningful)" if found.any_demo else ""))  # fmt: skip
+    sys.exit(EXIT_ASSET if bad else EXIT_OK)
+
+
+@assets.command(
+    "install-flame",
+    help=(
+        "Validate a FLAME model (FLAME 2020 generic_model.pkl, FLAME 2023 .pkl, or .npz; loaded without "
+        "chumpy and without running pickled code) and its MediaPipe landmark embedding "
+        "(mediapipe_landmark_embedding.npz), copy both into DIR (default: the user cache dir) and record "
+        "their sha256 in DIR/manifest.json.\n\n"
+        "Example: hdtf3d assets install-flame FLAME2020/generic_model.pkl --embedding "
+        "mediapipe_landmark_embedding.npz\n\n" + EXIT_CODES_HELP
+    ),
+)
+@click.argument("model", type=click.Path(path_type=Path, dir_okay=False, exists=True))
+@click.option("--embedding", type=click.Path(path_type=Path, dir_okay=False, exists=True),
+              help="FLAME's MediaPipe landmark embedding .npz (needed unless DIR has one).")  # fmt: skip
+@click.option("--to", "to", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help=f"Assets folder to install into [default: {user_assets_dir()}].")  # fmt: skip
+@one_line_errors
+def install_flame_cmd(model: Path, embedding: Path | None, to: Path | None) -> None:
+    from hdtf3d.assets.install import install_flame
+
+    entries = install_flame(model, embedding, to)
+    for asset_id, entry in entries.items():
+        click.echo(f"installed {asset_id}: {entry['file']} sha256 {entry['sha256'][:12]}")
+
+
+@assets.command(
+    "export-emoca",
+    help=(
+        "Export a real EMOCA(-v2) checkpoint's coarse (E_c) and expression (E_e) encoders to ONNX "
+        "(opset 17, dynamic batch; input 'image' (B,3,224,224) float32 RGB in [0,1]), check onnxruntime "
+        "against torch on a random batch (max abs diff <= 1e-4, printed) and write DIR/manifest.json with "
+        "the sha256s. The checkpoint is read without running pickled code.\n\n"
+        "Example: hdtf3d assets export-emoca EMOCA_v2_lr_mse_20/detail/checkpoints/deca-epoch=10.ckpt "
+        "-o ~/.cache/hdtf3d/assets\n\n" + EXIT_CODES_HELP
+    ),
+)
+@click.argument("checkpoint", type=click.Path(path_type=Path, dir_okay=False, exists=True))
+@click.option("-o", "--out", "out_dir", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="Assets folder to write the ONNX files and manifest.json into.")  # fmt: skip
+@click.option("--expression-pose", type=click.Choice(["jaw", "global"]), default=None,
+              help="What E_e's 3 extra outputs are if it has 53 (default: jaw, as in EMOCA-v2).")  # fmt: skip
+@one_line_errors
+def export_emoca_cmd(checkpoint: Path, out_dir: Path, expression_pose: str | None) -> None:
+    from hdtf3d.encoders.export import export_emoca
+
+    entries = export_emoca(checkpoint, out_dir, expression_pose)  # type: ignore[arg-type]
+    for asset_id, entry in entries.items():
+        click.echo(f"wrote {asset_id}: {out_dir / entry['file']} sha256 {entry['sha256'][:12]} "
+                   f"outputs {','.join(entry['outputs'])}")  # fmt: skip
+
+
+@assets.command(
+    "build-demo",
+    help=(
+        "Rebuild the bundled demo assets in hdtf3d/assets/demo: MediaPipe models from the "
+        "mediapipe==0.10.21 wheel (pip download), the demo face model on MediaPipe's canonical mesh, and "
+        "the demo EMOCA-v2 encoders (seeded weights, DEMO — NOT MEANINGFUL; ~200 MB, not committed, "
+        "built by `make setup` with --encoders-only). Rewrites the demo manifest.json.\n\n" + EXIT_CODES_HELP
+    ),
+)
+@click.option("--encoders-only", is_flag=True, help="Only (re)build the demo encoders (no download).")
+@click.option("--wheel", type=click.Path(path_type=Path, dir_okay=False, exists=True), default=None,
+              help="Use this mediapipe wheel instead of downloading it.")  # fmt: skip
+@one_line_errors
+def build_demo_cmd(encoders_only: bool, wheel: Path | None) -> None:
+    from hdtf3d.assets.build_demo import build_demo
+
+    for path in build_demo(encoders_only=encoders_only, wheel=wheel):
+        click.echo(f"wrote {path}")
+
+
+COMMANDS: list[click.Command] = [assets]

@@ -52,7 +52,7 @@ def _round_sig(x: torch.Tensor, digits: int = 2) -> torch.Tensor:
     return torch.round(x / mag * scale) * mag / scale
 
 
-def _calibrate_batchnorm(module: ResnetRegressor, images: torch.Tensor) -> None:
+def calibrate_batchnorm(module: ResnetRegressor, images: torch.Tensor) -> None:
     """Set every BatchNorm's running stats from one train-mode pass over ``images`` (B,3,224,224)."""
     norms = [m for m in module.modules() if isinstance(m, nn.BatchNorm2d)]
     for norm in norms:
@@ -107,7 +107,7 @@ def build_demo_modules(seed: int = 0, width: int = 64) -> tuple[ResnetRegressor,
         (modules.coarse, COARSE_SPLITS),
         (modules.expression, expression_splits("jaw")),
     ):
-        _calibrate_batchnorm(module, images)
+        calibrate_batchnorm(module, images)
         _calibrate_head(module, images, splits, seed)
     return modules.coarse, modules.expression
 

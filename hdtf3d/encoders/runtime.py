@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from hdtf3d import threads
-from hdtf3d.encoders.emoca import COARSE_SPLITS
+from hdtf3d.encoders.emoca import COARSE_SPLITS, N_EXPRESSION
 from hdtf3d.encoders.preprocess import INPUT_NAME, to_model_input
-from hdtf3d.errors import AssetError
+from hdtf3d.errors import AssetError, MissingDependencyError
 from hdtf3d.types import EncoderCrops, FlameCodes
 
 #: accelerators tried first when present, CPU always last
@@ -32,8 +32,26 @@ class EncoderConfig:
     """Encoder stage settings."""
 
     batch_size: int = 32  #: crops per onnxruntime call
-    providers: tuple[str, ...] | None = None  #: None: the available ones of PREFERRED_PROVIDERS, in order
+    device: str = "auto"  #: auto: best available provider; cpu: CPU only; cuda: CUDA or an error
+    providers: tuple[str, ...] | None = None  #: explicit onnxruntime providers (overrides device)
     threads: int | None = None  #: intra-op threads per session; None: hdtf3d.threads.current().intra_op
+
+
+def choose_providers(config: EncoderConfig, available: list[str]) -> list[str]:
+    """onnxruntime providers for ``config`` given the ``available`` ones (MissingDependencyError for cuda)."""
+    if config.providers:
+        return list(config.providers)
+    if config.device == "cpu":
+        return ["CPUExecutionProvider"]
+    if config.device == "cuda":
+        if "CUDAExecutionProvider" not in available:
+            raise MissingDependencyError(
+                None, "--device cuda needs onnxruntime's CUDA provider: pip install onnxruntime-gpu"
+            )
+        return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    if config.device != "auto":
+        raise ValueError(f"device must be auto, cpu or cuda, not {config.device!r}")
+    return [p for p in PREFERRED_PROVIDERS if p in available]
 
 
 def _open(path: Path, config: EncoderConfig, required: set[str]):  # type: ignore[no-untyped-def]
@@ -44,8 +62,7 @@ def _open(path: Path, config: EncoderConfig, required: set[str]):  # type: ignor
     options = ort.SessionOptions()
     options.intra_op_num_threads = config.threads or threads.current().intra_op
     options.inter_op_num_threads = 1
-    available = set(ort.get_available_providers())
-    providers = list(config.providers or [p for p in PREFERRED_PROVIDERS if p in available])
+    providers = choose_providers(config, ort.get_available_providers())
     try:
         session = ort.InferenceSession(str(path), sess_options=options, providers=providers)
     except Exception as exc:  # noqa: BLE001 - onnxruntime raises several unrelated types
@@ -70,6 +87,11 @@ class EmocaEncoders:
         self.is_demo = any(m.get("hdtf3d.demo") == "true" for m in meta)  #: demo weights: not meaningful
 
     @property
+    def output_sizes(self) -> dict[str, int]:
+        """FlameCodes field -> width K of its (B, K) array."""
+        return dict(COARSE_SPLITS) | {"expression_coarse": N_EXPRESSION}
+
+    @property
     def providers(self) -> list[str]:
         """Execution providers in use (coarse session; both are opened alike)."""
         return list(self._coarse.get_providers())
@@ -91,8 +113,7 @@ class EmocaEncoders:
         """
         images = to_model_input(crops.images)
         valid = np.flatnonzero(np.asarray(crops.valid, bool))
-        sizes = dict(COARSE_SPLITS) | {"expression_coarse": 50}
-        out = {name: np.full((len(images), size), np.nan, np.float32) for name, size in sizes.items()}
+        out = {n: np.full((len(images), k), np.nan, np.float32) for n, k in self.output_sizes.items()}
         step = max(1, self.config.batch_size)
         for start in range(0, len(valid), step):
             rows = valid[start : start + step]

@@ -342,22 +342,36 @@ def iter_frame_batches(
     p = Path(path)
     cfg = config or DecodeConfig()
     _check_interval(p, batch_size, start_s, end_s)
-    container = open_media(p)
     try:
-        stream = _video_stream(container, p)
+        yield from _decode_clip(p, batch_size, start_s, end_s, cfg, seek=True)
+    except _SeekOvershoot:  # raised on the first decoded frame, before anything was yielded
+        yield from _decode_clip(p, batch_size, start_s, end_s, cfg, seek=False)
+
+
+class _SeekOvershoot(Exception):
+    """The seek landed after the requested start (the demuxer's index was wrong)."""
+
+
+def _decode_clip(path: Path, batch_size: int, start_s: float | None, end_s: float | None, cfg: DecodeConfig,
+                 seek: bool) -> Iterator[FrameBatch]:
+    container = open_media(path)
+    try:
+        stream = _video_stream(container, path)
         _configure_threads(stream, cfg)
         tb = stream.time_base
         if tb is None:
-            raise MediaError(p, "video stream has no time base")
+            raise MediaError(path, "video stream has no time base")
         start_ticks = _to_ticks(start_s, tb) if start_s is not None else None
         end_ticks = _to_ticks(end_s, tb) if end_s is not None else None
         stream_start = _stream_start_ticks(stream)
-        if start_ticks is not None and start_ticks > (stream_start or 0):
+        seeked = seek and start_ticks is not None and start_ticks > (stream_start or 0)
+        if seeked and start_ticks is not None:
             try:
                 container.seek(start_ticks, stream=stream, backward=True, any_frame=False)
             except av.FFmpegError as exc:
-                raise MediaError(p, f"cannot seek to {start_s} s: {one_line_reason(exc)}") from exc
-        yield from _decode_loop(container, stream, p, batch_size, start_ticks, end_ticks, stream_start, cfg)
+                raise MediaError(path, f"cannot seek to {start_s} s: {one_line_reason(exc)}") from exc
+        yield from _decode_loop(container, stream, path, batch_size, start_ticks, end_ticks, stream_start,
+                                cfg, seeked)
     finally:
         container.close()
 
@@ -371,6 +385,7 @@ def _decode_loop(
     end_ticks: int | None,
     stream_start: int | None,
     cfg: DecodeConfig,
+    seeked: bool,
 ) -> Iterator[FrameBatch]:
     tb = stream.time_base
     assert tb is not None
@@ -396,6 +411,10 @@ def _decode_loop(
         pts = frame.pts
         if pts is None:
             raise MediaError(path, "video frame without a presentation timestamp")
+        if seeked:
+            if start_ticks is not None and pts > start_ticks:
+                raise _SeekOvershoot
+            seeked = False
         if start_ticks is not None and pts < start_ticks:
             continue
         if end_ticks is not None and pts >= end_ticks:

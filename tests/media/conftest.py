@@ -89,15 +89,19 @@ def write_video(
     hflip: bool = False,
     audio: tuple[np.ndarray, int] | None = None,
     faststart: bool = False,
+    gop: int | None = None,
 ) -> Path:
     """Write (H, W, 3) uint8 frames; explicit pts in ms (time base 1/1000) for VFR; optional display
-    rotation (counter-clockwise degrees) / mirror and an AAC track (channels (C, S), rate)."""
+    rotation (counter-clockwise degrees) / mirror, an AAC track (channels (C, S), rate), a keyframe
+    interval (gop frames)."""
     options = {"movflags": "faststart"} if faststart else {}
     with av.open(str(path), "w", options=options) as container:
         stream = container.add_stream(VIDEO_CODEC, rate=fps)
         assert isinstance(stream, av.video.stream.VideoStream)
         stream.width, stream.height = frames[0].shape[1], frames[0].shape[0]
         stream.pix_fmt = "yuv420p"
+        if gop is not None:  # keyframe interval (frames)
+            stream.codec_context.gop_size = gop
         if pts_ms is not None:
             stream.codec_context.time_base = Fraction(1, 1000)
             stream.time_base = Fraction(1, 1000)

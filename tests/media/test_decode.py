@@ -63,6 +63,40 @@ def test_trim_half_open_interval(cfr_clip: Path) -> None:
     assert grey_index(images)[0] == 13 and ts[0] == pytest.approx(0.02, abs=1e-9)
 
 
+def test_seek_overshoot_falls_back_to_decoding_from_the_top(make_video, synth, monkeypatch) -> None:
+    import hdtf3d.media.decode as decode
+
+    clip = make_video("gop5.mp4", [synth.level_frame(i) for i in range(40)], gop=5)
+    real_open = decode.open_media
+    seeks: list[int] = []
+
+    class SeekTooFar:
+        """Container proxy whose seek lands 0.5 s after the target (a broken index)."""
+
+        def __init__(self, inner) -> None:  # type: ignore[no-untyped-def]
+            self.inner = inner
+
+        def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+            return getattr(self.inner, name)
+
+        def seek(self, offset: int, **kwargs):  # type: ignore[no-untyped-def]
+            seeks.append(offset)
+            tb = self.inner.streams.video[0].time_base
+            return self.inner.seek(offset + int(0.5 / tb), **kwargs)
+
+    opened: list[Path] = []
+
+    def open_media(path: Path) -> SeekTooFar:
+        opened.append(path)
+        return SeekTooFar(real_open(path))
+
+    monkeypatch.setattr(decode, "open_media", open_media)
+    images, ts, _, _ = decode_all(clip, start_s=0.4, end_s=0.6)
+    assert len(seeks) == 1 and len(opened) == 2  # one (bad) seek, then a plain decode from the top
+    np.testing.assert_array_equal(grey_index(images), np.arange(10, 15))
+    np.testing.assert_allclose(ts, np.arange(5) / 25, atol=1e-9)
+
+
 def test_vfr_trim(vfr_clip: Path, synth) -> None:
     _, ts, _, _ = decode_all(vfr_clip, start_s=0.16, end_s=0.52)
     kept = [p for p in synth.vfr_pts_ms if 160 <= p < 520]

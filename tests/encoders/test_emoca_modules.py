@@ -33,7 +33,8 @@ def test_full_size_state_dict_names_and_shapes_match_emoca() -> None:
     assert state["layers.2.weight"].shape == (236, 1024)
     assert state["encoder.layer4.0.downsample.0.weight"].shape == (2048, 1024, 1, 1)
     # a state dict built from EMOCA's names/shapes (values from another instance) loads strictly
-    other = {k: torch.randn_like(v.float()).to(v.dtype) for k, v in ResnetRegressor(N_COARSE).state_dict().items()}
+    fresh = ResnetRegressor(N_COARSE).state_dict()
+    other = {k: torch.randn_like(v.float()).to(v.dtype) for k, v in fresh.items()}
     coarse.load_state_dict(other, strict=True)
     assert torch.equal(coarse.state_dict()["layers.2.bias"], other["layers.2.bias"])
 

@@ -81,7 +81,8 @@ def test_runtime_runs_batches_and_merges_codes(demo_dir: Path) -> None:
     crops = _crops(5, 3)
     valid = np.array([True, True, False, True, True])
     codes = encoders.run(EncoderCrops(crops.images, crops.affine, valid))
-    assert codes.shape.shape == (5, 100) and codes.expression.shape == (5, 50) and codes.light_sh.shape == (5, 27)
+    assert codes.shape.shape == (5, 100) and codes.expression.shape == (5, 50)
+    assert codes.light_sh.shape == (5, 27) and codes.pose_jaw.shape == (5, 3)
     assert np.isnan(codes.cam_weak[2]).all() and np.isfinite(codes.cam_weak[valid]).all()
     assert 8.0 < float(np.nanmedian(codes.cam_weak[:, 0])) < 10.0
     # E_e replaces E_c's expression and jaw; E_c's expression is kept as expression_coarse

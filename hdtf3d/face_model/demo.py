@@ -5,9 +5,9 @@ Deterministic: the same ``canonical_face_model.obj`` gives byte-identical files.
 * Vertices: the 468 canonical-mesh vertices (the obj is in centimetres with x to the subject's
   left, y up, z out of the face -- already the schema's model space) converted to metres, plus 10
   iris points (ids 468..477: 468 = centre of the subject's right iris, 469..472 its ring; 473 =
-  centre of the left iris, 474..477 its ring). Ring order: the iris model returns (crop right, top,
-  crop left, bottom); MediaPipe runs it unflipped on one eye and flipped on the other, so the demo
-  uses the mirror-symmetric order right iris (+x, +y, -x, -y), left iris (-x, +y, +x, -y).
+  centre of the left iris, 474..477 its ring). Ring order: image-oriented for both eyes, as the
+  perception stage assembles them after un-mirroring the flipped eye (centre, image right, image up,
+  image left, image down), i.e. (+x, +y, -x, -y) in model space for both irises.
 * Faces: the obj's 898 triangles (0-based) plus 8 iris-disc triangles (centre + two ring points)
   so that every landmark, iris included, lies on the surface.
 * Joints (global, neck, jaw, left eye, right eye), regressed exactly by a locality-weighted
@@ -74,7 +74,7 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def iris_points(v: np.ndarray) -> np.ndarray:
     """The 10 iris points ``(10, 3)`` (ids 468..477) from the eye-contour landmarks of ``v (468, 3)``."""
     out = []
-    for contour, sx in ((RIGHT_EYE, 1.0), (LEFT_EYE, -1.0)):
+    for contour, sx in ((RIGHT_EYE, 1.0), (LEFT_EYE, 1.0)):
         c = v[list(contour)].mean(0)
         r = IRIS_RADIUS_M
         ring = [(sx * r, 0.0), (0.0, r), (-sx * r, 0.0), (0.0, -r)]
@@ -261,7 +261,7 @@ def identity_embedding(num_points: int, faces: np.ndarray) -> LandmarkEmbedding:
 def iris_triangles() -> np.ndarray:
     """``(8, 3)`` iris-disc triangles (centre + two ring points), counter-clockwise seen from the front."""
     tris: list[list[int]] = []
-    for centre, ccw in ((468, True), (473, False)):
+    for centre, ccw in ((468, True), (473, True)):
         ring = [centre + 1 + r for r in range(4)]
         ring = ring if ccw else ring[::-1]
         tris.extend([centre, ring[r], ring[(r + 1) % 4]] for r in range(4))

@@ -32,11 +32,10 @@ from pathlib import Path
 import av
 import av.container
 import av.video.stream
-import cv2
 import numpy as np
-from av.sidedata.sidedata import Type as SideDataType
 
 from hdtf3d.errors import MediaError
+from hdtf3d.media.orientation import Orientation, frame_orientation, orient_into
 from hdtf3d.threads import current as current_threads
 from hdtf3d.types import FrameBatch
 
@@ -82,57 +81,6 @@ class VideoInfo:
     start_time_s: float
 
 
-@dataclass(frozen=True)
-class Orientation:
-    """Right-angle display transform of stored frames: transpose first, then flip rows/columns."""
-
-    transpose: bool = False
-    flip_rows: bool = False
-    flip_cols: bool = False
-
-    @property
-    def rotation_deg(self) -> int:
-        """Counter-clockwise rotation in degrees, ignoring any mirror component (0, 90, 180, 270)."""
-        if self.transpose:
-            return 90 if self.flip_rows else 270
-        return 180 if self.flip_rows and self.flip_cols else 0
-
-
-def orientation_from_display_matrix(matrix: np.ndarray | None) -> Orientation | None:
-    """Display transform from an FFmpeg display matrix.
-
-    matrix: (9,) int32 16.16 fixed point ``[a b u c d v x y w]`` (None = no metadata). A stored pixel at
-    column ``p``, row ``q`` is shown at ``(a·p + c·q, b·p + d·q)`` (+ offset), which is the convention
-    ``ffmpeg`` uses to auto-rotate. Returns None for a non-right-angle rotation.
-    """
-    if matrix is None:
-        return Orientation()
-    a, b, c, d = (float(matrix[i]) / 65536.0 for i in (0, 1, 3, 4))
-    sa, sb, sc, sd = (int(round(x)) for x in (a, b, c, d))
-    if max(abs(a - sa), abs(b - sb), abs(c - sc), abs(d - sd)) > 1e-3:
-        return None
-    if sa == 0 and sd == 0 and abs(sb) == 1 and abs(sc) == 1:  # axes swapped: out[b·p, c·q] = src[q, p]
-        return Orientation(transpose=True, flip_rows=sb < 0, flip_cols=sc < 0)
-    if sb == 0 and sc == 0 and abs(sa) == 1 and abs(sd) == 1:  # out[d·q, a·p] = src[q, p]
-        return Orientation(transpose=False, flip_rows=sd < 0, flip_cols=sa < 0)
-    return None
-
-
-def orient_images(images: np.ndarray, orientation: Orientation) -> np.ndarray:
-    """Apply a display transform to a batch.
-
-    images: (B, H, W, C) -> (B, H', W', C) C-contiguous ((W, H) swapped when ``orientation.transpose``).
-    """
-    out = images
-    if orientation.transpose:
-        out = out.transpose(0, 2, 1, 3)
-    if orientation.flip_rows:
-        out = out[:, ::-1]
-    if orientation.flip_cols:
-        out = out[:, :, ::-1]
-    return np.ascontiguousarray(out) if out is not images else images
-
-
 def one_line_reason(exc: BaseException) -> str:
     """One-line reason from an FFmpeg/OS error (without repeating the file name)."""
     text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
@@ -166,15 +114,6 @@ def _configure_threads(stream: av.video.stream.VideoStream, config: DecodeConfig
     stream.codec_context.thread_count = count
 
 
-def _frame_orientation(frame: av.VideoFrame, path: Path) -> Orientation:
-    side = frame.side_data.get(SideDataType.DISPLAYMATRIX) if frame.side_data else None
-    matrix = np.frombuffer(bytes(side), dtype="<i4")[:9] if side is not None else None
-    orientation = orientation_from_display_matrix(matrix)
-    if orientation is None:
-        raise MediaError(path, f"unsupported display rotation {frame.rotation} deg (not a right angle)")
-    return orientation
-
-
 def _stream_start_ticks(stream: av.video.stream.VideoStream) -> int | None:
     return int(stream.start_time) if stream.start_time is not None else None
 
@@ -199,7 +138,7 @@ def probe_video(path: str | Path) -> VideoInfo:
             raise MediaError(p, f"cannot decode the first video frame: {one_line_reason(exc)}") from exc
         if first is None:
             raise MediaError(p, "video stream has no decodable frame")
-        orientation = _frame_orientation(first, p)
+        orientation = frame_orientation(first, p)
         width, height = (first.height, first.width) if orientation.transpose else (first.width, first.height)
         fps = _nominal_fps(stream)
         if stream.duration is not None:
@@ -251,27 +190,6 @@ def _rgb_into(frame: av.VideoFrame, orientation: Orientation, out: np.ndarray) -
     h, w = rgb.height, rgb.width
     rows = np.frombuffer(memoryview(plane), dtype=np.uint8).reshape(h, plane.line_size)
     orient_into(rows[:, : w * 3].reshape(h, w, 3), orientation, out)
-
-
-def orient_into(image: np.ndarray, orientation: Orientation, out: np.ndarray) -> None:
-    """Write one oriented image into ``out`` (OpenCV: cache-friendly, ~10x numpy's strided transpose).
-
-    image: (H, W, 3) uint8 (rows may be padded); out: (H', W', 3) uint8 C-contiguous, the displayed size.
-    Same result as :func:`orient_images`.
-    """
-    o = orientation
-    if not o.transpose:
-        if o.flip_rows or o.flip_cols:
-            cv2.flip(image, -1 if o.flip_rows and o.flip_cols else (0 if o.flip_rows else 1), dst=out)
-        else:
-            out[...] = image
-    elif o.flip_rows != o.flip_cols:
-        code = cv2.ROTATE_90_COUNTERCLOCKWISE if o.flip_rows else cv2.ROTATE_90_CLOCKWISE
-        cv2.rotate(image, code, dst=out)
-    else:
-        cv2.transpose(image, dst=out)
-        if o.flip_rows:  # and flip_cols: a transpose followed by a half turn
-            cv2.flip(out, -1, dst=out)
 
 
 class _BatchBuilder:
@@ -423,7 +341,7 @@ def _decode_loop(
         if builder is None:
             origin = pts if origin is None else origin
             builder = _BatchBuilder(batch_size, tb, origin, frame.width, frame.height,
-                                    _frame_orientation(frame, path))
+                                    frame_orientation(frame, path))
             size = (frame.width, frame.height)
         elif (frame.width, frame.height) != size:
             new_size = (frame.width, frame.height)

@@ -10,14 +10,11 @@ import pytest
 from hdtf3d.errors import MediaError
 from hdtf3d.media.decode import (
     DecodeConfig,
-    Orientation,
     TruncatedMediaError,
     iter_frame_batches,
-    orient_images,
-    orient_into,
-    orientation_from_display_matrix,
     probe_video,
 )
+from hdtf3d.media.orientation import Orientation, orient_images, orient_into, orientation_from_display_matrix
 from tests.conftest import shared_media
 
 

@@ -41,9 +41,11 @@ from hdtf3d.types import FrameBatch
 
 
 class TruncatedMediaError(MediaError):
-    """The video stopped decoding part-way; the frames before the failure were already yielded.
+    """The stream stopped decoding part-way (decode error, or it ends before its header says).
 
-    ``frames_decoded`` counts the frames yielded for the requested interval before the failure.
+    From :func:`iter_frame_batches`: the frames before the failure were already yielded and
+    ``frames_decoded`` counts them. From :func:`hdtf3d.media.audio.load_audio`: ``frames_decoded`` is
+    the number of output samples; call it with ``allow_truncated=True`` to get them.
     """
 
     def __init__(self, path: str | Path | None, reason: str, frames_decoded: int) -> None:

@@ -9,6 +9,7 @@ closure loss is zero at the ground truth.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,8 +32,8 @@ SR = 16000
 TONES_HZ = (300.0, 700.0, 1500.0, 3200.0)
 SEGMENT = 6  # frames per tone
 IMAGE = (256, 256)
-CAMERA = {"cam_rotation": [0.05, -0.1, 0.0], "cam_translation": [0.0, 0.0, 0.6], "focal_px": 600.0,
-          "principal_point_px": [128.0, 128.0]}
+CAMERA: dict[str, Any] = {"cam_rotation": [0.05, -0.1, 0.0], "cam_translation": [0.0, 0.0, 0.6],
+                          "focal_px": 600.0, "principal_point_px": [128.0, 128.0]}
 TINY = ModelConfig(conv_channels=(8, 16), res_blocks=1, first_stride=2, audio_dim=32, model_dim=32, heads=2,
                    layers=1, ff_dim=64, style_dim=8, head_hidden=64)  # a network that trains in seconds
 DATA = DataConfig(window=6, stride=2)
@@ -108,8 +109,9 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     cols["det_score"][:], cols["landmark_confidence"][:], cols["reprojection_px"][:] = 1.0, 1.0, 0.0
     z = torch.zeros(n, 3)
 
-    def rep(x: object) -> torch.Tensor:
-        return torch.tensor(x, dtype=torch.float32).expand(n, *np.shape(x))
+    def rep(x: Any) -> torch.Tensor:
+        t = torch.tensor(x, dtype=torch.float32)
+        return t.expand(n, *t.shape)
 
     with torch.no_grad():
         verts = geometry.vertices(torch.zeros(n, 100), torch.from_numpy(cols["expression"]),

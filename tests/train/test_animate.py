@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 import wave
 from pathlib import Path
 
@@ -9,6 +11,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from hdtf3d.assets.registry import sha256_file, write_manifest
 from hdtf3d.cli import main
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
@@ -103,3 +106,34 @@ def test_cli_emotion_template_and_weight_range(shard_dir: Path, tmp_path: Path) 
     r = CliRunner().invoke(main, ["emotion-template", str(shard_dir), "--labels", str(bad_labels), "-o",
                                   str(out)])
     assert r.exit_code == 2 and "header" in r.output
+
+
+def _assets_dir(face_assets: tuple[Path, Path], directory: Path) -> Path:
+    """An --assets folder holding the test face model + embedding with their sha256 in manifest.json."""
+    entries = {}
+    for asset_id, src in zip(("face_model", "mediapipe_embedding"), face_assets, strict=True):
+        shutil.copy(src, directory / src.name)
+        entries[asset_id] = {"file": src.name, "sha256": sha256_file(directory / src.name), "demo": True}
+    write_manifest(directory, entries)
+    return directory
+
+
+def test_cli_evaluate_and_animate(shard_dir: Path, trained_run: Path, face_assets: tuple[Path, Path],
+                                  tmp_path: Path) -> None:
+    demo = _assets_dir(face_assets, tmp_path)
+    ckpt = str(trained_run / "last.pt")
+    r = CliRunner().invoke(main, ["evaluate", ckpt, str(shard_dir), "--assets", str(demo), "--json"])
+    assert r.exit_code == 0, r.output
+    metrics = json.loads(r.output)
+    assert {"LDE", "LVE", "EDE", "EVE"} <= set(metrics) and metrics["face_model"]
+    out = tmp_path / "cli_anim.parquet"
+    r = CliRunner().invoke(main, ["animate", str(shard_dir / "spkA_002.wav"), "--checkpoint", ckpt,
+                                  "--style", "0", "--reference", str(shard_dir / "spkA_000.parquet"),
+                                  "--camera-from", str(shard_dir / "spkA_001.parquet"), "-o", str(out),
+                                  "--assets", str(demo), "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["frames"] == round(_duration(shard_dir / "spkA_002.wav") * 25)
+    assert validate_shard(out) == []
+    assert read_shard(out).metadata["demo_assets"] is True
+    r = CliRunner().invoke(main, ["evaluate", ckpt, str(shard_dir), "--assets", str(demo), "--style", "9"])
+    assert r.exit_code == 6 and "style 9" in r.output

@@ -145,6 +145,9 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
             base = load_checkpoint(init)
             if base.speakers != dataset.speakers:
                 raise ShardError(init, "the shard directory's training speakers differ from the checkpoint's")
+            if base.model.config.window != config.data.window:
+                t_ckpt = base.model.config.window
+                raise ShardError(init, f"checkpoint T={t_ckpt} != window {config.data.window}")
             model = base.model
         else:
             mc = model_config or ModelConfig()

@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hdtf3d.assets.registry import AssetSet
-from hdtf3d.encoders.runtime import EmocaEncoders
 from hdtf3d.face_model.flame import FaceModel, load_face_model
 from hdtf3d.face_model.landmarks import load_mediapipe_embedding, vertices_to_landmarks
-from hdtf3d.fitting.camera import fit_camera, weak_perspective_full
+from hdtf3d.fitting.camera import fit_camera
+from hdtf3d.fitting.projection import weak_perspective_full
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
@@ -46,25 +46,6 @@ class StageTimer:
             yield
         finally:
             self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
-
-
-def encode_valid(encoders: EmocaEncoders, crops: EncoderCrops) -> FlameCodes:
-    """Run the encoders on the crops of tracked frames only; other rows are NaN.  Shapes (B, K)."""
-    valid = np.asarray(crops.valid, dtype=bool)
-    n = valid.shape[0]
-    if valid.all():
-        return encoders.run(crops)
-    if not valid.any():
-        sizes = encoders.output_sizes
-        return FlameCodes(**{f: np.full((n, sizes[f]), np.nan, np.float32) for f in CODE_FIELDS})
-    sub = encoders.run(EncoderCrops(crops.images[valid], crops.affine[valid], valid[valid]))
-    out: dict[str, np.ndarray] = {}
-    for name in CODE_FIELDS:
-        part = np.asarray(getattr(sub, name), dtype=np.float32)
-        full = np.full((n, part.shape[1]), np.nan, np.float32)
-        full[valid] = part
-        out[name] = full
-    return FlameCodes(**out)
 
 
 @dataclass
@@ -181,11 +162,11 @@ def fit_and_smooth(
     have_values = ~missing
     interpolated = ~found & have_values
     low_conf = found & (gated | ~cam.ok | (arrays["confidence"] < config.perception.min_presence))
-    zeros3 = np.where(have_values[:, None], 0.0, np.nan)
+    zeros3 = np.where(have_values[:, None], np.zeros((n, 3)), np.nan)
     rot_for_weak = np.nan_to_num(smoothed["cam_rotation"])
     tr_for_weak = np.nan_to_num(smoothed["cam_translation"], nan=1.0)
     cam_weak_full = weak_perspective_full(
-        model_pts, rot_for_weak, tr_for_weak, cam.focal_px, cam.principal_point
+        rot_for_weak, tr_for_weak, cam.focal_px, cam.principal_point, model_points=model_pts
     )
     cam_weak_full[~have_values] = np.nan
     columns = {
@@ -221,6 +202,7 @@ def fit_and_smooth(
         "jitter_smoothed": _frame_jitter(np.nan_to_num(motion_s), found),
         "jitter_units": "mean L2 norm of frame-to-frame change of [expression, jaw]",
         "focal_px": float(cam.focal_px),
+        "focal_source": cam.focal_source,
         "max_faces_seen": int(arrays["num_faces"].max(initial=0)),
     }
     identity = {

@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hdtf3d.shards.schema import load_schema
-from hdtf3d.shards.writer import ShardWriter, empty_columns
+from hdtf3d.shards.columns import empty_columns
+from hdtf3d.shards.writer import ShardWriter
 
 if TYPE_CHECKING:
     from pipelines.clip_fit import FittedClip
@@ -39,7 +40,7 @@ def clip_columns(
     """All schema columns for the clip, shaped (N, *shape)."""
     schema = load_schema()
     n = arrays["face_found"].shape[0]
-    cols: dict[str, Any] = empty_columns(n, schema)
+    cols: dict[str, Any] = empty_columns(n, schema, include_optional=True)
     cols["clip_id"] = [clip_id] * n
     cols["frame_index"] = np.arange(n, dtype=np.int32)
     for column, source in _MEASURED.items():

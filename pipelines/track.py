@@ -20,15 +20,15 @@ import hdtf3d
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
 from hdtf3d.errors import MediaError, NoFaceError
-from hdtf3d.fitting.camera import CameraConfig
-from hdtf3d.fitting.kalman import KalmanGroupConfig, default_group_configs
+from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig
+from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.media.audio import load_audio, wav_bytes
 from hdtf3d.media.decode import TruncatedMediaError, iter_frame_batches, probe_video
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import atomic_write_bytes
-from pipelines.clip_fit import ClipMeasurements, StageTimer, encode_valid, fit_and_smooth
+from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
 from pipelines.shard_out import write_clip_shard
 
 
@@ -145,7 +145,7 @@ def track_clip(
             with timer("crop"):
                 crops = make_encoder_crops(batch, track, config.crop)
             with timer("encode"):
-                codes = encode_valid(encoders, crops)
+                codes = encoders.run(crops)
             meas.append(batch, track, crops, codes)
             if progress is not None:
                 progress(len(batch))
@@ -160,7 +160,7 @@ def track_clip(
     fitted = fit_and_smooth(arrays, (info.width, info.height), assets, config, timer)
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    audio = load_audio(video, spec.start_s, spec.end_s)
+    audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
     wav_path: Path | None = None
     if audio is not None:
         wav_path = out_dir / f"{spec.clip_id}.wav"

@@ -8,7 +8,7 @@ import numpy as np
 
 from hdtf3d.face_model.flame import FaceModel, FaceModelData
 from hdtf3d.face_model.landmarks import LandmarkEmbedding, vertices_to_landmarks
-from hdtf3d.fitting.camera import project_points
+from hdtf3d.fitting.projection import project_points
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ Parity: onnxruntime (CPU) vs torch on a seeded random batch; max abs diff must b
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,9 @@ def export_onnx(module: NamedOutputs, path: Path, metadata: dict[str, str]) -> P
     example = torch.zeros(1, 3, CROP_SIZE, CROP_SIZE)
     dynamic = {name: {0: "batch"} for name in [INPUT_NAME, *module.names]}
     tmp = path.with_name(path.name + ".tmp")
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        # the TorchScript exporter announces its own deprecation on every call; nothing to act on here
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
             module.eval(),
             (example,),

@@ -10,24 +10,23 @@ from typing import Literal
 class CameraConfig:
     """Rigid perspective camera fit to the 2D landmarks (see hdtf3d.fitting.camera).
 
-    focal_mode: "estimate" (default) fits one focal length for the clip (per-frame pycolmap focal
-        refinement on a subset of frames, then a joint robust scipy refinement of focal + those
-        frames' poses); "fov" fixes it from ``fov_deg``.
+    focal_mode: "estimate" (default) fits one focal length for the clip (joint robust refinement of
+        the focal + the poses of ``focal_frames`` frames); "fov" fixes it from ``fov_deg``.
     fov_deg: horizontal field of view in degrees; the focal in "fov" mode and the starting value of
         the estimate (default 30, a typical talking-head framing).
     fov_range_deg: (min, max) horizontal field of view bounding the estimated focal (default 8..90).
     principal_point: (cx, cy) in pixels, or None (default) for the image centre (w/2, h/2).
     focal_frames: how many valid frames, evenly spread over the clip, the focal estimate uses (40).
-    copies_at_max: pycolmap has no per-point weights: a landmark of the maximum weight is fed this
-        many times, lighter ones proportionally fewer (rounded; 0 copies = dropped). Default 2 gives
-        mesh 2, face oval 1, iris 0 copies with ``mediapipe_landmark_weights``.
-    robust_scale_px: scale in pixels of the robust losses: pycolmap's Cauchy loss in the per-frame
-        refinement and scipy's soft-L1 in the focal refinement (default 2.0).
+    copies_at_max: pycolmap's RANSAC has no per-point weights: a landmark of the maximum weight is fed
+        this many times, lighter ones proportionally fewer (rounded; 0 copies = dropped). Default 2
+        gives mesh 2, face oval 1, iris 0 copies with ``mediapipe_landmark_weights``. The LM
+        refinements use the weights exactly (points of weight 0 are unused everywhere).
+    robust_scale_px: scale in pixels of the Cauchy loss of every refinement (default 2.0).
     ransac_max_error_px: RANSAC inlier threshold in pixels (default 12.0, pycolmap's default).
     ransac_seed: RANSAC random seed, fixed for deterministic shards (default 0).
-    max_warm_gap_frames: a frame is warm-started from the last good pose when that pose is at most
-        this many frames back (default 5); otherwise, or when the warm refinement misses the gate,
-        RANSAC PnP re-initialises (tracking-loss recovery).
+    max_warm_gap_frames: a frame over the residual gate is first re-refined from the nearest earlier
+        good frame's pose when that is at most this many frames back (default 5); then RANSAC PnP
+        (tracking-loss recovery).
     residual_gate: a frame's fit is ok only if its RMS residual is at most this fraction of the
         diagonal of its landmarks' 2D bounding box (default 0.05, i.e. 15 px for a 300 px face).
     min_points: fewer usable landmarks than this and the frame is not fitted (default 12).

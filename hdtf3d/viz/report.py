@@ -67,7 +67,7 @@ def plot_clip(shard: Shard, out_dir: Path) -> list[Path]:
     axes[1].legend(loc="lower right", fontsize=7)
     for c in JITTER_COLUMNS:
         axes[2].plot(t[1:], velocity(shard.array(c).astype(np.float64)), lw=0.7, label=c)
-    axes[2].set_yscale("log")
+    axes[2].set_yscale("symlog", linthresh=1e-4)
     axes[2].set_ylabel("|velocity| / frame")
     axes[2].set_xlabel("time (s)")
     axes[2].legend(loc="upper right", fontsize=7)

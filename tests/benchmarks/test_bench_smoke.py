@@ -1,0 +1,79 @@
+"""The benchmark harness in --smoke mode (tiny inputs): checks the report's structure, never timings."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+FAMILIES = ("fitting", "stages", "encoder_ratio", "baseline", "dataset", "memory")
+GOALS = {  # family -> goal strings its summary rows must carry
+    "fitting": {"<= 1", "<= 0.1"},
+    "encoder_ratio": {">= 0.8"},
+    "baseline": {">= 3"},
+    "dataset": {">= 1.6"},
+    "memory": {"<= 1.2"},
+}
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
+    out = tmp_path_factory.mktemp("bench") / "smoke.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--smoke", "--output", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(out.read_text()), proc.stdout
+
+
+def test_record_has_machine_and_every_family(smoke_run: tuple[dict, str]) -> None:
+    record, _ = smoke_run
+    assert record["format"] == "hdtf3d-bench/1"
+    assert record["mode"] == "smoke"
+    assert record["machine"]["cpu_count"] >= 1
+    assert record["machine"]["date"][:4].isdigit()
+    assert list(record["families"]) == list(FAMILIES)
+    for name, fam in record["families"].items():
+        assert fam["error"] is None, (name, fam["error"])
+        assert fam["rows"], name
+        for row in fam["rows"]:
+            assert isinstance(row["value"], float) and math.isfinite(row["value"]), (name, row)
+            assert row["unit"]
+            assert (row["met"] is None) == (row["goal"] == ""), (name, row)
+        goals = {r["goal"] for r in fam["rows"] if r["goal"]}
+        assert GOALS.get(name, set()) <= goals, (name, goals)
+
+
+def test_stage_table_covers_both_resolutions(smoke_run: tuple[dict, str]) -> None:
+    record, _ = smoke_run
+    stages = record["families"]["stages"]
+    headers, rows = stages["table"]["headers"], stages["table"]["rows"]
+    assert len(headers) == 3 and "512x512" in headers[1] and "1280x720" in headers[2]
+    names = [r[0] for r in rows]
+    for stage in ("decode", "detection", "mesh", "iris", "crop", "encoders", "fit", "smooth"):
+        assert any(stage in n for n in names), stage
+    for res in ("512", "720p"):
+        ms = stages["details"][res]["ms_per_frame"]
+        assert all(v > 0 for v in ms.values()), ms
+
+
+def test_memory_and_dataset_measured_what_they_say(smoke_run: tuple[dict, str]) -> None:
+    record, _ = smoke_run
+    mem = record["families"]["memory"]["details"]
+    assert mem["long"]["frames"] > mem["short"]["frames"] > 0
+    assert mem["short"]["peak_rss_mb"] > 10
+    ds = record["families"]["dataset"]["details"]
+    assert ds["workers_1"]["frames"] == ds["workers_2"]["frames"] > 0
+
+
+def test_markdown_report_on_stdout(smoke_run: tuple[dict, str]) -> None:
+    _, stdout = smoke_run
+    assert "| benchmark | figure | value | goal | met |" in stdout
+    assert "CPU cores" in stdout and "noisy under load" in stdout
+    assert "SMOKE" in stdout

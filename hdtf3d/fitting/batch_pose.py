@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+_TOL = 1e-4  # relative robust-cost decrease below which a frame counts as converged
+
 
 def affine_init(model: np.ndarray, uv: np.ndarray, w: np.ndarray, focal_px: float,
                 principal_point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +90,7 @@ def _robust_cost(r: np.ndarray, w: np.ndarray, c2: float) -> np.ndarray:
 
 def refine_poses(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.ndarray, w: np.ndarray,
                  focal_px: float, principal_point: np.ndarray, loss_scale_px: float,
-                 iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+                 iterations: int = 12) -> tuple[np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on all frames at once from ``rot (B, 3, 3)``, ``trans (B, 3)``.
 
     model (B, K, 3), uv (B, K, 2), w (B, K) (0 = unused). Per-frame damping; a step is kept only
@@ -115,6 +117,8 @@ def refine_poses(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.n
         diag = np.diagonal(hess, axis1=1, axis2=2)
         damped = hess + (lam[idx, None] * np.maximum(diag, 1e-9))[..., None] * np.eye(6)
         step = -np.linalg.solve(damped, grad[..., None])[..., 0]
+        predicted = -np.einsum("bi,bi->b", grad, step) - 0.5 * np.einsum("bi,bij,bj->b", step, hess, step)
+        converged = predicted <= _TOL * cost[idx]  # the quadratic model promises no more progress
         new_rot = _exp_so3(step[:, :3]) @ rot[idx]
         new_trans = trans[idx] + step[:, 3:]
         ny, np_, nr = _residuals(new_rot, new_trans, model[idx], uv[idx], focal_px, pp)
@@ -127,7 +131,8 @@ def refine_poses(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.n
         cost[good] = new_cost[better]
         lam[good] = np.maximum(lam[good] / 3.0, 1e-7)
         lam[idx[~better]] *= 4.0
-        active[good[rel < 1e-7]] = False
+        active[good[rel < _TOL]] = False
+        active[idx[converged]] = False
         active[idx[~better][lam[idx[~better]] > 1e6]] = False
     return rot, trans
 

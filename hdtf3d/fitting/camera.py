@@ -165,7 +165,8 @@ def _update(ids: np.ndarray, r0: np.ndarray, t0: np.ndarray, model: np.ndarray, 
         return
     good = np.isfinite(r0).all((1, 2)) & np.isfinite(t0).all(1)
     ids, r0, t0 = ids[good], r0[good], t0[good]
-    r1, t1 = refine_poses(r0, t0, model[ids], uv[ids], w[ids], focal, pp, config.robust_scale_px)
+    r1, t1 = refine_poses(r0, t0, model[ids], uv[ids], w[ids], focal, pp, config.robust_scale_px,
+                          config.max_iterations)
     rms = _rms(r1, t1, model[ids], uv[ids], w[ids], focal, pp)
     better = rms < residual[ids]
     sel = ids[better]

@@ -22,6 +22,9 @@ class CameraConfig:
         gives mesh 2, face oval 1, iris 0 copies with ``mediapipe_landmark_weights``. The LM
         refinements use the weights exactly (points of weight 0 are unused everywhere).
     robust_scale_px: scale in pixels of the Cauchy loss of every refinement (default 2.0).
+    max_iterations: Levenberg-Marquardt iterations per frame at most (default 12). With a few px of
+        model mismatch the robust cost converges linearly; past ~10 iterations the pose moves by
+        well under the per-frame noise (measured on the HDTF demo clip).
     ransac_max_error_px: RANSAC inlier threshold in pixels (default 12.0, pycolmap's default).
     ransac_seed: RANSAC random seed, fixed for deterministic shards (default 0).
     max_warm_gap_frames: a frame over the residual gate is first re-refined from the nearest earlier
@@ -39,6 +42,7 @@ class CameraConfig:
     focal_frames: int = 40
     copies_at_max: int = 2
     robust_scale_px: float = 2.0
+    max_iterations: int = 12
     ransac_max_error_px: float = 12.0
     ransac_seed: int = 0
     max_warm_gap_frames: int = 5

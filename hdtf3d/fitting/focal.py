@@ -41,7 +41,8 @@ def estimate_focal(
     if model.shape[0] == 0:
         return f0, "fov_no_fit"
     rot, trans = affine_init(model, uv, w, f0, principal_point)
-    rot, trans = refine_poses(rot, trans, model, uv, w, f0, principal_point, config.robust_scale_px)
+    rot, trans = refine_poses(rot, trans, model, uv, w, f0, principal_point, config.robust_scale_px,
+                              config.max_iterations)
     keep = np.isfinite(trans).all(1) & (trans[:, 2] > 0)
     if not keep.any():
         return f0, "fov_no_fit"

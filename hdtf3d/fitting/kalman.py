@@ -50,15 +50,20 @@ def default_group_configs() -> dict[str, KalmanGroupConfig]:
 
     expression: r = 0.2 (E_e jitter), T = 0.06 s (lip motion must survive: ~1.5 frames at 25 fps).
     jaw: r = 0.01 rad, T = 0.06 s. neck: r = 0.02 rad, T = 0.2 s. eyes: r = 0.05 rad, T = 0.05 s
-    (saccades). cam_rotation: r = 0.005 rad, T = 0.12 s. cam_translation: r = 2 mm in x/y and
+    (saccades). cam_rotation: r = 0.015 rad, T = 0.12 s. cam_translation: r = 2 mm in x/y and
     10 mm in depth (the depth of a monocular fit is the weakest direction), T = 0.15 s.
+
+    With ``cv_process_std`` the amount of smoothing depends on T only; r scales the outlier gate.
+    cam_rotation / cam_translation were checked on the HDTF demo clip (MediaPipe landmarks, demo
+    face model): no frame gated, rotation jitter (median |2nd difference|) 1.5 -> 0.2 deg,
+    translation 4.2 -> 0.5 mm. The encoder groups' r are estimates to revisit on real encoder output.
     """
     groups: dict[str, tuple[float | tuple[float, ...], float]] = {
         "expression": (0.2, 0.06),
         "jaw": (0.01, 0.06),
         "neck": (0.02, 0.2),
         "eyes": (0.05, 0.05),
-        "cam_rotation": (0.005, 0.12),
+        "cam_rotation": (0.015, 0.12),
         "cam_translation": ((0.002, 0.002, 0.01), 0.15),
     }
     out: dict[str, KalmanGroupConfig] = {}
@@ -167,6 +172,19 @@ def rts_smooth(
     return SmoothResult(mean, filled, gated)
 
 
+_BLOCK_MIN, _BLOCK_MAX = 16, 512  # frames per speculative forward block
+
+
+_Cov = list[tuple[float, float, float]]
+
+
+def _predict_cov(cov: _Cov, qs: list[float], dt: float) -> _Cov:
+    """``A P A^T + Q(dt)`` per class, P as (P00, P01, P11)."""
+    dt2, dt3 = dt * dt, dt * dt * dt
+    return [(p00 + dt * (2.0 * p01 + dt * p11) + q * dt3 / 3.0, p01 + dt * p11 + q * dt2 / 2.0, p11 + q * dt)
+            for (p00, p01, p11), q in zip(cov, qs, strict=True)]
+
+
 def _forward(
     buf: np.ndarray, valid: np.ndarray, dts: np.ndarray, qc: np.ndarray, rc: np.ndarray,
     slices: list[slice], thr: float, config: KalmanGroupConfig,
@@ -176,64 +194,84 @@ def _forward(
     ``buf (n, 4, D)`` holds ``[x_k, v_k, z_{k+1}, -]`` per frame k on return (on entry rows 2 hold
     ``z_{k+1}`` and ``buf[0, 0]`` the first measurement), so each step is one ``(2, 3) @ (3, D)``
     product per noise class. Dimensions are sorted by class; class c is ``buf[..., slices[c]]``.
-    Returns per-class filtered and predicted covariances ``(n, C, 3)`` as [P00, P01, P11]
-    (predicted at k from k-1) and the gated flags ``(n,)``.
+
+    Gating is exact but speculative: a block of frames is filtered assuming every measurement is
+    accepted (the covariances do not depend on the data), the block's innovations are then tested
+    at once, and the block is cut and restarted at the first measurement that the sequential filter
+    would have gated. Returns per-class filtered and predicted covariances ``(n, C, 3)`` as
+    [P00, P01, P11] (predicted at k from k-1) and the gated flags ``(n,)``.
     """
     n = buf.shape[0]
     nc = qc.size
+    qs, rs = [float(x) for x in qc], [float(x) for x in rc]
+    pf = np.empty((n, nc, 3))
+    pp = np.empty((n, nc, 3))
     gated = np.zeros(n, dtype=bool)
     buf[0, 1] = 0.0
-    qs, rs = [float(x) for x in qc], [float(x) for x in rc]
     cov = [(rs[c], 0.0, qs[c] * _VELOCITY_PRIOR_S) for c in range(nc)]
-    pf_list, pp_list = [cov], [cov]
-    single = nc == 1
+    pf[0] = pp[0] = cov
+    valid_list, dt_list = valid.tolist(), dts.tolist()
     gate = thr < math.inf
-    predict = np.zeros((2, 3))
-    predict[0, 0] = predict[1, 1] = 1.0
-    update = np.empty((2, 3))
-    innovation = np.array([-1.0, 0.0, 1.0])
     matmul = np.matmul
-    valid_list = valid.tolist()
-    dt_list = dts.tolist()
-    run = 0
-    for k in range(1, n):
-        dt = dt_list[k]
-        dt2, dt3 = dt * dt, dt * dt * dt
-        cov = [(p00 + dt * (2.0 * p01 + dt * p11) + qq * dt3 / 3.0,
-                p01 + dt * p11 + qq * dt2 / 2.0, p11 + qq * dt)
-               for (p00, p01, p11), qq in zip(cov, qs, strict=True)]
-        pp_list.append(cov)
-        prev = buf[k - 1, :3]
-        accept = valid_list[k]
-        if accept and gate and run < config.max_consecutive_gated:
-            innovation[1] = -dt
-            nu = innovation @ prev
-            if single:
-                d2 = float(nu @ nu) / (cov[0][0] + rs[0])
+    start, block, run = 1, _BLOCK_MIN, 0
+    while start < n:
+        stop = min(n, start + block)
+        mats, sinv, covs_p, covs_f = [], [], [], []
+        for k in range(start, stop):
+            dt = dt_list[k]
+            pred = _predict_cov(cov, qs, dt)
+            covs_p.append(pred)
+            if valid_list[k]:
+                ss = [p[0] + r for p, r in zip(pred, rs, strict=True)]
+                gains = [(p[0] / s, p[1] / s) for p, s in zip(pred, ss, strict=True)]
+                mats.append([((1.0 - k0, dt * (1.0 - k0), k0), (-k1, 1.0 - k1 * dt, k1)) for k0, k1 in gains])
+                sinv.append([1.0 / s for s in ss])
+                cov = [((1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01)
+                       for (p00, p01, p11), (k0, k1) in zip(pred, gains, strict=True)]
             else:
-                d2 = sum(float(nu[sl] @ nu[sl]) / (cov[c][0] + rs[c]) for c, sl in enumerate(slices))
-            accept = d2 <= thr
-        if not accept and valid_list[k]:
-            run += 1
-            gated[k] = True
-        if not accept:
-            predict[0, 1] = dt
-            matmul(predict, prev, out=buf[k, :2])
-            pf_list.append(cov)
+                mats.append([((1.0, dt, 0.0), (0.0, 1.0, 0.0))] * nc)
+                sinv.append([0.0] * nc)
+                cov = pred
+            covs_f.append(cov)
+        m = np.asarray(mats)  # (L, C, 2, 3)
+        for k in range(start, stop):
+            mk = m[k - start]
+            for c, sl in enumerate(slices):
+                matmul(mk[c], buf[k - 1, :3, sl], out=buf[k, :2, sl])
+        cut = None
+        if gate:
+            prev = buf[start - 1:stop - 1]
+            nu = prev[:, 2] - prev[:, 0] - dts[start:stop, None] * prev[:, 1]
+            sv = np.asarray(sinv)
+            d2 = sum(np.einsum("ld,ld->l", nu[:, sl], nu[:, sl]) * sv[:, c] for c, sl in enumerate(slices))
+            pos = start
+            for v in (np.flatnonzero(valid[start:stop] & (d2 > thr)) + start).tolist():
+                if valid[pos:v].any():
+                    run = 0  # a measurement was accepted since the last gate
+                if run < config.max_consecutive_gated:
+                    cut = v
+                    break
+                run, pos = 0, v + 1  # forced acceptance: the speculative state at v stands
+            if cut is None and valid[pos:stop].any():
+                run = 0
+        elif valid[start:stop].any():
+            run = 0
+        end = stop if cut is None else cut
+        if end > start:
+            pp[start:end] = covs_p[: end - start]
+            pf[start:end] = covs_f[: end - start]
+        if cut is None:
+            cov = covs_f[-1]
+            start, block = stop, min(2 * block, _BLOCK_MAX)
             continue
-        run = 0
-        new = []
-        for c, sl in enumerate(slices):
-            p00, p01, p11 = cov[c]
-            s = p00 + rs[c]
-            k0, k1 = p00 / s, p01 / s
-            update[0] = (1.0 - k0, dt * (1.0 - k0), k0)
-            update[1] = (-k1, 1.0 - k1 * dt, k1)
-            matmul(update, prev[:, sl], out=buf[k, :2, sl])
-            new.append(((1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01))
-        cov = new
-        pf_list.append(cov)
-    return np.asarray(pf_list), np.asarray(pp_list), gated
+        cov = covs_p[cut - start]  # gated: the measurement is skipped
+        pp[cut] = pf[cut] = cov
+        predict = np.array([[1.0, dt_list[cut], 0.0], [0.0, 1.0, 0.0]])
+        matmul(predict, buf[cut - 1, :3], out=buf[cut, :2])
+        gated[cut] = True
+        run += 1
+        start, block = cut + 1, _BLOCK_MIN
+    return pf, pp, gated
 
 
 def _backward(

@@ -7,6 +7,7 @@ OpenCV and torch, so workers never oversubscribe the machine.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 
 
@@ -28,7 +29,10 @@ def budget_for_workers(workers: int, cores: int | None = None) -> ThreadBudget:
 
 
 def apply(budget: ThreadBudget) -> ThreadBudget:
-    """Apply a budget to this process (env vars for BLAS, OpenCV and torch); returns it."""
+    """Apply a budget to this process (BLAS env vars, OpenCV, torch if imported); returns it.
+
+    Call it before importing heavy runtimes; sessions created later read ``current()``.
+    """
     global _current
     for var in _ENV_VARS:
         os.environ[var] = str(budget.intra_op)
@@ -38,12 +42,9 @@ def apply(budget: ThreadBudget) -> ThreadBudget:
         cv2.setNumThreads(budget.intra_op)
     except ImportError:  # pragma: no cover - opencv is a hard dependency
         pass
-    try:
-        import torch
-
+    torch = sys.modules.get("torch")  # only when already imported: importing torch costs seconds
+    if torch is not None:
         torch.set_num_threads(budget.intra_op)
-    except ImportError:  # pragma: no cover
-        pass
     _current = budget
     return budget
 

@@ -17,9 +17,9 @@ from hdtf3d.assets.registry import AssetSet
 from hdtf3d.face_model.flame import FaceModel, load_face_model
 from hdtf3d.face_model.landmarks import load_mediapipe_embedding, vertices_to_landmarks
 from hdtf3d.fitting.camera import fit_camera
-from hdtf3d.fitting.projection import weak_perspective_full
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
+from hdtf3d.fitting.projection import weak_perspective_full
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
 from hdtf3d.types import EncoderCrops, FaceTrack, FlameCodes, FrameBatch
 
@@ -27,7 +27,14 @@ if TYPE_CHECKING:
     from pipelines.track import TrackConfig
 
 CODE_FIELDS = (
-    "shape", "expression", "expression_coarse", "pose_global", "pose_jaw", "albedo", "light_sh", "cam_weak"
+    "shape",
+    "expression",
+    "expression_coarse",
+    "pose_global",
+    "pose_jaw",
+    "albedo",
+    "light_sh",
+    "cam_weak",
 )
 #: face-model forward is chunked to bound memory on long clips
 FORWARD_CHUNK = 512

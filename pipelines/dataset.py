@@ -201,13 +201,10 @@ def write_failures(out_dir: Path, rows: dict[str, dict[str, Any]]) -> None:
 
 def set_manifest_split(out_dir: Path, info: dict[str, Any]) -> None:
     """Store the split description as the manifest's top-level ``split`` (parent process only)."""
-    from hdtf3d.shards.manifest import MANIFEST_NAME, dump_manifest, load_manifest
-    from hdtf3d.shards.writer import atomic_write_bytes
+    from hdtf3d.shards.manifest import load_manifest, update_manifest
 
-    doc = load_manifest(out_dir, missing_ok=True)
-    if doc.get("split") != info:
-        doc["split"] = info
-        atomic_write_bytes(out_dir / MANIFEST_NAME, dump_manifest(doc))
+    if load_manifest(out_dir, missing_ok=True).get("split") != info:
+        update_manifest(out_dir, {}, top_level={"split": info})
 
 
 def shard_is_current(shard: Path, chash: str) -> bool:

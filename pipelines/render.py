@@ -17,12 +17,19 @@ from hdtf3d.face_model.flame import FaceModel, load_face_model
 from hdtf3d.face_model.landmarks import load_mediapipe_embedding
 from hdtf3d.media.decode import iter_frame_batches
 from hdtf3d.shards.reader import Shard, read_shard
-from hdtf3d.viz.draw import OverlayStyle, contact_sheet, draw_overlay, mesh_edges
+from hdtf3d.viz.draw import DEFAULT_STYLE, OverlayStyle, contact_sheet, draw_overlay, mesh_edges
 from hdtf3d.viz.geometry import FrameParams, posed_pixels
 
 _PARAM_COLUMNS = (
-    "expression", "pose_jaw", "pose_neck", "pose_eye_left", "pose_eye_right",
-    "cam_rotation", "cam_translation", "focal_px", "principal_point_px",
+    "expression",
+    "pose_jaw",
+    "pose_neck",
+    "pose_eye_left",
+    "pose_eye_right",
+    "cam_rotation",
+    "cam_translation",
+    "focal_px",
+    "principal_point_px",
 )
 
 
@@ -39,9 +46,11 @@ def _check_face_model(shard: Shard, assets: AssetSet) -> None:
     made_with = shard.metadata.get("assets", {}).get("face_model", {}).get("sha256")
     current = assets.describe()["face_model"]["sha256"]
     if made_with and made_with != current:
-        raise AssetError(assets.path("face_model"),
-                         f"the shard was made with face model sha256 {made_with[:12]}, "
-                         f"this one is {current[:12]}: pass the same --assets")
+        raise AssetError(
+            assets.path("face_model"),
+            f"the shard was made with face model sha256 {made_with[:12]}, "
+            f"this one is {current[:12]}: pass the same --assets",
+        )
 
 
 def _shard_params(shard: Shard, clip_shape: np.ndarray) -> FrameParams:
@@ -62,7 +71,7 @@ def render_shard(
     out_video: Path | None,
     png_grid: Path | None = None,
     every: int = 1,
-    style: OverlayStyle = OverlayStyle(),
+    style: OverlayStyle = DEFAULT_STYLE,
     grid_tiles: int = 12,
 ) -> RenderResult:
     """Render every ``every``-th frame of the shard's clip with detected/projected landmarks + wireframe."""
@@ -109,13 +118,20 @@ def render_shard(
         if not sel:
             continue
         sub = idx[sel]
-        sub_params = FrameParams(shape=params.shape, **{
-            k: getattr(params, k)[sub] for k in _PARAM_COLUMNS
-        })
+        sub_params = FrameParams(shape=params.shape, **{k: getattr(params, k)[sub] for k in _PARAM_COLUMNS})
         v_px, l_px = posed_pixels(model, data, emb, sub_params)
         for j, (i, f) in enumerate(zip(sel, sub, strict=True)):
-            img = draw_overlay(batch.images[i], detected[f], l_px[j], v_px[j], edges,
-                               f"{clip_id} #{f}", bool(interpolated[f]), bool(low_conf[f]), style)
+            img = draw_overlay(
+                batch.images[i],
+                detected[f],
+                l_px[j],
+                v_px[j],
+                edges,
+                f"{clip_id} #{f}",
+                bool(interpolated[f]),
+                bool(low_conf[f]),
+                style,
+            )
             if f % grid_every == 0 and len(tiles) < grid_tiles:
                 tiles.append(img)
             if container is not None and stream is not None and f % every == 0:
@@ -135,8 +151,12 @@ def render_shard(
     return RenderResult(out_video, png_grid if tiles else None, written)
 
 
-def _mux_audio(container: av.container.OutputContainer, astream: av.audio.stream.AudioStream,
-               samples: np.ndarray, rate: int) -> None:
+def _mux_audio(
+    container: av.container.OutputContainer,
+    astream: av.audio.stream.AudioStream,
+    samples: np.ndarray,
+    rate: int,
+) -> None:
     """Encode int16 mono samples (S,) into the audio stream."""
     chunk = 1024
     for s in range(0, samples.shape[0], chunk):

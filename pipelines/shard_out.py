@@ -7,8 +7,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.columns import empty_columns
+from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter
 
 if TYPE_CHECKING:

@@ -40,7 +40,9 @@ class ClipSpec:
     clip_id: str
     start_s: float | None = None
     end_s: float | None = None
-    extra: dict[str, Any] = field(default_factory=dict)  #: caller metadata stored in the shard (e.g. HDTF crop)
+    extra: dict[str, Any] = field(
+        default_factory=dict
+    )  #: caller metadata stored in the shard (e.g. HDTF crop)
 
 
 @dataclass(frozen=True)
@@ -127,9 +129,7 @@ def track_clip(
     info = probe_video(video)
     chash = config_hash(config, assets)
     tracker = FaceTracker(PerceptionModels.from_assets(assets), config.perception)
-    encoders = EmocaEncoders(
-        assets.path("encoder_coarse"), assets.path("encoder_expression"), config.encoder
-    )
+    encoders = EmocaEncoders(assets.path("encoder_coarse"), assets.path("encoder_expression"), config.encoder)
     meas = ClipMeasurements()
     timer = StageTimer()
     truncated: str | None = None

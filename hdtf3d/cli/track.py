@@ -23,7 +23,7 @@ def _summary_lines(r: TrackResult) -> list[str]:
         f"frames          {r.num_frames} ({r.duration_s:.2f} s)",
         f"face found      {100 * r.face_ratio:.1f} %",
         f"residual px     median {r.residual_median_px:.2f}, p95 {r.residual_p95_px:.2f}",
-        f"jitter          raw {r.jitter_raw:.4f} -> smoothed {r.jitter_smoothed:.4f} (|d[psi,jaw]| per frame)",
+        f"jitter          raw {r.jitter_raw:.4f} -> smoothed {r.jitter_smoothed:.4f} (|d[psi,jaw]|/frame)",
         f"wall time       {r.wall_s:.1f} s ({r.fps:.1f} fps)",
     ]
     if r.truncated:
@@ -44,28 +44,67 @@ def _summary_lines(r: TrackResult) -> list[str]:
     ),
 )
 @click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("shards"), show_default=True, help="Shard directory.")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("shards"),
+    show_default=True,
+    help="Shard directory.",
+)
 @click.option("--clip-id", default=None, help="Clip id (default: the video's file stem).")
-@click.option("--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Asset directory searched first (then $HDTF3D_ASSETS, the user cache, the bundled demo).")
+@click.option(
+    "--assets",
+    "assets_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Asset directory searched first (then $HDTF3D_ASSETS, the user cache, the bundled demo).",
+)
 @click.option("--start", "start_s", type=float, default=None, help="Clip start, seconds.")
 @click.option("--end", "end_s", type=float, default=None, help="Clip end (exclusive), seconds.")
-@click.option("--batch-size", type=click.IntRange(1, 1024), default=32, show_default=True,
-              help="Frames per batch through perception and the encoders.")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
-              help="Execution provider for the encoders (auto: CUDA when onnxruntime has it).")
-@click.option("--threads", type=click.IntRange(1, 256), default=None,
-              help="Threads per inference session (default: all cores).")
-@click.option("--split", type=click.Choice(["train", "test"]), default=None,
-              help="Split recorded for this clip in the manifest.")
+@click.option(
+    "--batch-size",
+    type=click.IntRange(1, 1024),
+    default=32,
+    show_default=True,
+    help="Frames per batch through perception and the encoders.",
+)
+@click.option(
+    "--device",
+    type=click.Choice(["auto", "cpu", "cuda"]),
+    default="auto",
+    show_default=True,
+    help="Execution provider for the encoders (auto: CUDA when onnxruntime has it).",
+)
+@click.option(
+    "--threads",
+    type=click.IntRange(1, 256),
+    default=None,
+    help="Threads per inference session (default: all cores).",
+)
+@click.option(
+    "--split",
+    type=click.Choice(["train", "test"]),
+    default=None,
+    help="Split recorded for this clip in the manifest.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @one_line_errors
 def track_command(
-    video: Path, out_dir: Path, clip_id: str | None, assets_dir: Path | None, start_s: float | None,
-    end_s: float | None, batch_size: int, device: str, threads: int | None, split: str | None,
-    as_json: bool, no_progress: bool,
+    video: Path,
+    out_dir: Path,
+    clip_id: str | None,
+    assets_dir: Path | None,
+    start_s: float | None,
+    end_s: float | None,
+    batch_size: int,
+    device: str,
+    threads: int | None,
+    split: str | None,
+    as_json: bool,
+    no_progress: bool,
 ) -> None:
     from tqdm import tqdm
 
@@ -90,8 +129,9 @@ def track_command(
     info = probe_video(video)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None
-    with tqdm(total=total, unit="frame", desc=spec.clip_id, disable=no_progress or as_json,
-              dynamic_ncols=True) as bar:
+    with tqdm(
+        total=total, unit="frame", desc=spec.clip_id, disable=no_progress or as_json, dynamic_ncols=True
+    ) as bar:
         result = track_clip(spec, out_dir, config, assets, progress=bar.update)
     problems = validate_shard(result.shard_path)
     update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})
@@ -101,8 +141,11 @@ def track_command(
         for line in _summary_lines(result):
             click.echo(line)
         if assets.any_demo:
-            click.secho("DEMO ASSETS WERE USED: shape/expression/albedo/light are NOT meaningful.",
-                        fg="yellow", bold=True)
+            click.secho(
+                "DEMO ASSETS WERE USED: shape/expression/albedo/light are NOT meaningful.",
+                fg="yellow",
+                bold=True,
+            )
     if problems:
         for p in problems:
             click.echo(f"hdtf3d: invalid shard: {p}", err=True)

@@ -22,32 +22,69 @@ from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
     ),
 )
 @click.argument("shard", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--video", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True,
-              help="The source video the shard was made from.")
-@click.option("-o", "--out", "out_video", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Overlay video to write (H.264 mp4).")
-@click.option("--png-grid", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Also write a contact sheet of 12 evenly spaced frames (PNG).")
-@click.option("--every", type=click.IntRange(1, 10_000), default=1, show_default=True,
-              help="Render every K-th frame only.")
-@click.option("--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Asset directory (must hold the face model the shard was made with).")
+@click.option(
+    "--video",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    required=True,
+    help="The source video the shard was made from.",
+)
+@click.option(
+    "-o",
+    "--out",
+    "out_video",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Overlay video to write (H.264 mp4).",
+)
+@click.option(
+    "--png-grid",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write a contact sheet of 12 evenly spaced frames (PNG).",
+)
+@click.option(
+    "--every",
+    type=click.IntRange(1, 10_000),
+    default=1,
+    show_default=True,
+    help="Render every K-th frame only.",
+)
+@click.option(
+    "--assets",
+    "assets_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Asset directory (must hold the face model the shard was made with).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable result.")
 @one_line_errors
-def render_command(shard: Path, video: Path, out_video: Path | None, png_grid: Path | None, every: int,
-                   assets_dir: Path | None, as_json: bool) -> None:
+def render_command(
+    shard: Path,
+    video: Path,
+    out_video: Path | None,
+    png_grid: Path | None,
+    every: int,
+    assets_dir: Path | None,
+    as_json: bool,
+) -> None:
     from hdtf3d.assets.registry import resolve_assets
     from pipelines.render import render_shard
 
     if out_video is None and png_grid is None:
         raise HDTF3DError(None, "nothing to do: give -o OUT.mp4 and/or --png-grid SHEET.png")
     res = render_shard(shard, video, resolve_assets(assets_dir), out_video, png_grid, every)
-    payload = {"video": str(res.video_path) if res.video_path else None,
-               "png_grid": str(res.png_path) if res.png_path else None, "frames": res.frames_written}
+    payload = {
+        "video": str(res.video_path) if res.video_path else None,
+        "png_grid": str(res.png_path) if res.png_path else None,
+        "frames": res.frames_written,
+    }
     if as_json:
         emit_json(payload)
     else:
-        click.echo(f"wrote {payload['video'] or '-'} ({res.frames_written} frames), grid {payload['png_grid'] or '-'}")
+        click.echo(
+            f"wrote {payload['video'] or '-'} ({res.frames_written} frames), "
+            f"grid {payload['png_grid'] or '-'}"
+        )
 
 
 @click.command(
@@ -60,8 +97,14 @@ def render_command(shard: Path, video: Path, out_video: Path | None, png_grid: P
     ),
 )
 @click.argument("shards", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="Report directory.")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Report directory.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print report.json on stdout too.")
 @one_line_errors
 def report_command(shards: Path, out_dir: Path, as_json: bool) -> None:

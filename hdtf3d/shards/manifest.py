@@ -93,14 +93,23 @@ def dump_manifest(doc: dict[str, Any]) -> bytes:
     return (json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
-def update_manifest(directory: Path, entries: dict[str, dict[str, Any] | None]) -> None:
+def update_manifest(
+    directory: Path,
+    entries: dict[str, dict[str, Any] | None],
+    top_level: dict[str, Any] | None = None,
+) -> None:
     """Merge clip entries into the manifest (created when absent) atomically and under a lock.
 
     Args:
         directory: the shard directory.
         entries: ``{clip_id: entry}`` (see :func:`manifest_entry`); an entry of ``None`` removes the clip.
             Existing clips not named and unknown top-level keys are kept.
+        top_level: extra top-level keys to set (e.g. ``{"split": {...}}``); ``clips`` and
+            ``schema_version`` cannot be set this way.
     """
+    reserved = {"clips", "schema_version"} & set(top_level or {})
+    if reserved:
+        raise ShardError(Path(directory) / MANIFEST_NAME, f"top-level keys {sorted(reserved)} are reserved")
     directory = Path(directory)
     for clip_id, entry in entries.items():
         if entry is not None:
@@ -118,6 +127,7 @@ def update_manifest(directory: Path, entries: dict[str, dict[str, Any] | None]) 
                 doc["clips"].pop(clip_id, None)
             else:
                 doc["clips"][clip_id] = dict(entry)
+        doc.update(top_level or {})
         atomic_write_bytes(directory / MANIFEST_NAME, dump_manifest(doc))
 
 

@@ -24,6 +24,9 @@ class OverlayStyle:
     draw_wireframe: bool = True  #: draw the fitted mesh edges
 
 
+DEFAULT_STYLE = OverlayStyle()
+
+
 def mesh_edges(faces: np.ndarray) -> np.ndarray:
     """Unique undirected edges (E, 2) of a triangle list faces (F, 3)."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
@@ -58,13 +61,14 @@ def draw_overlay(
     label: str,
     interpolated: bool,
     low_confidence: bool,
-    style: OverlayStyle = OverlayStyle(),
+    style: OverlayStyle | None = None,
 ) -> np.ndarray:
     """One overlay frame.
 
     image (H, W, 3) uint8; detected (478, 2) and projected (K, 2) pixels; vertices_px (V, 2) with
     edges (E, 2) for the wireframe; flagged frames get a coloured border and a text tag.
     """
+    style = style or DEFAULT_STYLE
     out = np.ascontiguousarray(image.copy())
     if style.draw_wireframe and vertices_px is not None and edges is not None:
         draw_wireframe(out, vertices_px, edges, style.wire_thickness)

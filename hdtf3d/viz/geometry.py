@@ -40,7 +40,11 @@ def posed_pixels(
     parameters are NaN.
     """
     n = p.expression.shape[0]
-    ok = np.isfinite(p.expression).all(1) & np.isfinite(p.cam_rotation).all(1) & np.isfinite(p.cam_translation).all(1)
+    ok = (
+        np.isfinite(p.expression).all(1)
+        & np.isfinite(p.cam_rotation).all(1)
+        & np.isfinite(p.cam_translation).all(1)
+    )
     v_px = np.full((n, data.v_template.shape[0], 2), np.nan)
     l_px = np.full((n, len(emb.landmark_ids), 2), np.nan)
     idx = np.flatnonzero(ok)

@@ -41,10 +41,14 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
         "residual_p95_px": _nanstat(lambda a: np.percentile(a, 95), res),
         "det_score_mean": _nanstat(np.mean, score),
         "demo_assets": bool(shard.metadata.get("demo_assets")),
-        "jitter_before_after": {"raw": stats.get("jitter_raw"), "smoothed": stats.get("jitter_smoothed"),
-                                "units": stats.get("jitter_units")},
-        "velocity_mean": {c: _nanstat(np.mean, velocity(shard.array(c).astype(np.float64)))
-                          for c in JITTER_COLUMNS},
+        "jitter_before_after": {
+            "raw": stats.get("jitter_raw"),
+            "smoothed": stats.get("jitter_smoothed"),
+            "units": stats.get("jitter_units"),
+        },
+        "velocity_mean": {
+            c: _nanstat(np.mean, velocity(shard.array(c).astype(np.float64))) for c in JITTER_COLUMNS
+        },
     }
     return out
 
@@ -87,7 +91,9 @@ def _overall(clips: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "clips": len(clips),
         "frames": frames,
-        "face_found_ratio": (sum(c["face_found_ratio"] * c["frames"] for c in clips) / frames) if frames else 0.0,
+        "face_found_ratio": (sum(c["face_found_ratio"] * c["frames"] for c in clips) / frames)
+        if frames
+        else 0.0,
         "residual_median_px_median_over_clips": float(np.median(meds)) if meds else None,
         "demo_assets_used": any(c["demo_assets"] for c in clips),
     }
@@ -117,19 +123,28 @@ def _html(report: dict[str, Any]) -> str:
     rows = "".join(
         f"<tr><td>{html.escape(c['clip_id'])}</td><td>{c['frames']}</td><td>{_fmt(c['face_found_ratio'])}</td>"
         f"<td>{_fmt(c['residual_median_px'])}</td><td>{_fmt(c['residual_p95_px'])}</td>"
-        f"<td>{_fmt(c['jitter_before_after']['raw'])} → {_fmt(c['jitter_before_after']['smoothed'])}</td></tr>"
+        f"<td>{_fmt(c['jitter_before_after']['raw'])} → "
+        f"{_fmt(c['jitter_before_after']['smoothed'])}</td></tr>"
         for c in report["clips"]
     )
     plots = "".join(
-        f"<h3>{html.escape(c['clip_id'])}</h3>" + "".join(f'<img src="{html.escape(p)}" width="800">' for p in c["plots"])
+        f"<h3>{html.escape(c['clip_id'])}</h3>"
+        + "".join(f'<img src="{html.escape(p)}" width="800">' for p in c["plots"])
         for c in report["clips"]
     )
-    demo = ("<p style='color:#b00'><b>Demo assets were used: shape/expression/albedo/light are NOT "
-            "meaningful.</b></p>") if ov["demo_assets_used"] else ""
+    demo = (
+        (
+            "<p style='color:#b00'><b>Demo assets were used: shape/expression/albedo/light are NOT "
+            "meaningful.</b></p>"
+        )
+        if ov["demo_assets_used"]
+        else ""
+    )
     return (
         "<!doctype html><html><head><meta charset='utf-8'><title>hdtf3d report</title></head><body>"
         f"<h1>hdtf3d report</h1>{demo}<p>{ov['clips']} clips, {ov['frames']} frames, face found "
-        f"{100 * ov['face_found_ratio']:.1f} %, median residual {_fmt(ov['residual_median_px_median_over_clips'])} px"
+        f"{100 * ov['face_found_ratio']:.1f} %, median residual "
+        f"{_fmt(ov['residual_median_px_median_over_clips'])} px"
         "</p><table border='1' cellpadding='4'><tr><th>clip</th><th>frames</th><th>face ratio</th>"
         "<th>residual median px</th><th>p95 px</th><th>jitter raw → smoothed</th></tr>"
         f"{rows}</table>{plots}</body></html>"

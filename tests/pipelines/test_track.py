@@ -26,7 +26,7 @@ def tracked(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("track")
     res = CliRunner().invoke(main, ["track", str(DEMO_CLIP), "-o", str(out), "--end", "2", "--json"])
     assert res.exit_code == 0, res.output
-    payload = json.loads(res.stdout[res.stdout.index("{"):])
+    payload = json.loads(res.stdout[res.stdout.index("{") :])
     return out, payload
 
 

@@ -41,15 +41,32 @@ def _write_shard(path: Path, video: Path) -> np.ndarray:
     cols = empty_columns(N, include_optional=False)
     n3 = np.zeros((N, 3))
     cols.update(
-        clip_id=["synth"] * N, timestamp_s=np.arange(N) / FPS, face_found=np.ones(N, bool),
-        num_faces=np.ones(N, np.int16), det_score=np.full(N, 0.9), landmark_confidence=np.full(N, 0.9),
-        shape=np.zeros((N, 100)), expression=np.zeros((N, 50)), pose_global=n3, pose_neck=n3, pose_jaw=n3,
-        pose_eye_left=n3, pose_eye_right=n3, albedo=np.zeros((N, 50)), light_sh=np.zeros((N, 27)),
-        cam_weak=np.tile([9.0, 0, 0], (N, 1)), cam_weak_full=np.tile([500.0, 240, 120], (N, 1)),
-        cam_rotation=n3, cam_translation=np.tile([0.08, 0.0, 0.6], (N, 1)), focal_px=np.full(N, 300.0),
-        principal_point_px=np.tile([W / 2, H / 2], (N, 1)), image_size=np.tile([W, H], (N, 1)),
-        reprojection_px=np.full(N, 0.5), fit_ok=np.ones(N, bool),
-        interpolated=np.zeros(N, bool), low_confidence=np.r_[np.zeros(N - 1, bool), True],
+        clip_id=["synth"] * N,
+        timestamp_s=np.arange(N) / FPS,
+        face_found=np.ones(N, bool),
+        num_faces=np.ones(N, np.int16),
+        det_score=np.full(N, 0.9),
+        landmark_confidence=np.full(N, 0.9),
+        shape=np.zeros((N, 100)),
+        expression=np.zeros((N, 50)),
+        pose_global=n3,
+        pose_neck=n3,
+        pose_jaw=n3,
+        pose_eye_left=n3,
+        pose_eye_right=n3,
+        albedo=np.zeros((N, 50)),
+        light_sh=np.zeros((N, 27)),
+        cam_weak=np.tile([9.0, 0, 0], (N, 1)),
+        cam_weak_full=np.tile([500.0, 240, 120], (N, 1)),
+        cam_rotation=n3,
+        cam_translation=np.tile([0.08, 0.0, 0.6], (N, 1)),
+        focal_px=np.full(N, 300.0),
+        principal_point_px=np.tile([W / 2, H / 2], (N, 1)),
+        image_size=np.tile([W, H], (N, 1)),
+        reprojection_px=np.full(N, 0.5),
+        fit_ok=np.ones(N, bool),
+        interpolated=np.zeros(N, bool),
+        low_confidence=np.r_[np.zeros(N - 1, bool), True],
     )
     gx, gy = np.meshgrid(np.linspace(20, 130, 26), np.linspace(30, 210, 19))
     grid = np.stack([gx.ravel(), gy.ravel()], 1)[:478]
@@ -57,9 +74,16 @@ def _write_shard(path: Path, video: Path) -> np.ndarray:
     cols["landmarks_px"] = lm
     cols["det_box_xyxy"] = np.tile([15.0, 25.0, 135.0, 215.0], (N, 1))
     md = {
-        "clip_id": "synth", "hdtf3d_version": "0.1.0", "source": {"path": str(video), "sha256": "0" * 64},
-        "fps": float(FPS), "width": W, "height": H, "assets": {}, "demo_assets": True,
-        "config_hash": "test", "identity": {"shape": [0.0] * 100},
+        "clip_id": "synth",
+        "hdtf3d_version": "0.1.0",
+        "source": {"path": str(video), "sha256": "0" * 64},
+        "fps": float(FPS),
+        "width": W,
+        "height": H,
+        "assets": {},
+        "demo_assets": True,
+        "config_hash": "test",
+        "identity": {"shape": [0.0] * 100},
         "audio": {"present": False, "file": None, "sample_rate": None, "num_samples": 0},
     }
     with ShardWriter(path, md) as w:
@@ -81,7 +105,9 @@ def _decode(path: Path) -> list[np.ndarray]:
         return [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
 
 
-def test_render_frame_count_and_landmark_pixels(synthetic: tuple[Path, Path, np.ndarray], tmp_path: Path) -> None:
+def test_render_frame_count_and_landmark_pixels(
+    synthetic: tuple[Path, Path, np.ndarray], tmp_path: Path
+) -> None:
     video, shard, lm = synthetic
     out = tmp_path / "overlay.mp4"
     style = OverlayStyle(point_radius=2, draw_wireframe=False)
@@ -102,8 +128,18 @@ def test_render_frame_count_and_landmark_pixels(synthetic: tuple[Path, Path, np.
     data = load_face_model(resolve_assets().path("face_model"))
     emb = load_mediapipe_embedding(resolve_assets().path("mediapipe_embedding"))
     z = np.zeros((1, 3))
-    params = FrameParams(np.zeros(100), np.zeros((1, 50)), z, z, z, z, z, np.array([[0.08, 0, 0.6]]),
-                         np.array([300.0]), np.array([[W / 2, H / 2]]))
+    params = FrameParams(
+        np.zeros(100),
+        np.zeros((1, 50)),
+        z,
+        z,
+        z,
+        z,
+        z,
+        np.array([[0.08, 0, 0.6]]),
+        np.array([300.0]),
+        np.array([[W / 2, H / 2]]),
+    )
     _, proj = posed_pixels(FaceModel(data), data, emb, params)
     q = np.round(proj[0]).astype(int)
     q = q[(q[:, 0] > 0) & (q[:, 0] < W) & (q[:, 1] > 0) & (q[:, 1] < H)]
@@ -117,8 +153,20 @@ def test_render_frame_count_and_landmark_pixels(synthetic: tuple[Path, Path, np.
 def test_render_cli_and_report(synthetic: tuple[Path, Path, np.ndarray], tmp_path: Path) -> None:
     video, shard, _ = synthetic
     runner = CliRunner()
-    res = runner.invoke(main, ["render", str(shard), "--video", str(video), "-o", str(tmp_path / "o.mp4"),
-                               "--every", "2", "--json"])
+    res = runner.invoke(
+        main,
+        [
+            "render",
+            str(shard),
+            "--video",
+            str(video),
+            "-o",
+            str(tmp_path / "o.mp4"),
+            "--every",
+            "2",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert json.loads(res.stdout)["frames"] == N // 2
     assert len(_decode(tmp_path / "o.mp4")) == N // 2

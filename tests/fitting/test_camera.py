@@ -7,6 +7,7 @@ import time
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from hdtf3d.fitting.camera import (
@@ -172,3 +173,41 @@ def test_landmark_weights() -> None:
     assert w.shape == (478,) and np.all(w[list(IRIS_IDS)] == 0)
     assert np.sum(w == 0.5) == 25 and np.all(w[list(FACE_OVAL_IDS)] >= 0.5)
     assert np.sum(w == 1.0) == 478 - 10 - 25
+
+
+def test_ransac_recovery_uses_the_schema_convention(sequence: Sequence) -> None:
+    """pycolmap's cam_from_world is (F R, t): RANSAC on 40% outliers returns the true pose."""
+    from hdtf3d.fitting.pose import PoseSolver
+    from hdtf3d.fitting.projection import FLIP
+
+    rng = np.random.default_rng(6)
+    uv = sequence.uv[7].copy()
+    bad = rng.random(len(uv)) < 0.4
+    uv[bad] += rng.uniform(-80, 80, size=(int(bad.sum()), 2))
+    pose = PoseSolver((WIDTH, HEIGHT), FOCAL, PP, CameraConfig()).ransac(uv, sequence.model[7])
+    assert pose is not None
+    rot = Rotation.from_matrix(FLIP @ pose[:, :3])
+    err = (rot * Rotation.from_rotvec(sequence.rotation[7]).inv()).magnitude()
+    assert np.degrees(err) < 0.5
+    np.testing.assert_allclose(pose[:, 3], sequence.translation[7], rtol=0.005)
+
+
+def test_seed_translation_is_the_last_resort(sequence: Sequence, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the closed-form init and RANSAC both failing, only a seeded frame gets fitted."""
+    import hdtf3d.fitting.camera as camera_mod
+
+    def no_init(model: np.ndarray, *args: object) -> tuple[np.ndarray, np.ndarray]:
+        b = model.shape[0]
+        return np.full((b, 3, 3), np.nan), np.full((b, 3), np.nan)
+
+    monkeypatch.setattr(camera_mod, "affine_init", no_init)
+    monkeypatch.setattr(camera_mod.PoseSolver, "ransac", lambda self, p2, p3: None)
+    seq = sequence.subset(np.arange(len(sequence.t)) % 10 == 0)  # big pose changes between frames
+    seed = seq.translation * 1.05  # a rough guess (5% off)
+    seed[1::2] = np.nan
+    cfg = CameraConfig(focal_mode="fov", fov_deg=TRUE_FOV)
+    track = fit_camera(seq.model, seq.uv, np.ones(len(seq.t), bool), mediapipe_landmark_weights(),
+                       (WIDTH, HEIGHT), cfg, seed_translation=seed)
+    assert track.ok[0::2].all() and not track.ok[1::2].any() and np.isnan(track.residual_px[1::2]).all()
+    rot_err, t_err = _errors(track.rotation[0::2], track.translation[0::2], seq.subset(slice(0, None, 2)))
+    assert rot_err.max() < 0.1 and t_err.max() < 0.001

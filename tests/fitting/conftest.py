@@ -29,7 +29,7 @@ class Sequence:
     pp: tuple[float, float] = (WIDTH / 2, HEIGHT / 2)
     size: tuple[int, int] = (WIDTH, HEIGHT)
 
-    def subset(self, keep: np.ndarray) -> Sequence:
+    def subset(self, keep: np.ndarray | slice) -> Sequence:
         return Sequence(self.model[keep], self.uv[keep], self.rotation[keep], self.translation[keep],
                         self.t[keep])
 

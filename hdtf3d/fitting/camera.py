@@ -125,6 +125,9 @@ def fit_camera(
     w = _usable_weights(image_points, model_points, valid, weights * (copies > 0), config)
     fit_frames = np.flatnonzero(w.sum(1) > 0)
     gate = _gate_px(image_points, w, config)
+    used = (w > 0)[..., None]  # unused points (NaN allowed there) are zeroed: weight 0 everywhere
+    image_points = np.where(used, image_points, 0.0)
+    model_points = np.where(used, model_points, 0.0)
 
     if config.focal_mode == "fov":
         focal, source = focal_from_fov(config.fov_deg, width), "fov"

@@ -88,6 +88,7 @@ def test_robust_to_outliers_and_dropped_frames(sequence: Sequence) -> None:
     valid = np.ones(n, bool)
     valid[[10, 11, 12, 50, 90]] = False
     uv[~valid] = np.nan  # no landmarks where the face was lost
+    uv[30, :40] = np.nan  # a frame with a few landmarks missing
     track, _ = _fit(sequence, uv, valid, CameraConfig(focal_mode="fov", fov_deg=TRUE_FOV))
     assert np.isnan(track.rotation[~valid]).all() and np.isnan(track.residual_px[~valid]).all()
     assert not track.ok[~valid].any() and track.ok[valid].all()

@@ -164,10 +164,9 @@ def rts_smooth(
             stops[-1] = n
         thr = _gate_threshold(config.gate_sigma, d)
         for i, (a, b) in enumerate(zip(starts, stops, strict=True)):
-            states, gated[a:b] = _smooth_segment(z[a:b], valid[a:b], t[a:b], q, r2, thr, config)
-            mean[a:b] = states[:, 0]
+            vel, gated[a:b] = _smooth_segment(z[a:b], valid[a:b], t[a:b], q, r2, thr, config, mean[a:b])
             if i == 0 and 0 < a <= gap:  # leading gap: constant-velocity extrapolation backwards
-                mean[:a] = states[0, 0] + (t[:a, None] - t[a]) * states[0, 1]
+                mean[:a] = mean[a] + (t[:a, None] - t[a]) * vel
     filled = ~valid & np.all(np.isfinite(mean), axis=1)
     return SmoothResult(mean, filled, gated)
 
@@ -216,12 +215,24 @@ def _forward(
     start, block, run = 1, _BLOCK_MIN, 0
     while start < n:
         stop = min(n, start + block)
-        mats, sinv, covs_p, covs_f = [], [], [], []
+        mats: list[list[tuple[tuple[float, float, float], tuple[float, float, float]]]] = []
+        sinv: list[list[float]] = []
+        covs_p: list[_Cov] = []
+        covs_f: list[_Cov] = []
+        last: tuple[float, _Cov] | None = None  # (dt, input covariance) of the last valid step
         for k in range(start, stop):
             dt = dt_list[k]
+            if valid_list[k] and last is not None and last[0] == dt and last[1] == cov:
+                # steady state: the Riccati recursion reached its fixed point; reuse the last step
+                covs_p.append(covs_p[-1])
+                mats.append(mats[-1])
+                sinv.append(sinv[-1])
+                covs_f.append(cov)
+                continue
             pred = _predict_cov(cov, qs, dt)
             covs_p.append(pred)
             if valid_list[k]:
+                last = (dt, cov)
                 ss = [p[0] + r for p, r in zip(pred, rs, strict=True)]
                 gains = [(p[0] / s, p[1] / s) for p, s in zip(pred, ss, strict=True)]
                 mats.append([((1.0 - k0, dt * (1.0 - k0), k0), (-k1, 1.0 - k1 * dt, k1)) for k0, k1 in gains])
@@ -232,6 +243,7 @@ def _forward(
                 mats.append([((1.0, dt, 0.0), (0.0, 1.0, 0.0))] * nc)
                 sinv.append([0.0] * nc)
                 cov = pred
+                last = None
             covs_f.append(cov)
         m = np.asarray(mats)  # (L, C, 2, 3)
         for k in range(start, stop):
@@ -275,31 +287,33 @@ def _forward(
 
 
 def _backward(
-    buf: np.ndarray, pf: np.ndarray, pp: np.ndarray, dts: np.ndarray, slices: list[slice]
+    buf: np.ndarray, pf: np.ndarray, pp: np.ndarray, dts: np.ndarray, slices: list[slice], pos: np.ndarray
 ) -> np.ndarray:
-    """RTS backward pass over a forward-filtered ``buf``; returns the smoothed states ``(n, 2, D)``.
+    """RTS backward pass over a forward-filtered ``buf``: smoothed positions into ``pos (n, D)``;
+    returns the smoothed velocity of the first frame ``(D,)``.
 
     ``x_s[k] = H_k @ [x_f[k]; x_s[k+1]]`` with ``H_k = [I - G_k A_{k+1}, G_k]`` and the RTS gain
     ``G_k = P_f[k] A_{k+1}^T P_p[k+1]^-1``; ``x_s[k+1]`` is written into rows 2:4 of ``buf[k]``, so
     each step is one ``(2, 4) @ (4, D)`` product per noise class.
     """
-    n, _, d = buf.shape
-    xs = np.empty((n, 2, d))
-    xs[n - 1] = buf[n - 1, :2]
+    n = buf.shape[0]
+    pos[n - 1] = buf[n - 1, 0]
     if n < 2:
-        return xs
+        return np.array(buf[0, 1])
     a = np.zeros((n - 1, 2, 2))
     a[:, 0, 0] = a[:, 1, 1] = 1.0
     a[:, 0, 1] = dts[1:]
     buf[n - 2, 2:] = buf[n - 1, :2]
+    first = np.empty((2, buf.shape[2]))
     for c, sl in enumerate(slices):
         gain = _sym(pf[:-1, c]) @ np.swapaxes(a, -1, -2) @ np.linalg.inv(_sym(pp[1:, c]))
         h = np.concatenate([np.eye(2) - gain @ a, gain], axis=-1)  # (n-1, 2, 4)
         for k in range(n - 2, 0, -1):
             np.matmul(h[k], buf[k, :, sl], out=buf[k - 1, 2:, sl])
-        xs[0, :, sl] = h[0] @ buf[0, :, sl]
-    xs[1:n - 1] = buf[: n - 2, 2:]
-    return xs
+        first[:, sl] = h[0] @ buf[0, :, sl]
+    pos[1:n - 1] = buf[: n - 2, 2]
+    pos[0] = first[0]
+    return first[1]
 
 
 def _sym(p: np.ndarray) -> np.ndarray:
@@ -309,9 +323,10 @@ def _sym(p: np.ndarray) -> np.ndarray:
 
 def _smooth_segment(
     z: np.ndarray, valid: np.ndarray, t: np.ndarray, q: np.ndarray, r2: np.ndarray, thr: float,
-    config: KalmanGroupConfig,
+    config: KalmanGroupConfig, pos: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Smoothed states ``(n, 2, D)`` and gated flags ``(n,)`` of one segment starting with a measurement."""
+    """Smooth one segment that starts with a measurement: positions into ``pos (n, D)``; returns
+    the smoothed first-frame velocity ``(D,)`` and the gated flags ``(n,)``."""
     pairs, cls = np.unique(np.stack([q, r2], axis=1), axis=0, return_inverse=True)
     order = np.argsort(cls.reshape(-1), kind="stable")
     counts = np.bincount(cls.reshape(-1), minlength=len(pairs))
@@ -327,9 +342,10 @@ def _smooth_segment(
     buf[:-1, 2][~valid[1:]] = 0.0  # missing rows are never read; keep them finite
     dts = np.diff(t, prepend=t[0])
     pf, pp, gated = _forward(buf, valid, dts, pairs[:, 0], pairs[:, 1], slices, thr, config)
-    xs = _backward(buf, pf, pp, dts, slices)
-    if permuted:
-        out = np.empty_like(xs)
-        out[:, :, order] = xs
-        xs = out
-    return xs, gated
+    if not permuted:
+        return _backward(buf, pf, pp, dts, slices, pos), gated
+    sorted_pos = np.empty((n, d))
+    vel = np.empty(d)
+    vel[order] = _backward(buf, pf, pp, dts, slices, sorted_pos)
+    pos[:, order] = sorted_pos
+    return vel, gated

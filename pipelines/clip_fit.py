@@ -9,13 +9,13 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hdtf3d.assets.registry import AssetSet
-from hdtf3d.face_model.flame import FaceModel, load_face_model
-from hdtf3d.face_model.landmarks import load_mediapipe_embedding, vertices_to_landmarks
+from hdtf3d.face_model.flame import FaceModel, FaceModelData, load_face_model
+from hdtf3d.face_model.landmarks import LandmarkEmbedding, load_mediapipe_embedding, vertices_to_landmarks
 from hdtf3d.fitting.camera import fit_camera
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
@@ -94,6 +94,23 @@ class FittedClip:
     stats: dict[str, Any]
 
 
+@dataclass(frozen=True)
+class FaceAssets:
+    """A loaded face model and its MediaPipe landmark embedding."""
+
+    data: FaceModelData
+    embedding: LandmarkEmbedding
+
+    def model(self, n_shape: int, n_expr: int) -> FaceModel:
+        """The numpy model using the first n_shape / n_expr components."""
+        return FaceModel(self.data, n_shape=n_shape, n_expr=n_expr)
+
+
+def load_face_assets(face_model: Path, embedding: Path) -> FaceAssets:
+    """Load a face model file and its MediaPipe landmark embedding."""
+    return FaceAssets(load_face_model(face_model), load_mediapipe_embedding(embedding))
+
+
 def _model_landmarks(
     model: FaceModel, faces: np.ndarray, emb: Any, shape: np.ndarray, expression: np.ndarray, jaw: np.ndarray
 ) -> np.ndarray:
@@ -124,7 +141,7 @@ def _frame_jitter(values: np.ndarray, valid: np.ndarray) -> float:
 def fit_and_smooth(
     arrays: dict[str, np.ndarray],
     image_size: tuple[int, int],
-    assets: AssetSet,
+    face: FaceAssets,
     config: TrackConfig,
     timer: StageTimer,
 ) -> FittedClip:
@@ -132,9 +149,8 @@ def fit_and_smooth(
     found = arrays["face_found"]
     n = found.shape[0]
     with timer("fit"):
-        data = load_face_model(assets.path("face_model"))
-        emb = load_mediapipe_embedding(assets.path("mediapipe_embedding"))
-        model = FaceModel(data, n_shape=arrays["shape"].shape[1], n_expr=arrays["expression"].shape[1])
+        data, emb = face.data, face.embedding
+        model = face.model(arrays["shape"].shape[1], arrays["expression"].shape[1])
         identity_shape = clip_identity(arrays["shape"], found)
         expr_meas = np.nan_to_num(arrays["expression"])
         jaw_meas = np.nan_to_num(arrays["pose_jaw"])

@@ -8,6 +8,7 @@ length and the RTS smoother need the whole sequence.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import hdtf3d
+from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
 from hdtf3d.errors import MediaError, NoFaceError
@@ -28,7 +30,13 @@ from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import atomic_write_bytes
-from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
+from pipelines.clip_fit import (
+    ClipMeasurements,
+    FaceAssets,
+    StageTimer,
+    fit_and_smooth,
+    load_face_assets,
+)
 from pipelines.shard_out import write_clip_shard
 
 
@@ -111,6 +119,43 @@ def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
 ProgressFn = Callable[[int], None]
 
 
+@dataclass(frozen=True)
+class LoadedModels:
+    """Every model one clip needs, loaded once per process and reused across clips."""
+
+    perception: PerceptionModels
+    encoders: EmocaEncoders
+    face: FaceAssets
+
+
+@functools.lru_cache(maxsize=2)
+def _load_models(paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, threads: int) -> LoadedModels:
+    p = dict(paths)
+    return LoadedModels(
+        perception=PerceptionModels.from_paths(p, threads),
+        encoders=EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder),
+        face=load_face_assets(p["face_model"], p["mediapipe_embedding"]),
+    )
+
+
+_MODEL_ASSETS = (
+    "face_detector_full",
+    "face_detector_short",
+    "face_mesh",
+    "iris",
+    "encoder_coarse",
+    "encoder_expression",
+    "face_model",
+    "mediapipe_embedding",
+)
+
+
+def loaded_models(assets: AssetSet, config: TrackConfig) -> LoadedModels:
+    """The models of ``assets``, cached per process by file paths, encoder config and thread budget."""
+    paths = tuple((k, assets.path(k)) for k in _MODEL_ASSETS)
+    return _load_models(paths, config.encoder, thread_budget.current().intra_op)
+
+
 def track_clip(
     spec: ClipSpec,
     out_dir: Path,
@@ -128,8 +173,8 @@ def track_clip(
     video = Path(spec.video)
     info = probe_video(video)
     chash = config_hash(config, assets)
-    tracker = FaceTracker(PerceptionModels.from_assets(assets), config.perception)
-    encoders = EmocaEncoders(assets.path("encoder_coarse"), assets.path("encoder_expression"), config.encoder)
+    models = loaded_models(assets, config)
+    tracker = FaceTracker(models.perception, config.perception)  # fresh tracking state per clip
     meas = ClipMeasurements()
     timer = StageTimer()
     truncated: str | None = None
@@ -145,7 +190,7 @@ def track_clip(
             with timer("crop"):
                 crops = make_encoder_crops(batch, track, config.crop)
             with timer("encode"):
-                codes = encoders.run(crops)
+                codes = models.encoders.run(crops)
             meas.append(batch, track, crops, codes)
             if progress is not None:
                 progress(len(batch))
@@ -157,7 +202,7 @@ def track_clip(
     if int(arrays["face_found"].sum()) < config.min_face_frames:
         raise NoFaceError(video, f"no face tracked in any of {meas.num_frames} frames")
 
-    fitted = fit_and_smooth(arrays, (info.width, info.height), assets, config, timer)
+    fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)

@@ -91,3 +91,18 @@ def test_no_face_video_exits_4_and_writes_nothing(tmp_path: Path) -> None:
     assert res.exit_code == 4, res.output
     assert "no face" in res.output
     assert not (out / "noise.parquet").exists()
+
+
+@pytest.mark.parametrize("name", ["lp_s18_1280x720.mp4", "vrt_face4.mp4"])
+def test_shared_media_clip_tracks(name: str, tmp_path: Path) -> None:
+    """Real 720p / 700x700 h264 clips from ../shared/media (skipped when absent)."""
+    from tests.conftest import shared_media
+
+    video = shared_media(name)
+    out = tmp_path / "shards"
+    res = CliRunner().invoke(main, ["track", str(video), "-o", str(out), "--end", "1.5", "--json"])
+    assert res.exit_code == 0, res.output
+    payload = json.loads(res.stdout[res.stdout.index("{") :])
+    assert validate_dir(out).ok
+    assert payload["face_ratio"] >= 0.95
+    assert payload["residual_median_px"] < MEDIAN_RESIDUAL_BOUND_PX  # measured: 4.6 (720p), 3.2 (700²)

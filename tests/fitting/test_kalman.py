@@ -66,6 +66,23 @@ def textbook_smoother(
     return np.array(xs)[:, 0::2], gated
 
 
+def test_matches_textbook_on_long_steady_runs() -> None:
+    """Long runs of constant gains take the recursive-filter path (scipy.signal.lfilter)."""
+    rng = np.random.default_rng(7)
+    n, d = 400, 2
+    t = np.arange(n) / 25.0
+    z = np.cumsum(rng.normal(scale=0.02, size=(n, d)), axis=0) + rng.normal(scale=0.05, size=(n, d))
+    z[250] += 2.0
+    valid = np.ones(n, bool)
+    valid[150:153] = False
+    cfg = KalmanGroupConfig(process_std=cv_process_std(0.05, 0.3), measurement_std=0.05, max_gap_frames=5)
+    res = rts_smooth(z, valid, cfg, t)
+    ref, ref_gated = textbook_smoother(z, valid, t, np.full(d, cfg.process_std), np.full(d, 0.05), cfg)
+    assert np.max(np.abs(res.mean - ref)) <= 1e-9
+    np.testing.assert_array_equal(res.gated, ref_gated)
+    assert res.gated[250] and res.gated.sum() == 1
+
+
 def _noisy_trajectory(
     rng: np.random.Generator, n: int, d: int, sigma: float, fps: float = 25.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -27,6 +27,8 @@ class CameraConfig:
         well under the per-frame noise (measured on the HDTF demo clip).
     ransac_max_error_px: RANSAC inlier threshold in pixels (default 12.0, pycolmap's default).
     ransac_seed: RANSAC random seed, fixed for deterministic shards (default 0).
+    ransac_max_trials: RANSAC trials at most (default 1000; pycolmap's 10000 costs ~0.15 s on a
+        frame no pose explains, and a face with >= 30 % inliers needs far fewer minimal samples).
     max_warm_gap_frames: a frame over the residual gate is first re-refined from the nearest earlier
         good frame's pose when that is at most this many frames back (default 5); then RANSAC PnP
         (tracking-loss recovery).
@@ -45,6 +47,7 @@ class CameraConfig:
     max_iterations: int = 12
     ransac_max_error_px: float = 12.0
     ransac_seed: int = 0
+    ransac_max_trials: int = 1000
     max_warm_gap_frames: int = 5
     residual_gate: float = 0.05
     min_points: int = 12

@@ -26,6 +26,7 @@ class PoseSolver:
         self.estimation = pycolmap.AbsolutePoseEstimationOptions()
         self.estimation.ransac.max_error = config.ransac_max_error_px
         self.estimation.ransac.random_seed = config.ransac_seed
+        self.estimation.ransac.max_num_trials = config.ransac_max_trials
         self.refinement = pycolmap.AbsolutePoseRefinementOptions()
         self.refinement.loss_function_scale = config.robust_scale_px  # Cauchy loss scale, px
 

@@ -19,7 +19,7 @@ from hdtf3d.face_model.landmarks import LandmarkEmbedding, load_mediapipe_embedd
 from hdtf3d.fitting.camera import fit_camera
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
-from hdtf3d.fitting.projection import weak_perspective_full
+from hdtf3d.fitting.projection import focal_from_fov, seed_from_weak_perspective, weak_perspective_full
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
 from hdtf3d.types import EncoderCrops, FaceTrack, FlameCodes, FrameBatch
 
@@ -157,7 +157,17 @@ def fit_and_smooth(
         model_pts = _model_landmarks(model, data.faces, emb, identity_shape, expr_meas, jaw_meas)
         image_pts = arrays["landmarks"][:, emb.landmark_ids].astype(np.float64)
         weights = mediapipe_landmark_weights()[emb.landmark_ids]
-        cam = fit_camera(model_pts, image_pts, found, weights, image_size, config.camera)
+        pp = np.asarray(config.camera.principal_point or (image_size[0] / 2, image_size[1] / 2), np.float64)
+        seed = np.full((n, 3), np.nan)
+        seed[found] = seed_from_weak_perspective(
+            arrays["cam_weak"][found],
+            arrays["crop_affine"][found],
+            focal_from_fov(config.camera.fov_deg, image_size[0]),
+            pp,
+        )
+        cam = fit_camera(
+            model_pts, image_pts, found, weights, image_size, config.camera, seed_translation=seed
+        )
     fit_ok = found & cam.ok
 
     with timer("smooth"):

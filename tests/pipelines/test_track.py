@@ -106,3 +106,43 @@ def test_shared_media_clip_tracks(name: str, tmp_path: Path) -> None:
     assert validate_dir(out).ok
     assert payload["face_ratio"] >= 0.95
     assert payload["residual_median_px"] < MEDIAN_RESIDUAL_BOUND_PX  # measured: 4.6 (720p), 3.2 (700²)
+
+
+def test_face_gaps_are_interpolated_or_left_empty(tmp_path: Path) -> None:
+    """Frames without a face: a short gap is filled by the smoother (interpolated), a long one stays NaN."""
+    from tests.conftest import DEMO_CLIP
+
+    short_gap, long_gap = range(10, 14), range(20, 40)  # smoother limit: max_gap_frames = 12
+    video = tmp_path / "gappy.mp4"
+    with av.open(str(DEMO_CLIP)) as src, av.open(str(video), "w") as dst:
+        s = dst.add_stream("mpeg4", rate=25)
+        s.width, s.height, s.pix_fmt = 512, 512, "yuv420p"
+        s.options = {"qscale": "3"}
+        for i, frame in enumerate(src.decode(video=0)):
+            if i >= 50:
+                break
+            img = frame.to_ndarray(format="rgb24")
+            if i in short_gap or i in long_gap:
+                img = np.zeros_like(img)
+            for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                dst.mux(p)
+        for p in s.encode():
+            dst.mux(p)
+    out = tmp_path / "shards"
+    res = CliRunner().invoke(main, ["track", str(video), "-o", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    report = validate_dir(out)
+    assert report.ok, [str(p) for p in report.problems]
+    shard = read_shard(out / "gappy.parquet")
+    found, interp = shard.array("face_found"), shard.array("interpolated")
+    blank = np.zeros(50, bool)
+    blank[list(short_gap) + list(long_gap)] = True
+    assert not found[blank].any() and found[~blank].all()
+    assert interp[list(short_gap)].all()
+    expr, rot = shard.array("expression"), shard.array("cam_rotation")
+    assert np.isfinite(expr[list(short_gap)]).all() and np.isfinite(rot[list(short_gap)]).all()
+    assert not interp[list(long_gap)].any()
+    assert np.isnan(expr[list(long_gap)]).all() and np.isnan(shard.array("cam_translation")[list(long_gap)]).all()
+    # the filled head pose is close to its neighbours (constant-velocity bridge over 4 frames)
+    jump = np.linalg.norm(rot[list(short_gap)] - rot[9], axis=1)
+    assert jump.max() < 0.1

@@ -20,6 +20,7 @@ from typing import Any
 import hdtf3d
 from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
+from hdtf3d.checksums import sha256_file
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig
@@ -105,15 +106,6 @@ def config_hash(config: TrackConfig, assets: AssetSet) -> str:
     }
     blob = json.dumps(payload, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
-
-
-def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
-    """Streaming sha256 of a file."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 ProgressFn = Callable[[int], None]
@@ -214,7 +206,7 @@ def track_clip(
         "hdtf3d_version": hdtf3d.__version__,
         "source": {
             "path": str(video),
-            "sha256": file_sha256(video),
+            "sha256": sha256_file(video),
             "start_s": spec.start_s,
             "end_s": spec.end_s,
             "codec": info.codec,

@@ -23,13 +23,13 @@ Verified checksums are cached by (size, mtime) in ``<cache>/hdtf3d/verified.json
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hdtf3d.checksums import sha256_file  # re-exported
 from hdtf3d.errors import AssetError
 
 MANIFEST_NAME = "manifest.json"
@@ -80,15 +80,6 @@ def search_path(assets_dir: Path | None = None) -> list[tuple[str, Path]]:
         entries.append(("user cache", user_assets_dir()))
     entries.append(("bundled demo", BUNDLED_DIR))
     return entries
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    """Hex sha256 of a file, streamed."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        while block := handle.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _read_json(path: Path) -> dict[str, Any]:

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from hdtf3d.checksums import sha256_file  # re-exported
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.reader import file_metadata, open_parquet
 from hdtf3d.shards.writer import atomic_write_bytes
@@ -31,15 +31,6 @@ LOCK_NAME = ".manifest.lock"
 MANIFEST_VERSION = 1
 SPLITS = ("train", "test", None)
 ENTRY_KEYS = ("rows", "duration_s", "fps", "parquet_sha256", "wav_sha256", "split")
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    """Hex SHA-256 of a file, read in chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def frames_duration(last_timestamp_s: float, fps: float) -> float:

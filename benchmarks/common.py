@@ -35,6 +35,7 @@ class BenchSettings:
     rts_frames: int = 10_000  #: RTS smoother benchmark size (frames)
     rts_dims: int = 300  #: RTS smoother benchmark size (dimensions)
     repeats: int = 3  #: repetitions of the sub-second micro-benchmarks (median reported)
+    e2e_repeats: int = 2  #: alternating repetitions of track / encoders alone / baseline (fastest kept)
 
     @staticmethod
     def full(long_s: float = 60.0) -> BenchSettings:
@@ -53,6 +54,7 @@ class BenchSettings:
             rts_frames=500,
             rts_dims=30,
             repeats=1,
+            e2e_repeats=1,
         )
 
 

@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from benchmarks.media_synth import loop_clip
 from benchmarks.workbench import Workbench
 
 TEN_MINUTES_S = 600.0
+SAMPLE_S = 0.02  #: RSS sampling period of the child, seconds
 
 
 def track_in_child(video: Path, out_dir: Path, end_s: float) -> dict[str, Any]:
@@ -41,33 +43,45 @@ def track_in_child(video: Path, out_dir: Path, end_s: float) -> dict[str, Any]:
     return result
 
 
+def extrapolated_peak_mb(short: dict[str, Any], long: dict[str, Any], frames: int) -> float:
+    """Peak RSS (MB) predicted for ``frames`` frames from two measured runs.
+
+    Model: peak = max(streaming peak, B + a * N), where B + a * N is the whole-clip phase's peak (fit,
+    smooth, write hold O(N) arrays); a, B from the two runs' tail peaks (a clipped at >= 0).
+    """
+    dn = long["frames"] - short["frames"]
+    a = max(0.0, (long["tail_peak_mb"] - short["tail_peak_mb"]) / dn) if dn > 0 else 0.0
+    b = long["tail_peak_mb"] - a * long["frames"]
+    return max(long["stream_peak_mb"], b + a * frames)
+
+
 def run(bench: Workbench) -> FamilyResult:
-    """Peak RSS ratio long / short, growth per frame and its linear extrapolation to 10 minutes."""
+    """Peak RSS ratio long / short, the whole-clip phase's growth per frame and a 10-minute extrapolation."""
     s = bench.settings
     res = FamilyResult("memory", "3. peak RSS short vs long")
     looped = loop_clip(DEMO_CLIP, bench.tmp / "looped.mp4", max(s.short_s, s.long_s))
     runs = {}
     for label, seconds in (("short", s.short_s), ("long", s.long_s)):
-        runs[label] = track_in_child(looped, bench.tmp / f"memory_{label}", seconds)
-        res.details[label] = {"seconds": seconds, **runs[label]}
+        runs[label] = {"seconds": seconds, **track_in_child(looped, bench.tmp / f"memory_{label}", seconds)}
+        res.details[label] = runs[label]
     short, long = runs["short"], runs["long"]
     ratio = long["peak_rss_mb"] / short["peak_rss_mb"]
     res.rows.append(goal_row(f"peak RSS {s.long_s:g} s / {s.short_s:g} s input", ratio, "ratio", "<=", 1.2))
+    for run_ in (short, long):
+        res.rows.append(
+            Row(f"peak RSS, {run_['seconds']:g} s input ({run_['frames']} frames)", run_["peak_rss_mb"], "MB")
+        )
+    dn = long["frames"] - short["frames"]
+    growth_kb = (long["tail_peak_mb"] - short["tail_peak_mb"]) * 1024.0 / dn if dn > 0 else float("nan")
     res.rows.append(
-        Row(f"peak RSS, {s.short_s:g} s input ({short['frames']} frames)", short["peak_rss_mb"], "MB")
+        Row("whole-clip phase (fit, smooth, write) peak growth per extra frame", growth_kb, "KB/frame")
     )
-    res.rows.append(
-        Row(f"peak RSS, {s.long_s:g} s input ({long['frames']} frames)", long["peak_rss_mb"], "MB")
-    )
-    extra_frames = long["frames"] - short["frames"]
-    per_frame_kb = (long["peak_rss_mb"] - short["peak_rss_mb"]) * 1024.0 / extra_frames
-    res.rows.append(Row("peak RSS growth per extra frame", per_frame_kb, "KB/frame"))
     if s.long_s < TEN_MINUTES_S:
         fps = long["frames"] / s.long_s
-        ten_min = short["peak_rss_mb"] + per_frame_kb * (TEN_MINUTES_S * fps - short["frames"]) / 1024.0
+        ten_min = extrapolated_peak_mb(short, long, round(TEN_MINUTES_S * fps))
         res.rows.append(
             Row(
-                f"10 min / {s.short_s:g} s, EXTRAPOLATED linearly from the growth per frame",
+                f"peak RSS 10 min / {s.short_s:g} s, EXTRAPOLATED (not measured)",
                 ten_min / short["peak_rss_mb"],
                 "ratio",
             )
@@ -77,8 +91,56 @@ def run(bench: Workbench) -> FamilyResult:
         f"and {s.long_s:g} s; the full 10-minute figure: "
         "`python -m benchmarks.run --only memory --long-minutes 10`"
     )
-    res.notes.append("each input tracked in a fresh subprocess; peak RSS = that child's ru_maxrss (os.wait4)")
+    res.notes.append(
+        "each input tracked in a fresh subprocess; peak RSS = that child's ru_maxrss (os.wait4); a "
+        f"sampler thread ({SAMPLE_S * 1e3:.0f} ms) splits it into the streaming phase (decode -> encoders, "
+        "per batch) and the whole-clip phase after the last batch"
+    )
+    res.notes.append(
+        "the extrapolation assumes peak = max(streaming peak, whole-clip peak growing linearly with frames), "
+        "fitted to the two runs"
+    )
     return res
+
+
+class RssSampler:
+    """Background thread sampling this process's resident set (``/proc/self/statm``) every ``SAMPLE_S``.
+
+    ``mark()`` closes the streaming phase (called after each batch): ``stream_peak`` is the peak up to the
+    last mark, ``tail_peak`` the peak after it.
+    """
+
+    def __init__(self) -> None:
+        self.page = os.sysconf("SC_PAGE_SIZE")
+        self.current = self.stream_peak = self.tail_peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def rss(self) -> int:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * self.page
+
+    def _loop(self) -> None:
+        while not self._stop.wait(SAMPLE_S):
+            self.sample()
+
+    def sample(self) -> None:
+        self.current = self.rss()
+        self.tail_peak = max(self.tail_peak, self.current)
+
+    def mark(self, _frames: int = 0) -> None:
+        self.sample()
+        self.stream_peak = max(self.stream_peak, self.tail_peak)
+        self.tail_peak = self.current
+
+    def __enter__(self) -> RssSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sample()
 
 
 def _child(argv: list[str]) -> None:
@@ -86,10 +148,21 @@ def _child(argv: list[str]) -> None:
     from pipelines.track import ClipSpec, TrackConfig, track_clip
 
     video, out_dir, end_s = Path(argv[0]), Path(argv[1]), float(argv[2])
-    result = track_clip(
-        ClipSpec(video, f"memory_{end_s:g}s", None, end_s), out_dir, TrackConfig(), resolve_assets()
+    spec = ClipSpec(video, f"memory_{end_s:g}s", None, end_s)
+    with RssSampler() as rss:
+        result = track_clip(spec, out_dir, TrackConfig(), resolve_assets(), progress=rss.mark)
+    mb = 1024.0 * 1024.0
+    print(
+        json.dumps(
+            {
+                "frames": result.num_frames,
+                "wall_s": result.wall_s,
+                "fps": result.fps,
+                "stream_peak_mb": rss.stream_peak / mb,
+                "tail_peak_mb": rss.tail_peak / mb,
+            }
+        )
     )
-    print(json.dumps({"frames": result.num_frames, "wall_s": result.wall_s, "fps": result.fps}))
 
 
 if __name__ == "__main__":

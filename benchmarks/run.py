@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -18,6 +19,7 @@ import traceback
 from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Any
 
 from benchmarks import dataset_workers, end_to_end, fitting, memory, stages
 from benchmarks.common import (
@@ -78,6 +80,17 @@ def settings_from(args: argparse.Namespace) -> BenchSettings:
     return settings
 
 
+def finite_json(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (strict JSON has no NaN/inf)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    return value
+
+
 def run_families(names: list[str], bench: Workbench) -> list[FamilyResult]:
     """Run each family; a failure is recorded in its result and the others still run."""
     results = []
@@ -117,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     output = args.output or (None if settings.smoke else RESULTS_JSON)
     if output is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
-        output.write_text(json.dumps(record, indent=2, default=str, allow_nan=True) + "\n")
+        text = json.dumps(finite_json(record), indent=2, default=str, allow_nan=False)
+        output.write_text(text + "\n")
         print(f"\nJSON: {output}")
     return 1 if any(r.error for r in results) else 0
 

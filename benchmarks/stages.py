@@ -52,14 +52,15 @@ def landmark_seconds(bench: Workbench, name: str) -> tuple[float, float, int]:
 
 def fit_smooth_seconds(bench: Workbench, name: str) -> dict[str, float]:
     """The pipeline's fit and smooth stage times on the clip's measurements (seconds per stage)."""
-    from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
+    from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth, load_face_assets
     from pipelines.track import TrackConfig
 
     seen = bench.perceived(name)
     meas = ClipMeasurements()
     meas.append(seen.frames, seen.track, seen.crops, bench.encoded(name).codes)
     timer = StageTimer()
-    fit_and_smooth(meas.finish(), seen.image_size, bench.assets, TrackConfig(), timer)
+    face = load_face_assets(bench.assets.path("face_model"), bench.assets.path("mediapipe_embedding"))
+    fit_and_smooth(meas.finish(), seen.image_size, face, TrackConfig(), timer)
     return dict(timer.seconds)
 
 
@@ -79,7 +80,7 @@ def stage_costs(bench: Workbench, name: str) -> dict[str, float]:
         "tracker as run by track (detect on loss + mesh + iris + checks)": per_frame_ms(seen.track_s, n),
         "crop": per_frame_ms(seen.crop_s, n),
         "encoders (E_c + E_e, batched)": per_frame_ms(enc.seconds, enc.frames_run),
-        "fit (face model + camera)": per_frame_ms(fit.get("fit", math.nan), n),
+        "fit (face model landmarks + camera)": per_frame_ms(fit.get("fit", math.nan), n),
         "smooth (RTS, all groups)": per_frame_ms(fit.get("smooth", math.nan), n),
     }
 
@@ -90,7 +91,7 @@ PIPELINE_STAGES = (
     "tracker as run by track (detect on loss + mesh + iris + checks)",
     "crop",
     "encoders (E_c + E_e, batched)",
-    "fit (face model + camera)",
+    "fit (face model landmarks + camera)",
     "smooth (RTS, all groups)",
 )
 

@@ -139,18 +139,23 @@ class Workbench:
             )
         return self._perceived[name]
 
+    def encode_pass(self, name: str) -> tuple[FlameCodes, float]:
+        """One batched encoder pass over clip ``name``'s crops (not cached): (codes, wall seconds)."""
+        crops = self.perceived(name).crops
+        parts, seconds = [], 0.0
+        for s in range(0, len(crops.valid), self.batch_size):
+            sl = slice(s, s + self.batch_size)
+            part = EncoderCrops(crops.images[sl], crops.affine[sl], crops.valid[sl])
+            codes, dt = timed(self.encoders.run, part)
+            seconds += dt
+            parts.append(codes)
+        return concat(parts), seconds
+
     def encoded(self, name: str) -> Encoded:
         """The encoder stage alone on clip ``name``'s crops, batched as in ``track`` (cached)."""
         if name not in self._encoded:
-            crops = self.perceived(name).crops
-            parts, seconds = [], 0.0
-            for s in range(0, len(crops.valid), self.batch_size):
-                sl = slice(s, s + self.batch_size)
-                part = EncoderCrops(crops.images[sl], crops.affine[sl], crops.valid[sl])
-                codes, dt = timed(self.encoders.run, part)
-                seconds += dt
-                parts.append(codes)
-            self._encoded[name] = Encoded(concat(parts), seconds, int(crops.valid.sum()))
+            codes, seconds = self.encode_pass(name)
+            self._encoded[name] = Encoded(codes, seconds, int(self.perceived(name).crops.valid.sum()))
         return self._encoded[name]
 
     def memo(self, key: str, fn: Any) -> Any:

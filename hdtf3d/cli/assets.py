@@ -8,19 +8,14 @@ from pathlib import Path
 import click
 
 from hdtf3d.assets.registry import ENV_VAR, resolve_assets, user_assets_dir
-from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
 from hdtf3d.errors import EXIT_ASSET, EXIT_CODES_HELP, EXIT_OK
 
 ORDER_HELP = (
     f"Resolution order, first match per asset: --assets DIR, ${ENV_VAR}, the user cache dir "
     f"({user_assets_dir()}), the bundled demo assets."
 )
-ASSETS_OPTION = click.option(
-    "--assets",
-    "assets_dir",
-    type=click.Path(path_type=Path, file_okay=False, exists=True),
-    help="Assets folder (with a manifest.json) searched first.",
-)
+
 
 
 @click.group(
@@ -46,7 +41,7 @@ def _print_table(describe: dict[str, dict[str, object]], problems: dict[str, str
 
 @assets.command("list", help="List the asset in use for each id: demo or real, where from, sha256.\n\n"
                 + ORDER_HELP + "\n\nExit codes: 0 ok; 5 a manifest is unreadable.")  # fmt: skip
-@ASSETS_OPTION
+@assets_option
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @one_line_errors
 def list_assets(assets_dir: Path | None, as_json: bool) -> None:
@@ -68,7 +63,7 @@ def list_assets(assets_dir: Path | None, as_json: bool) -> None:
         + "\n\nExit codes: 0 all assets usable; 5 something is missing or corrupt."
     ),
 )
-@ASSETS_OPTION
+@assets_option
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @one_line_errors
 def check(assets_dir: Path | None, as_json: bool) -> None:

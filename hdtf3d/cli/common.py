@@ -6,6 +6,7 @@ import functools
 import json
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
@@ -32,3 +33,14 @@ def one_line_errors(func: F) -> F:
 def emit_json(obj: Any) -> None:
     """Print one JSON document on stdout (for --json)."""
     click.echo(json.dumps(obj, indent=2, sort_keys=True, default=str))
+
+
+#: ``--assets DIR``: shared by every command that loads models
+assets_option = click.option(
+    "--assets",
+    "assets_dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Asset folder (with a manifest.json) searched first; then $HDTF3D_ASSETS, the user cache dir, "
+    "the bundled demo assets.",
+)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 
 
@@ -41,8 +41,7 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 @click.option("--split-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Split file: lines '<clip_id> train|test', or JSON.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of --split-test.")
-@click.option("--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Asset folder (default: $HDTF3D_ASSETS, user cache, bundled demo).")
+@assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @one_line_errors
 def dataset(

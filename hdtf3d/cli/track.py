@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
 from hdtf3d.errors import EXIT_CODES_HELP, EXIT_PROBLEMS
 
 if TYPE_CHECKING:
@@ -54,13 +54,7 @@ def _summary_lines(r: TrackResult) -> list[str]:
     help="Shard directory.",
 )
 @click.option("--clip-id", default=None, help="Clip id (default: the video's file stem).")
-@click.option(
-    "--assets",
-    "assets_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Asset directory searched first (then $HDTF3D_ASSETS, the user cache, the bundled demo).",
-)
+@assets_option
 @click.option("--start", "start_s", type=float, default=None, help="Clip start, seconds.")
 @click.option("--end", "end_s", type=float, default=None, help="Clip end (exclusive), seconds.")
 @click.option(

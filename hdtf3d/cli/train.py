@@ -7,15 +7,12 @@ from typing import Any
 
 import click
 
-from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
 
 _EXIT = ("Exit codes: 0 ok; 2 usage or I/O error (bad options, unreadable labels/checkpoint options); "
          "3 unreadable audio; 5 face-model asset missing or corrupt; 6 shard, manifest or checkpoint "
          "unreadable or unusable.")
-_ASSETS = click.option(
-    "--assets", "assets_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-    help="Asset folder with the face model + MediaPipe embedding (default: $HDTF3D_ASSETS, the user cache, "
-         "then the bundled demo model).")
+
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)
 _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 
@@ -63,7 +60,7 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
               help="Steps between checkpoints (one is always written at the end).")
 @click.option("--paper-size", is_flag=True, help="Use the paper-like 512-d network instead of the small "
                                                  "CPU default (ignored with --resume/--init).")
-@_ASSETS
+@assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
 @one_line_errors
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int, lr: float, stage: int, seed: int,
@@ -100,7 +97,7 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int, lr: floa
 @click.argument("shards", type=_DIR)
 @click.option("--style", type=click.IntRange(min=0), default=0, show_default=True,
               help="Style index for test speakers not seen in training.")
-@_ASSETS
+@assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 @one_line_errors
 def evaluate_cmd(checkpoint: Path, shards: Path, style: int, assets_dir: Path | None, as_json: bool) -> None:
@@ -137,7 +134,7 @@ def evaluate_cmd(checkpoint: Path, shards: Path, style: int, assets_dir: Path | 
 @click.option("--emotion-weight", type=click.FloatRange(0.0, 1.0), default=0.5, show_default=True,
               help="Emotion intensity w in [0, 1].")
 @click.option("--templates", type=_FILE, default=None, help="templates.npz from hdtf3d emotion-template.")
-@_ASSETS
+@assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 @one_line_errors
 def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, camera_from: Path, out_path: Path,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
 from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
 
 
@@ -49,13 +49,7 @@ from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
     show_default=True,
     help="Render every K-th frame only.",
 )
-@click.option(
-    "--assets",
-    "assets_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Asset directory (must hold the face model the shard was made with).",
-)
+@assets_option
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable result.")
 @one_line_errors
 def render_command(

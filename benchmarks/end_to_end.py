@@ -90,8 +90,8 @@ def run_encoder_ratio(bench: Workbench) -> FamilyResult:
     )
     res.notes += _stage_notes(m)
     res.notes.append(
-        f"encoder-only: the same clip's {m.encoder_frames} crops, batch {bench.batch_size}, sessions opened "
-        "as track opens them"
+        f"encoder-only: the same clip's {m.encoder_frames} crops, batch {bench.batch_size}, warm sessions "
+        "(the stage's steady-state throughput; track's own sessions start cold)"
     )
     res.details = {
         "track": r.to_json(),

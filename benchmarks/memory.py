@@ -46,13 +46,14 @@ def track_in_child(video: Path, out_dir: Path, end_s: float) -> dict[str, Any]:
 def extrapolated_peak_mb(short: dict[str, Any], long: dict[str, Any], frames: int) -> float:
     """Peak RSS (MB) predicted for ``frames`` frames from two measured runs.
 
-    Model: peak = max(streaming peak, B + a * N), where B + a * N is the whole-clip phase's peak (fit,
-    smooth, write hold O(N) arrays); a, B from the two runs' tail peaks (a clipped at >= 0).
+    Model: peak = max(measured peak of the long run, B + a * N), where B + a * N is the whole-clip
+    phase's sampled peak (fit, smooth, write hold O(N) arrays); a, B from the two runs' tail peaks
+    (a clipped at >= 0). The measured peak stands for the length-independent part (model loading).
     """
     dn = long["frames"] - short["frames"]
     a = max(0.0, (long["tail_peak_mb"] - short["tail_peak_mb"]) / dn) if dn > 0 else 0.0
     b = long["tail_peak_mb"] - a * long["frames"]
-    return max(long["stream_peak_mb"], b + a * frames)
+    return max(long["peak_rss_mb"], long["stream_peak_mb"], b + a * frames)
 
 
 def run(bench: Workbench) -> FamilyResult:
@@ -97,8 +98,8 @@ def run(bench: Workbench) -> FamilyResult:
         "per batch) and the whole-clip phase after the last batch"
     )
     res.notes.append(
-        "the extrapolation assumes peak = max(streaming peak, whole-clip peak growing linearly with frames), "
-        "fitted to the two runs"
+        "the extrapolation assumes peak = max(the long run's measured peak, whole-clip peak growing linearly "
+        "with frames, fitted to the two runs)"
     )
     return res
 

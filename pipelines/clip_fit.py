@@ -17,6 +17,7 @@ import numpy as np
 from hdtf3d.face_model.flame import FaceModel, FaceModelData, load_face_model
 from hdtf3d.face_model.landmarks import LandmarkEmbedding, load_mediapipe_embedding, vertices_to_landmarks
 from hdtf3d.fitting.camera import fit_camera
+from hdtf3d.fitting.config import KalmanGroupConfig
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
 from hdtf3d.fitting.projection import focal_from_fov, seed_from_weak_perspective, weak_perspective_full
@@ -138,6 +139,18 @@ def _frame_jitter(values: np.ndarray, valid: np.ndarray) -> float:
     return float(d.mean())
 
 
+def _smooth(
+    values: np.ndarray, valid: np.ndarray, cfg: KalmanGroupConfig, ts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """RTS-smooth one group (N, D); returns (smoothed (N, D) NaN where undefined, gated (N,))."""
+    res = rts_smooth(np.asarray(values, np.float64), valid, cfg, timestamps_s=ts)
+    return res.mean, res.gated
+
+
+def _defined(values: np.ndarray) -> np.ndarray:
+    return np.isfinite(values).all(axis=1)
+
+
 def fit_and_smooth(
     arrays: dict[str, np.ndarray],
     image_size: tuple[int, int],
@@ -145,90 +158,88 @@ def fit_and_smooth(
     config: TrackConfig,
     timer: StageTimer,
 ) -> FittedClip:
-    """Fit the perspective camera against the 2D landmarks, then RTS-smooth every parameter group."""
+    """Smooth the encoder's motion parameters, fit the perspective camera against the 2D landmarks with
+    that (smoothed) geometry, then smooth the camera: the stored camera and stored geometry agree."""
     found = arrays["face_found"]
     n = found.shape[0]
+    ts = arrays["timestamps_s"]
+    sm = config.smoothing
+    with timer("smooth"):
+        expression, gated_e = _smooth(arrays["expression"], found, sm["expression"], ts)
+        expression_c, _ = _smooth(arrays["expression_coarse"], found, sm["expression"], ts)
+        jaw, gated_j = _smooth(arrays["pose_jaw"], found, sm["jaw"], ts)
+
     with timer("fit"):
         data, emb = face.data, face.embedding
         model = face.model(arrays["shape"].shape[1], arrays["expression"].shape[1])
         identity_shape = clip_identity(arrays["shape"], found)
-        expr_meas = np.nan_to_num(arrays["expression"])
-        jaw_meas = np.nan_to_num(arrays["pose_jaw"])
-        model_pts = _model_landmarks(model, data.faces, emb, identity_shape, expr_meas, jaw_meas)
+        model_pts = _model_landmarks(
+            model, data.faces, emb, identity_shape, np.nan_to_num(expression), np.nan_to_num(jaw)
+        )
         image_pts = arrays["landmarks"][:, emb.landmark_ids].astype(np.float64)
         weights = mediapipe_landmark_weights()[emb.landmark_ids]
         pp = np.asarray(config.camera.principal_point or (image_size[0] / 2, image_size[1] / 2), np.float64)
+        seed_focal = focal_from_fov(config.camera.fov_deg, image_size[0])
         seed = np.full((n, 3), np.nan)
         seed[found] = seed_from_weak_perspective(
-            arrays["cam_weak"][found],
-            arrays["crop_affine"][found],
-            focal_from_fov(config.camera.fov_deg, image_size[0]),
-            pp,
+            arrays["cam_weak"][found], arrays["crop_affine"][found], seed_focal, pp
         )
         cam = fit_camera(
-            model_pts, image_pts, found, weights, image_size, config.camera, seed_translation=seed
-        )
+            model_pts, image_pts, found, weights, image_size, config.camera,
+            seed_translation=seed, seed_focal_px=seed_focal,
+        )  # fmt: skip
     fit_ok = found & cam.ok
 
     with timer("smooth"):
-        ts = arrays["timestamps_s"]
-        groups = {
-            "expression": (arrays["expression"], found),
-            "expression_coarse": (arrays["expression_coarse"], found),
-            "jaw": (arrays["pose_jaw"], found),
-            "cam_rotation": (unwrap_axis_angle(np.where(fit_ok[:, None], cam.rotation, np.nan)), fit_ok),
-            "cam_translation": (cam.translation, fit_ok),
-        }
-        smoothed: dict[str, np.ndarray] = {}
-        filled = np.zeros(n, bool)
-        gated = np.zeros(n, bool)
-        missing = np.zeros(n, bool)
-        for name, (values, valid) in groups.items():
-            cfg = config.smoothing["expression" if name == "expression_coarse" else name]
-            res = rts_smooth(np.asarray(values, np.float64), valid, cfg, timestamps_s=ts)
-            smoothed[name] = res.mean
-            filled |= res.filled & ~valid
-            gated |= res.gated
-            missing |= ~np.isfinite(res.mean).all(axis=1)
-        smoothed["cam_rotation"] = wrap_axis_angle(smoothed["cam_rotation"])
+        rot_meas = unwrap_axis_angle(np.where(fit_ok[:, None], cam.rotation, np.nan))
+        rotation, gated_r = _smooth(rot_meas, fit_ok, sm["cam_rotation"], ts)
+        rotation = wrap_axis_angle(rotation)
+        translation, gated_t = _smooth(cam.translation, fit_ok, sm["cam_translation"], ts)
 
-    have_values = ~missing
-    interpolated = ~found & have_values
+    camera_defined = _defined(rotation) & _defined(translation)
+    # a frame without a face is usable (interpolated) only when every smoothed group bridged it
+    interpolated = ~found & _defined(expression) & _defined(jaw) & camera_defined
+    gated = gated_e | gated_j | gated_r | gated_t
     low_conf = found & (gated | ~cam.ok | (arrays["confidence"] < config.perception.min_presence))
-    zeros3 = np.where(have_values[:, None], np.zeros((n, 3)), np.nan)
-    rot_for_weak = np.nan_to_num(smoothed["cam_rotation"])
-    tr_for_weak = np.nan_to_num(smoothed["cam_translation"], nan=1.0)
-    cam_weak_full = weak_perspective_full(
-        rot_for_weak, tr_for_weak, cam.focal_px, cam.principal_point, model_points=model_pts
-    )
-    cam_weak_full[~have_values] = np.nan
+    posed = found | interpolated
+    zeros3 = np.where(posed[:, None], np.zeros((n, 3)), np.nan)  # EMOCA predicts no neck/eye pose
+    cam_rows = camera_defined & posed
+    cam_weak_full = np.full((n, 3), np.nan)
+    if cam_rows.any():
+        cam_weak_full[cam_rows] = weak_perspective_full(
+            rotation[cam_rows], translation[cam_rows], cam.focal_px, cam.principal_point,
+            model_points=model_pts[cam_rows],
+        )  # fmt: skip
     columns = {
-        "expression": smoothed["expression"],
-        "expression_coarse": smoothed["expression_coarse"],
-        "pose_jaw": smoothed["jaw"],
+        "expression": expression,
+        "expression_coarse": expression_c,
+        "pose_jaw": jaw,
         "pose_neck": zeros3,
         "pose_eye_left": zeros3,
         "pose_eye_right": zeros3,
-        "cam_rotation": smoothed["cam_rotation"],
-        "cam_translation": smoothed["cam_translation"],
+        "cam_rotation": np.where(cam_rows[:, None], rotation, np.nan),
+        "cam_translation": np.where(cam_rows[:, None], translation, np.nan),
         "cam_weak_full": cam_weak_full,
-        "focal_px": np.full(n, cam.focal_px, np.float64),
-        "principal_point_px": np.broadcast_to(np.asarray(cam.principal_point, np.float64), (n, 2)),
+        "focal_px": np.where(cam_rows, cam.focal_px, np.nan),
+        "principal_point_px": np.where(
+            cam_rows[:, None], np.asarray(cam.principal_point, np.float64), np.nan
+        ),
         "reprojection_px": np.where(found, cam.residual_px, np.nan),
         "fit_ok": fit_ok,
         "interpolated": interpolated,
         "low_confidence": low_conf,
-        "have_values": have_values,
     }
     ok_res = cam.residual_px[fit_ok]
     motion = np.concatenate([arrays["expression"], arrays["pose_jaw"]], axis=1)
-    motion_s = np.concatenate([smoothed["expression"], smoothed["jaw"]], axis=1)
+    motion_s = np.concatenate([expression, jaw], axis=1)
     stats = {
         "frames": int(n),
         "face_found_ratio": float(found.mean()),
         "fit_ok_ratio": float(fit_ok.mean()),
         "interpolated_frames": int(interpolated.sum()),
         "low_confidence_frames": int(low_conf.sum()),
+        "gated_frames": {"expression": int(gated_e.sum()), "jaw": int(gated_j.sum()),
+                         "cam_rotation": int(gated_r.sum()), "cam_translation": int(gated_t.sum())},
         "residual_median_px": float(np.median(ok_res)) if ok_res.size else float("nan"),
         "residual_p95_px": float(np.percentile(ok_res, 95)) if ok_res.size else float("nan"),
         "jitter_raw": _frame_jitter(np.nan_to_num(motion), found),
@@ -237,7 +248,7 @@ def fit_and_smooth(
         "focal_px": float(cam.focal_px),
         "focal_source": cam.focal_source,
         "max_faces_seen": int(arrays["num_faces"].max(initial=0)),
-    }
+    }  # fmt: skip
     identity = {
         "shape": [float(x) for x in identity_shape],
         "albedo": [float(x) for x in clip_identity(arrays["albedo"], found)],

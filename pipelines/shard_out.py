@@ -50,7 +50,7 @@ def clip_columns(
             cols[column] = value
     cols["image_size"] = np.broadcast_to(np.asarray(image_size, np.int32), (n, 2))
     # frames with neither a measurement nor a smoother value: every float parameter is NaN
-    blank = ~fitted.columns["have_values"] & ~arrays["face_found"]
+    blank = ~fitted.columns["interpolated"] & ~arrays["face_found"]
     for spec in schema.columns:
         if spec.dtype.startswith("float") and spec.name not in ("timestamp_s",):
             value = np.array(cols[spec.name], dtype=np.float32, copy=True)

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import click
 
 from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
-from hdtf3d.errors import EXIT_CODES_HELP, EXIT_PROBLEMS
+from hdtf3d.errors import EXIT_CODES_HELP
 
 if TYPE_CHECKING:
     from pipelines.track import TrackResult
@@ -43,7 +43,7 @@ def _summary_lines(r: TrackResult) -> list[str]:
         "so does every shard's metadata); install real ones with `hdtf3d assets`.\n\n" + EXIT_CODES_HELP
     ),
 )
-@click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("video", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option(
     "-o",
     "--out",
@@ -104,33 +104,28 @@ def track_command(
 
     from hdtf3d import threads as thread_budget
     from hdtf3d.assets.registry import resolve_assets
-    from hdtf3d.errors import MediaError
     from hdtf3d.media.decode import probe_video
     from hdtf3d.shards.manifest import manifest_entry, update_manifest
-    from hdtf3d.shards.validate import validate_shard
     from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip
 
-    if not video.exists():
-        raise MediaError(video, "no such file")
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
+    info = probe_video(video)  # bad input fails here, before anything else is said or loaded
     assets = resolve_assets(assets_dir)
     if assets.any_demo:
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
     config = TrackConfig(batch_size=batch_size)
     config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, device=device))
     spec = ClipSpec(video=video, clip_id=clip_id or video.stem, start_s=start_s, end_s=end_s)
-    info = probe_video(video)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None
     with tqdm(
         total=total, unit="frame", desc=spec.clip_id, disable=no_progress or as_json, dynamic_ncols=True
     ) as bar:
         result = track_clip(spec, out_dir, config, assets, progress=bar.update)
-    problems = validate_shard(result.shard_path)
     update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})
     if as_json:
-        emit_json({**result.to_json(), "problems": [str(p) for p in problems]})
+        emit_json(result.to_json())
     else:
         for line in _summary_lines(result):
             click.echo(line)
@@ -140,10 +135,6 @@ def track_command(
                 fg="yellow",
                 bold=True,
             )
-    if problems:
-        for p in problems:
-            click.echo(f"hdtf3d: invalid shard: {p}", err=True)
-        raise SystemExit(EXIT_PROBLEMS)
 
 
 COMMANDS: list[click.Command] = [track_command]

@@ -102,6 +102,7 @@ def _rms(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.ndarray, 
 def fit_camera(
     model_points: np.ndarray, image_points: np.ndarray, valid: np.ndarray, weights: np.ndarray,
     image_size: tuple[int, int], config: CameraConfig, *, seed_translation: np.ndarray | None = None,
+    seed_focal_px: float | None = None,
 ) -> CameraTrack:
     """Fit the clip's camera.
 
@@ -109,7 +110,9 @@ def fit_camera(
     jaw applied, no global rotation); image_points: (N, K, 2) detected landmarks, full-frame pixels;
     valid: (N,) frames with a face; weights: (K,) relative landmark weights (e.g.
     ``mediapipe_landmark_weights()``); image_size: (width, height); seed_translation: optional
-    (N, 3) translation guesses used when PnP fails. Returns a ``CameraTrack``.
+    (N, 3) translation guesses used when PnP fails; seed_focal_px: the focal those guesses were
+    made with (their depth is rescaled to the clip's fitted focal; None: already consistent).
+    Returns a ``CameraTrack``.
     """
     model_points = np.asarray(model_points, np.float64)
     image_points = np.asarray(image_points, np.float64)
@@ -140,6 +143,10 @@ def fit_camera(
     else:
         raise ValueError(f"CameraConfig.focal_mode must be 'estimate' or 'fov', got {config.focal_mode!r}")
 
+    if seed_translation is not None and seed_focal_px is not None:
+        # depth of a weak-perspective seed is proportional to the focal; x, y are not
+        scale = np.array([1.0, 1.0, focal / seed_focal_px])
+        seed_translation = np.asarray(seed_translation, np.float64) * scale
     rot = np.full((n, 3, 3), np.nan)
     trans = np.full((n, 3), np.nan)
     residual = np.full(n, np.inf)

@@ -142,7 +142,8 @@ def test_face_gaps_are_interpolated_or_left_empty(tmp_path: Path) -> None:
     expr, rot = shard.array("expression"), shard.array("cam_rotation")
     assert np.isfinite(expr[list(short_gap)]).all() and np.isfinite(rot[list(short_gap)]).all()
     assert not interp[list(long_gap)].any()
-    assert np.isnan(expr[list(long_gap)]).all() and np.isnan(shard.array("cam_translation")[list(long_gap)]).all()
+    assert np.isnan(expr[list(long_gap)]).all()
+    assert np.isnan(shard.array("cam_translation")[list(long_gap)]).all()
     # the filled head pose is close to its neighbours (constant-velocity bridge over 4 frames)
     jump = np.linalg.norm(rot[list(short_gap)] - rot[9], axis=1)
     assert jump.max() < 0.1

@@ -29,11 +29,12 @@ from pathlib import Path
 from typing import Any
 
 from hdtf3d.errors import AssetError, HDTF3DError, MediaError, NoFaceError, ShardError
+from hdtf3d.shards.manifest import speaker_of
 from hdtf3d.threads import budget_for_workers
 from pipelines.dataset_exec import Task, run_tasks
 from pipelines.hdtf import match_videos, parse_annotations
 from pipelines.inputs import expand_inputs
-from pipelines.split import SplitResult, no_split, speaker_of, split_by_speaker, split_from_file
+from pipelines.split import SplitResult, no_split, split_by_speaker, split_from_file
 
 FAILURES_NAME = "_failures.jsonl"
 LOCK_NAME = ".dataset.lock"
@@ -295,7 +296,9 @@ def run_dataset(
             shard = out_dir / f"{job.clip_id}.parquet"
             if shard_is_current(shard, chash):
                 wav = out_dir / f"{job.clip_id}.wav"
-                entry = manifest_entry(shard, wav if wav.is_file() else None, split.assignment[job.clip_id])
+                entry = manifest_entry(
+                    shard, wav if wav.is_file() else None, split.assignment[job.clip_id], job.speaker
+                )
                 if manifest.get(job.clip_id) != entry:
                     update_manifest(out_dir, {job.clip_id: entry})
                 failures.pop(job.clip_id, None)
@@ -318,7 +321,8 @@ def run_dataset(
             job = by_id[clip_id]
             if outcome["ok"]:
                 new_wav = Path(outcome["wav"]) if outcome["wav"] else None
-                entry = manifest_entry(Path(outcome["shard"]), new_wav, split.assignment[clip_id])
+                shard_path = Path(outcome["shard"])
+                entry = manifest_entry(shard_path, new_wav, split.assignment[clip_id], job.speaker)
                 update_manifest(out_dir, {clip_id: entry})
                 failures.pop(clip_id, None)
                 summary.add_ok(outcome, entry)

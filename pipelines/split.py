@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import random
-import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,8 +26,6 @@ from typing import Any
 from hdtf3d.errors import HDTF3DError
 
 SPLITS = ("train", "test")
-_CLIP_INDEX = re.compile(r"_\d+$")
-_TAKE_PREFIX = re.compile(r"(^|_)(WDA|WRA)_")
 
 
 @dataclass(frozen=True)
@@ -37,18 +34,6 @@ class SplitResult:
 
     assignment: dict[str, str]  #: clip id -> "train" | "test"
     info: dict[str, Any]  #: method, seed, counts, test speakers / file checksum
-
-
-def speaker_of(stem: str) -> str:
-    """Speaker key of a plain video file from its stem.
-
-    A trailing clip index ``_<digits>`` is dropped (``hdtf_RD_Radio34_000`` -> ``hdtf_RD_Radio34``); for
-    HDTF WDA/WRA names the take number is dropped too (``WDA_AmyKlobuchar1_000`` -> ``WDA_AmyKlobuchar``).
-    """
-    base = _CLIP_INDEX.sub("", stem) or stem
-    if _TAKE_PREFIX.search(base):
-        base = base.rstrip("0123456789") or base
-    return base
 
 
 def _counts(assignment: Mapping[str, str]) -> dict[str, int]:

@@ -17,6 +17,7 @@ import contextlib
 import fcntl
 import json
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -122,11 +123,30 @@ def update_manifest(
         atomic_write_bytes(directory / MANIFEST_NAME, dump_manifest(doc))
 
 
-def manifest_entry(shard_path: Path, wav_path: Path | None, split: str | None) -> dict[str, Any]:
+_CLIP_INDEX = re.compile(r"_\d+$")
+_TAKE_PREFIX = re.compile(r"(^|_)(WDA|WRA)_")
+
+
+def speaker_of(clip_id: str) -> str:
+    """Default speaker key of a clip id (used by the split and the trainer's style codes).
+
+    A trailing clip index ``_<digits>`` is dropped (``hdtf_RD_Radio34_000`` -> ``hdtf_RD_Radio34``); for
+    HDTF WDA/WRA names the take number is dropped too (``WDA_AmyKlobuchar1_000`` -> ``WDA_AmyKlobuchar``).
+    The dataset run records each clip's speaker in its manifest entry; readers prefer that value.
+    """
+    base = _CLIP_INDEX.sub("", clip_id) or clip_id
+    if _TAKE_PREFIX.search(base):
+        base = base.rstrip("0123456789") or base
+    return base
+
+
+def manifest_entry(
+    shard_path: Path, wav_path: Path | None, split: str | None, speaker: str | None = None
+) -> dict[str, Any]:
     """Build a manifest entry from a written shard (and its wav).
 
     ``rows`` and ``fps`` come from the shard, ``duration_s`` is the last timestamp + 1/fps, checksums are
-    SHA-256 of the files as they are on disk.
+    SHA-256 of the files as they are on disk; ``speaker`` defaults to :func:`speaker_of` the file stem.
     """
     shard_path = Path(shard_path)
     if split not in SPLITS:
@@ -148,4 +168,5 @@ def manifest_entry(shard_path: Path, wav_path: Path | None, split: str | None) -
         "parquet_sha256": sha256_file(shard_path),
         "wav_sha256": sha256_file(Path(wav_path)) if wav_path is not None else None,
         "split": split,
+        "speaker": speaker or speaker_of(shard_path.stem),
     }

@@ -20,7 +20,6 @@ and :func:`epoch_order` visits the clips in blocks of that size so the cache hit
 from __future__ import annotations
 
 import functools
-import re
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,19 +30,13 @@ from torch.utils.data import Dataset
 
 from hdtf3d.errors import ShardError
 from hdtf3d.media.audio import load_audio, log_mel, mel_windows
-from hdtf3d.shards.manifest import load_manifest
+from hdtf3d.shards.manifest import load_manifest, speaker_of
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.geometry import inner_lip_ids
 
 IDENTITY_COLUMNS = ("albedo", "light_sh", "pose_neck", "pose_eye_left", "pose_eye_right")
 CAMERA_COLUMNS = ("cam_rotation", "cam_translation", "focal_px", "principal_point_px")
-_SPEAKER_SUFFIX = re.compile(r"_\d+$")
-
-
-def speaker_of(clip_id: str) -> str:
-    """The speaker (source video) of a clip id: the id without a trailing ``_<digits>``."""
-    return _SPEAKER_SUFFIX.sub("", clip_id)
 
 
 @dataclass(frozen=True)
@@ -73,8 +66,9 @@ def window_starts(usable: np.ndarray, window: int, stride: int) -> np.ndarray:
     return starts[bad[starts + window] - bad[starts] == 0]
 
 
-def manifest_clips(shard_dir: Path) -> list[tuple[str, Path, Path, str]]:
-    """(clip_id, shard, wav, split) of every manifest clip, sorted by clip id; a null split is train.
+def manifest_clips(shard_dir: Path) -> list[tuple[str, Path, Path, str, str]]:
+    """(clip_id, shard, wav, split, speaker) of every manifest clip, sorted by clip id; a null split is
+    train; the speaker is the entry's (recorded by `hdtf3d dataset`), else ``speaker_of(clip_id)``.
 
     Files are ``<clip_id>.parquet`` and ``<clip_id>.wav`` (a null ``wav_sha256`` means no audio: an error,
     since every window needs its audio features).
@@ -86,7 +80,8 @@ def manifest_clips(shard_dir: Path) -> list[tuple[str, Path, Path, str]]:
         shard, wav = shard_dir / f"{clip_id}.parquet", shard_dir / f"{clip_id}.wav"
         if entry.get("wav_sha256") is None:
             raise ShardError(shard, "clip has no audio (manifest wav_sha256 is null): needed for training")
-        out.append((clip_id, shard, wav, entry.get("split") or "train"))
+        speaker = entry.get("speaker") or speaker_of(clip_id)
+        out.append((clip_id, shard, wav, entry.get("split") or "train", speaker))
     return out
 
 
@@ -132,7 +127,7 @@ class ShardWindows(Dataset):
         self.lip_ids = inner_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
         all_clips = manifest_clips(self.shard_dir)
         if speakers is None:
-            speakers = sorted({speaker_of(c[0]) for c in all_clips if c[3] == "train"})
+            speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
         self.speakers = list(speakers)
         self.unknown_style = unknown_style
         self.clips = [self._index(*c) for c in all_clips if c[3] == split]
@@ -144,12 +139,12 @@ class ShardWindows(Dataset):
         self._offsets = np.concatenate([[0], np.cumsum(counts)])
         self._cache: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
 
-    def _index(self, clip_id: str, shard: Path, wav: Path, split: str) -> ClipInfo:
+    def _index(self, clip_id: str, shard: Path, wav: Path, split: str, speaker: str) -> ClipInfo:
         s = read_shard(shard)
         usable = usable_frames(s.array("face_found"), s.array("interpolated"), s.array("expression"),
                                s.array("pose_jaw"))
         starts = window_starts(usable, self.config.window, self.config.stride)
-        return ClipInfo(clip_id, shard, wav, split, speaker_of(clip_id), s.num_frames, starts)
+        return ClipInfo(clip_id, shard, wav, split, speaker, s.num_frames, starts)
 
     def style_of(self, clip: ClipInfo) -> int:
         """Style index of a clip's speaker (``unknown_style`` for speakers not trained on)."""

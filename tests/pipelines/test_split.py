@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hdtf3d.errors import HDTF3DError
-from pipelines.split import no_split, speaker_of, split_by_speaker, split_from_file
+from hdtf3d.shards.manifest import speaker_of
+from pipelines.split import no_split, split_by_speaker, split_from_file
 
 
 def test_speaker_of() -> None:

@@ -6,13 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from hdtf3d.shards.manifest import speaker_of
 from hdtf3d.train.config import DataConfig
-from hdtf3d.train.dataset import ShardWindows, epoch_order, speaker_of, step_indices, window_starts
+from hdtf3d.train.dataset import ShardWindows, epoch_order, step_indices, window_starts
 
 
 def test_speaker_of() -> None:
     assert speaker_of("hdtf_RD_Radio34_000") == "hdtf_RD_Radio34"
-    assert speaker_of("WDA_BarackObama_000_12") == "WDA_BarackObama_000"
+    assert speaker_of("WDA_BarackObama1_000") == "WDA_BarackObama"
     assert speaker_of("plainname") == "plainname"
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -23,16 +22,15 @@ from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
-from hdtf3d.errors import MediaError, NoFaceError, ShardError
+from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig
 from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.media.audio import load_audio, wav_bytes
 from hdtf3d.media.decode import TruncatedMediaError, iter_frame_batches, probe_video
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
-from hdtf3d.shards.validate import validate_shard
-from hdtf3d.shards.writer import atomic_write_bytes
 from pipelines.clip_fit import (
     ClipMeasurements,
     FaceAssets,
@@ -261,33 +259,6 @@ def track_clip(
         truncated=truncated,
         stage_seconds=dict(timer.seconds),
     )
-
-
-STAGING_DIR = ".incoming"
-
-
-def publish_clip(out_dir: Path, clip_id: str, wav: bytes | None, write_shard: Callable[[Path], None]) -> None:
-    """Write a clip's wav + shard into a hidden staging folder, validate them there, then move them
-    into ``out_dir`` (wav first, the shard last: a present shard means a complete clip).
-
-    An invalid result raises ShardError and leaves nothing in ``out_dir``.
-    """
-    staging = out_dir / STAGING_DIR
-    staging.mkdir(parents=True, exist_ok=True)
-    shard, wav_path = staging / f"{clip_id}.parquet", staging / f"{clip_id}.wav"
-    try:
-        if wav is not None:
-            atomic_write_bytes(wav_path, wav)
-        write_shard(shard)
-        problems = validate_shard(shard)
-        if problems:
-            raise ShardError(out_dir / shard.name, f"refusing to publish an invalid shard: {problems[0]}")
-        if wav is not None:
-            os.replace(wav_path, out_dir / wav_path.name)
-        os.replace(shard, out_dir / shard.name)
-    finally:
-        for leftover in (shard, wav_path):
-            leftover.unlink(missing_ok=True)
 
 
 DEMO_WARNING = (

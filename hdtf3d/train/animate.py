@@ -21,13 +21,16 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 import hdtf3d
+from hdtf3d.checksums import sha256_file
 from hdtf3d.errors import MediaError, ShardError
 from hdtf3d.media.audio import load_audio, log_mel, mel_windows, wav_bytes
 from hdtf3d.shards.columns import empty_columns
+from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.reader import Shard, read_shard
-from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
+from hdtf3d.shards.writer import ShardWriter
 from hdtf3d.train.dataset import IDENTITY_COLUMNS, clip_identity
 from hdtf3d.train.emotion import apply_emotion
 from hdtf3d.train.geometry import FaceGeometry, project
@@ -83,6 +86,9 @@ def median_camera(shard: Shard) -> dict[str, np.ndarray]:
     if not ok.any():
         raise ShardError(shard.path, "no frame with a fitted camera to take the camera from")
     out = {name: np.median(shard.array(name)[ok], axis=0) for name in CAMERA_MEDIAN_COLUMNS}
+    if "cam_rotation" in out:  # rotations: the chordal L2 mean on SO(3), not a per-component median
+        rot = Rotation.from_rotvec(shard.array("cam_rotation")[ok].astype(np.float64))
+        out["cam_rotation"] = rot.mean().as_rotvec().astype(np.float32)
     found = shard.array("face_found")
     for name in ("landmarks_px", "cam_weak", "pose_global"):
         arr = shard.array(name)
@@ -92,14 +98,6 @@ def median_camera(shard: Shard) -> dict[str, np.ndarray]:
         out[name] = np.median(arr[rows], axis=0)
     out["image_size"] = np.array([shard.metadata["width"], shard.metadata["height"]], np.int32)
     return out
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def synth_columns(clip_id: str, timestamps: np.ndarray, expr: np.ndarray, jaw: np.ndarray,
@@ -178,11 +176,14 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
     out = synth_columns(out_path.stem, timestamps, expr, jaw, ident, cam, geometry)
 
     wav_path = out_path.with_suffix(".wav")
+    if wav_path.resolve() == Path(audio_path).resolve():
+        raise ShardError(out_path, f"the output's audio {wav_path.name} would overwrite the input audio: "
+                                   "choose another -o name")
     settings = {**asdict(config), "checkpoint_step": int(ckpt.state["step"])}
     metadata = {
         "clip_id": out_path.stem, "hdtf3d_version": hdtf3d.__version__,
-        "source": {"kind": "animate", "audio": str(audio_path), "audio_sha256": _sha256(audio_path),
-                   "checkpoint": str(checkpoint), "checkpoint_sha256": _sha256(checkpoint),
+        "source": {"kind": "animate", "audio": str(audio_path), "audio_sha256": sha256_file(audio_path),
+                   "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                    "reference": str(reference), "camera_from": str(camera_from),
                    "style_speaker": ckpt.speakers[config.style], **settings},
         "fps": float(config.fps), "width": int(cam["image_size"][0]), "height": int(cam["image_size"][1]),
@@ -192,9 +193,11 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
         "audio": {"present": True, "file": wav_path.name, "sample_rate": audio.sample_rate,
                   "num_samples": int(audio.samples.shape[0])},
     }
-    atomic_write_bytes(wav_path, wav_bytes(audio.samples, audio.sample_rate))
-    with ShardWriter(out_path, metadata) as writer:
-        writer.write_batch(out)
+    def write(path: Path) -> None:
+        with ShardWriter(path, metadata) as writer:
+            writer.write_batch(out)
+
+    publish_clip(out_path.parent, out_path.stem, wav_bytes(audio.samples, audio.sample_rate), write)
     return {"shard": str(out_path), "wav": str(wav_path), "frames": n, "duration_s": audio.duration_s,
             "fps": config.fps, "style": config.style, "style_speaker": ckpt.speakers[config.style],
             "emotion": config.emotion, "emotion_weight": config.emotion_weight,

@@ -11,11 +11,12 @@ from scipy.spatial.transform import Rotation
 from hdtf3d.assets.registry import resolve_assets
 from hdtf3d.errors import ShardError
 from hdtf3d.fitting.projection import project_points
+from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
 from pipelines.clip_fit import FaceAssets, StageTimer, fit_and_smooth, load_face_assets
 from pipelines.shard_out import write_clip_shard
-from pipelines.track import TrackConfig, publish_clip
+from pipelines.track import TrackConfig
 
 N, SIZE, FOCAL = 60, 512, 800.0
 BAD = slice(20, 50)  # 30 frames of garbage landmarks: longer than the smoother's 12-frame gap limit

@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from hdtf3d.assets.registry import sha256_file, write_manifest
 from hdtf3d.cli import main
+from hdtf3d.errors import ShardError
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
 from hdtf3d.train.animate import AnimateConfig, animate, predict_sequence
@@ -47,6 +48,17 @@ def test_animate_writes_valid_shard(shard_dir: Path, trained_run: Path, geometry
     assert np.allclose(np.diff(s.array("timestamp_s")), 1 / 30.0)
     assert np.isfinite(s.array("landmarks_px")).all()
     assert (tmp_path / "anim_000.wav").exists()
+
+
+def test_animate_refuses_to_overwrite_its_audio(shard_dir: Path, trained_run: Path, geometry: FaceGeometry,
+                                               tmp_path: Path) -> None:
+    audio = tmp_path / "talk.wav"
+    shutil.copy(shard_dir / "spkA_002.wav", audio)
+    before = audio.read_bytes()
+    with pytest.raises(ShardError, match="would overwrite the input audio"):
+        animate(audio, trained_run / "last.pt", shard_dir / "spkA_000.parquet",
+                shard_dir / "spkB_000.parquet", tmp_path / "talk.parquet", geometry, AnimateConfig(style=0))
+    assert audio.read_bytes() == before and not (tmp_path / "talk.parquet").exists()
 
 
 def test_predict_sequence_covers_every_frame(trained_run: Path) -> None:

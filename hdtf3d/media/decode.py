@@ -315,6 +315,7 @@ def _decode_loop(
     builder: _BatchBuilder | None = None
     size: tuple[int, int] | None = None
     max_end: int | None = None
+    last_pts: int | None = None
     frames = container.decode(stream)
     reached_end = False
     while True:
@@ -348,6 +349,11 @@ def _decode_loop(
         elif (frame.width, frame.height) != size:
             new_size = (frame.width, frame.height)
             raise MediaError(path, f"frame size changed mid-stream from {size} to {new_size}")
+        if last_pts is not None and pts <= last_pts:
+            now, before = float((pts - origin) * tb), float((last_pts - origin) * tb)
+            raise MediaError(path, f"non-increasing presentation timestamp after frame {builder.count} "
+                                   f"({now:.6f} s <= {before:.6f} s)")
+        last_pts = pts
         builder.add(frame, pts)
         frame_end = pts + max(int(frame.duration or 0), nominal_dur)
         max_end = frame_end if max_end is None else max(max_end, frame_end)

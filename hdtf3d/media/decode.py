@@ -350,7 +350,8 @@ def _decode_loop(
             new_size = (frame.width, frame.height)
             raise MediaError(path, f"frame size changed mid-stream from {size} to {new_size}")
         if last_pts is not None and pts <= last_pts:
-            now, before = float((pts - origin) * tb), float((last_pts - origin) * tb)
+            zero = origin or 0
+            now, before = float((pts - zero) * tb), float((last_pts - zero) * tb)
             raise MediaError(path, f"non-increasing presentation timestamp after frame {builder.count} "
                                    f"({now:.6f} s <= {before:.6f} s)")
         last_pts = pts

@@ -2,23 +2,23 @@
 
 from __future__ import annotations
 
-import wave
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from fractions import Fraction
 from pathlib import Path
 
-import av
 import cv2
 import numpy as np
 
 from hdtf3d.assets.registry import AssetSet
-from hdtf3d.errors import AssetError, ShardError
-from hdtf3d.face_model.flame import FaceModel, load_face_model
-from hdtf3d.face_model.landmarks import load_mediapipe_embedding
+from hdtf3d.checksums import sha256_file
+from hdtf3d.errors import AssetError, MediaError
+from hdtf3d.media.audio import load_audio
 from hdtf3d.media.decode import iter_frame_batches
 from hdtf3d.shards.reader import Shard, read_shard
 from hdtf3d.viz.draw import DEFAULT_STYLE, OverlayStyle, contact_sheet, draw_overlay, mesh_edges
 from hdtf3d.viz.geometry import FrameParams, posed_pixels
+from hdtf3d.viz.video_out import OverlayVideoWriter
+from pipelines.clip_fit import FaceAssets, load_face_assets
 
 _PARAM_COLUMNS = (
     "expression",
@@ -58,10 +58,40 @@ def _shard_params(shard: Shard, clip_shape: np.ndarray) -> FrameParams:
     return FrameParams(shape=clip_shape, **cols)
 
 
-def _read_wav(path: Path) -> tuple[np.ndarray, int]:
-    with wave.open(str(path), "rb") as w:
-        data = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
-        return data.copy(), w.getframerate()
+def _overlays(
+    shard: Shard, video: Path, face: FaceAssets, keep: Callable[[int], bool], style: OverlayStyle
+) -> Iterator[tuple[int, np.ndarray]]:
+    """(frame_index, overlay image) for the frames ``keep`` selects, in order; checks alignment."""
+    md, n = shard.metadata, shard.num_frames
+    model = face.model(shard.array("shape").shape[1], shard.array("expression").shape[1])
+    params = _shard_params(shard, np.asarray(md["identity"]["shape"], np.float64))
+    detected, interp, low = (
+        shard.array("landmarks_px"),
+        shard.array("interpolated"),
+        shard.array("low_confidence"),
+    )
+    edges = mesh_edges(face.data.faces)
+    clip_id, src = str(md["clip_id"]), md["source"]
+    decoded = 0
+    for batch in iter_frame_batches(video, 32, src.get("start_s"), src.get("end_s")):
+        idx = batch.frame_indices
+        decoded = int(idx[-1]) + 1
+        if decoded > n:
+            raise MediaError(video, f"has more frames in the clip interval than the shard ({n})")
+        sel = [i for i, f in enumerate(idx) if keep(int(f))]
+        if not sel:
+            continue
+        sub = idx[sel]
+        sub_params = FrameParams(shape=params.shape, **{k: getattr(params, k)[sub] for k in _PARAM_COLUMNS})
+        v_px, l_px = posed_pixels(model, face.data, face.embedding, sub_params)
+        for j, (i, f) in enumerate(zip(sel, sub, strict=True)):
+            flags = bool(interp[f]), bool(low[f])
+            img = draw_overlay(
+                batch.images[i], detected[f], l_px[j], v_px[j], edges, f"{clip_id} #{f}", *flags, style
+            )
+            yield int(f), img
+    if decoded < n:
+        raise MediaError(video, f"has {decoded} frames in the clip interval, the shard {n}")
 
 
 def render_shard(
@@ -74,95 +104,41 @@ def render_shard(
     style: OverlayStyle = DEFAULT_STYLE,
     grid_tiles: int = 12,
 ) -> RenderResult:
-    """Render every ``every``-th frame of the shard's clip with detected/projected landmarks + wireframe."""
+    """Render every ``every``-th frame of the shard's clip with detected/projected landmarks + wireframe.
+
+    The video must be the shard's source (sha256 checked) with the same frame count in the clip interval.
+    Frames are written at the shard's constant fps (variable-frame-rate sources are re-timed).
+    """
     shard = read_shard(shard_path)
     _check_face_model(shard, assets)
     md = shard.metadata
-    data = load_face_model(assets.path("face_model"))
-    emb = load_mediapipe_embedding(assets.path("mediapipe_embedding"))
-    model = FaceModel(data, n_shape=shard.array("shape").shape[1], n_expr=shard.array("expression").shape[1])
-    clip_shape = np.asarray(md["identity"]["shape"], np.float64)
-    params = _shard_params(shard, clip_shape)
-    detected = shard.array("landmarks_px")
-    interpolated = shard.array("interpolated")
-    low_conf = shard.array("low_confidence")
+    want = md.get("source", {}).get("sha256")
+    if want and sha256_file(video) != want:
+        raise MediaError(video, f"is not the source video of {shard_path.name} (sha256 differs)")
+    face = load_face_assets(assets.path("face_model"), assets.path("mediapipe_embedding"))
     n = shard.num_frames
-    edges = mesh_edges(data.faces)
-    src = md["source"]
-    clip_id = str(md["clip_id"])
-    fps = float(md["fps"])
     grid_every = max(1, n // grid_tiles)
-    tiles: list[np.ndarray] = []
-
-    container = stream = astream = None
-    audio_samples, audio_rate = np.zeros(0, np.int16), 16000
+    writer = None
     if out_video is not None:
-        out_video.parent.mkdir(parents=True, exist_ok=True)
-        container = av.open(str(out_video), "w")
-        stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001))
-        stream.width, stream.height = int(md["width"]) // 2 * 2, int(md["height"]) // 2 * 2
-        stream.pix_fmt = "yuv420p"
-        stream.options = {"crf": "20", "preset": "veryfast"}
         wav_name = md.get("audio", {}).get("file")
         wav = shard_path.parent / wav_name if wav_name else None
-        if wav is not None and wav.exists() and every == 1:
-            audio_samples, audio_rate = _read_wav(wav)
-            astream = container.add_stream("aac", rate=audio_rate)
-            astream.layout = "mono"  # type: ignore[attr-defined]
-    written = 0
-    for batch in iter_frame_batches(video, 32, src.get("start_s"), src.get("end_s")):
-        idx = batch.frame_indices
-        if idx[-1] >= n:
-            raise ShardError(shard_path, f"video {video} has more frames than the shard ({n})")
-        sel = [i for i, f in enumerate(idx) if f % every == 0 or f % grid_every == 0]
-        if not sel:
-            continue
-        sub = idx[sel]
-        sub_params = FrameParams(shape=params.shape, **{k: getattr(params, k)[sub] for k in _PARAM_COLUMNS})
-        v_px, l_px = posed_pixels(model, data, emb, sub_params)
-        for j, (i, f) in enumerate(zip(sel, sub, strict=True)):
-            img = draw_overlay(
-                batch.images[i],
-                detected[f],
-                l_px[j],
-                v_px[j],
-                edges,
-                f"{clip_id} #{f}",
-                bool(interpolated[f]),
-                bool(low_conf[f]),
-                style,
-            )
+        audio = load_audio(wav) if wav is not None and wav.exists() and every == 1 else None
+        writer = OverlayVideoWriter(out_video, int(md["width"]), int(md["height"]), float(md["fps"]) / every,
+                                    audio.samples if audio is not None else None)  # fmt: skip
+    tiles: list[np.ndarray] = []
+    try:
+        for f, img in _overlays(shard, video, face, lambda f: f % every == 0 or f % grid_every == 0, style):
             if f % grid_every == 0 and len(tiles) < grid_tiles:
                 tiles.append(img)
-            if container is not None and stream is not None and f % every == 0:
-                frame = av.VideoFrame.from_ndarray(img[: stream.height, : stream.width], format="rgb24")
-                for packet in stream.encode(frame):
-                    container.mux(packet)
-                written += 1
-    if container is not None and stream is not None:
-        for packet in stream.encode():
-            container.mux(packet)
-        if astream is not None:
-            _mux_audio(container, astream, audio_samples, audio_rate)
-        container.close()
+            if writer is not None and f % every == 0:
+                writer.add(img)
+        if writer is not None:
+            writer.close()
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
     if png_grid is not None and tiles:
         png_grid.parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(png_grid), cv2.cvtColor(contact_sheet(tiles), cv2.COLOR_RGB2BGR))
-    return RenderResult(out_video, png_grid if tiles else None, written)
-
-
-def _mux_audio(
-    container: av.container.OutputContainer,
-    astream: av.audio.stream.AudioStream,
-    samples: np.ndarray,
-    rate: int,
-) -> None:
-    """Encode int16 mono samples (S,) into the audio stream."""
-    chunk = 1024
-    for s in range(0, samples.shape[0], chunk):
-        frame = av.AudioFrame.from_ndarray(samples[None, s : s + chunk], format="s16", layout="mono")
-        frame.sample_rate = rate
-        for packet in astream.encode(frame):
-            container.mux(packet)
-    for packet in astream.encode():
-        container.mux(packet)
+    return RenderResult(out_video, png_grid if tiles else None, writer.frames if writer is not None else 0)

@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from hdtf3d.assets.registry import resolve_assets
+from hdtf3d.checksums import sha256_file
 from hdtf3d.cli import main
 from hdtf3d.face_model.flame import FaceModel, load_face_model
 from hdtf3d.face_model.landmarks import load_mediapipe_embedding
@@ -76,7 +77,7 @@ def _write_shard(path: Path, video: Path) -> np.ndarray:
     md = {
         "clip_id": "synth",
         "hdtf3d_version": "0.1.0",
-        "source": {"path": str(video), "sha256": "0" * 64},
+        "source": {"path": str(video), "sha256": sha256_file(video)},
         "fps": float(FPS),
         "width": W,
         "height": H,
@@ -178,6 +179,17 @@ def test_render_cli_and_report(synthetic: tuple[Path, Path, np.ndarray], tmp_pat
     assert report["clips"][0]["residual_median_px"] == pytest.approx(0.5)
     html = (tmp_path / "report" / "index.html").read_text()
     assert "synth_timeline.png" in html and (tmp_path / "report" / "synth_timeline.png").exists()
+
+
+def test_render_refuses_another_video(synthetic: tuple[Path, Path, np.ndarray], tmp_path: Path) -> None:
+    video, shard, _ = synthetic
+    other = tmp_path / "other.mp4"
+    other.write_bytes(video.read_bytes() + b"\0")
+    res = CliRunner().invoke(
+        main, ["render", str(shard), "--video", str(other), "-o", str(tmp_path / "o.mp4")]
+    )
+    assert res.exit_code == 3 and "is not the source video" in res.output
+    assert not list(tmp_path.glob("*o.*mp4"))
 
 
 def test_render_needs_an_output(synthetic: tuple[Path, Path, np.ndarray]) -> None:

@@ -198,7 +198,7 @@ def validate_dir(directory: Path, max_frames: int = MAX_FRAMES_PER_CHECK) -> Val
     if not directory.is_dir():
         raise ShardError(directory, "not a directory")
     report = ValidationReport(directory)
-    dir_out = Problems(".", max_frames)
+    dir_out = Problems(str(directory), max_frames)
     shards, wavs, has_manifest = _classify(directory, dir_out)
     clips: dict[str, Any] = {}
     man_out = Problems(MANIFEST_NAME, max_frames)

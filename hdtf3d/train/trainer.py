@@ -72,7 +72,8 @@ def load_checkpoint(path: Path) -> Checkpoint:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except (OSError, RuntimeError, EOFError) as exc:
-        raise ShardError(path, f"cannot read checkpoint: {exc}") from exc
+        reason = str(exc) or "empty or truncated file"
+        raise ShardError(path, f"cannot read checkpoint: {type(exc).__name__}: {reason}") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ShardError(path, f"not an hdtf3d training checkpoint (expected format {CHECKPOINT_FORMAT})")
     model = AnimationNet(ModelConfig.from_dict(state["model_config"]))

@@ -310,7 +310,7 @@ def test_missing_manifest_and_empty_dir(shard_dir: Path, tmp_path: Path) -> None
     assert has(problems_of(shard_dir), MANIFEST_NAME, None, "missing manifest")
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert problems_of(empty) == [(".", None, None, "empty directory: no shards and no manifest")]
+    assert problems_of(empty) == [(str(empty), None, None, "empty directory: no shards and no manifest")]
     assert CliRunner().invoke(validate, [str(empty)]).exit_code == 1
 
 

@@ -177,6 +177,12 @@ _BLOCK_MIN, _BLOCK_MAX = 16, 512  # frames per speculative forward block
 _Cov = list[tuple[float, float, float]]
 
 
+def _converged(a: _Cov, b: _Cov, rtol: float = 1e-13) -> bool:
+    """Two covariances agree to ``rtol`` (the Riccati recursion reached its fixed point in float64)."""
+    pairs = (xy for pa, pb in zip(a, b, strict=True) for xy in zip(pa, pb, strict=True))
+    return all(abs(x - y) <= rtol * abs(y) for x, y in pairs)
+
+
 def _predict_cov(cov: _Cov, qs: list[float], dt: float) -> _Cov:
     """``A P A^T + Q(dt)`` per class, P as (P00, P01, P11)."""
     dt2, dt3 = dt * dt, dt * dt * dt
@@ -222,7 +228,8 @@ def _forward(
         last: tuple[float, _Cov] | None = None  # (dt, input covariance) of the last valid step
         for k in range(start, stop):
             dt = dt_list[k]
-            if valid_list[k] and last is not None and last[0] == dt and last[1] == cov:
+            same_dt = last is not None and abs(last[0] - dt) <= 1e-12 * dt
+            if valid_list[k] and last is not None and same_dt and _converged(last[1], cov):
                 # steady state: the Riccati recursion reached its fixed point; reuse the last step
                 covs_p.append(covs_p[-1])
                 mats.append(mats[-1])

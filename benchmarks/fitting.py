@@ -93,7 +93,8 @@ def run(bench: Workbench) -> FamilyResult:
         "rts_repeats": s.repeats,
     }
     res.notes.append(
-        f"camera fit on the demo clip's {n} tracked frames (pycolmap per frame; the estimated-focal run adds "
+        f"camera fit on the demo clip's {n} tracked frames (batched numpy LM, pycolmap RANSAC "
+        f"for recovery; the estimated-focal run adds "
         f"the clip's focal estimate over {config.focal_frames} frames, amortised over the clip)"
     )
     res.notes.append(

@@ -1,7 +1,7 @@
 """Family ``memory``: peak RSS of ``track`` on a short vs a long input (the demo clip looped).
 
 Each input is tracked in a fresh subprocess (``python -m benchmarks.memory VIDEO OUT END_S``);
-the parent reads that child's own peak RSS from ``os.wait4``.
+the child reports its own peak RSS (``VmHWM``, which starts fresh at exec).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def track_in_child(video: Path, out_dir: Path, end_s: float) -> dict[str, Any]:
         assert proc.stdout is not None
         out = proc.stdout.read()
         proc.stdout.close()
-        _, status, usage = os.wait4(proc.pid, 0)  # this child's own rusage, unlike RUSAGE_CHILDREN
+        _, status, _usage = os.wait4(proc.pid, 0)
         proc.returncode = os.waitstatus_to_exitcode(status)
         err_file.seek(0)
         err = err_file.read()
@@ -39,7 +39,9 @@ def track_in_child(video: Path, out_dir: Path, end_s: float) -> dict[str, Any]:
         tail = err.decode(errors="replace").strip().splitlines()[-1:] or ["(no stderr)"]
         raise RuntimeError(f"track child on {video.name} exited {proc.returncode}: {tail[0]}")
     result: dict[str, Any] = json.loads(out.decode().strip().splitlines()[-1])
-    result["peak_rss_mb"] = usage.ru_maxrss / 1024.0  # Linux: kilobytes
+    # The child reports its own VmHWM: ru_maxrss of a fork+exec child also counts the pages it
+    # inherited from this (large) parent before exec, which would hide the child's real peak.
+    result["peak_rss_mb"] = result.pop("vm_hwm_mb")
     return result
 
 
@@ -93,7 +95,7 @@ def run(bench: Workbench) -> FamilyResult:
         "`python -m benchmarks.run --only memory --long-minutes 10`"
     )
     res.notes.append(
-        "each input tracked in a fresh subprocess; peak RSS = that child's ru_maxrss (os.wait4); a "
+        "each input tracked in a fresh subprocess; peak RSS = that child's VmHWM (/proc); a "
         f"sampler thread ({SAMPLE_S * 1e3:.0f} ms) splits it into the streaming phase (decode -> encoders, "
         "per batch) and the whole-clip phase after the last batch"
     )
@@ -144,6 +146,15 @@ class RssSampler:
         self.sample()
 
 
+def vm_hwm_bytes() -> int:
+    """This process's peak resident set since exec (``VmHWM`` of /proc/self/status), bytes."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError("no VmHWM in /proc/self/status")
+
+
 def _child(argv: list[str]) -> None:
     from hdtf3d.assets.registry import resolve_assets
     from pipelines.track import ClipSpec, TrackConfig, track_clip
@@ -161,6 +172,7 @@ def _child(argv: list[str]) -> None:
                 "fps": result.fps,
                 "stream_peak_mb": rss.stream_peak / mb,
                 "tail_peak_mb": rss.tail_peak / mb,
+                "vm_hwm_mb": vm_hwm_bytes() / mb,
             }
         )
     )

@@ -19,12 +19,19 @@ class ThreadBudget:
 
 
 _ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-_current = ThreadBudget(intra_op=max(1, os.cpu_count() or 1))
+def usable_cores() -> int:
+    """Cores this process may run on (CPU affinity, e.g. under Slurm or taskset), not all the machine's."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+_current = ThreadBudget(intra_op=usable_cores())
 
 
 def budget_for_workers(workers: int, cores: int | None = None) -> ThreadBudget:
     """Split ``cores`` (default: this machine's) evenly over ``workers`` processes."""
-    cores = cores or os.cpu_count() or 1
+    cores = cores or usable_cores()
     return ThreadBudget(intra_op=max(1, cores // max(1, workers)))
 
 

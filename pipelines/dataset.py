@@ -113,9 +113,15 @@ def plan_dataset(inputs: Sequence[str | Path], hdtf_annotations: Path | None = N
 
 
 def choose_split(
-    plan: DatasetPlan, split_test: int | None, split_file: Path | None, seed: int
+    plan: DatasetPlan,
+    split_test: int | None,
+    split_file: Path | None,
+    seed: int,
+    out_dir: Path | None = None,
 ) -> SplitResult:
-    """The split of the run: from ``split_file``, seeded by speaker (``split_test``), or all train."""
+    """The split of the run: from ``split_file``, seeded by speaker (``split_test``), else the split
+    already recorded in ``out_dir``'s manifest (clips it does not list go to train; a rerun never
+    silently moves test clips into training), else all train."""
     if split_test is not None and split_file is not None:
         raise HDTF3DError(None, "--split-test and --split-file are mutually exclusive")
     ids = [j.clip_id for j in plan.jobs]
@@ -123,6 +129,18 @@ def choose_split(
         return split_from_file(split_file, ids)
     if split_test is not None:
         return split_by_speaker({j.clip_id: j.speaker for j in plan.jobs}, split_test, seed)
+    if out_dir is not None:
+        from hdtf3d.shards.manifest import load_manifest
+
+        doc = load_manifest(out_dir, missing_ok=True)
+        known = {c: e.get("split") for c, e in doc["clips"].items() if e.get("split")}
+        if known and "split" in doc:
+            assignment = {c: known.get(c, "train") for c in sorted(ids)}
+            new = sorted(c for c in ids if c not in known)
+            info = {**doc["split"], "test_clips": sum(v == "test" for v in assignment.values()),
+                    "train_clips": sum(v == "train" for v in assignment.values()),
+                    **({"added_to_train": new} if new else {})}  # fmt: skip
+            return SplitResult(assignment, info)
     return no_split(ids)
 
 

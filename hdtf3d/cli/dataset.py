@@ -69,19 +69,25 @@ def dataset(
 
         require("ray", extra="ray")
     plan = plan_dataset(inputs, hdtf_annotations)
-    split = choose_split(plan, split_test, split_file, seed)
+    split = choose_split(plan, split_test, split_file, seed, out_dir)
 
     from hdtf3d.assets.registry import resolve_assets
-    from pipelines.track import TrackConfig
+    from pipelines.track import DEMO_WARNING, TrackConfig
 
     assets = resolve_assets(assets_dir)
+    if assets.any_demo:
+        click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
     options = RunOptions(workers=workers, backend=backend, ray_address=ray_address,
                          progress=sys.stderr.isatty() or not as_json)
     summary = run_dataset(plan, split, out_dir, TrackConfig(), assets, options)
+    summary["demo_assets"] = bool(assets.any_demo)
     if as_json:
         emit_json(summary)
     else:
         click.echo(format_summary(summary))
+        if assets.any_demo:
+            click.secho("DEMO ASSETS WERE USED: shape/expression/albedo/light are NOT meaningful.",
+                        fg="yellow", bold=True)  # fmt: skip
     sys.exit(EXIT_PROBLEMS if summary["clips"]["failed"] else EXIT_OK)
 
 

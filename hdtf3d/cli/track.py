@@ -81,7 +81,7 @@ def _summary_lines(r: TrackResult) -> list[str]:
     "--split",
     type=click.Choice(["train", "test"]),
     default=None,
-    help="Split recorded for this clip in the manifest.",
+    help="Split recorded for this clip in the manifest (default: keep the recorded one, else none).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
@@ -105,7 +105,7 @@ def track_command(
     from hdtf3d import threads as thread_budget
     from hdtf3d.assets.registry import resolve_assets
     from hdtf3d.media.decode import probe_video
-    from hdtf3d.shards.manifest import manifest_entry, update_manifest
+    from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
     from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip
 
     if threads is not None:
@@ -123,6 +123,8 @@ def track_command(
         total=total, unit="frame", desc=spec.clip_id, disable=no_progress or as_json, dynamic_ncols=True
     ) as bar:
         result = track_clip(spec, out_dir, config, assets, progress=bar.update)
+    if split is None:  # keep the split the manifest already records for this clip
+        split = load_manifest(out_dir, missing_ok=True)["clips"].get(spec.clip_id, {}).get("split")
     update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})
     if as_json:
         emit_json(result.to_json())

@@ -198,3 +198,20 @@ def test_cli_usage_errors(tmp_path: Path, args: list[str]) -> None:
             for a in args]
     res = CliRunner().invoke(main, ["dataset", *argv])
     assert res.exit_code == 2, res.output
+
+
+def test_rerun_without_split_options_keeps_the_recorded_split(tmp_path: Path) -> None:
+    spec = {f"s{i}_000.mp4": f"ok {5 + i}" for i in range(5)}
+    videos, out = _videos(tmp_path / "v", spec), tmp_path / "out"
+    plan = plan_dataset([videos])
+    opts = RunOptions(workers=1, progress=False, track_module=FAKE)
+    run_dataset(plan, choose_split(plan, 2, None, 7), out, {"tag": 1}, None, opts)
+    first = {c: e["split"] for c, e in load_manifest(out)["clips"].items()}
+    assert "test" in first.values()
+    (videos / "s9_000.mp4").write_text("ok 6")  # a video added later
+    plan2 = plan_dataset([videos])
+    run_dataset(plan2, choose_split(plan2, None, None, 0, out), out, {"tag": 1}, None, opts)
+    doc = load_manifest(out)
+    again = {c: e["split"] for c, e in doc["clips"].items()}
+    assert {c: again[c] for c in first} == first  # test clips stayed in test
+    assert again["s9_000"] == "train" and doc["split"]["added_to_train"] == ["s9_000"]

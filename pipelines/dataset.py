@@ -226,8 +226,19 @@ def set_manifest_split(out_dir: Path, info: dict[str, Any]) -> None:
         update_manifest(out_dir, {}, top_level={"split": info})
 
 
-def shard_is_current(shard: Path, chash: str) -> bool:
-    """A finished shard that validates and was made with config hash ``chash`` (and has its wav)."""
+def _same_source(source: dict[str, Any], job: ClipJob) -> bool:
+    """The shard was made from this job's video (file name, size when recorded) and interval."""
+    if Path(str(source.get("path", ""))).name != job.video.name:
+        return False
+    if source.get("start_s") != job.start_s or source.get("end_s") != job.end_s:
+        return False
+    size = source.get("size_bytes")
+    return size is None or (job.video.is_file() and job.video.stat().st_size == size)
+
+
+def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> bool:
+    """A finished shard that validates, was made with config hash ``chash`` (and has its wav) and,
+    given ``job``, from the job's source video and interval."""
     from hdtf3d.shards.reader import read_shard
     from hdtf3d.shards.validate import validate_shard
 
@@ -240,6 +251,8 @@ def shard_is_current(shard: Path, chash: str) -> bool:
     except HDTF3DError:
         return False
     if meta.get("config_hash") != chash:
+        return False
+    if job is not None and not _same_source(meta.get("source") or {}, job):
         return False
     audio = meta.get("audio") or {}
     return not audio.get("present") or (shard.parent / str(audio.get("file"))).is_file()
@@ -312,7 +325,7 @@ def run_dataset(
         todo: list[ClipJob] = []
         for job in plan.jobs:
             shard = out_dir / f"{job.clip_id}.parquet"
-            if shard_is_current(shard, chash):
+            if shard_is_current(shard, chash, job):
                 wav = out_dir / f"{job.clip_id}.wav"
                 entry = manifest_entry(
                     shard, wav if wav.is_file() else None, split.assignment[job.clip_id], job.speaker

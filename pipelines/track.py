@@ -207,6 +207,7 @@ def track_clip(
         "source": {
             "path": str(video),
             "sha256": sha256_file(video),
+            "size_bytes": video.stat().st_size,
             "start_s": spec.start_s,
             "end_s": spec.end_s,
             "codec": info.codec,

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from hdtf3d.shards.manifest import load_manifest
+from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_dir
 from pipelines.dataset import FAILURES_NAME, RunOptions, choose_split, plan_dataset, run_dataset
 
@@ -215,3 +216,16 @@ def test_rerun_without_split_options_keeps_the_recorded_split(tmp_path: Path) ->
     again = {c: e["split"] for c, e in doc["clips"].items()}
     assert {c: again[c] for c in first} == first  # test clips stayed in test
     assert again["s9_000"] == "train" and doc["split"]["added_to_train"] == ["s9_000"]
+
+
+def test_changed_interval_or_replaced_video_is_recomputed(tmp_path: Path) -> None:
+    from pipelines.dataset import ClipJob, shard_is_current
+
+    videos, out = _videos(tmp_path / "v", {"s1_000.mp4": "ok 5"}), tmp_path / "out"
+    _run(videos, out, workers=1)
+    shard = out / "s1_000.parquet"
+    chash = read_shard(shard).metadata["config_hash"]
+    job = ClipJob("s1_000", videos / "s1_000.mp4")
+    assert shard_is_current(shard, chash, job)
+    assert not shard_is_current(shard, chash, ClipJob("s1_000", videos / "s1_000.mp4", 1.0, 2.0))
+    assert not shard_is_current(shard, chash, ClipJob("s1_000", videos / "other.mp4"))

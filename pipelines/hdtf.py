@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from hdtf3d.errors import HDTF3DError
+from hdtf3d.shards.manifest import speaker_of
 
 SUBSETS = ("RD", "WDA", "WRA")
 _TIME = re.compile(r"^(?:(\d+):)?(\d{1,2}):(\d{1,2}(?:\.\d+)?)$")
@@ -237,8 +238,9 @@ def parse_annotations(folder: Path) -> HdtfAnnotations:
 
 
 def hdtf_speaker(subset: str, name: str) -> str:
-    """Speaker of an HDTF video: WDA/WRA names carry a take number (``AmyKlobuchar1``), RD names do not."""
-    return name if subset == "RD" else (name.rstrip("0123456789") or name)
+    """Speaker of an HDTF video, by the one rule of :func:`hdtf3d.shards.manifest.speaker_of`
+    (``WDA``, ``AmyKlobuchar1`` -> ``WDA_AmyKlobuchar``: WDA/WRA names carry a take number)."""
+    return speaker_of(f"{subset}_{name}")
 
 
 def _clip_metadata(video: HdtfVideo, index: int, source: str) -> dict[str, Any]:

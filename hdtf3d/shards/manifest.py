@@ -123,14 +123,14 @@ def update_manifest(
         atomic_write_bytes(directory / MANIFEST_NAME, dump_manifest(doc))
 
 
-_CLIP_INDEX = re.compile(r"_\d+$")
+_CLIP_INDEX = re.compile(r"(_\d+)+$")
 _TAKE_PREFIX = re.compile(r"(^|_)(WDA|WRA)_")
 
 
 def speaker_of(clip_id: str) -> str:
     """Default speaker key of a clip id (used by the split and the trainer's style codes).
 
-    A trailing clip index ``_<digits>`` is dropped (``hdtf_RD_Radio34_000`` -> ``hdtf_RD_Radio34``); for
+    Trailing clip indices ``_<digits>`` are dropped (``RD_Radio34_000_0`` -> ``RD_Radio34``); for
     HDTF WDA/WRA names the take number is dropped too (``WDA_AmyKlobuchar1_000`` -> ``WDA_AmyKlobuchar``).
     The dataset run records each clip's speaker in its manifest entry; readers prefer that value.
     """

@@ -8,11 +8,12 @@ metadata ``identity.shape`` when present, else the median of the ``shape`` colum
 albedo, light, neck and eye poses from a reference frame: the first face frame where they are all
 finite) and the one-hot style of the clip's speaker.
 
-Speaker = the clip's source video: the clip id without a trailing ``_<digits>`` (HDTF clips are named
-``<video>_<k>``, e.g. ``hdtf_RD_Radio34_000`` -> ``hdtf_RD_Radio34``). The style codes are the sorted
+Speaker = the manifest entry's ``speaker`` (recorded by ``hdtf3d dataset``), else
+:func:`hdtf3d.shards.manifest.speaker_of` of the clip id (trailing ``_<digits>`` and WDA/WRA take
+numbers dropped: ``WDA_AmyKlobuchar1_0`` -> ``WDA_AmyKlobuchar``). The style codes are the sorted
 speakers of the train split (clips whose manifest split is null count as train).
 
-Clips are decoded lazily: building the index reads only the flag and target columns once; a window read
+Clips are decoded lazily: building the index reads each shard once (keeping only the flags); a window read
 decodes its clip (parameters + audio features) into a small LRU cache of ``DataConfig.cache_clips`` clips,
 and :func:`epoch_order` visits the clips in blocks of that size so the cache hits.
 """

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from hdtf3d.errors import HDTF3DError
+from hdtf3d.shards.manifest import speaker_of
 from pipelines.hdtf import CropWH, hdtf_speaker, match_videos, parse_annotations, parse_interval, parse_time
 
 
@@ -92,7 +93,7 @@ def test_match_prefixed_bare_precut_missing(ann: Path, tmp_path: Path) -> None:
     assert first.metadata["crop_wh"] == [412, 599, 0, 599] and first.metadata["crop_ratio"] == 1.2
     precut = match.clips[3]
     assert precut.start_s is None and precut.metadata["source"] == "precut"
-    assert {c.speaker for c in match.clips[2:]} == {"AmyKlobuchar"}
+    assert {c.speaker for c in match.clips[2:]} == {"WDA_AmyKlobuchar"}
     # Radio34.mp4 is annotated in RD and WDA: ambiguous, reported, used by neither.
     assert match.missing == ["RD_Long", "RD_Radio34", "WDA_Radio34"]
     assert [p.name for p in match.unannotated] == ["Radio34.mp4", "other.mp4"]
@@ -100,5 +101,9 @@ def test_match_prefixed_bare_precut_missing(ann: Path, tmp_path: Path) -> None:
 
 
 def test_speaker_keys() -> None:
-    assert hdtf_speaker("RD", "Radio11") == "Radio11"
-    assert hdtf_speaker("WRA", "KristiNoem2") == "KristiNoem"
+    assert hdtf_speaker("RD", "Radio11") == "RD_Radio11"
+    assert hdtf_speaker("WRA", "KristiNoem2") == "WRA_KristiNoem"
+    # the same key as the manifest's rule on the clip ids a dataset run produces
+    assert speaker_of("WRA_KristiNoem2_0") == hdtf_speaker("WRA", "KristiNoem2")
+    assert speaker_of("WDA_AmyKlobuchar1_000_0") == "WDA_AmyKlobuchar"
+    assert speaker_of("RD_Radio34_000_0") == "RD_Radio34"

@@ -86,7 +86,13 @@ def _truncate_log(log: Path, step: int) -> None:
     """Keep only the log lines up to ``step`` (lines written after the last checkpoint are replayed)."""
     if not log.exists():
         return
-    lines = [ln for ln in log.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
+    lines = []
+    for ln in log.read_text().splitlines():
+        try:
+            if json.loads(ln)["step"] <= step:
+                lines.append(ln)
+        except (ValueError, KeyError, TypeError):  # a line cut short by a crash: it is replayed anyway
+            continue
     atomic_write_bytes(log, "".join(ln + "\n" for ln in lines).encode())
 
 
@@ -141,6 +147,8 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
         torch.set_rng_state(ckpt.state["torch_rng"])
         _truncate_log(log_path, start)
     else:
+        if ckpt_path.exists():
+            raise ShardError(run_dir, "holds a run already: pass --resume to continue it, or a new --out")
         torch.manual_seed(config.seed)
         if init is not None:
             base = load_checkpoint(init)

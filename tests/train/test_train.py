@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from torch.utils.data import default_collate
 
 from hdtf3d.cli import main
+from hdtf3d.errors import ShardError
 from hdtf3d.train.config import ModelConfig, TrainConfig
 from hdtf3d.train.dataset import ShardWindows
 from hdtf3d.train.geometry import FaceGeometry, project
@@ -45,6 +46,21 @@ def test_resume_equals_uninterrupted(shard_dir: Path, tmp_path: Path) -> None:
     for key, value in a.model.state_dict().items():
         assert torch.equal(value, b.model.state_dict()[key]), key
     assert _losses(tmp_path / "a" / "metrics.jsonl") == _losses(tmp_path / "b" / "metrics.jsonl")
+
+
+def test_existing_run_needs_resume_and_a_cut_log_line_is_tolerated(shard_dir: Path, tmp_path: Path) -> None:
+    config = TrainConfig(steps=2, batch_size=4, lr=1e-3, data=DATA, checkpoint_every=1)
+    train(shard_dir, tmp_path, config, TINY)
+    before = (tmp_path / "last.pt").read_bytes()
+    with pytest.raises(ShardError, match="pass --resume"):
+        train(shard_dir, tmp_path, config, TINY)
+    assert (tmp_path / "last.pt").read_bytes() == before
+    with open(tmp_path / "metrics.jsonl", "a") as log:
+        log.write('{"step": 3, "lo')  # a line cut short by kill -9
+    longer = TrainConfig(**{**config.__dict__, "steps": 3})
+    train(shard_dir, tmp_path, longer, resume=True)
+    lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["step"] for line in lines] == [1, 2, 3]
 
 
 def test_project_hand_values() -> None:

@@ -259,7 +259,9 @@ def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> boo
 
 
 def remove_temp_leftovers(out_dir: Path) -> list[str]:
-    """Delete temp files of interrupted atomic writes (names from ``hdtf3d.shards.writer``)."""
+    """Delete temp files of interrupted atomic writes (names from ``hdtf3d.shards.writer``) and clips
+    left half-staged in ``.incoming-<clip>/`` by a killed run (only the run holding the lock writes there)."""
+    from hdtf3d.shards.publish import STAGING_PREFIX
     from hdtf3d.shards.writer import is_temp_name
 
     removed = []
@@ -267,6 +269,12 @@ def remove_temp_leftovers(out_dir: Path) -> list[str]:
         if path.is_file() and is_temp_name(path.name):
             path.unlink(missing_ok=True)
             removed.append(path.name)
+    for staging in sorted(out_dir.glob(f"{STAGING_PREFIX}*")):
+        if staging.is_dir():
+            for path in sorted(staging.iterdir()):
+                path.unlink(missing_ok=True)
+                removed.append(f"{staging.name}/{path.name}")
+            staging.rmdir()
     return removed
 
 

@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 
 import click
 
-from hdtf3d.errors import HDTF3DError
+from hdtf3d.errors import EXIT_USAGE, HDTF3DError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -26,6 +26,10 @@ def one_line_errors(func: F) -> F:
         except HDTF3DError as err:
             click.echo(f"hdtf3d: error: {err}", err=True)
             sys.exit(err.exit_code)
+        except OSError as err:  # disk full, read-only folder, permissions: still one line, exit 2
+            where = f"{err.filename}: " if err.filename else ""
+            click.echo(f"hdtf3d: error: {where}{err.strerror or err}", err=True)
+            sys.exit(EXIT_USAGE)
 
     return wrapper  # type: ignore[return-value]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -10,7 +11,12 @@ from hdtf3d.errors import ShardError
 from hdtf3d.shards.validate import validate_shard
 from hdtf3d.shards.writer import atomic_write_bytes, fsync_dir
 
-STAGING_DIR = ".incoming"
+STAGING_PREFIX = ".incoming-"  #: per-clip staging folder ``<out>/.incoming-<clip_id>/`` (hidden)
+
+
+def staging_dir(out_dir: Path, clip_id: str) -> Path:
+    """The clip's own staging folder (one per clip, so parallel workers never share one)."""
+    return out_dir / f"{STAGING_PREFIX}{clip_id}"
 
 
 def publish_clip(out_dir: Path, clip_id: str, wav: bytes | None, write_shard: Callable[[Path], None]) -> None:
@@ -19,7 +25,7 @@ def publish_clip(out_dir: Path, clip_id: str, wav: bytes | None, write_shard: Ca
 
     An invalid result raises ShardError and leaves nothing in ``out_dir``.
     """
-    staging = out_dir / STAGING_DIR
+    staging = staging_dir(out_dir, clip_id)
     staging.mkdir(parents=True, exist_ok=True)
     shard, wav_path = staging / f"{clip_id}.parquet", staging / f"{clip_id}.wav"
     try:
@@ -31,8 +37,14 @@ def publish_clip(out_dir: Path, clip_id: str, wav: bytes | None, write_shard: Ca
             raise ShardError(out_dir / shard.name, f"refusing to publish an invalid shard: {problems[0]}")
         if wav is not None:
             os.replace(wav_path, out_dir / wav_path.name)
+        else:  # a re-tracked clip that has no audio now must not keep an older wav
+            (out_dir / wav_path.name).unlink(missing_ok=True)
         os.replace(shard, out_dir / shard.name)
         fsync_dir(out_dir)
+    except OSError as exc:
+        raise ShardError(out_dir / shard.name, f"cannot publish the clip: {exc.strerror or exc}") from exc
     finally:
         for leftover in (shard, wav_path):
             leftover.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # not empty (a crashed temp write): the next run cleans it
+            staging.rmdir()

@@ -92,7 +92,7 @@ def test_long_run_of_failed_fits_gives_a_valid_shard(face: FaceAssets, tmp_path:
                  lambda p: write_clip_shard(p, "synthetic", arrays, fitted, (SIZE, SIZE), md))  # fmt: skip
     assert validate_shard(tmp_path / "synthetic.parquet") == []
     assert read_shard(tmp_path / "synthetic.parquet").num_frames == N
-    assert not list((tmp_path / ".incoming").iterdir())
+    assert not list(tmp_path.glob(".incoming*"))
 
 
 def test_invalid_shard_is_not_published(face: FaceAssets, tmp_path: Path) -> None:
@@ -110,4 +110,4 @@ def test_invalid_shard_is_not_published(face: FaceAssets, tmp_path: Path) -> Non
         publish_clip(
             tmp_path, "bad", None, lambda p: write_clip_shard(p, "bad", arrays, fitted, (SIZE, SIZE), md)
         )
-    assert not (tmp_path / "bad.parquet").exists() and not list((tmp_path / ".incoming").iterdir())
+    assert not (tmp_path / "bad.parquet").exists() and not list(tmp_path.glob(".incoming*"))

@@ -67,23 +67,26 @@ def window_starts(usable: np.ndarray, window: int, stride: int) -> np.ndarray:
     return starts[bad[starts + window] - bad[starts] == 0]
 
 
-def manifest_clips(shard_dir: Path) -> list[tuple[str, Path, Path, str, str]]:
-    """(clip_id, shard, wav, split, speaker) of every manifest clip, sorted by clip id; a null split is
-    train; the speaker is the entry's (recorded by `hdtf3d dataset`), else ``speaker_of(clip_id)``.
+def manifest_clips(
+    shard_dir: Path, need_audio: bool = True
+) -> tuple[list[tuple[str, Path, Path, str, str]], list[str]]:
+    """((clip_id, shard, wav, split, speaker) per manifest clip sorted by id, skipped clip ids).
 
-    Files are ``<clip_id>.parquet`` and ``<clip_id>.wav`` (a null ``wav_sha256`` means no audio: an error,
-    since every window needs its audio features).
+    A null split is train; the speaker is the entry's (recorded by `hdtf3d dataset`), else
+    ``speaker_of(clip_id)``. With ``need_audio`` clips without audio (null ``wav_sha256``) are skipped
+    and returned in the second list (every training window needs its audio features).
     """
     entries = load_manifest(shard_dir)["clips"]
-    out = []
+    out, skipped = [], []
     for clip_id in sorted(entries):
         entry = entries[clip_id]
+        if need_audio and entry.get("wav_sha256") is None:
+            skipped.append(clip_id)
+            continue
         shard, wav = shard_dir / f"{clip_id}.parquet", shard_dir / f"{clip_id}.wav"
-        if entry.get("wav_sha256") is None:
-            raise ShardError(shard, "clip has no audio (manifest wav_sha256 is null): needed for training")
         speaker = entry.get("speaker") or speaker_of(clip_id)
         out.append((clip_id, shard, wav, entry.get("split") or "train", speaker))
-    return out
+    return out, skipped
 
 
 def clip_identity(shard_metadata: dict, columns: dict[str, np.ndarray], face_found: np.ndarray,
@@ -126,7 +129,7 @@ class ShardWindows(Dataset):
         self.shard_dir = Path(shard_dir)
         self.config = config or DataConfig()
         self.lip_ids = inner_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
-        all_clips = manifest_clips(self.shard_dir)
+        all_clips, self.skipped_no_audio = manifest_clips(self.shard_dir)
         if speakers is None:
             speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
         self.speakers = list(speakers)

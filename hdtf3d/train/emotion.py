@@ -80,7 +80,7 @@ def read_labels(path: Path) -> dict[str, list[tuple[int, str]]]:
 def build_templates(shard_dir: Path, labels_path: Path) -> EmotionTemplates:
     """Average psi per emotion over labelled frames that have a measured face (face_found, finite psi)."""
     labels = read_labels(labels_path)
-    shards = {clip_id: shard for clip_id, shard, *_ in manifest_clips(shard_dir)}
+    shards = {clip_id: shard for clip_id, shard, *_ in manifest_clips(shard_dir, need_audio=False)[0]}
     unknown = sorted(set(labels) - set(shards))
     if unknown:
         raise HDTF3DError(labels_path, f"clips not in the shard directory's manifest: {unknown[:5]}")

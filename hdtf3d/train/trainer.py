@@ -43,6 +43,7 @@ class TrainResult:
     losses: dict[str, float]
     checkpoint: Path
     log: Path
+    skipped_no_audio: list[str]  #: manifest clips left out because they have no audio
 
 
 @dataclass
@@ -190,7 +191,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     if not last:  # nothing left to do: report the checkpoint's state
         save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers)
     return TrainResult(step=max(start, config.steps), loss=last.get("loss", float("nan")), losses=last,
-                       checkpoint=ckpt_path, log=log_path)
+                       checkpoint=ckpt_path, log=log_path, skipped_no_audio=dataset.skipped_no_audio)
 
 
 def _windows(dataset: ShardWindows, batch_size: int) -> Iterator[dict[str, torch.Tensor]]:

@@ -1,9 +1,10 @@
 """One clip: decode -> detect -> landmarks -> crop -> encode -> fit camera -> smooth -> shard (+ wav).
 
 Only this module wires stages together and touches files; every stage is a pure function or a small
-class holding its loaded models. Per-frame work flows in batches; only the parameters (a few hundred
-floats per frame, never pixels) are kept for the whole clip, because the camera fit's shared focal
-length and the RTS smoother need the whole sequence.
+class holding its loaded models. Per-frame work flows in batches; only per-frame measurements (478
+landmarks, encoder outputs, crop affine: ~20 KB per frame with the fit's temporaries, never pixels) are
+kept for the whole clip, because the camera fit's shared focal length and the RTS smoother need the
+whole sequence.
 """
 
 from __future__ import annotations

@@ -52,7 +52,8 @@ def landmark_seconds(bench: Workbench, name: str) -> tuple[float, float, int]:
 
 def fit_smooth_seconds(bench: Workbench, name: str) -> dict[str, float]:
     """The pipeline's fit and smooth stage times on the clip's measurements (seconds per stage)."""
-    from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth, load_face_assets
+    from hdtf3d.face_model.loaded import load_face_assets
+    from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
     from pipelines.track import TrackConfig
 
     seen = bench.perceived(name)

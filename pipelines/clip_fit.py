@@ -9,13 +9,13 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hdtf3d.face_model.flame import FaceModel, FaceModelData, load_face_model
-from hdtf3d.face_model.landmarks import LandmarkEmbedding, load_mediapipe_embedding, vertices_to_landmarks
+from hdtf3d.face_model.flame import FaceModel
+from hdtf3d.face_model.landmarks import vertices_to_landmarks
+from hdtf3d.face_model.loaded import FaceAssets
 from hdtf3d.fitting.camera import fit_camera
 from hdtf3d.fitting.config import KalmanGroupConfig
 from hdtf3d.fitting.identity import clip_identity
@@ -93,23 +93,6 @@ class FittedClip:
     columns: dict[str, np.ndarray]
     identity: dict[str, Any]
     stats: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class FaceAssets:
-    """A loaded face model and its MediaPipe landmark embedding."""
-
-    data: FaceModelData
-    embedding: LandmarkEmbedding
-
-    def model(self, n_shape: int, n_expr: int) -> FaceModel:
-        """The numpy model using the first n_shape / n_expr components."""
-        return FaceModel(self.data, n_shape=n_shape, n_expr=n_expr)
-
-
-def load_face_assets(face_model: Path, embedding: Path) -> FaceAssets:
-    """Load a face model file and its MediaPipe landmark embedding."""
-    return FaceAssets(load_face_model(face_model), load_mediapipe_embedding(embedding))
 
 
 def _model_landmarks(

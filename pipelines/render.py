@@ -12,13 +12,13 @@ import numpy as np
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
 from hdtf3d.errors import AssetError, MediaError
+from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.media.audio import load_audio
 from hdtf3d.media.decode import iter_frame_batches
 from hdtf3d.shards.reader import Shard, read_shard
 from hdtf3d.viz.draw import DEFAULT_STYLE, OverlayStyle, contact_sheet, draw_overlay, mesh_edges
 from hdtf3d.viz.geometry import FrameParams, posed_pixels
 from hdtf3d.viz.video_out import OverlayVideoWriter
-from pipelines.clip_fit import FaceAssets, load_face_assets
 
 _PARAM_COLUMNS = (
     "expression",

@@ -24,6 +24,7 @@ from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
 from hdtf3d.errors import MediaError, NoFaceError
+from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig
 from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.media.audio import load_audio, wav_bytes
@@ -32,13 +33,7 @@ from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
-from pipelines.clip_fit import (
-    ClipMeasurements,
-    FaceAssets,
-    StageTimer,
-    fit_and_smooth,
-    load_face_assets,
-)
+from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
 from pipelines.shard_out import write_clip_shard
 
 

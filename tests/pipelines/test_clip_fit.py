@@ -10,11 +10,12 @@ from scipy.spatial.transform import Rotation
 
 from hdtf3d.assets.registry import resolve_assets
 from hdtf3d.errors import ShardError
+from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.fitting.projection import project_points
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
-from pipelines.clip_fit import FaceAssets, StageTimer, fit_and_smooth, load_face_assets
+from pipelines.clip_fit import StageTimer, fit_and_smooth
 from pipelines.shard_out import write_clip_shard
 from pipelines.track import TrackConfig
 

@@ -72,14 +72,22 @@ def _jacobian(y: np.ndarray, p: np.ndarray, focal_px: float) -> np.ndarray:
     ``P = exp(w) Y + t``: ``dP/dw = -[Y]x`` and ``dP/dt = I``, so row a of the rotation block is
     ``Y x (d proj_a / dP)``.
     """
-    iz = 1.0 / p[..., 2]
-    dproj = np.zeros(p.shape[:2] + (2, 3))
-    dproj[..., 0, 0] = dproj[..., 1, 1] = focal_px * iz
-    dproj[..., 0, 2] = -focal_px * p[..., 0] * iz**2
-    dproj[..., 1, 2] = -focal_px * p[..., 1] * iz**2
-    jac = np.empty(p.shape[:2] + (2, 6))
-    jac[..., 3:] = dproj
-    jac[..., :3] = np.cross(y[..., None, :], dproj)
+    fz = focal_px / p[..., 2]  # f / z
+    u = p[..., 0] * fz / p[..., 2]  # f x / z^2
+    v = p[..., 1] * fz / p[..., 2]  # f y / z^2
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    jac = np.zeros(p.shape[:2] + (2, 6))
+    # translation block: d proj / dP = [[f/z, 0, -f x/z^2], [0, f/z, -f y/z^2]]
+    jac[..., 0, 3] = jac[..., 1, 4] = fz
+    jac[..., 0, 5] = -u
+    jac[..., 1, 5] = -v
+    # rotation block, written out: Y x (d proj_a / dP) for a = 0, 1
+    jac[..., 0, 0] = -u * y1
+    jac[..., 0, 1] = fz * y2 + u * y0
+    jac[..., 0, 2] = -fz * y1
+    jac[..., 1, 0] = -v * y1 - fz * y2
+    jac[..., 1, 1] = v * y0
+    jac[..., 1, 2] = fz * y0
     return jac
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
-from hdtf3d.errors import AssetError, MediaError
+from hdtf3d.errors import AssetError, MediaError, ShardError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.media.audio import load_audio
 from hdtf3d.media.decode import iter_frame_batches
@@ -140,5 +141,8 @@ def render_shard(
         raise
     if png_grid is not None and tiles:
         png_grid.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(png_grid), cv2.cvtColor(contact_sheet(tiles), cv2.COLOR_RGB2BGR))
+        tmp = png_grid.with_name(f".{png_grid.stem}.tmp{png_grid.suffix}")
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(contact_sheet(tiles), cv2.COLOR_RGB2BGR)):
+            raise ShardError(png_grid, "could not write the contact sheet (unsupported extension?)")
+        os.replace(tmp, png_grid)
     return RenderResult(out_video, png_grid if tiles else None, writer.frames if writer is not None else 0)

@@ -197,3 +197,9 @@ def test_render_needs_an_output(synthetic: tuple[Path, Path, np.ndarray]) -> Non
     res = CliRunner().invoke(main, ["render", str(shard), "--video", str(video)])
     assert res.exit_code == 2
     assert "nothing to do" in res.output
+
+
+def test_report_on_an_empty_directory_fails(tmp_path: Path) -> None:
+    res = CliRunner().invoke(main, ["report", str(tmp_path), "-o", str(tmp_path / "report")])
+    assert res.exit_code == 6 and "no shards" in res.output
+    assert not (tmp_path / "report").exists()

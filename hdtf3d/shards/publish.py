@@ -9,7 +9,7 @@ from pathlib import Path
 
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.validate import validate_shard
-from hdtf3d.shards.writer import atomic_write_bytes, fsync_dir
+from hdtf3d.shards.writer import atomic_write_bytes, fsync_path
 
 STAGING_PREFIX = ".incoming-"  #: per-clip staging folder ``<out>/.incoming-<clip_id>/`` (hidden)
 
@@ -40,7 +40,7 @@ def publish_clip(out_dir: Path, clip_id: str, wav: bytes | None, write_shard: Ca
         else:  # a re-tracked clip that has no audio now must not keep an older wav
             (out_dir / wav_path.name).unlink(missing_ok=True)
         os.replace(shard, out_dir / shard.name)
-        fsync_dir(out_dir)
+        fsync_path(out_dir)
     except OSError as exc:
         raise ShardError(out_dir / shard.name, f"cannot publish the clip: {exc.strerror or exc}") from exc
     finally:

@@ -50,16 +50,8 @@ def is_temp_name(name: str) -> bool:
     return name.startswith(".") and TEMP_MARKER in name
 
 
-def fsync_dir(directory: Path) -> None:
-    """Flush a directory entry (after a rename) to disk."""
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_file(path: Path) -> None:
+def fsync_path(path: Path) -> None:
+    """Flush a file's data, or a directory's entries (after a rename), to disk."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -80,7 +72,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise ShardError(path, f"cannot write: {exc.strerror or exc}") from exc
-    fsync_dir(path.parent)
+    fsync_path(path.parent)
 
 
 def encode_metadata(metadata: dict[str, Any], where: Path | str) -> bytes:
@@ -204,7 +196,7 @@ class ShardWriter:
             self._writer.add_key_value_metadata({self.schema.metadata_key: payload.decode()})
             self._writer.close()
             self._writer = None
-            _fsync_file(self._tmp)
+            fsync_path(self._tmp)
             os.replace(self._tmp, self.path)
         except OSError as exc:
             self.abort()
@@ -213,7 +205,7 @@ class ShardWriter:
             self.abort()
             raise
         self._tmp = None
-        fsync_dir(self.path.parent)
+        fsync_path(self.path.parent)
         return self.path
 
     def abort(self) -> None:

@@ -38,16 +38,20 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
     "pretrained emotion network.\n\n"
     "RUN_DIR gets last.pt (model, optimiser, step, RNG state), metrics.jsonl (one JSON line per step: "
     "step, loss, reg[, mc]) and config.json. --resume continues the same loss curve exactly (the batch "
-    "of each step depends only on --seed and the step). Typical: hdtf3d train shards/ --out runs/s1 "
-    "--steps 20000 --batch-size 128; then hdtf3d train shards/ --out runs/s2 --stage 2 --init "
-    "runs/s1/last.pt --batch-size 16.\n\n" + _EXIT))
+    "of each step depends only on --seed and the step).\n\n"
+    "--preset paper: the paper's sizes (512-d audio feature, Wav2Lip-sized encoder) and batch sizes "
+    "(128 in stage 1, 16 in stage 2); --preset cpu (default): a small network that trains on a laptop "
+    "CPU, batch 16. Adam lr 1e-4, T = 12 and lambda_mc = 0.1 are the paper's in both. The paper's "
+    "two-stage schedule: hdtf3d train shards/ --out runs/s1 --preset paper --steps N1; then hdtf3d "
+    "train shards/ --out runs/s2 --preset paper --stage 2 --init runs/s1/last.pt --steps N2 (the paper "
+    "does not give N1, N2).\n\n" + _EXIT))
 @click.argument("shards", type=_DIR)
 @click.option("--out", "run_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Run directory (created).")
 @click.option("--steps", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Total optimiser steps (a resumed run continues up to this number).")
-@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True,
-              help="Windows per step (paper: 128 in stage 1, 16 in stage 2).")
+@click.option("--batch-size", type=click.IntRange(min=1), default=None,
+              help="Windows per step [default: the preset's: paper 128 (stage 1) / 16 (stage 2); cpu 16].")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-4, show_default=True,
               help="Adam learning rate.")
 @click.option("--stage", type=click.IntRange(1, 2), default=1, show_default=True,
@@ -58,23 +62,26 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
               help="Start a new run from this checkpoint's weights (e.g. stage 2 from stage 1).")
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=100, show_default=True,
               help="Steps between checkpoints (one is always written at the end).")
-@click.option("--paper-size", is_flag=True, help="Use the paper-like 512-d network instead of the small "
-                                                 "CPU default (ignored with --resume/--init).")
+@click.option("--preset", type=click.Choice(["cpu", "paper"]), default="cpu", show_default=True,
+              help="Network and batch sizes: the paper's, or a small CPU-friendly network (the network "
+                   "size is ignored with --resume/--init, which keep the checkpoint's).")
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
 @one_line_errors
-def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int, lr: float, stage: int, seed: int,
-              resume: bool, init: Path | None, checkpoint_every: int, paper_size: bool,
+def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float, stage: int,
+              seed: int, resume: bool, init: Path | None, checkpoint_every: int, preset: str,
               assets_dir: Path | None, as_json: bool) -> None:
-    from hdtf3d.train.config import ModelConfig, TrainConfig
+    from hdtf3d.train.config import PRESET_BATCH, TrainConfig, preset_model
     from hdtf3d.train.trainer import train
 
     if resume and init is not None:
         raise click.UsageError("--resume and --init exclude each other")
+    if batch_size is None:
+        batch_size = PRESET_BATCH[preset][stage]
     config = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, stage=stage, seed=seed,
                          checkpoint_every=checkpoint_every)
     geometry = _geometry(assets_dir)[0] if stage == 2 else None
-    model_config = ModelConfig.paper(num_styles=1) if paper_size else ModelConfig()
+    model_config = preset_model(preset)
     result = train(shards, run_dir, config, model_config, geometry, resume=resume, init=init,
                    progress=not as_json)
     summary = {"step": result.step, **result.losses, "checkpoint": str(result.checkpoint),
@@ -164,24 +171,29 @@ def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, came
 
 @click.command("emotion-template", help=(
     "Build emotion templates (paper §3.5): for each emotion in LABELS (CSV with header "
-    "clip_id,frame_index,emotion, e.g. from any per-frame emotion classifier), the mean expression psi "
-    "over the labelled frames of SHARDS that have a measured face. Writes an .npz with names, "
-    "templates (E, 50) and counts, for hdtf3d animate --emotion.\n\n" + _EXIT))
+    "clip_id,frame_index,emotion), the mean expression psi over the labelled frames of SHARDS that have "
+    "a measured face. --source expression_coarse (default, as the paper: E_c's psi) or expression (the "
+    "stored training target: E_e's psi or the landmark-fitted one). The paper picks the frames with a "
+    "pretrained emotion network run on MEAD; that network is not available here, so the labels come "
+    "from you (any per-frame classifier). Writes an .npz with names, templates (E, 50), counts and "
+    "source, for hdtf3d animate --emotion.\n\n" + _EXIT))
 @click.argument("shards", type=_DIR)
 @click.option("--labels", required=True, type=_FILE, help="CSV: clip_id,frame_index,emotion.")
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output templates.npz.")
+@click.option("--source", type=click.Choice(["expression_coarse", "expression"]), default="expression_coarse",
+              show_default=True, help="Shard column averaged: E_c's psi (paper) or the training target.")
 @click.option("--json", "as_json", is_flag=True, help="Print frame counts per emotion as JSON.")
 @one_line_errors
-def emotion_template_cmd(shards: Path, labels: Path, out_path: Path, as_json: bool) -> None:
+def emotion_template_cmd(shards: Path, labels: Path, out_path: Path, source: str, as_json: bool) -> None:
     from hdtf3d.shards.writer import atomic_write_bytes
     from hdtf3d.train.emotion import build_templates, save_templates
 
-    t = build_templates(shards, labels)
+    t = build_templates(shards, labels, source)
     atomic_write_bytes(out_path, save_templates(t))
     counts = {n: int(c) for n, c in zip(t.names, t.counts, strict=True)}
     if as_json:
-        emit_json({"out": str(out_path), "counts": counts})
+        emit_json({"out": str(out_path), "counts": counts, "source": t.source})
     else:
         click.echo(f"wrote {out_path}: " + ", ".join(f"{n} ({c} frames)" for n, c in counts.items()))
 

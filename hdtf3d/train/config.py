@@ -8,8 +8,10 @@ from typing import Any
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Sizes of the animation network (paper §3.2). The default is small enough to train on a CPU;
-    ``ModelConfig.paper()`` gives the paper's 512-d audio feature."""
+    """Sizes of the animation network (paper §3.2). The default is small enough to train on a CPU
+    (``--preset cpu``); ``ModelConfig.paper()`` (``--preset paper``) gives the paper's 512-d audio
+    feature with a Wav2Lip-sized encoder. The paper does not state the transformer's width, depth or
+    heads; the paper preset's 512 / 4 / 8 are our choice."""
 
     mel_frames: int = 16  #: mel frames per video frame window (0.2 s at 80 mel frames/s)
     mel_bins: int = 80  #: mel bins
@@ -45,6 +47,17 @@ class ModelConfig:
         d = dict(d)
         d["conv_channels"] = tuple(d["conv_channels"])
         return cls(**d)
+
+
+#: stage -> windows per optimiser step of each preset (paper §4.1: 128 in stage 1, 16 in stage 2)
+PRESET_BATCH: dict[str, dict[int, int]] = {"paper": {1: 128, 2: 16}, "cpu": {1: 16, 2: 16}}
+
+
+def preset_model(preset: str) -> ModelConfig:
+    """The network sizes of a preset: ``paper`` (512-d audio feature) or ``cpu`` (the small default)."""
+    if preset not in PRESET_BATCH:
+        raise ValueError(f"unknown preset {preset!r} (paper or cpu)")
+    return ModelConfig.paper(num_styles=1) if preset == "paper" else ModelConfig()
 
 
 @dataclass(frozen=True)

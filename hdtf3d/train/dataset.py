@@ -3,7 +3,7 @@
 A window is T consecutive frames of one clip that all carry usable targets (``face_found`` or
 ``interpolated`` and finite expression and jaw). Per frame it holds the 16x80 log-mel window of the clip's
 audio centred on the frame's timestamp, the targets psi (50) and jaw (3), the camera and the ground-truth
-inner-lip landmarks (for the mouth-closure loss); per window the clip identity (beta from the shard
+lip landmarks and face box (for the mouth-closure loss); per window the clip identity (beta from the shard
 metadata ``identity.shape`` when present, else the median of the ``shape`` column over face frames;
 albedo, light, neck and eye poses from a reference frame: the first face frame where they are all
 finite) and the one-hot style of the clip's speaker.
@@ -34,7 +34,7 @@ from hdtf3d.media.audio import load_audio, log_mel, mel_windows
 from hdtf3d.shards.manifest import load_manifest, speaker_of
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
-from hdtf3d.train.geometry import inner_lip_ids
+from hdtf3d.train.geometry import all_lip_ids
 
 IDENTITY_COLUMNS = ("albedo", "light_sh", "pose_neck", "pose_eye_left", "pose_eye_right")
 CAMERA_COLUMNS = ("cam_rotation", "cam_translation", "focal_px", "principal_point_px")
@@ -120,7 +120,8 @@ class ShardWindows(Dataset):
 
     ``speakers`` fixes the style order (pass the checkpoint's list at evaluation); default: the sorted
     speakers of the train split. A clip whose speaker is not in the list gets ``unknown_style`` (an error
-    when None). ``lip_ids`` are the MediaPipe ids of the ground-truth lip landmarks returned per frame.
+    when None). ``lip_ids`` are the MediaPipe ids of the ground-truth lip landmarks returned per frame
+    (default: all 40 lip ids; pass the face model's ``mouth_ids``, the ones its embedding holds).
     """
 
     def __init__(self, shard_dir: Path, split: str = "train", config: DataConfig | None = None,
@@ -128,7 +129,7 @@ class ShardWindows(Dataset):
                  lip_ids: np.ndarray | None = None) -> None:
         self.shard_dir = Path(shard_dir)
         self.config = config or DataConfig()
-        self.lip_ids = inner_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
+        self.lip_ids = all_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
         all_clips, self.skipped_no_audio = manifest_clips(self.shard_dir)
         if speakers is None:
             speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
@@ -167,7 +168,8 @@ class ShardWindows(Dataset):
         return c, int(self.clips[c].starts[index - self._offsets[c]])
 
     def clip_arrays(self, c: int) -> dict[str, np.ndarray]:
-        """Decoded arrays of clip ``c`` (cached): mel (N, 16, 80), targets, camera, lips_px, identity."""
+        """Decoded arrays of clip ``c`` (cached): mel (N, 16, 80), targets, camera, lips_px, face_box,
+        identity."""
         clip = self.clips[c]
         if clip.clip_id in self._cache:
             self._cache.move_to_end(clip.clip_id)
@@ -185,12 +187,15 @@ class ShardWindows(Dataset):
             "pose_jaw": s.array("pose_jaw").astype(np.float32),
             "image_size": s.array("image_size").astype(np.float32),
             "lips_px": s.array("landmarks_px")[:, self.lip_ids].astype(np.float32),
+            "face_box": s.array("det_box_xyxy").astype(np.float32),
         }
         for name in CAMERA_COLUMNS:
             arrays[name] = s.array(name).astype(np.float32)
         cam_ok = np.ones(clip.num_frames, bool)
-        for name in (*CAMERA_COLUMNS, "lips_px"):
+        for name in (*CAMERA_COLUMNS, "lips_px", "face_box"):
             cam_ok &= np.isfinite(arrays[name].reshape(clip.num_frames, -1)).all(1)
+        box = arrays["face_box"]
+        cam_ok &= np.nan_to_num(np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])) > 0
         arrays["lip_mask"] = face_found & cam_ok
         identity = clip_identity(s.metadata, cols, face_found, clip.shard_path)
         arrays.update({f"id_{k}": v for k, v in identity.items()})

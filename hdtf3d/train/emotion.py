@@ -1,7 +1,11 @@
 """Emotion templates and emotion manipulation (paper §3.5).
 
-A template is the mean expression psi (the shards' ``expression`` column, the space the network predicts)
-over the frames an external emotion classifier labelled with that emotion. Manipulation adds
+A template is the mean expression psi over the frames an external emotion classifier labelled with that
+emotion. As in the paper the default source is E_c's psi (the shards' ``expression_coarse`` column);
+``source="expression"`` averages the stored training target instead (E_e's psi, or the landmark-fitted
+psi when the tracker fitted expressions). The paper's frame selection (an emotion network run on every
+MEAD frame, keeping the frames it labels with the video's emotion) is not available here: the caller
+supplies the per-frame labels as a CSV from any classifier. Manipulation adds
 ``w * template`` to the predicted psi with the paper's mouth dimensions (its 1st and 4th expression
 components, 0-based indices 0 and 3) masked out, w in [0, 1] (eq. 16).
 """
@@ -21,15 +25,18 @@ from hdtf3d.train.dataset import manifest_clips
 
 MOUTH_DIMS = (0, 3)  #: 0-based psi components tied to mouth opening (paper: "1st and 4th dimension")
 LABEL_COLUMNS = ("clip_id", "frame_index", "emotion")
+SOURCES = ("expression_coarse", "expression")  #: columns a template may average (default first)
 
 
 @dataclass(frozen=True)
 class EmotionTemplates:
-    """names: emotion names (E,); templates: (E, 50) float32 mean psi; counts: (E,) frames averaged."""
+    """names: emotion names (E,); templates: (E, 50) float32 mean psi; counts: (E,) frames averaged;
+    source: the shard column averaged (``expression_coarse`` or ``expression``)."""
 
     names: list[str]
     templates: np.ndarray
     counts: np.ndarray
+    source: str = SOURCES[0]
 
     def template(self, name: str, where: Path | None = None) -> np.ndarray:
         """The (50,) template of ``name`` (HDTF3DError listing the known names otherwise)."""
@@ -77,8 +84,14 @@ def read_labels(path: Path) -> dict[str, list[tuple[int, str]]]:
     return out
 
 
-def build_templates(shard_dir: Path, labels_path: Path) -> EmotionTemplates:
-    """Average psi per emotion over labelled frames that have a measured face (face_found, finite psi)."""
+def build_templates(shard_dir: Path, labels_path: Path, source: str = SOURCES[0]) -> EmotionTemplates:
+    """Average psi (column ``source``) per emotion over labelled frames with a measured face.
+
+    A labelled frame counts when ``face_found`` and its psi is finite; a labelled clip whose ``source``
+    column is null everywhere (e.g. tracked without E_c) is an error, never silently skipped.
+    """
+    if source not in SOURCES:
+        raise ValueError(f"source {source!r} not one of {SOURCES}")
     labels = read_labels(labels_path)
     shards = {clip_id: shard for clip_id, shard, *_ in manifest_clips(shard_dir, need_audio=False)[0]}
     unknown = sorted(set(labels) - set(shards))
@@ -88,7 +101,11 @@ def build_templates(shard_dir: Path, labels_path: Path) -> EmotionTemplates:
     counts: dict[str, int] = {}
     for clip_id in sorted(labels):
         s = read_shard(shards[clip_id])
-        psi, found = s.array("expression").astype(np.float64), s.array("face_found")
+        psi, found = s.array(source).astype(np.float64), s.array("face_found")
+        if not np.isfinite(psi).all(1).any():
+            other = SOURCES[1 - SOURCES.index(source)]
+            raise ShardError(shards[clip_id], f"column {source} holds no value (not stored when tracked): "
+                                              f"use --source {other}")
         for frame, emotion in labels[clip_id]:
             if not 0 <= frame < s.num_frames:
                 last = s.num_frames - 1
@@ -100,13 +117,15 @@ def build_templates(shard_dir: Path, labels_path: Path) -> EmotionTemplates:
         raise ShardError(shard_dir, "no labelled frame has a measured face")
     names = sorted(counts)
     templates = np.stack([sums[n] / counts[n] for n in names]).astype(np.float32)
-    return EmotionTemplates(names, templates, np.array([counts[n] for n in names], np.int64))
+    return EmotionTemplates(names, templates, np.array([counts[n] for n in names], np.int64), source)
 
 
 def save_templates(templates: EmotionTemplates) -> bytes:
-    """The .npz bytes: ``names`` (E,) str, ``templates`` (E, 50) float32, ``counts`` (E,) int64."""
+    """The .npz bytes: ``names`` (E,) str, ``templates`` (E, 50) float32, ``counts`` (E,) int64 and
+    ``source`` (the column averaged)."""
     buf = io.BytesIO()
-    np.savez(buf, names=np.array(templates.names), templates=templates.templates, counts=templates.counts)
+    np.savez(buf, names=np.array(templates.names), templates=templates.templates, counts=templates.counts,
+             source=np.array(templates.source))
     return buf.getvalue()
 
 
@@ -114,7 +133,8 @@ def load_templates(path: Path) -> EmotionTemplates:
     """Read a templates .npz written by ``hdtf3d emotion-template``."""
     try:
         with np.load(path, allow_pickle=False) as z:
+            source = str(z["source"]) if "source" in z.files else "expression"  # older files: E_e's psi
             return EmotionTemplates([str(n) for n in z["names"]], z["templates"].astype(np.float32),
-                                    z["counts"].astype(np.int64))
+                                    z["counts"].astype(np.int64), source)
     except (OSError, KeyError, ValueError) as exc:
         raise HDTF3DError(path, f"not an emotion-template file: {exc}") from exc

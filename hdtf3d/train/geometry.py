@@ -1,4 +1,9 @@
-"""Face-model geometry for the losses and metrics: vertices, inner-lip points and the schema's camera.
+"""Face-model geometry for the losses and metrics: vertices, lip points and the schema's camera.
+
+Two lip sets: the *inner* lip (MediaPipe's inner upper + inner lower contour, 20 points) scores LDE/LVE
+as the paper's §4.2 says; *all* lip points (outer + inner contours of both lips, 40 points: "all 2D
+landmarks of the upper and lower lip", eq. 10) feed the mouth-closure loss. A face model's embedding
+may hold only some of them (FLAME's embeds 105 MediaPipe ids): only the embedded ones are used.
 
 Camera convention (schemas/frame.v1.json, conventions.camera): ``X_cam = F @ R(cam_rotation) @ X +
 cam_translation`` with F = diag(1, -1, -1); ``u = focal * X_cam.x / X_cam.z + cx`` (v likewise). FLAME's
@@ -28,10 +33,28 @@ from hdtf3d.face_model.torch_model import FaceModelTorch
 _FLIP = torch.tensor([1.0, -1.0, -1.0])
 
 
+#: MediaPipe outer-lip contours (FACEMESH_LIPS outer loop), subject's right corner (61) to left (291)
+MP_OUTER_LIP_UPPER: tuple[int, ...] = (61, 185, 40, 39, 37, 0, 267, 269, 270, 409, 291)
+MP_OUTER_LIP_LOWER: tuple[int, ...] = (61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291)
+
+
 def inner_lip_ids() -> np.ndarray:
-    """(K,) MediaPipe ids of the inner upper lip followed by the inner lower lip (shared corners once)."""
+    """(20,) MediaPipe ids of the inner upper lip followed by the inner lower lip (shared corners once)."""
     ids = list(dict.fromkeys([*MP_INNER_LIP_UPPER, *MP_INNER_LIP_LOWER]))
     return np.asarray(ids, dtype=np.int64)
+
+
+def all_lip_ids() -> np.ndarray:
+    """(40,) MediaPipe ids of every lip landmark: outer upper, outer lower, inner upper, inner lower."""
+    ids = dict.fromkeys([*MP_OUTER_LIP_UPPER, *MP_OUTER_LIP_LOWER, *MP_INNER_LIP_UPPER, *MP_INNER_LIP_LOWER])
+    return np.asarray(list(ids), dtype=np.int64)
+
+
+def _rows_of(ids: np.ndarray, wanted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Embedding ids (L,), wanted MediaPipe ids (K,) -> (rows, ids) of the wanted ids the embedding holds."""
+    row_of = {int(i): r for r, i in enumerate(ids)}
+    present = [int(w) for w in wanted if int(w) in row_of]
+    return (np.asarray([row_of[w] for w in present], dtype=np.int64), np.asarray(present, dtype=np.int64))
 
 
 @dataclass
@@ -39,7 +62,8 @@ class FaceGeometry:
     """A torch face model with its MediaPipe landmark embedding.
 
     lip_rows: (K,) rows of the embedding's landmarks that are inner-lip ids (only the ids it embeds);
-    lip_ids: (K,) the MediaPipe ids of those rows.
+    lip_ids: (K,) the MediaPipe ids of those rows (the metrics' lip set);
+    mouth_rows, mouth_ids: (M,) the same for every lip id (outer + inner, the mouth-closure set).
     """
 
     model: FaceModelTorch
@@ -47,6 +71,8 @@ class FaceGeometry:
     embedding: LandmarkEmbedding
     lip_rows: np.ndarray
     lip_ids: np.ndarray
+    mouth_rows: np.ndarray
+    mouth_ids: np.ndarray
     name: str
 
     def vertices(self, shape: torch.Tensor, expression: torch.Tensor, jaw: torch.Tensor, neck: torch.Tensor,
@@ -79,23 +105,25 @@ class FaceGeometry:
         """vertices (B, V, 3) -> inner-lip points (B, K, 3)."""
         return self.landmarks(vertices)[:, torch.as_tensor(self.lip_rows)]
 
+    def mouth(self, vertices: torch.Tensor) -> torch.Tensor:
+        """vertices (B, V, 3) -> every embedded lip point, outer + inner contours (B, M, 3)."""
+        return self.landmarks(vertices)[:, torch.as_tensor(self.mouth_rows)]
+
 
 def load_geometry(face_model_path: Path, embedding_path: Path) -> FaceGeometry:
     """Load a face model (.pkl/.npz) and its MediaPipe embedding; fails if it embeds no inner-lip id."""
     data = load_face_model(face_model_path)
     emb = load_mediapipe_embedding(embedding_path)
     ids = np.asarray(emb.landmark_ids, dtype=np.int64)
-    row_of = {int(i): r for r, i in enumerate(ids)}
-    wanted = inner_lip_ids()
-    present = [w for w in wanted if int(w) in row_of]
-    if not present:
+    rows, present = _rows_of(ids, inner_lip_ids())
+    if not len(present):
         raise AssetError(embedding_path, "the landmark embedding holds none of the MediaPipe inner-lip ids")
-    rows = np.asarray([row_of[int(w)] for w in present], dtype=np.int64)
+    mouth_rows, mouth_ids = _rows_of(ids, all_lip_ids())
     model = FaceModelTorch(data, n_shape=100, n_expr=50)
     model.eval()
     faces = torch.as_tensor(np.asarray(data.faces, dtype=np.int64))
-    return FaceGeometry(model=model, faces=faces, embedding=emb, lip_rows=rows,
-                        lip_ids=np.asarray(present, dtype=np.int64), name=data.name)
+    return FaceGeometry(model=model, faces=faces, embedding=emb, lip_rows=rows, lip_ids=present,
+                        mouth_rows=mouth_rows, mouth_ids=mouth_ids, name=data.name)
 
 
 def project(points: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,

@@ -113,7 +113,7 @@ def batch_losses(model: AnimationNet, batch: dict[str, torch.Tensor], config: Tr
         b, t = pred_j.shape[:2]
         pred_px = predicted_lips_px(geometry, batch, pred_e, pred_j)
         out["mc"] = mouth_closure_loss(pred_px, batch["lips_px"].reshape(b * t, *batch["lips_px"].shape[2:]),
-                                       batch["image_size"].reshape(b * t, 2), batch["lip_mask"].reshape(-1))
+                                       batch["face_box"].reshape(b * t, 4), batch["lip_mask"].reshape(-1))
         total = total + config.loss.mc_weight * out["mc"]
     out["loss"] = total
     return out
@@ -130,7 +130,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     """
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path, log_path = run_dir / CHECKPOINT_NAME, run_dir / LOG_NAME
-    lip_ids = geometry.lip_ids if geometry is not None else None
+    lip_ids = geometry.mouth_ids if geometry is not None else None
     dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids)
     start = 0
     if resume:

@@ -82,7 +82,7 @@ def _targets(num_tones: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: int,
-               geometry: FaceGeometry, nan_tail: int = 0) -> None:
+               geometry: FaceGeometry, nan_tail: int = 0, coarse: bool = True) -> None:
     """One synthetic clip: <clip_id>.wav + <clip_id>.parquet + its manifest entry."""
     rng = np.random.default_rng(seed)
     tones = rng.integers(0, len(TONES_HZ), size=(n + SEGMENT - 1) // SEGMENT).repeat(SEGMENT)[:n]
@@ -97,6 +97,8 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     cols["fit_ok"][:] = True
     cols["num_faces"][:] = 1
     cols["expression"], cols["pose_jaw"] = psi_table[tones], jaw_table[tones].astype(np.float32)
+    if coarse:  # E_c's psi (differs from the target on purpose)
+        cols["expression_coarse"] = (0.5 * psi_table[tones] + 0.25).astype(np.float32)
     for name in ("shape", "pose_global", "pose_neck", "pose_eye_left", "pose_eye_right", "albedo",
                  "light_sh"):
         cols[name][:] = 0.0

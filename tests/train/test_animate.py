@@ -88,15 +88,33 @@ def test_emotion_templates_average_labelled_frames(shard_dir: Path, tmp_path: Pa
     labels = tmp_path / "labels.csv"
     labels.write_text("clip_id,frame_index,emotion\nspkA_000,0,happy\nspkA_000,7,happy\n"
                       "spkB_000,3,angry\nspkA_001,39,angry\n")  # frame 39 of spkA_001 has no face
-    t = build_templates(shard_dir, labels)
     psi_a, psi_b = read_shard(shard_dir / "spkA_000.parquet"), read_shard(shard_dir / "spkB_000.parquet")
-    assert t.names == ["angry", "happy"] and t.counts.tolist() == [1, 2]
-    happy = (psi_a.array("expression")[0] + psi_a.array("expression")[7]) / 2
-    assert np.allclose(t.template("happy"), happy, atol=1e-6)
-    assert np.allclose(t.template("angry"), psi_b.array("expression")[3], atol=1e-6)
-    path = tmp_path / "t.npz"
-    path.write_bytes(save_templates(t))
-    assert np.array_equal(load_templates(path).templates, t.templates)
+    for source in ("expression_coarse", "expression"):  # default first: E_c's psi, as the paper
+        t = build_templates(shard_dir, labels, source) if source == "expression" else \
+            build_templates(shard_dir, labels)
+        assert t.names == ["angry", "happy"] and t.counts.tolist() == [1, 2] and t.source == source
+        happy = (psi_a.array(source)[0] + psi_a.array(source)[7]) / 2
+        assert np.allclose(t.template("happy"), happy, atol=1e-6)
+        assert np.allclose(t.template("angry"), psi_b.array(source)[3], atol=1e-6)
+        path = tmp_path / "t.npz"
+        path.write_bytes(save_templates(t))
+        back = load_templates(path)
+        assert np.array_equal(back.templates, t.templates) and back.source == source
+    assert not np.allclose(psi_a.array("expression_coarse")[0], psi_a.array("expression")[0])
+
+
+def test_emotion_template_without_coarse_column_fails_loudly(shard_dir: Path, geometry: FaceGeometry,
+                                                             tmp_path: Path) -> None:
+    from .conftest import write_clip
+
+    d = tmp_path / "shards"
+    d.mkdir()
+    write_clip(d, "spkC_000", "train", n=12, seed=9, geometry=geometry, coarse=False)
+    labels = tmp_path / "labels.csv"
+    labels.write_text("clip_id,frame_index,emotion\nspkC_000,2,sad\n")
+    with pytest.raises(ShardError, match="use --source expression"):
+        build_templates(d, labels)
+    assert build_templates(d, labels, "expression").counts.tolist() == [1]
 
 
 def test_cli_emotion_template_and_weight_range(shard_dir: Path, tmp_path: Path) -> None:

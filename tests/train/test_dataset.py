@@ -48,3 +48,16 @@ def test_data_order_is_deterministic_and_covers_epoch(shard_dir: Path) -> None:
     assert np.array_equal(a, step_indices(ds, seed=0, step=5, batch_size=7))
     flat = np.concatenate([order, epoch_order(ds, 0, 1)])
     assert np.array_equal(a, flat[35:42])
+
+
+def test_all_lip_ids_are_mediapipe_lips_outer_and_inner() -> None:
+    from hdtf3d.train.geometry import all_lip_ids, inner_lip_ids
+
+    ids = all_lip_ids()
+    assert len(ids) == 40 and len(set(ids.tolist())) == 40
+    assert set(inner_lip_ids().tolist()) < set(ids.tolist())
+    # FACEMESH_LIPS (mediapipe/python/solutions/face_mesh_connections.py): its 40 distinct vertices
+    facemesh_lips = {61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291, 185, 40, 39, 37, 0, 267, 269, 270,
+                     409, 78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308, 191, 80, 81, 82, 13, 312, 311,
+                     310, 415}
+    assert set(ids.tolist()) == facemesh_lips

@@ -16,7 +16,12 @@ from hdtf3d.errors import ShardError
 from hdtf3d.train.config import ModelConfig, TrainConfig
 from hdtf3d.train.dataset import ShardWindows
 from hdtf3d.train.geometry import FaceGeometry, project
-from hdtf3d.train.losses import mouth_closure_loss, predicted_lips_px, regression_loss
+from hdtf3d.train.losses import (
+    face_box_coordinates,
+    mouth_closure_loss,
+    predicted_lips_px,
+    regression_loss,
+)
 from hdtf3d.train.trainer import evaluate, load_checkpoint, train
 
 from .conftest import DATA, TINY
@@ -73,18 +78,39 @@ def test_project_hand_values() -> None:
 
 
 def test_mouth_closure_zero_at_ground_truth(shard_dir: Path, geometry: FaceGeometry) -> None:
-    ds = ShardWindows(shard_dir, "train", DATA, lip_ids=geometry.lip_ids)
+    ds = ShardWindows(shard_dir, "train", DATA, lip_ids=geometry.mouth_ids)
     batch = default_collate([ds[i] for i in range(0, len(ds), 7)])
     b, t = batch["pose_jaw"].shape[:2]
     px = predicted_lips_px(geometry, batch, batch["expression"], batch["pose_jaw"])
-    gt, size = batch["lips_px"].reshape(b * t, -1, 2), batch["image_size"].reshape(b * t, 2)
+    gt, box = batch["lips_px"].reshape(b * t, -1, 2), batch["face_box"].reshape(b * t, 4)
+    assert gt.shape[1] == px.shape[1] == len(geometry.mouth_ids) == 40  # outer + inner, both lips
     mask = batch["lip_mask"].reshape(-1)
-    assert float(mouth_closure_loss(px, gt, size, mask)) < 1e-4  # projections agree to < 0.01 px
-    shifted = px + torch.tensor([2.56, 0.0])  # 2.56 px = 0.02 in [-1, 1] units of a 256-px image
-    k = gt.shape[1]
-    assert float(mouth_closure_loss(shifted, gt, size, mask)) == pytest.approx(0.02 * k, rel=1e-3)
+    assert bool(mask.all())
+    assert float(mouth_closure_loss(px, gt, box, mask)) < 1e-3  # projections agree to < 0.01 px
     zero = regression_loss(batch["expression"], batch["pose_jaw"], batch["expression"], batch["pose_jaw"])
     assert float(zero) < 1e-5
+
+
+def test_mouth_closure_normalisation_is_the_face_box() -> None:
+    """Pins eq. 10's units: (p - box centre) / (max(box w, h) / 2), summed |dx| + |dy| over K points."""
+    gt = torch.tensor([[[120.0, 70.0], [140.0, 75.0], [130.0, 80.0]]])  # K = 3 lip points
+    box = torch.tensor([[100.0, 50.0, 160.0, 90.0]])  # 60 x 40 px: side 60, half-side 30
+    mask = torch.tensor([True])
+    loss = mouth_closure_loss(gt + torch.tensor([3.0, 0.0]), gt, box, mask)
+    assert float(loss) == pytest.approx(3 * 3.0 / 30.0, rel=1e-6)  # 0.1 per point
+    loss = mouth_closure_loss(gt + torch.tensor([1.5, -1.5]), gt, box, mask)
+    assert float(loss) == pytest.approx(3 * 3.0 / 30.0, rel=1e-6)
+    # the same face at twice the resolution (points and box scaled): the same loss
+    assert float(mouth_closure_loss(2 * gt + torch.tensor([6.0, 0.0]), 2 * gt, 2 * box, mask)) == \
+        pytest.approx(0.3, rel=1e-6)
+    # the centre maps to 0 and the box's wider edge to +-1
+    unit = face_box_coordinates(torch.tensor([[[130.0, 70.0], [160.0, 70.0]]]), box)
+    assert torch.allclose(unit, torch.tensor([[[0.0, 0.0], [1.0, 0.0]]]))
+    # a masked-out frame (NaN landmarks, no box) does not count
+    nan = torch.full((1, 3, 2), float("nan"))
+    two = mouth_closure_loss(torch.cat([gt + torch.tensor([3.0, 0.0]), gt]), torch.cat([gt, nan]),
+                             torch.cat([box, torch.full((1, 4), float("nan"))]), torch.tensor([True, False]))
+    assert float(two) == pytest.approx(0.3, rel=1e-6)
 
 
 def test_stage2_trains_with_mouth_closure(shard_dir: Path, trained_run: Path, geometry: FaceGeometry,
@@ -108,3 +134,13 @@ def test_cli_train_json(shard_dir: Path, tmp_path: Path) -> None:
     assert json.loads(r.output)["step"] == 2
     r = CliRunner().invoke(main, ["train", str(shard_dir), "--out", str(tmp_path / "x"), "--resume"])
     assert r.exit_code == 6 and "no checkpoint" in r.output
+
+
+def test_paper_preset_sizes() -> None:
+    from hdtf3d.train.config import PRESET_BATCH, preset_model
+
+    paper = preset_model("paper")
+    assert paper.audio_dim == 512 and paper.window == 12 and paper.mel_frames == 16 and paper.mel_bins == 80
+    assert PRESET_BATCH["paper"] == {1: 128, 2: 16}  # paper §4.1
+    assert preset_model("cpu") == ModelConfig() and TrainConfig().lr == 1e-4
+    assert TrainConfig().loss.mc_weight == 0.1

@@ -32,10 +32,14 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
     "(3); the style code is one-hot over the training speakers (speaker = clip id without its trailing "
     "'_<k>').\n\n"
     "Stage 1: L2 regression on psi and jaw (eq. 9). Stage 2 adds the mouth-closure loss (eq. 10, weight "
-    "0.1): the predicted inner-lip landmarks, re-projected with each frame's camera, against the "
-    "detected ones (landmarks_px), on every frame that has both. The paper's photometric and "
-    "emotion-consistency losses are NOT implemented: they need a differentiable renderer and a "
-    "pretrained emotion network.\n\n"
+    "0.1): all lip landmarks of the predicted mesh (MediaPipe's outer + inner contours of both lips, "
+    "the 40 ids, those the face model's embedding holds), re-projected with each frame's camera, "
+    "against the detected ones (landmarks_px), L1 in face-box units: (p - box centre) / (side / 2) with "
+    "the frame's det_box_xyxy and side = max(width, height), so the face spans [-1, 1] whatever the "
+    "resolution or framing (the paper's landmarks are face-crop coordinates; pixels / image size would "
+    "weigh lambda_mc 3-5x less). Frames without landmarks, box or camera are left out. The paper's "
+    "photometric and emotion-consistency losses are NOT implemented: they need a differentiable "
+    "renderer and a pretrained emotion network.\n\n"
     "RUN_DIR gets last.pt (model, optimiser, step, RNG state), metrics.jsonl (one JSON line per step: "
     "step, loss, reg[, mc]) and config.json. --resume continues the same loss curve exactly (the batch "
     "of each step depends only on --seed and the step).\n\n"
@@ -98,28 +102,39 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
 
 
 @click.command("evaluate", help=(
-    "Score a checkpoint on the test split of a shard directory with the paper's metrics (§4.2), in "
-    "metres of face-model space: LDE (mean over frames of the L2 norm of the inner-lip vertex error, "
-    "MediaPipe inner upper + inner lower lip), LVE (L2 norm of the lip velocity error over a window / "
-    "(T-1)), EDE and EVE (the same over all vertices). Predicted and ground-truth meshes share the "
-    "clip identity; clips are cut into non-overlapping windows of T frames and the per-window values "
-    "averaged. Clips of training speakers use their style; others use --style.\n\n" + _EXIT))
+    "Score a checkpoint with the paper's metrics (§4.2) on the --split clips of a shard directory, next "
+    "to two baselines on the same windows, so every number has a reference: 'mean' = the train split's "
+    "mean psi/jaw held still (a model that ignores the audio), 'shifted' = the clip's own ground truth "
+    "one window (T frames) later (real lip motion at the wrong time). A useful model beats both.\n\n"
+    "Two readings of each metric, labelled: the paper's (LDE/LVE/EDE/EVE, metres of face-model space: "
+    "per frame the L2 norm of the whole flattened vertex-set difference, eqs. 17-18) and the per-vertex "
+    "mean distance (LDE_mm ... EVE_mm, millimetres; velocity errors in mm per frame). LDE/LVE use the "
+    "MediaPipe inner upper + inner lower lip points, EDE/EVE all vertices. mouth_open_r: Pearson r "
+    "between predicted and tracked inner-lip opening over all scored frames.\n\n"
+    "Predicted and ground-truth meshes share the clip identity; clips are cut into non-overlapping "
+    "windows of T frames. Clips of training speakers use their style; others use --style. A folder "
+    "made without --split-test has no test clips: make one (hdtf3d dataset ... --split-test K) or use "
+    "--split all (then the scores include training frames and say nothing about generalisation).\n\n"
+    + _EXIT))
 @click.argument("checkpoint", type=_FILE)
 @click.argument("shards", type=_DIR)
+@click.option("--split", type=click.Choice(["test", "train", "all"]), default="test", show_default=True,
+              help="Which manifest clips to score (null split counts as train).")
 @click.option("--style", type=click.IntRange(min=0), default=0, show_default=True,
               help="Style index for test speakers not seen in training.")
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 @one_line_errors
-def evaluate_cmd(checkpoint: Path, shards: Path, style: int, assets_dir: Path | None, as_json: bool) -> None:
-    from hdtf3d.train.trainer import evaluate
+def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_dir: Path | None,
+                 as_json: bool) -> None:
+    from hdtf3d.train.evaluate import evaluate, format_table
 
-    result = evaluate(checkpoint, shards, _geometry(assets_dir)[0], style=style)
+    result = evaluate(checkpoint, shards, _geometry(assets_dir)[0], split=split, style=style)
     if as_json:
         emit_json(result)
     else:
-        click.echo(" ".join(f"{k} {result[k]:.6f}" for k in ("LDE", "LVE", "EDE", "EVE"))
-                   + f"  ({result['windows']} windows of {result['window']} frames, {result['clips']} clips)")
+        for line in format_table(result):
+            click.echo(line)
 
 
 @click.command("animate", help=(

@@ -116,7 +116,7 @@ def clip_identity(shard_metadata: dict, columns: dict[str, np.ndarray], face_fou
 
 
 class ShardWindows(Dataset):
-    """Windows of T frames over the clips of one split of a shard directory.
+    """Windows of T frames over the clips of one split (``train``, ``test`` or ``all``) of a shard directory.
 
     ``speakers`` fixes the style order (pass the checkpoint's list at evaluation); default: the sorted
     speakers of the train split. A clip whose speaker is not in the list gets ``unknown_style`` (an error
@@ -135,7 +135,7 @@ class ShardWindows(Dataset):
             speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
         self.speakers = list(speakers)
         self.unknown_style = unknown_style
-        self.clips = [self._index(*c) for c in all_clips if c[3] == split]
+        self.clips = [self._index(*c) for c in all_clips if split == "all" or c[3] == split]
         self.clips = [c for c in self.clips if len(c.starts)]
         if not self.clips:
             raise ShardError(self.shard_dir,

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,11 +21,10 @@ from tqdm import tqdm
 
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.writer import atomic_write_bytes
-from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
+from hdtf3d.train.config import ModelConfig, TrainConfig
 from hdtf3d.train.dataset import ShardWindows, step_indices
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.losses import mouth_closure_loss, predicted_lips_px, regression_loss
-from hdtf3d.train.metrics import mean_metrics, window_metrics
 from hdtf3d.train.model import AnimationNet, one_hot
 
 CHECKPOINT_FORMAT = "hdtf3d.train.checkpoint.v1"
@@ -192,41 +190,3 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
         save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers)
     return TrainResult(step=max(start, config.steps), loss=last.get("loss", float("nan")), losses=last,
                        checkpoint=ckpt_path, log=log_path, skipped_no_audio=dataset.skipped_no_audio)
-
-
-def _windows(dataset: ShardWindows, batch_size: int) -> Iterator[dict[str, torch.Tensor]]:
-    for b in range(0, len(dataset), batch_size):
-        yield _batch(dataset, np.arange(b, min(len(dataset), b + batch_size)))
-
-
-def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, style: int = 0,
-             batch_size: int = 16) -> dict[str, Any]:
-    """LDE, LVE, EDE, EVE (metres, face-model space) of a checkpoint on the test split.
-
-    Each test clip is cut into non-overlapping windows of the model's T frames (paper: T = 12 at test
-    time; frames after the last full window, or in windows with unusable frames, are not scored). A clip
-    of a training speaker uses that speaker's style; other clips use ``style``. Predicted and
-    ground-truth meshes share the clip identity (beta, neck, eyes), so only psi and jaw differ.
-    """
-    ckpt = load_checkpoint(checkpoint)
-    t = ckpt.model.config.window
-    if not 0 <= style < ckpt.model.config.num_styles:
-        raise ShardError(checkpoint, f"style {style} outside 0..{ckpt.model.config.num_styles - 1}")
-    dataset = ShardWindows(shard_dir, "test", DataConfig(window=t, stride=t), speakers=ckpt.speakers,
-                           unknown_style=style, lip_ids=geometry.lip_ids)
-    per_window: list[dict[str, float]] = []
-    with torch.no_grad():
-        for batch in _windows(dataset, batch_size):
-            pred_e, pred_j = ckpt.model(batch["mel"], one_hot(batch["style"], ckpt.model.config.num_styles))
-            b = pred_e.shape[0]
-            pv = geometry.window_vertices(batch, pred_e, pred_j)
-            gv = geometry.window_vertices(batch, batch["expression"], batch["pose_jaw"])
-            pl, gl = geometry.lips(pv), geometry.lips(gv)
-            for w in range(b):
-                s = slice(w * t, (w + 1) * t)
-                per_window.append(window_metrics(pl[s].numpy(), gl[s].numpy(), pv[s].numpy(), gv[s].numpy()))
-    result: dict[str, Any] = mean_metrics(per_window)
-    result.update({"windows": len(per_window), "frames": len(per_window) * t, "clips": len(dataset.clips),
-                   "window": t, "units": "metres (face-model space)", "face_model": geometry.name,
-                   "lip_ids": [int(i) for i in geometry.lip_ids]})
-    return result

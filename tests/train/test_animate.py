@@ -155,7 +155,7 @@ def test_cli_evaluate_and_animate(shard_dir: Path, trained_run: Path, face_asset
     r = CliRunner().invoke(main, ["evaluate", ckpt, str(shard_dir), "--assets", str(demo), "--json"])
     assert r.exit_code == 0, r.output
     metrics = json.loads(r.output)
-    assert {"LDE", "LVE", "EDE", "EVE"} <= set(metrics) and metrics["face_model"]
+    assert {"LDE", "LVE", "EDE", "EVE", "LDE_mm"} <= set(metrics["model"]) and metrics["face_model"]
     out = tmp_path / "cli_anim.parquet"
     r = CliRunner().invoke(main, ["animate", str(shard_dir / "spkA_002.wav"), "--checkpoint", ckpt,
                                   "--style", "0", "--reference", str(shard_dir / "spkA_000.parquet"),

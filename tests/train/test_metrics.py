@@ -49,3 +49,25 @@ def test_metric_shape_errors() -> None:
         distance_error(np.zeros((3, 2, 3)), np.zeros((3, 3, 3)))
     with pytest.raises(ValueError):
         velocity_error(np.zeros((1, 2, 3)), np.zeros((1, 2, 3)))
+
+
+def test_per_vertex_mm_reading() -> None:
+    gt = np.zeros((4, 2, 3))
+    pred = gt.copy()
+    pred[:, 0, 0] = 0.003  # one of two vertices 3 mm off, the other exact
+    w = window_metrics(pred, gt, pred, gt)
+    assert w["LDE_mm"] == pytest.approx(1.5, abs=1e-9)  # mean over vertices: (3 + 0) / 2 mm
+    assert w["LDE"] == pytest.approx(0.003, abs=1e-12)  # paper: norm of the flattened set
+    assert w["LVE_mm"] == pytest.approx(0.0, abs=1e-12)
+    drift = gt.copy()
+    drift[:, :, 2] = 0.001 * np.arange(4)[:, None]  # every vertex moves 1 mm per frame
+    assert window_metrics(drift, gt, drift, gt)["EVE_mm"] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_pearson_r() -> None:
+    from hdtf3d.train.metrics import pearson_r
+
+    x = np.arange(10.0)
+    assert pearson_r(x, 2 * x + 1) == pytest.approx(1.0)
+    assert pearson_r(x, -x) == pytest.approx(-1.0)
+    assert np.isnan(pearson_r(np.ones(10), x))  # a still prediction has no correlation

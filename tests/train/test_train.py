@@ -22,7 +22,7 @@ from hdtf3d.train.losses import (
     predicted_lips_px,
     regression_loss,
 )
-from hdtf3d.train.trainer import evaluate, load_checkpoint, train
+from hdtf3d.train.trainer import load_checkpoint, train
 
 from .conftest import DATA, TINY
 
@@ -119,12 +119,6 @@ def test_stage2_trains_with_mouth_closure(shard_dir: Path, trained_run: Path, ge
     result = train(shard_dir, tmp_path, config, geometry=geometry, init=trained_run / "last.pt")
     assert set(result.losses) == {"loss", "reg", "mc"} and np.isfinite(result.losses["mc"])
     assert result.losses["loss"] == pytest.approx(result.losses["reg"] + 0.1 * result.losses["mc"], rel=1e-5)
-
-
-def test_evaluate_on_test_split(shard_dir: Path, trained_run: Path, geometry: FaceGeometry) -> None:
-    m = evaluate(trained_run / "last.pt", shard_dir, geometry)
-    assert m["clips"] == 1 and m["window"] == 6 and m["windows"] == 40 // 6
-    assert all(np.isfinite(m[k]) and m[k] >= 0 for k in ("LDE", "LVE", "EDE", "EVE"))
 
 
 def test_cli_train_json(shard_dir: Path, tmp_path: Path) -> None:

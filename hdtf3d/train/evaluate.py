@@ -1,0 +1,168 @@
+"""``hdtf3d evaluate``: the paper's metrics (§4.2) for a checkpoint next to two reference predictors.
+
+Each scored clip is cut into non-overlapping windows of the model's T frames (paper: T = 12 at test
+time; frames after the last full window, or in windows with unusable frames, are not scored). Three
+predictions are scored on the same windows against the tracked psi/jaw, posed with the clip identity
+(beta, neck, eyes shared by prediction and ground truth, so only psi and jaw differ):
+
+- ``model``: the checkpoint (a clip of a training speaker uses that speaker's style, others ``style``);
+- ``mean``: the training set's mean psi and jaw (usable frames of the ``train`` split of SHARDS) held
+  still: what a model that ignores the audio scores at best in the distance errors;
+- ``shifted``: the clip's own ground truth one window later (window k scored with window k+1's psi/jaw,
+  the last with the first): real, plausibly-moving lips at the wrong time. Clips with a single window
+  have no such partner and are left out of this baseline only (its ``windows`` count says how many).
+
+Every predictor reports both readings (see :mod:`hdtf3d.train.metrics`) and ``mouth_open_r``: the
+Pearson correlation, over all scored frames, between predicted and tracked inner-lip opening (mean
+distance of the paired inner upper/lower lip points of the posed meshes); NaN where undefined (the
+still mean baseline).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import default_collate
+
+from hdtf3d.errors import ShardError
+from hdtf3d.shards.reader import read_shard
+from hdtf3d.train.config import DataConfig
+from hdtf3d.train.dataset import ShardWindows, manifest_clips, usable_frames
+from hdtf3d.train.geometry import FaceGeometry
+from hdtf3d.train.metrics import pearson_r, window_metrics
+from hdtf3d.train.model import one_hot
+from hdtf3d.train.trainer import load_checkpoint
+
+SPLITS = ("test", "train", "all")
+PREDICTORS = ("model", "mean", "shifted")
+READINGS = {
+    "paper": "LDE/LVE/EDE/EVE: the paper's eqs. 17-18, metres of face-model space: per frame the L2 norm "
+             "of the whole flattened vertex-set difference (grows with sqrt(vertex count)), velocity "
+             "errors one norm per window / (T-1)",
+    "mm": "*_mm: mean over frames and vertices of the per-vertex distance, millimetres (velocity errors: "
+          "mm per frame)",
+}
+
+
+def train_mean(shard_dir: Any) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mean psi (50,) and jaw (3,) over the usable frames of the train split, and the frame count."""
+    sums, count = None, 0
+    for _clip_id, shard, _wav, split, _speaker in manifest_clips(shard_dir)[0]:
+        if split != "train":
+            continue
+        s = read_shard(shard)
+        e, j = s.array("expression").astype(np.float64), s.array("pose_jaw").astype(np.float64)
+        ok = usable_frames(s.array("face_found"), s.array("interpolated"), e, j)
+        part = np.concatenate([e[ok], j[ok]], axis=1).sum(0)
+        sums = part if sums is None else sums + part
+        count += int(ok.sum())
+    if sums is None or count == 0:
+        raise ShardError(shard_dir, "no usable train frame to take the mean-expression baseline from")
+    mean = (sums / count).astype(np.float32)
+    return mean[:50], mean[50:], count
+
+
+def _no_windows_message(split: str, window: int, clips_in_split: int) -> str:
+    if split == "test":
+        return (f"no 'test' clip has {window} usable frames in a row ({clips_in_split} clips have split "
+                "'test' in the manifest): make a test split when building the dataset (hdtf3d dataset "
+                "... --split-test K) or score other clips with --split train / --split all")
+    return f"no '{split}' clip has {window} usable frames in a row ({clips_in_split} clips in the split)"
+
+
+def _openings(lips: torch.Tensor, pairs: np.ndarray) -> np.ndarray:
+    """Lip points (N, K, 3), pairs (P, 2) -> (N,) mean distance of the pairs."""
+    p = torch.as_tensor(pairs)
+    return torch.linalg.norm(lips[:, p[:, 0]] - lips[:, p[:, 1]], dim=-1).mean(-1).numpy()
+
+
+def evaluate(checkpoint: Any, shard_dir: Any, geometry: FaceGeometry, split: str = "test", style: int = 0,
+             batch_size: int = 16) -> dict[str, Any]:
+    """Metrics of the model and both baselines on ``split`` (test, train or all) of ``shard_dir``."""
+    if split not in SPLITS:
+        raise ValueError(f"split {split!r} not one of {SPLITS}")
+    ckpt = load_checkpoint(checkpoint)
+    t, num_styles = ckpt.model.config.window, ckpt.model.config.num_styles
+    if not 0 <= style < num_styles:
+        raise ShardError(checkpoint, f"style {style} outside 0..{num_styles - 1}")
+    in_split = [c for c in manifest_clips(shard_dir)[0] if split == "all" or c[3] == split]
+    try:
+        ds = ShardWindows(shard_dir, split, DataConfig(window=t, stride=t), speakers=ckpt.speakers,
+                          unknown_style=style, lip_ids=geometry.mouth_ids)
+    except ShardError as err:
+        raise ShardError(shard_dir, _no_windows_message(split, t, len(in_split))) from err
+    mean_e, mean_j, mean_frames = train_mean(shard_dir)
+    pairs = geometry.opening_pairs()
+    rows: dict[str, list[dict[str, float]]] = {k: [] for k in PREDICTORS}
+    opening: dict[str, list[np.ndarray]] = {k: [] for k in (*PREDICTORS, "gt", "gt_shifted")}
+    with torch.no_grad():
+        for c, clip in enumerate(ds.clips):
+            first, last = int(ds._offsets[c]), int(ds._offsets[c + 1])
+            arrays = ds.clip_arrays(c)
+            for b in range(first, last, batch_size):
+                idx = range(b, min(last, b + batch_size))
+                batch = default_collate([ds[i] for i in idx])
+                pe, pj = ckpt.model(batch["mel"], one_hot(batch["style"], num_styles))
+                n = pe.shape[0]
+                nxt = [int(clip.starts[(i - first + 1) % (last - first)]) for i in idx]
+                preds = {
+                    "model": (pe, pj),
+                    "mean": (torch.from_numpy(mean_e).expand(n, t, -1),
+                             torch.from_numpy(mean_j).expand(n, t, -1)),
+                    "shifted": (torch.from_numpy(np.stack([arrays["expression"][s:s + t] for s in nxt])),
+                                torch.from_numpy(np.stack([arrays["pose_jaw"][s:s + t] for s in nxt]))),
+                }
+                gv = geometry.window_vertices(batch, batch["expression"], batch["pose_jaw"])
+                gl = geometry.lips(gv)
+                opening["gt"].append(_openings(gl, pairs))
+                for name, (e, j) in preds.items():
+                    if name == "shifted" and last - first < 2:
+                        continue
+                    pv = geometry.window_vertices(batch, e, j)
+                    pl = geometry.lips(pv)
+                    opening[name].append(_openings(pl, pairs))
+                    if name == "shifted":
+                        opening["gt_shifted"].append(opening["gt"][-1])
+                    for w in range(n):
+                        s = slice(w * t, (w + 1) * t)
+                        rows[name].append(window_metrics(pl[s].numpy(), gl[s].numpy(), pv[s].numpy(),
+                                                         gv[s].numpy()))
+    result: dict[str, Any] = {"split": split, "clips": len(ds.clips), "windows": len(rows["model"]),
+                              "frames": len(rows["model"]) * t, "window": t, "readings": READINGS,
+                              "face_model": geometry.name, "lip_ids": [int(i) for i in geometry.lip_ids],
+                              "mean_baseline_train_frames": mean_frames}
+    for name in PREDICTORS:
+        got = rows[name]
+        summary: dict[str, float | int | None] = {
+            k: (float(np.mean([w[k] for w in got])) if got else None) for k in (got[0] if got else {})}
+        gt_key = "gt_shifted" if name == "shifted" else "gt"
+        r = pearson_r(np.concatenate(opening[name]), np.concatenate(opening[gt_key])) if got else float("nan")
+        summary["mouth_open_r"] = None if np.isnan(r) else r
+        summary["windows"] = len(got)
+        result[name] = summary
+    return result
+
+
+METRIC_ROWS = (("LDE", "paper, m"), ("LVE", "paper, m"), ("EDE", "paper, m"), ("EVE", "paper, m"),
+               ("LDE_mm", "per-vertex mean, mm"), ("LVE_mm", "per-vertex mean, mm/frame"),
+               ("EDE_mm", "per-vertex mean, mm"), ("EVE_mm", "per-vertex mean, mm/frame"),
+               ("mouth_open_r", "Pearson r, predicted vs tracked opening"))
+
+
+def format_table(result: dict[str, Any]) -> list[str]:
+    """The human-readable table of :func:`evaluate`'s result (model and baselines side by side)."""
+    head = (f"split {result['split']}: {result['clips']} clips, {result['windows']} windows of "
+            f"{result['window']} frames; face model {result['face_model']}")
+    cols = ("model", "mean", "shifted")
+    lines = [head, f"{'metric':<7} {'reading':<40} " + " ".join(f"{c:>12}" for c in cols)]
+    for key, reading in METRIC_ROWS:
+        vals = []
+        for c in cols:
+            v = result[c].get(key)
+            vals.append(f"{'n/a':>12}" if v is None else f"{v:>12.6g}")
+        lines.append(f"{key:<7} {reading:<40} " + " ".join(vals))
+    lines.append(f"mean = train-set mean psi/jaw held still ({result['mean_baseline_train_frames']} train "
+                 f"frames); shifted = ground truth one window later ({result['shifted']['windows']} windows)")
+    return lines

@@ -1,0 +1,67 @@
+"""evaluate: --split, the no-test-split message, both baselines and both metric readings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from hdtf3d.cli import main
+from hdtf3d.errors import ShardError
+from hdtf3d.shards.reader import read_shard
+from hdtf3d.train.evaluate import evaluate, format_table, train_mean
+from hdtf3d.train.geometry import FaceGeometry
+
+from .conftest import write_clip
+
+KEYS = ("LDE", "LVE", "EDE", "EVE", "LDE_mm", "LVE_mm", "EDE_mm", "EVE_mm")
+
+
+def test_evaluate_test_split_model_beats_both_baselines(shard_dir: Path, trained_run: Path,
+                                                        geometry: FaceGeometry) -> None:
+    m = evaluate(trained_run / "last.pt", shard_dir, geometry)
+    assert m["split"] == "test" and m["clips"] == 1 and m["window"] == 6 and m["windows"] == 40 // 6
+    for name in ("model", "mean", "shifted"):
+        assert all(np.isfinite(m[name][k]) and m[name][k] >= 0 for k in KEYS), name
+        assert m[name]["windows"] == 6
+    # the synthetic audio determines the targets: the overfitted model must beat audio-blind references
+    for k in ("LDE", "EDE", "LDE_mm", "EDE_mm"):
+        assert m["model"][k] < 0.5 * m["mean"][k] and m["model"][k] < 0.5 * m["shifted"][k], k
+    assert m["mean"]["mouth_open_r"] is None  # a still mouth has no correlation
+    assert m["model"]["mouth_open_r"] > 0.9
+    assert "paper" in m["readings"] and "mm" in m["readings"]
+    table = "\n".join(format_table(m))
+    assert "paper, m" in table and "per-vertex mean, mm" in table and "shifted" in table
+
+
+def test_train_mean_is_the_mean_of_usable_train_frames(shard_dir: Path) -> None:
+    e, j, n = train_mean(shard_dir)
+    rows_e, rows_j = [], []
+    for clip in ("spkA_000", "spkA_001", "spkB_000"):  # spkB_000 has a null split: train
+        s = read_shard(shard_dir / f"{clip}.parquet")
+        ok = s.array("face_found")
+        rows_e.append(s.array("expression")[ok])
+        rows_j.append(s.array("pose_jaw")[ok])
+    assert n == 40 + 36 + 40
+    assert np.allclose(e, np.concatenate(rows_e).mean(0), atol=1e-6)
+    assert np.allclose(j, np.concatenate(rows_j).mean(0), atol=1e-6)
+
+
+def test_split_train_and_all(shard_dir: Path, trained_run: Path, geometry: FaceGeometry) -> None:
+    tr = evaluate(trained_run / "last.pt", shard_dir, geometry, split="train")
+    al = evaluate(trained_run / "last.pt", shard_dir, geometry, split="all")
+    assert tr["clips"] == 3 and al["clips"] == 4
+    assert al["windows"] == tr["windows"] + 6
+
+
+def test_no_test_split_names_the_fix(geometry: FaceGeometry, trained_run: Path, tmp_path: Path) -> None:
+    for i in range(2):
+        write_clip(tmp_path, f"spkA_00{i}", None, n=20, seed=i, geometry=geometry)
+    with pytest.raises(ShardError, match=r"--split-test K\) or score other clips with --split train"):
+        evaluate(trained_run / "last.pt", tmp_path, geometry)
+    r = CliRunner().invoke(main, ["evaluate", str(trained_run / "last.pt"), str(tmp_path)])
+    assert r.exit_code == 6 and "--split-test" in r.output and "--split all" in r.output
+    m = evaluate(trained_run / "last.pt", tmp_path, geometry, split="all")
+    assert m["clips"] == 2

@@ -3,6 +3,7 @@
 from hdtf3d.media.audio import Audio, MelConfig, load_audio, log_mel, mel_windows, wav_bytes
 from hdtf3d.media.decode import (
     DecodeConfig,
+    DecodeStats,
     TruncatedMediaError,
     VideoInfo,
     iter_frame_batches,
@@ -12,6 +13,7 @@ from hdtf3d.media.decode import (
 __all__ = [
     "Audio",
     "DecodeConfig",
+    "DecodeStats",
     "MelConfig",
     "TruncatedMediaError",
     "VideoInfo",

@@ -15,9 +15,11 @@ Timeline conventions
 Failures
 --------
 Unreadable input (missing, empty, not a media file, no video stream, broken header) raises
-:class:`~hdtf3d.errors.MediaError`. A failure *after* frames were decoded (a decode error mid-stream, or
-the stream ending well before the duration its header announces, i.e. a truncated file) first yields
-the frames decoded so far and then raises :class:`TruncatedMediaError`, which carries
+:class:`~hdtf3d.errors.MediaError`. Decoding goes packet by packet: a packet the decoder rejects (a
+corrupt packet mid-file) is skipped and counted in :class:`DecodeStats`, and decoding carries on, as
+``ffmpeg`` does. A failure *after* frames were decoded that ends the stream (the demuxer cannot read
+further, or the stream ends well before the duration its header announces, i.e. a truncated file) first
+yields the frames decoded so far and then raises :class:`TruncatedMediaError`, which carries
 ``frames_decoded`` so the caller can decide to keep the partial clip.
 """
 
@@ -32,10 +34,10 @@ from pathlib import Path
 import av
 import av.container
 import av.video.stream
-import numpy as np
 
 from hdtf3d.errors import MediaError
-from hdtf3d.media.orientation import Orientation, frame_orientation, orient_into
+from hdtf3d.media.frames import BatchBuilder
+from hdtf3d.media.orientation import frame_orientation
 from hdtf3d.threads import current as current_threads
 from hdtf3d.types import FrameBatch
 
@@ -60,6 +62,20 @@ class DecodeConfig:
     thread_type: str = "AUTO"  #: FFmpeg decoder threading: "AUTO", "FRAME", "SLICE" or "NONE"
     thread_count: int | None = None  #: decoder threads; None = hdtf3d.threads.current().intra_op, 0 = FFmpeg
     truncation_tolerance_frames: float = 2.0  #: frames the stream may end early before it counts as truncated
+
+
+@dataclass
+class DecodeStats:
+    """What :func:`iter_frame_batches` skipped: packets the decoder rejected (filled while decoding)."""
+
+    skipped_packets: int = 0  #: video packets the decoder refused (their frames are missing)
+    first_error: str | None = None  #: the decoder's message for the first skipped packet
+
+    def summary(self) -> str | None:
+        """One line for the log and the metadata, or None when nothing was skipped."""
+        if not self.skipped_packets:
+            return None
+        return f"skipped {self.skipped_packets} undecodable video packet(s) (first: {self.first_error})"
 
 
 @dataclass(frozen=True)
@@ -135,12 +151,12 @@ def probe_video(path: str | Path) -> VideoInfo:
         if tb is None:
             raise MediaError(p, "video stream has no time base")
         try:
-            first = next(container.decode(stream), None)
-        except av.FFmpegError as exc:
-            raise MediaError(p, f"cannot decode the first video frame: {one_line_reason(exc)}") from exc
+            first = next(_frames_skipping_bad_packets(container, stream, DecodeStats()), None)
+        except _ReadError as exc:
+            raise MediaError(p, f"cannot read the first video frame: {exc}") from exc
         if first is None:
             raise MediaError(p, "video stream has no decodable frame")
-        orientation = frame_orientation(first, p)
+        orientation = frame_orientation(first, p, stream.codec_context.name)
         width, height = (first.height, first.width) if orientation.transpose else (first.width, first.height)
         fps = _nominal_fps(stream)
         if stream.duration is not None:
@@ -173,66 +189,6 @@ def _to_ticks(seconds: float, tb: Fraction) -> int:
     return int(round(Fraction(seconds) / tb))
 
 
-_FULL_RANGE = 2  # AVCOL_RANGE_JPEG
-
-
-def _rgb_into(frame: av.VideoFrame, orientation: Orientation, out: np.ndarray) -> None:
-    """Convert a decoded frame to RGB24 (libswscale), orient it and write it into out (H', W', 3) uint8.
-
-    The frame's own colour matrix (BT.601/709...) and range (limited/full; unspecified = limited) are used;
-    passing the range explicitly for limited-range frames would leave swscale's fast path (3x slower).
-    """
-    if frame.format.name == "rgb24":
-        rgb = frame
-    elif int(frame.color_range) == _FULL_RANGE and not frame.format.name.startswith("yuvj"):
-        rgb = frame.reformat(format="rgb24", src_color_range="JPEG", dst_color_range="JPEG")
-    else:  # limited range (or yuvj*, full range by definition): libswscale's fast default path
-        rgb = frame.reformat(format="rgb24")
-    plane = rgb.planes[0]
-    h, w = rgb.height, rgb.width
-    rows = np.frombuffer(memoryview(plane), dtype=np.uint8).reshape(h, plane.line_size)
-    orient_into(rows[:, : w * 3].reshape(h, w, 3), orientation, out)
-
-
-class _BatchBuilder:
-    """Fills preallocated (B, H, W, 3) buffers with decoded frames and emits FrameBatch objects."""
-
-    def __init__(self, batch_size: int, tb: Fraction, origin_ticks: int, width: int, height: int,
-                 orientation: Orientation) -> None:
-        self.batch_size = batch_size
-        self.tb = tb
-        self.origin = origin_ticks
-        self.orientation = orientation
-        shown = (width, height) if orientation.transpose else (height, width)
-        self.shape = (batch_size, *shown, 3)
-        self.buffer: np.ndarray | None = None
-        self.pts: list[int] = []
-        self.count = 0
-
-    def add(self, frame: av.VideoFrame, pts: int) -> None:
-        if self.buffer is None:
-            self.buffer = np.empty(self.shape, dtype=np.uint8)
-        _rgb_into(frame, self.orientation, self.buffer[len(self.pts)])
-        self.pts.append(pts)
-
-    @property
-    def full(self) -> bool:
-        return len(self.pts) >= self.batch_size
-
-    def flush(self) -> FrameBatch | None:
-        n = len(self.pts)
-        if n == 0 or self.buffer is None:
-            return None
-        images = self.buffer[:n]
-        rel = np.asarray(self.pts, dtype=np.int64) - self.origin
-        timestamps = rel.astype(np.float64) * (self.tb.numerator / self.tb.denominator)
-        indices = np.arange(self.count, self.count + n, dtype=np.int64)
-        self.count += n
-        self.pts = []
-        self.buffer = None  # the emitted batch owns the old buffer
-        return FrameBatch(images=images, timestamps_s=timestamps, frame_indices=indices)
-
-
 def _check_interval(path: Path, batch_size: int, start_s: float | None, end_s: float | None) -> None:
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -249,6 +205,7 @@ def iter_frame_batches(
     start_s: float | None = None,
     end_s: float | None = None,
     config: DecodeConfig | None = None,
+    stats: DecodeStats | None = None,
 ) -> Iterator[FrameBatch]:
     """Stream the frames of ``[start_s, end_s)`` as batches.
 
@@ -256,16 +213,20 @@ def iter_frame_batches(
     the clip origin, frame_indices (B,) int64 from 0); the last batch may be shorter. Only one batch of
     frames is held in memory. Seeks to the keyframe before ``start_s`` and decodes-and-discards up to it.
 
-    Raises MediaError before the first batch for unreadable input or an empty interval, and
-    TruncatedMediaError after the frames decoded so far when decoding fails part-way (see module doc).
+    A packet the decoder rejects is skipped and decoding goes on (as ``ffmpeg`` does); ``stats``, when
+    given, counts the skipped packets. Raises MediaError before the first batch for unreadable input or
+    an empty interval, and TruncatedMediaError after the frames decoded so far when the file cannot be
+    read further or ends before its header says (see module doc).
     """
     p = Path(path)
     cfg = config or DecodeConfig()
     _check_interval(p, batch_size, start_s, end_s)
+    counts = stats if stats is not None else DecodeStats()
     try:
-        yield from _decode_clip(p, batch_size, start_s, end_s, cfg, seek=True)
+        yield from _decode_clip(p, batch_size, start_s, end_s, cfg, True, counts)
     except _SeekOvershoot:  # raised on the first decoded frame, before anything was yielded
-        yield from _decode_clip(p, batch_size, start_s, end_s, cfg, seek=False)
+        counts.skipped_packets, counts.first_error = 0, None
+        yield from _decode_clip(p, batch_size, start_s, end_s, cfg, False, counts)
 
 
 class _SeekOvershoot(Exception):
@@ -273,7 +234,7 @@ class _SeekOvershoot(Exception):
 
 
 def _decode_clip(path: Path, batch_size: int, start_s: float | None, end_s: float | None, cfg: DecodeConfig,
-                 seek: bool) -> Iterator[FrameBatch]:
+                 seek: bool, stats: DecodeStats) -> Iterator[FrameBatch]:
     container = open_media(path)
     try:
         stream = _video_stream(container, path)
@@ -291,9 +252,37 @@ def _decode_clip(path: Path, batch_size: int, start_s: float | None, end_s: floa
             except av.FFmpegError as exc:
                 raise MediaError(path, f"cannot seek to {start_s} s: {one_line_reason(exc)}") from exc
         yield from _decode_loop(container, stream, path, batch_size, start_ticks, end_ticks, stream_start,
-                                cfg, seeked)
+                                cfg, seeked, stats)
     finally:
         container.close()
+
+
+class _ReadError(Exception):
+    """The demuxer cannot read further (the file is cut or unreadable from here on)."""
+
+
+def _frames_skipping_bad_packets(container: av.container.InputContainer, stream: av.video.stream.VideoStream,
+                                 stats: DecodeStats) -> Iterator[av.VideoFrame]:
+    """Decode packet by packet: a packet the decoder rejects is counted in ``stats`` and skipped.
+
+    ``container.decode()`` would end the whole stream at the first rejected packet. A demuxer error
+    raises _ReadError (nothing after it can be read).
+    """
+    packets = container.demux(stream)
+    while True:
+        try:
+            packet = next(packets, None)
+        except av.FFmpegError as exc:
+            raise _ReadError(one_line_reason(exc)) from exc
+        if packet is None:
+            return
+        try:
+            frames = packet.decode()
+        except av.FFmpegError as exc:
+            stats.skipped_packets += 1
+            stats.first_error = stats.first_error or one_line_reason(exc)
+            continue
+        yield from frames
 
 
 def _decode_loop(
@@ -306,26 +295,27 @@ def _decode_loop(
     stream_start: int | None,
     cfg: DecodeConfig,
     seeked: bool,
+    stats: DecodeStats,
 ) -> Iterator[FrameBatch]:
     tb = stream.time_base
     assert tb is not None
     fps = _nominal_fps(stream)
     nominal_dur = max(1, int(round(1.0 / (fps * tb)))) if fps > 0 else 1
     origin = start_ticks if start_ticks is not None else stream_start
-    builder: _BatchBuilder | None = None
+    builder: BatchBuilder | None = None
     size: tuple[int, int] | None = None
     max_end: int | None = None
     last_pts: int | None = None
-    frames = container.decode(stream)
+    frames = _frames_skipping_bad_packets(container, stream, stats)
     reached_end = False
     while True:
         try:
             frame = next(frames, None)
-        except av.FFmpegError as exc:
+        except _ReadError as exc:
             if builder is not None and (batch := builder.flush()) is not None:
                 yield batch
             done = builder.count if builder is not None else 0
-            reason = f"decode error after {done} frames: {one_line_reason(exc)}"
+            reason = f"read error after {done} frames: {exc}"
             raise TruncatedMediaError(path, reason, done) from exc
         if frame is None:
             break
@@ -343,8 +333,8 @@ def _decode_loop(
             break
         if builder is None:
             origin = pts if origin is None else origin
-            builder = _BatchBuilder(batch_size, tb, origin, frame.width, frame.height,
-                                    frame_orientation(frame, path))
+            builder = BatchBuilder(batch_size, tb, origin, frame.width, frame.height,
+                                    frame_orientation(frame, path, stream.codec_context.name))
             size = (frame.width, frame.height)
         elif (frame.width, frame.height) != size:
             new_size = (frame.width, frame.height)

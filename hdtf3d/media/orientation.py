@@ -89,11 +89,34 @@ def orient_into(image: np.ndarray, orientation: Orientation, out: np.ndarray) ->
             cv2.flip(out, -1, dst=out)
 
 
-def frame_orientation(frame: av.VideoFrame, path: Path) -> Orientation:
-    """Display transform of a decoded frame from its display-matrix side data (none = identity)."""
-    side = frame.side_data.get(SideDataType.DISPLAYMATRIX) if frame.side_data else None
-    matrix = np.frombuffer(bytes(side), dtype="<i4")[:9] if side is not None else None
-    orientation = orientation_from_display_matrix(matrix)
+#: Decoders whose frames carry side data with its own metadata dictionary: FFmpeg's PNG decoders name the
+#: ICC profile of an ``iCCP`` chunk there. PyAV 18.1 wraps that dictionary in an *owning* ``av.Dictionary``
+#: when ``frame.side_data`` is read (``SideData.__cinit__`` -> ``wrap_dictionary``), so the wrapper's
+#: ``__dealloc__`` frees it and freeing the frame frees it again: a double ``av_dict_free`` and SIGSEGV
+#: (e.g. a PNG still named ``.mp4``). For these decoders ``frame.side_data`` is never touched.
+NAMED_SIDE_DATA_DECODERS = frozenset({"png", "apng"})
+
+_BY_ROTATION = {
+    0: Orientation(),
+    90: Orientation(transpose=True, flip_rows=True),
+    180: Orientation(flip_rows=True, flip_cols=True),
+    270: Orientation(transpose=True, flip_cols=True),
+}
+
+
+def frame_orientation(frame: av.VideoFrame, path: Path, decoder: str) -> Orientation:
+    """Display transform of a decoded frame from its display-matrix side data (none = identity).
+
+    ``decoder`` is the codec context's name. For :data:`NAMED_SIDE_DATA_DECODERS` the rotation comes from
+    ``frame.rotation`` (PyAV reads the matrix in C, wrapping nothing) and mirroring is not detected; image
+    formats have no display matrix of their own anyway.
+    """
+    if decoder in NAMED_SIDE_DATA_DECODERS:
+        orientation = _BY_ROTATION.get(int(frame.rotation) % 360)
+    else:
+        side = frame.side_data.get(SideDataType.DISPLAYMATRIX) if frame.side_data else None
+        matrix = np.frombuffer(bytes(side), dtype="<i4")[:9] if side is not None else None
+        orientation = orientation_from_display_matrix(matrix)
     if orientation is None:
         raise MediaError(path, f"unsupported display rotation {frame.rotation} deg (not a right angle)")
     return orientation

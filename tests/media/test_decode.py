@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
+import av
 import numpy as np
 import pytest
 
 from hdtf3d.errors import MediaError
 from hdtf3d.media.decode import (
     DecodeConfig,
+    DecodeStats,
     TruncatedMediaError,
     iter_frame_batches,
     probe_video,
@@ -239,3 +243,42 @@ def test_colour_range_respected(tmp_path: Path, color_range: int, expected: floa
             container.mux(packet)
     images, _, _, _ = decode_all(path)
     assert images.mean() == pytest.approx(expected, abs=1.5)
+
+
+def _corrupt_packet(path: Path, index: int) -> Path:
+    """Copy of ``path`` whose video packet ``index`` has its payload (after 8 bytes) overwritten with 0xff."""
+    with av.open(str(path)) as c:
+        where = [(p.pos, p.size) for p in c.demux(video=0) if p.size]
+    data = bytearray(path.read_bytes())
+    pos, size = where[index]
+    data[pos + 8 : pos + size] = b"\xff" * (size - 8)
+    bad = path.with_name(f"bad_{index}_{path.name}")
+    bad.write_bytes(bytes(data))
+    return bad
+
+
+def test_corrupt_packet_mid_file_is_skipped(make_video) -> None:
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (48, 64, 3), dtype=np.uint8) for _ in range(30)]
+    bad = _corrupt_packet(make_video("noisy.mp4", frames), 15)
+    stats = DecodeStats()
+    n = sum(len(b) for b in iter_frame_batches(bad, batch_size=8, stats=stats))
+    assert stats.skipped_packets == 1 and stats.first_error
+    assert 27 <= n <= 29  # the bad packet's frame (and at most one that references it) is missing
+
+
+def test_png_with_icc_profile_named_mp4_does_not_crash(tmp_path: Path) -> None:
+    """PyAV 18 double-frees the ICC profile's side-data metadata when frame.side_data is read (SIGSEGV)."""
+    from PIL import Image, ImageCms
+
+    icc = ImageCms.ImageCmsProfile(ImageCms.createProfile("sRGB")).tobytes()
+    path = tmp_path / "still.mp4"
+    Image.fromarray(np.zeros((16, 24, 3), np.uint8)).save(path, format="PNG", icc_profile=icc)
+    code = (
+        "import sys; from hdtf3d.media.decode import iter_frame_batches, probe_video; "
+        "i = probe_video(sys.argv[1]); n = sum(len(b) for b in iter_frame_batches(sys.argv[1])); "
+        "print(i.width, i.height, n)"
+    )
+    run = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["24", "16", "1"]

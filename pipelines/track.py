@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -22,15 +23,17 @@ import hdtf3d
 from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
+from hdtf3d.clip_ids import check_clip_id
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig
 from hdtf3d.fitting.kalman import default_group_configs
-from hdtf3d.media.audio import load_audio, wav_bytes
-from hdtf3d.media.decode import TruncatedMediaError, iter_frame_batches, probe_video
+from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
+from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches, probe_video
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
 from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
@@ -82,14 +85,27 @@ class TrackResult:
     demo_assets: bool
     config_hash: str
     duration_s: float
-    truncated: str | None = None  #: the decode error message when the source was cut short
+    truncated: str | None = None  #: why the clip is incomplete (source cut short, packets skipped) or None
+    warnings: list[str] = field(default_factory=list)  #: what the CLI prints on stderr (partial input...)
     stage_seconds: dict[str, float] = field(default_factory=dict)  #: wall time per stage
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
+        """Strict-JSON dict (a value not measured, NaN, is null)."""
+        out = json_ready(asdict(self))
         out["shard_path"] = str(self.shard_path)
         out["wav_path"] = str(self.wav_path) if self.wav_path else None
         return out
+
+
+def json_ready(value: Any) -> Any:
+    """``value`` with every non-finite float (a value not measured) replaced by None, recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    return value
 
 
 def config_hash(config: TrackConfig, assets: AssetSet) -> str:
@@ -159,6 +175,7 @@ def track_clip(
     """
     t0 = time.perf_counter()
     video = Path(spec.video)
+    check_clip_id(spec.clip_id, video, "rename the video or give the clip another id")
     info = probe_video(video)
     chash = config_hash(config, assets)
     models = loaded_models(assets, config)
@@ -166,7 +183,8 @@ def track_clip(
     meas = ClipMeasurements()
     timer = StageTimer()
     truncated: str | None = None
-    batches = iter_frame_batches(video, config.batch_size, spec.start_s, spec.end_s)
+    decode_stats = DecodeStats()
+    batches = iter_frame_batches(video, config.batch_size, spec.start_s, spec.end_s, stats=decode_stats)
     try:
         while True:
             with timer("decode"):
@@ -192,11 +210,13 @@ def track_clip(
 
     fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer)
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
-    wav_path: Path | None = None
+    frames_s = frames_duration(float(arrays["timestamps_s"][-1]), info.fps) if info.fps > 0 else 0.0
+    audio_fit: dict[str, int] = {}
     if audio is not None:
-        wav_path = out_dir / f"{spec.clip_id}.wav"
+        audio, audio_fit = fit_to_duration(audio, frames_s)
+    wav_path = out_dir / f"{spec.clip_id}.wav" if audio is not None else None
+    problems = _input_problems(truncated, decode_stats, audio, audio_fit)
     metadata = {
         "clip_id": spec.clip_id,
         "hdtf3d_version": hdtf3d.__version__,
@@ -209,6 +229,10 @@ def track_clip(
             "codec": info.codec,
             "rotation_deg": info.rotation_deg,
             **({"truncated": truncated} if truncated else {}),
+            "decode": {
+                "skipped_video_packets": decode_stats.skipped_packets,
+                "skipped_audio_packets": audio.skipped_packets if audio is not None else 0,
+            },
             **spec.extra,
         },
         "fps": float(info.fps),
@@ -225,8 +249,9 @@ def track_clip(
             "file": wav_path.name if wav_path else None,
             "sample_rate": audio.sample_rate if audio is not None else None,
             "num_samples": int(audio.samples.shape[0]) if audio is not None else 0,
+            **audio_fit,
         },
-        "stats": fitted.stats,
+        "stats": json_ready(fitted.stats),
     }
     if assets.any_demo:
         metadata["demo_warning"] = DEMO_WARNING
@@ -252,10 +277,26 @@ def track_clip(
         fps=meas.num_frames / wall if wall > 0 else float("nan"),
         demo_assets=bool(assets.any_demo),
         config_hash=chash,
-        duration_s=float(arrays["timestamps_s"][-1] + 1.0 / max(info.fps, 1e-6)),
-        truncated=truncated,
+        duration_s=frames_s,
+        truncated="; ".join(problems) or None,
+        warnings=[f"{video}: warning: {p}" for p in problems],
         stage_seconds=dict(timer.seconds),
     )
+
+
+def _input_problems(truncated: str | None, stats: DecodeStats, audio: Audio | None,
+                    audio_fit: dict[str, int]) -> list[str]:
+    """What is missing or made up in the published clip (one line each), for stderr and the ledger."""
+    problems = [truncated] if truncated else []
+    if stats.skipped_packets:
+        problems.append(f"decode {stats.summary()}; their frames are missing")
+    if audio is not None and audio.skipped_packets:
+        problems.append(f"skipped {audio.skipped_packets} undecodable audio packet(s); silence instead")
+    padded = audio_fit.get("padded_samples", 0)
+    if audio is not None and padded > audio.sample_rate // 10:
+        gap = padded / audio.sample_rate
+        problems.append(f"audio ends {gap:.2f} s before the frames; padded with silence")
+    return problems
 
 
 DEMO_WARNING = (

@@ -11,13 +11,14 @@ from typing import Any, TypeVar
 
 import click
 
-from hdtf3d.errors import EXIT_USAGE, HDTF3DError
+from hdtf3d.errors import EXIT_INTERRUPTED, EXIT_USAGE, HDTF3DError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
 def one_line_errors(func: F) -> F:
-    """Decorator: an HDTF3DError becomes ``hdtf3d: error: <file>: <reason>`` on stderr + its exit code."""
+    """Decorator: an HDTF3DError becomes ``hdtf3d: error: <file>: <reason>`` on stderr + its exit code;
+    Ctrl-C exits 130."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -30,6 +31,9 @@ def one_line_errors(func: F) -> F:
             where = f"{err.filename}: " if err.filename else ""
             click.echo(f"hdtf3d: error: {where}{err.strerror or err}", err=True)
             sys.exit(EXIT_USAGE)
+        except KeyboardInterrupt:  # click would turn it into "Aborted!" and exit 1 ("problems found")
+            click.echo("hdtf3d: interrupted", err=True)
+            sys.exit(EXIT_INTERRUPTED)
 
     return wrapper  # type: ignore[return-value]
 

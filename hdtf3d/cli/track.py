@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -13,6 +14,21 @@ from hdtf3d.errors import EXIT_CODES_HELP
 
 if TYPE_CHECKING:
     from pipelines.track import TrackResult
+
+
+class Seconds(click.ParamType):
+    """A finite, non-negative number of seconds (``nan``, ``inf`` and ``-1`` are usage errors, exit 2)."""
+
+    name = "seconds"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        try:
+            seconds = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number of seconds", param, ctx)
+        if not math.isfinite(seconds) or seconds < 0:
+            self.fail(f"{value!r} must be a finite number of seconds >= 0", param, ctx)
+        return seconds
 
 
 def _summary_lines(r: TrackResult) -> list[str]:
@@ -27,7 +43,7 @@ def _summary_lines(r: TrackResult) -> list[str]:
         f"wall time       {r.wall_s:.1f} s ({r.fps:.1f} fps)",
     ]
     if r.truncated:
-        lines.append(f"TRUNCATED INPUT {r.truncated}")
+        lines.append(f"INCOMPLETE INPUT {r.truncated}")
     return lines
 
 
@@ -53,10 +69,15 @@ def _summary_lines(r: TrackResult) -> list[str]:
     show_default=True,
     help="Shard directory.",
 )
-@click.option("--clip-id", default=None, help="Clip id (default: the video's file stem).")
+@click.option(
+    "--clip-id",
+    default=None,
+    help="Clip id (default: the video's file stem): names its files, so no '/', no leading '_' or '.', "
+    "at most 200 bytes.",
+)
 @assets_option
-@click.option("--start", "start_s", type=float, default=None, help="Clip start, seconds.")
-@click.option("--end", "end_s", type=float, default=None, help="Clip end (exclusive), seconds.")
+@click.option("--start", "start_s", type=Seconds(), default=None, help="Clip start, seconds (>= 0).")
+@click.option("--end", "end_s", type=Seconds(), default=None, help="Clip end (exclusive), seconds.")
 @click.option(
     "--batch-size",
     type=click.IntRange(1, 1024),
@@ -104,19 +125,21 @@ def track_command(
 
     from hdtf3d import threads as thread_budget
     from hdtf3d.assets.registry import resolve_assets
+    from hdtf3d.clip_ids import check_clip_id
     from hdtf3d.media.decode import probe_video
     from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
     from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip
 
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
+    clip_id = check_clip_id(clip_id or video.stem, video, "pass --clip-id" if clip_id is None else "")
     info = probe_video(video)  # bad input fails here, before anything else is said or loaded
     assets = resolve_assets(assets_dir)
     if assets.any_demo:
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
     config = TrackConfig(batch_size=batch_size)
     config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, device=device))
-    spec = ClipSpec(video=video, clip_id=clip_id or video.stem, start_s=start_s, end_s=end_s)
+    spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None
     with tqdm(
@@ -126,6 +149,8 @@ def track_command(
     if split is None:  # keep the split the manifest already records for this clip
         split = load_manifest(out_dir, missing_ok=True)["clips"].get(spec.clip_id, {}).get("split")
     update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})
+    for warning in result.warnings:  # partial input: said on stderr, recorded in the metadata
+        click.secho(warning, err=True, fg="yellow")
     if as_json:
         emit_json(result.to_json())
     else:

@@ -29,7 +29,8 @@ import av.audio.stream
 import numpy as np
 
 from hdtf3d.errors import MediaError
-from hdtf3d.media.decode import TruncatedMediaError, one_line_reason, open_media
+from hdtf3d.media.decode import TruncatedMediaError, open_media
+from hdtf3d.media.packets import DecodeStats, ReadError, decode_skipping_bad_packets, one_line_reason
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,7 @@ class Audio:
 
     samples: np.ndarray
     sample_rate: int
+    skipped_packets: int = 0  #: audio packets the decoder rejected; their time span is silence
 
     @property
     def duration_s(self) -> float:
@@ -108,7 +110,7 @@ def load_audio(
     problem = _truncation(decoded, end_s, sample_rate)
     if problem is not None and not allow_truncated:
         raise TruncatedMediaError(p, problem, int(samples.size))
-    return Audio(samples=np.ascontiguousarray(samples, dtype=np.float32), sample_rate=sample_rate)
+    return Audio(np.ascontiguousarray(samples, dtype=np.float32), sample_rate, decoded.skipped_packets)
 
 
 def _suffix(error: str | None) -> str:
@@ -123,13 +125,14 @@ class _Decoded:
     first_s: float | None  # absolute time of samples[0]; None when nothing decoded
     samples: np.ndarray
     header_end_s: float | None  # end of the audio stream according to the container header
-    error: str | None  # mid-stream decode error, if any
+    error: str | None  # mid-stream read error, if any
+    skipped_packets: int  # packets the decoder rejected (their time is silence)
 
 
 def _truncation(decoded: _Decoded, end_s: float | None, sample_rate: int) -> str | None:
     """Why the decoded audio counts as truncated, or None."""
     if decoded.error is not None:
-        return f"audio decode error: {decoded.error}"
+        return f"audio read error: {decoded.error}"
     assert decoded.first_s is not None
     expected = decoded.header_end_s
     if expected is None:
@@ -155,11 +158,11 @@ def _decode_file(path: Path, start_s: float | None, end_s: float | None, sample_
                 container.seek(int(start_s * av.time_base), backward=True, any_frame=False)
             except av.FFmpegError as exc:
                 raise MediaError(path, f"cannot seek audio to {start_s} s: {one_line_reason(exc)}") from exc
-        first_s, samples, error = _decode_resampled(container, stream, sample_rate, end_s)
+        first_s, samples, error, skipped = _decode_resampled(container, stream, sample_rate, end_s)
         header_end = None
         if stream.duration is not None and stream.time_base is not None:
             header_end = float((int(stream.start_time or 0) + int(stream.duration)) * stream.time_base)
-        return _Decoded(origin, first_s, samples, header_end, error)
+        return _Decoded(origin, first_s, samples, header_end, error, skipped)
     finally:
         container.close()
 
@@ -179,16 +182,20 @@ def _decode_resampled(
     stream: av.audio.stream.AudioStream,
     sample_rate: int,
     end_s: float | None,
-) -> tuple[float | None, np.ndarray, str | None]:
-    """Decode + resample until end_s (+0.1 s) or EOF.
+) -> tuple[float | None, np.ndarray, str | None, int]:
+    """Decode + resample until end_s (+0.1 s) or EOF, skipping packets the decoder rejects.
 
-    Returns (absolute time of the first output sample, (S,) float32 mono, mid-stream error or None).
+    A gap in the frames' timestamps (a skipped packet) is filled with silence, so every later sample
+    keeps its time. Returns (absolute time of the first output sample, (S,) float32 mono, read error or
+    None, number of skipped packets).
     """
     resampler: av.AudioResampler | None = None
     chunks: list[np.ndarray] = []
     first_s: float | None = None
     produced = 0
     error: str | None = None
+    stats = DecodeStats()
+    skips_seen = 0
 
     def take(frames: list[av.AudioFrame]) -> None:
         nonlocal produced
@@ -198,21 +205,30 @@ def _decode_resampled(
             produced += planar.shape[1]
 
     try:
-        for frame in container.decode(stream):
+        for frame in decode_skipping_bad_packets(container, stream, stats):
+            tb = frame.time_base or Fraction(1, frame.sample_rate)
+            t = float(frame.pts * tb) if frame.pts is not None else None
             if first_s is None:
-                tb = frame.time_base or Fraction(1, frame.sample_rate)
-                first_s = float(frame.pts * tb) if frame.pts is not None else 0.0
+                first_s = t if t is not None else 0.0
+            elif t is not None and stats.skipped_packets > skips_seen and resampler is not None:
+                skips_seen = stats.skipped_packets
+                take(resampler.resample(None))  # flush, so the silence lands exactly before this frame
+                resampler = None
+                gap = int(round((t - first_s) * sample_rate)) - produced
+                if gap > 0:
+                    chunks.append(np.zeros(gap, np.float32))
+                    produced += gap
+            if resampler is None:
                 resampler = av.AudioResampler(format="fltp", layout=frame.layout, rate=sample_rate)
-            assert resampler is not None
             take(resampler.resample(frame))
             if end_s is not None and first_s + produced / sample_rate > end_s + 0.1:
                 break
-    except av.FFmpegError as exc:
-        error = one_line_reason(exc)
+    except ReadError as exc:
+        error = str(exc)
     if resampler is not None:
         take(resampler.resample(None))
     samples = np.concatenate(chunks) if chunks else np.zeros(0, np.float32)
-    return first_s, samples, error
+    return first_s, samples, error, stats.skipped_packets
 
 
 def slaney_mel_filterbank(sample_rate: int, n_fft: int, n_mels: int, fmin: float, fmax: float) -> np.ndarray:
@@ -301,6 +317,27 @@ def mel_windows(mel: np.ndarray, timestamps_s: np.ndarray, window: int = 16,
     start = np.rint(t * frames_per_s).astype(np.int64) - window // 2
     idx = np.clip(start[:, None] + np.arange(window, dtype=np.int64)[None, :], 0, mel.shape[0] - 1)
     return mel[idx].astype(np.float32, copy=False)
+
+
+def fit_to_duration(audio: Audio, duration_s: float) -> tuple[Audio, dict[str, int]]:
+    """Trim or zero-pad ``audio`` at its end to ``round(duration_s × sample_rate)`` samples.
+
+    Used to make a clip's wav cover exactly its frames (AAC end padding, or an audio stream longer or
+    shorter than the video). Returns the fitted audio and what was done:
+    ``{"source_num_samples": S, "trimmed_samples": t, "padded_samples": p}`` (t, p >= 0, one is 0).
+    """
+    target = max(0, int(round(duration_s * audio.sample_rate)))
+    have = int(audio.samples.shape[0])
+    if have >= target:
+        samples = audio.samples[:target]
+    else:
+        samples = np.concatenate([audio.samples, np.zeros(target - have, np.float32)])
+    fitted = Audio(np.ascontiguousarray(samples), audio.sample_rate, audio.skipped_packets)
+    return fitted, {
+        "source_num_samples": have,
+        "trimmed_samples": max(0, have - target),
+        "padded_samples": max(0, target - have),
+    }
 
 
 def wav_bytes(samples: np.ndarray, sample_rate: int) -> bytes:

@@ -38,6 +38,7 @@ import av.video.stream
 from hdtf3d.errors import MediaError
 from hdtf3d.media.frames import BatchBuilder
 from hdtf3d.media.orientation import frame_orientation
+from hdtf3d.media.packets import DecodeStats, ReadError, decode_skipping_bad_packets, one_line_reason
 from hdtf3d.threads import current as current_threads
 from hdtf3d.types import FrameBatch
 
@@ -64,20 +65,6 @@ class DecodeConfig:
     truncation_tolerance_frames: float = 2.0  #: frames the stream may end early before it counts as truncated
 
 
-@dataclass
-class DecodeStats:
-    """What :func:`iter_frame_batches` skipped: packets the decoder rejected (filled while decoding)."""
-
-    skipped_packets: int = 0  #: video packets the decoder refused (their frames are missing)
-    first_error: str | None = None  #: the decoder's message for the first skipped packet
-
-    def summary(self) -> str | None:
-        """One line for the log and the metadata, or None when nothing was skipped."""
-        if not self.skipped_packets:
-            return None
-        return f"skipped {self.skipped_packets} undecodable video packet(s) (first: {self.first_error})"
-
-
 @dataclass(frozen=True)
 class VideoInfo:
     """What :func:`probe_video` learns from the header and the first frame.
@@ -97,12 +84,6 @@ class VideoInfo:
     has_audio: bool
     codec: str
     start_time_s: float
-
-
-def one_line_reason(exc: BaseException) -> str:
-    """One-line reason from an FFmpeg/OS error (without repeating the file name)."""
-    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
-    return " ".join(str(text).split())
 
 
 def open_media(path: str | Path) -> av.container.InputContainer:
@@ -151,8 +132,8 @@ def probe_video(path: str | Path) -> VideoInfo:
         if tb is None:
             raise MediaError(p, "video stream has no time base")
         try:
-            first = next(_frames_skipping_bad_packets(container, stream, DecodeStats()), None)
-        except _ReadError as exc:
+            first = next(decode_skipping_bad_packets(container, stream, DecodeStats()), None)
+        except ReadError as exc:
             raise MediaError(p, f"cannot read the first video frame: {exc}") from exc
         if first is None:
             raise MediaError(p, "video stream has no decodable frame")
@@ -257,34 +238,6 @@ def _decode_clip(path: Path, batch_size: int, start_s: float | None, end_s: floa
         container.close()
 
 
-class _ReadError(Exception):
-    """The demuxer cannot read further (the file is cut or unreadable from here on)."""
-
-
-def _frames_skipping_bad_packets(container: av.container.InputContainer, stream: av.video.stream.VideoStream,
-                                 stats: DecodeStats) -> Iterator[av.VideoFrame]:
-    """Decode packet by packet: a packet the decoder rejects is counted in ``stats`` and skipped.
-
-    ``container.decode()`` would end the whole stream at the first rejected packet. A demuxer error
-    raises _ReadError (nothing after it can be read).
-    """
-    packets = container.demux(stream)
-    while True:
-        try:
-            packet = next(packets, None)
-        except av.FFmpegError as exc:
-            raise _ReadError(one_line_reason(exc)) from exc
-        if packet is None:
-            return
-        try:
-            frames = packet.decode()
-        except av.FFmpegError as exc:
-            stats.skipped_packets += 1
-            stats.first_error = stats.first_error or one_line_reason(exc)
-            continue
-        yield from frames
-
-
 def _decode_loop(
     container: av.container.InputContainer,
     stream: av.video.stream.VideoStream,
@@ -306,12 +259,12 @@ def _decode_loop(
     size: tuple[int, int] | None = None
     max_end: int | None = None
     last_pts: int | None = None
-    frames = _frames_skipping_bad_packets(container, stream, stats)
+    frames = decode_skipping_bad_packets(container, stream, stats)
     reached_end = False
     while True:
         try:
             frame = next(frames, None)
-        except _ReadError as exc:
+        except ReadError as exc:
             if builder is not None and (batch := builder.flush()) is not None:
                 yield batch
             done = builder.count if builder is not None else 0

@@ -38,6 +38,12 @@ class Detections:
     def __len__(self) -> int:
         return int(self.scores.shape[0])
 
+    def turned_180(self, width: int, height: int) -> Detections:
+        """These detections, made on the frame turned by 180 deg, in the frame's own pixels."""
+        size = np.array([width, height], np.float64)
+        boxes = np.concatenate([size - self.boxes[:, 2:], size - self.boxes[:, :2]], axis=1)
+        return Detections(boxes, size - self.keypoints, self.scores)
+
     @staticmethod
     def empty() -> Detections:
         return Detections(np.zeros((0, 4)), np.zeros((0, 6, 2)), np.zeros((0,)))

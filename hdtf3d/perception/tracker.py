@@ -91,7 +91,22 @@ class FaceTracker:
         self._since_detect = 0
 
     def detect(self, image: np.ndarray) -> Detections:
-        """All faces in ``image (H, W, 3)`` uint8: full-range, then short-range if it found none."""
+        """All faces in ``image (H, W, 3)`` uint8: full-range, then short-range if it found none.
+
+        BlazeFace gives the roll of a face turned by up to ~90 deg, but on an upside-down face it
+        returns upright eye keypoints (and a lower score), so the mesh would be laid upright over it.
+        With ``detector.upside_down`` the frame turned by 180 deg is searched too and its detections
+        (mapped back) are kept when their best score is higher: the ROI then carries the 180 deg roll
+        and the mesh, and the tracking that follows it, are the right way round.
+        """
+        dets = self._detect(image)
+        if self.config.detector.upside_down:
+            turned = self._detect(np.ascontiguousarray(image[::-1, ::-1]))
+            if len(turned) and (len(dets) == 0 or turned.scores.max() > dets.scores.max()):
+                dets = turned.turned_180(image.shape[1], image.shape[0])
+        return dets
+
+    def _detect(self, image: np.ndarray) -> Detections:
         dets = self.full.detect(image)
         if len(dets) == 0 and self.config.detector.short_range_fallback:
             dets = self.short.detect(image)

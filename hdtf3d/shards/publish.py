@@ -59,7 +59,7 @@ def publish_clip(out_dir: Path, clip_id: str, wav: bytes | None, write_shard: Ca
         update_manifest(staging, {clip_id: entry})
         report = validate_dir(staging)
         if not report.ok:
-            why = f"refusing to publish an invalid clip: {report.problems[0]}"
+            why = f"refusing to publish an invalid shard: {report.problems[0]}"
             raise ShardError(out_dir / shard.name, why)
         if wav is not None:
             os.replace(wav_path, out_dir / wav_path.name)

@@ -26,7 +26,8 @@ def _demo_frames() -> tuple[np.ndarray, ...]:
     out = []
     with av.open(str(DEMO)) as c:
         for frame in c.decode(video=0):
-            out.append(cv2.resize(frame.to_ndarray(format="rgb24"), (SIZE, SIZE), interpolation=cv2.INTER_AREA))
+            rgb = frame.to_ndarray(format="rgb24")
+            out.append(cv2.resize(rgb, (SIZE, SIZE), interpolation=cv2.INTER_AREA))
             if len(out) == 30:
                 break
     return tuple(out)
@@ -80,7 +81,8 @@ def write_clip(
     return path
 
 
-def _encode_aac(c: av.container.OutputContainer, a: av.audio.stream.AudioStream, x: np.ndarray, rate: int) -> None:
+def _encode_aac(c: av.container.OutputContainer, a: av.audio.stream.AudioStream, x: np.ndarray,
+                rate: int) -> None:
     layout = "mono" if x.shape[0] == 1 else "stereo"
     for start in range(0, x.shape[1], 1024):
         frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(x[:, start : start + 1024]), format="fltp",

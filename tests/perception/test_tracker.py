@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from hdtf3d.perception import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.perception.config import DetectorConfig
 from hdtf3d.perception.iris import EYES, IRIS_START
 from hdtf3d.perception.plausibility import EYE_RING_A, EYE_RING_B, _point_in_polygon
 from hdtf3d.types import FaceTrack, FrameBatch
@@ -112,3 +113,27 @@ def test_shared_media_still_image(models: PerceptionModels) -> None:
     frames = _batch(image[None])
     tracker = FaceTracker(models)
     assert_human_face(tracker.run(frames), frames, tracker)
+
+
+def test_upside_down_face_is_tracked_the_right_way_round(
+    models: PerceptionModels, read_frames: ReadFrames
+) -> None:
+    """BlazeFace returns upright keypoints on a face turned 180 deg; the tracker must not lay an upright
+    mesh over it: its landmarks are the upright frames' landmarks turned 180 deg (within 2 px at 128 px,
+    the size at which the detector gets the roll wrong)."""
+    full = read_frames(Path(__file__).parents[2] / "demo" / "hdtf_RD_Radio34_000.mp4", 4)
+    small = np.stack([cv2.resize(im, (128, 128), interpolation=cv2.INTER_AREA) for im in full.images])
+    frames = FrameBatch(small, full.timestamps_s, full.frame_indices)
+    h, w = frames.images.shape[1:3]
+    upright = FaceTracker(models).run(frames)
+    turned = FrameBatch(np.ascontiguousarray(frames.images[:, ::-1, ::-1]), frames.timestamps_s,
+                        frames.frame_indices)
+    tracker = FaceTracker(models)
+    track = tracker.run(turned)
+    assert track.found.all()
+    expected = np.array([w, h], np.float32) - upright.landmarks[:, :468]
+    err = np.linalg.norm(track.landmarks[:, :468] - expected, axis=-1)
+    assert np.median(err) < 2.0, np.median(err)
+    no_turn = FaceTracker(models, PerceptionConfig(detector=DetectorConfig(upside_down=False))).run(turned)
+    mouth_up = no_turn.landmarks[0, 13, 1] > no_turn.landmarks[0, 1, 1]  # mouth below the nose in the image
+    assert mouth_up  # without the 180 deg search the mesh is upright: the failure this guards against

@@ -3,7 +3,8 @@
 Loading never runs code from the file: ``torch.load(weights_only=True)`` first; Lightning checkpoints
 usually also pickle their OmegaConf hyper-parameters, which that refuses, so the fallback is an
 unpickler that rebuilds tensors and plain containers and turns every other global into an inert
-placeholder (never imported, never called). Only ``state_dict`` is used.
+placeholder (never imported, never called; it takes the items of pickled dict/list subclasses such as
+``defaultdict`` or Lightning's ``AttributeDict``). Only ``state_dict`` is used.
 """
 
 from __future__ import annotations
@@ -36,17 +37,31 @@ _ALLOWED_GLOBALS = {
 }
 
 
-class _Inert:
-    """Stands in for any class/function a checkpoint references outside the allow-list."""
+class _Inert(dict):  # type: ignore[type-arg]
+    """Stands in for any class/function a checkpoint references outside the allow-list.
+
+    Pickles of dict and list subclasses (``collections.defaultdict``, Lightning's ``AttributeDict``,
+    OmegaConf's containers) fill the new object with SETITEMS / APPENDS after creating it, so the
+    placeholder accepts items (a dict) and ``append``/``extend`` (kept aside) and ignores its state.
+    """
 
     def __new__(cls, *args: Any, **kwargs: Any) -> _Inert:
         return super().__new__(cls)
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        pass
+        super().__init__()
+
+    def append(self, item: Any) -> None:  # NEWOBJ creates without __init__: the list starts here
+        self.__dict__.setdefault("appended", []).append(item)
+
+    def extend(self, items: Any) -> None:
+        self.__dict__.setdefault("appended", []).extend(items)
 
     def __setstate__(self, state: Any) -> None:
         pass
+
+    def __reduce__(self) -> Any:  # never re-pickled as its original type
+        return (dict, ())
 
 
 class _InertUnpickler(pickle.Unpickler):

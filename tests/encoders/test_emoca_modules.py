@@ -100,3 +100,33 @@ def test_wrong_shapes_and_missing_keys_are_asset_errors(tmp_path: Path) -> None:
     (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
     with pytest.raises(AssetError, match="not a readable PyTorch checkpoint"):
         load_emoca(tmp_path / "junk.ckpt")
+
+
+def test_checkpoint_with_pickled_dict_and_list_subclasses(tmp_path: Path) -> None:
+    """Lightning pickles hparams as AttributeDict (a dict subclass); configs hold defaultdicts and list
+    subclasses: the fallback unpickler must take their items (it once failed on item assignment)."""
+    import collections
+    import sys
+    import types
+
+    fake = types.ModuleType("fake_lightning_parsing")
+
+    class AttributeDict(dict):  # stands in for pytorch_lightning.utilities.parsing.AttributeDict
+        pass
+
+    class ListConfig(list):  # stands in for omegaconf.ListConfig
+        pass
+
+    for cls in (AttributeDict, ListConfig):
+        cls.__module__, cls.__qualname__ = fake.__name__, cls.__name__
+        setattr(fake, cls.__name__, cls)
+    sys.modules[fake.__name__] = fake
+    try:
+        extra = {"hp": AttributeDict(lr=1e-4, layers=ListConfig([1, 2])),
+                 "counts": collections.defaultdict(list, {"a": [1]})}  # fmt: skip
+        ckpt = tmp_path / "subclasses.ckpt"
+        state = write_fake_checkpoint(ckpt, extra_hparams=extra)
+    finally:
+        del sys.modules[fake.__name__]
+    modules = load_emoca(ckpt)
+    assert torch.equal(modules.coarse.state_dict()["layers.2.bias"], state["deca.E_flame.layers.2.bias"])

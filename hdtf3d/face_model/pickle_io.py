@@ -4,7 +4,9 @@ FLAME's ``generic_model.pkl`` (Python 2 era) holds numpy arrays, ``scipy.sparse`
 ``chumpy`` objects. A normal ``pickle.load`` would import and call whatever globals the file names;
 :class:`RestrictedUnpickler` resolves only an allow-list:
 
-* numpy array reconstruction (``_reconstruct``, ``ndarray``, ``dtype``, ``scalar``);
+* numpy array reconstruction (``_reconstruct``, ``ndarray``, ``dtype``, ``scalar``, and
+  ``numeric._frombuffer``, how numpy pickles arrays with protocol 5, e.g. a FLAME file re-saved by a
+  recent Python; ours rebuilds the array from the pickled bytes with ``np.frombuffer``);
 * ``scipy.sparse`` csc/csr/coo matrix classes, mapped to :class:`SparseHolder` (no scipy code runs
   while unpickling; :meth:`SparseHolder.to_dense` rebuilds the matrix from its stored arrays);
 * any ``chumpy.*`` class, mapped to a :class:`ChumpyHolder` subclass that just keeps the pickled
@@ -108,6 +110,16 @@ def _sparse_class(fmt: str) -> type:
 
 
 _SPARSE = {fmt: _sparse_class(fmt) for fmt in ("csc", "csr", "coo")}
+
+
+def _frombuffer(buffer: Any, dtype: np.dtype, shape: tuple[int, ...], order: str) -> np.ndarray:
+    """numpy's protocol-5 array rebuild (``numpy._core.numeric._frombuffer``): a writable copy."""
+    if not isinstance(dtype, np.dtype) or dtype.hasobject:
+        raise pickle.UnpicklingError(f"refused to rebuild an array of dtype {dtype!r} from a buffer")
+    if order not in ("C", "F", "A"):
+        raise pickle.UnpicklingError(f"refused array order {order!r}")
+    flat = np.frombuffer(memoryview(buffer), dtype=dtype)
+    return flat.reshape(shape, order="F" if order == "F" else "C").copy()
 _NUMPY_MODULES = ("numpy", "numpy.core.multiarray", "numpy._core.multiarray", "numpy.core", "numpy._core")
 
 
@@ -125,6 +137,8 @@ def _allowed(module: str, name: str) -> object | None:
             "scalar": np.float64(0).__reduce__()[0],
         }
         return table.get(name)
+    if module in ("numpy.core.numeric", "numpy._core.numeric") and name == "_frombuffer":
+        return _frombuffer
     if module in ("copy_reg", "copyreg") and name == "_reconstructor":
         return _safe_reconstructor
     if module == "_codecs" and name == "encode":  # protocol-2 pickles from Python 3 encode bytes this way

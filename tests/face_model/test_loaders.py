@@ -208,3 +208,25 @@ def test_missing_and_corrupt_files(tmp_path: Path, tiny: FaceModelData) -> None:
     with pytest.raises(AssetError, match=r"\.pkl or \.npz"):
         (tmp_path / "m.txt").write_text("x")
         load_face_model(tmp_path / "m.txt")
+
+
+def test_protocol5_pickle_loads(tmp_path: Path) -> None:
+    """Python 3.8+ writes numpy arrays with protocol 5 via numpy._core.numeric._frombuffer."""
+    raw = _flame_raw(np.random.default_rng(1))
+    mods, ch_cls = _fake_chumpy()
+    obj: dict[str, Any] = dict(raw)
+    obj["v_template"] = ch_cls(raw["v_template"])
+    obj["J_regressor"] = sp.csc_matrix(raw["J_regressor"])
+    path = tmp_path / "generic_model_p5.pkl"
+    sys.modules.update(mods)
+    try:
+        path.write_bytes(pickle.dumps(obj, protocol=5))
+    finally:
+        for name in mods:
+            del sys.modules[name]
+    assert b"_frombuffer" in path.read_bytes()
+    data = load_face_model(path)
+    np.testing.assert_array_equal(data.v_template, raw["v_template"])
+    np.testing.assert_array_equal(data.shapedirs, raw["shapedirs"][..., :300])
+    np.testing.assert_allclose(data.j_regressor, raw["J_regressor"], rtol=0, atol=0)
+    data.v_template[0, 0] += 1.0  # a writable copy, not a view of the pickle's bytes

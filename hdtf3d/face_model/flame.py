@@ -126,7 +126,23 @@ def _validate(path: Path, a: dict[str, np.ndarray], is_demo: bool) -> None:
     for key in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights"):
         _check(path, bool(np.isfinite(a[key]).all()), f"{key} has non-finite values")
     _check(path, bool(np.abs(w.sum(1) - 1.0).max() < 1e-3), "skinning weights do not sum to 1 per vertex")
-    _check(path, bool(np.abs(jr.sum(1) - 1.0).max() < 1e-3), "J_regressor rows do not sum to 1")
+    _check_joints(path, jr, v)
+
+
+def _check_joints(path: Path, jr: np.ndarray, v: np.ndarray) -> None:
+    """The regressed rest joints lie near the template: inside its bounding box grown by half its size.
+
+    Not "rows sum to 1": FLAME's code (``vertices2joints``, as in smplx) only multiplies the regressor
+    with the vertices and nothing in FLAME's sources states that normalisation, so we do not assume
+    it; a regressor that puts a joint far away from the head is broken whatever its rows sum to.
+    """
+    joints = np.asarray(jr, np.float64) @ np.asarray(v, np.float64)
+    lo, hi = v.min(0), v.max(0)
+    grow = 0.5 * (hi - lo)
+    far = ~((joints >= lo - grow) & (joints <= hi + grow)).all(1)
+    if far.any():
+        names = [JOINT_NAMES[j] for j in np.flatnonzero(far) if j < len(JOINT_NAMES)]
+        raise AssetError(path, f"J_regressor puts joints {names} far outside the template mesh")
 
 
 def _parents(kintree: np.ndarray) -> np.ndarray:

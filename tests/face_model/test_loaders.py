@@ -230,3 +230,15 @@ def test_protocol5_pickle_loads(tmp_path: Path) -> None:
     np.testing.assert_array_equal(data.shapedirs, raw["shapedirs"][..., :300])
     np.testing.assert_allclose(data.j_regressor, raw["J_regressor"], rtol=0, atol=0)
     data.v_template[0, 0] += 1.0  # a writable copy, not a view of the pickle's bytes
+
+
+def test_j_regressor_checked_by_joint_position_not_row_sums(tmp_path: Path, tiny: FaceModelData) -> None:
+    """Rows that do not sum to 1 are accepted (FLAME does not promise it); far-away joints are refused."""
+    arrays = _tiny_arrays(tiny)
+    arrays["J_regressor"] = arrays["J_regressor"] * 1.02  # joints 2 % further from the origin
+    np.savez(tmp_path / "scaled.npz", **arrays)
+    assert load_face_model(tmp_path / "scaled.npz").j_regressor.sum(1) == pytest.approx(1.02)
+    arrays["J_regressor"] = arrays["J_regressor"] * 50.0
+    np.savez(tmp_path / "far.npz", **arrays)
+    with pytest.raises(AssetError, match="far outside the template"):
+        load_face_model(tmp_path / "far.npz")

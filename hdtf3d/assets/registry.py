@@ -97,15 +97,27 @@ def read_manifest(directory: Path) -> dict[str, dict[str, Any]]:
     path = Path(directory) / MANIFEST_NAME
     if not path.is_file():
         raise AssetError(path, f"no asset manifest here; fix: point --assets/${ENV_VAR} at a folder with one")
-    assets = _read_json(path).get("assets", {})
+    assets = _assets_of(_read_json(path), path)
     for asset_id, entry in assets.items():
         if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
             raise AssetError(path, f"entry '{asset_id}' has no 'file'")
         if "sha256_in" in entry:
+            if not isinstance(entry["sha256_in"], str):
+                raise AssetError(path, f"entry '{asset_id}': 'sha256_in' must be a file name")
             generated = Path(directory) / entry["sha256_in"]
-            sub = _read_json(generated).get("assets", {}) if generated.is_file() else {}
-            entry["sha256"] = sub.get(asset_id, {}).get("sha256")
+            sub = _assets_of(_read_json(generated), generated) if generated.is_file() else {}
+            recorded = sub.get(asset_id)
+            entry["sha256"] = recorded.get("sha256") if isinstance(recorded, dict) else None
     return dict(assets)
+
+
+def _assets_of(data: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The manifest's ``assets`` object (asset id -> entry); AssetError when it is anything else."""
+    assets = data.get("assets", {})
+    if not isinstance(assets, dict):
+        kind = type(assets).__name__
+        raise AssetError(path, f"'assets' must be an object mapping asset ids to entries, not a {kind}")
+    return assets
 
 
 def write_manifest(directory: Path, entries: dict[str, dict[str, Any]], **extra: Any) -> Path:

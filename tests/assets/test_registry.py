@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -90,6 +91,10 @@ def test_bad_manifests(tmp_path: Path) -> None:
         resolve_assets(tmp_path / "empty")
     (tmp_path / "empty" / "manifest.json").write_text('{"format": "other"}')
     with pytest.raises(AssetError, match="not an hdtf3d asset manifest"):
+        resolve_assets(tmp_path / "empty")
+    fmt = json.loads((make_assets_dir(tmp_path / "ok") / "manifest.json").read_text())["format"]
+    (tmp_path / "empty" / "manifest.json").write_text(json.dumps({"format": fmt, "assets": [{"file": "x"}]}))
+    with pytest.raises(AssetError, match="'assets' must be an object .* not a list"):
         resolve_assets(tmp_path / "empty")
 
 

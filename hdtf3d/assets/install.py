@@ -7,6 +7,7 @@ verifies them like any other asset.
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 from typing import Any
@@ -15,18 +16,45 @@ from hdtf3d.assets.registry import MANIFEST_NAME, read_manifest, sha256_file, us
 from hdtf3d.errors import AssetError
 
 FLAME_LICENCE = "FLAME licence: non-commercial scientific research only (https://flame.is.tue.mpg.de)"
+FLAME_RELEASES = ("2020", "2023")
+FLAME_2023_WARNING = (
+    "FLAME 2023 installed, but EMOCA(-v2)'s encoders predict FLAME 2020 coefficients: shape and "
+    "expression codes decoded with FLAME 2023 are not the faces the encoders meant. Use FLAME 2020 "
+    "(FLAME2020/generic_model.pkl) with EMOCA."
+)
+_RELEASE_IN_NAME = re.compile(r"flame[ _-]?(20\d\d)", re.IGNORECASE)
 
 
-def install_flame(model: Path, embedding: Path | None = None, to: Path | None = None) -> dict[str, Any]:
+def flame_release(model: Path) -> str | None:
+    """The FLAME release a model file is, from its name or its folder's (``FLAME2020/generic_model.pkl``,
+    ``flame2023.pkl``, ``FLAME2023/flame2023_no_jaw.pkl``); None when neither says.
+
+    The two releases have the same topology and array shapes, so their contents cannot tell them apart.
+    """
+    for name in (model.name, model.parent.name):
+        match = _RELEASE_IN_NAME.search(name)
+        if match:
+            return match.group(1)
+    return None
+
+
+def install_flame(model: Path, embedding: Path | None = None, to: Path | None = None,
+                  release: str | None = None) -> dict[str, Any]:
     """Validate and copy ``model`` (.pkl/.npz) and ``embedding`` (.npz) into ``to``; returns the entries.
 
     The embedding may be omitted only when ``to`` already holds one (it must index the new model).
+    ``release`` ("2020"/"2023") defaults to :func:`flame_release` of the file name. It is recorded in the
+    face model's entry (``flame_release``); FLAME 2023 also gets a ``warning`` (EMOCA's codes are FLAME
+    2020 ones) that every shard's ``assets`` metadata then carries and ``track`` prints.
     """
     from hdtf3d.face_model.flame import load_face_model
     from hdtf3d.face_model.landmarks import load_mediapipe_embedding
 
     to = Path(to) if to is not None else user_assets_dir()
     data = load_face_model(model)  # raises AssetError(model, reason) on a bad file
+    release = release or flame_release(Path(model))
+    if release is not None and release not in FLAME_RELEASES:
+        raise AssetError(model, f"unknown FLAME release {release!r} (known: {', '.join(FLAME_RELEASES)})")
     existing = read_manifest(to) if (to / MANIFEST_NAME).is_file() else {}
     if embedding is None:
         if "mediapipe_embedding" not in existing:
@@ -60,5 +88,9 @@ def install_flame(model: Path, embedding: Path | None = None, to: Path | None = 
             else f"MediaPipe landmark embedding ({emb.face_idx.size} landmarks)",
             "fix": fix,
         }
+    if not data.is_demo:
+        entries["face_model"]["flame_release"] = release
+        if release == "2023":
+            entries["face_model"]["warning"] = FLAME_2023_WARNING
     write_manifest(to, entries)
     return entries

@@ -144,6 +144,7 @@ class AssetEntry:
     description: str
     source: str  #: search-path label: --assets, $HDTF3D_ASSETS, user cache, bundled demo
     fix: str  #: the one command that (re)creates it
+    warning: str = ""  #: why results made with it are doubtful (e.g. FLAME 2023 with EMOCA), else ""
 
 
 class _VerifyCache:
@@ -231,6 +232,11 @@ class AssetSet:
                 result[asset_id] = str(err)
         return result
 
+    @property
+    def warnings(self) -> list[str]:
+        """``<file>: warning: <why>`` for every asset whose entry carries a warning."""
+        return [f"{e.path}: warning: {e.warning}" for _, e in sorted(self.entries.items()) if e.warning]
+
     def describe(self) -> dict[str, dict[str, Any]]:
         """Per asset id: file, sha256, demo, source, licence, description (for shard metadata and CLI)."""
         return {
@@ -241,6 +247,7 @@ class AssetSet:
                 "source": entry.source,
                 "licence": entry.licence,
                 "description": entry.description,
+                **({"warning": entry.warning} if entry.warning else {}),
             }
             for asset_id, entry in sorted(self.entries.items())
         }
@@ -275,5 +282,6 @@ def resolve_assets(assets_dir: Path | None = None) -> AssetSet:
                 description=str(raw.get("description", "")),
                 source=label,
                 fix=str(fix),
+                warning=str(raw.get("warning") or ""),
             )
     return AssetSet(entries, problems)

@@ -97,13 +97,24 @@ def check(assets_dir: Path | None, as_json: bool) -> None:
               help="FLAME's MediaPipe landmark embedding .npz (needed unless DIR has one).")  # fmt: skip
 @click.option("--to", "to", type=click.Path(path_type=Path, file_okay=False), default=None,
               help=f"Assets folder to install into [default: {user_assets_dir()}].")  # fmt: skip
+@click.option("--flame-release", type=click.Choice(["2020", "2023"]), default=None,
+              help="Which FLAME release the file is (default: from its name or folder, e.g. "
+                   "FLAME2020/generic_model.pkl). EMOCA expects 2020; 2023 gets a warning.")  # fmt: skip
 @one_line_errors
-def install_flame_cmd(model: Path, embedding: Path | None, to: Path | None) -> None:
+def install_flame_cmd(
+    model: Path, embedding: Path | None, to: Path | None, flame_release: str | None
+) -> None:
     from hdtf3d.assets.install import install_flame
 
-    entries = install_flame(model, embedding, to)
+    entries = install_flame(model, embedding, to, flame_release)
     for asset_id, entry in entries.items():
         click.echo(f"installed {asset_id}: {entry['file']} sha256 {entry['sha256'][:12]}")
+    face = entries["face_model"]
+    if face.get("warning"):
+        click.secho(f"{model}: warning: {face['warning']}", err=True, fg="yellow")
+    elif "flame_release" in face and face["flame_release"] is None:
+        click.echo(f"{model}: note: FLAME release not in the file name; recorded as unknown "
+                   "(EMOCA expects FLAME 2020; say so with --flame-release 2020)", err=True)  # fmt: skip
 
 
 @assets.command(

@@ -137,6 +137,8 @@ def track_command(
     assets = resolve_assets(assets_dir)
     if assets.any_demo:
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
+    for warning in assets.warnings:  # e.g. FLAME 2023 with EMOCA's FLAME 2020 codes
+        click.secho(warning, err=True, fg="yellow")
     config = TrackConfig(batch_size=batch_size)
     config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, device=device))
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)

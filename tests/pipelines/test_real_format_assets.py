@@ -73,3 +73,23 @@ def test_installed_flame_format_assets_track_without_code_change(tmp_path: Path)
     assert md["assets"]["face_model"]["demo"] is False  # the installed model was used...
     assert md["assets"]["encoder_coarse"]["demo"] is True  # ...with the bundled demo encoders
     assert payload["residual_median_px"] < 10.0  # 105 landmarks through the FLAME-style embedding
+
+
+def test_flame_2023_is_installed_with_a_recorded_warning(tmp_path: Path) -> None:
+    model, emb = _flame_shaped(tmp_path)
+    release_dir = tmp_path / "FLAME2023"
+    release_dir.mkdir()
+    model_2023 = model.rename(release_dir / "flame2023.npz")
+    assets_dir = tmp_path / "assets"
+    res = CliRunner().invoke(main, ["assets", "install-flame", str(model_2023), "--embedding", str(emb),
+                                    "--to", str(assets_dir)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "FLAME 2020" in res.stderr and res.stderr.startswith(f"{model_2023}: warning:")
+    described = resolve_assets(assets_dir).describe()["face_model"]
+    assert "EMOCA" in described["warning"]  # what every shard's metadata["assets"] then records
+    entry = json.loads((assets_dir / "manifest.json").read_text())["assets"]["face_model"]
+    assert entry["flame_release"] == "2023"
+    res = CliRunner().invoke(main, ["assets", "install-flame", str(model_2023), "--embedding", str(emb),
+                                    "--to", str(assets_dir), "--flame-release", "2020"])  # fmt: skip
+    assert res.exit_code == 0 and "warning" not in res.stderr
+    assert "warning" not in resolve_assets(assets_dir).describe()["face_model"]

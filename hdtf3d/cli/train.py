@@ -138,20 +138,30 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_
 
 
 @click.command("animate", help=(
-    "Synthesise per-frame FLAME parameters from an audio file (paper §3.4) into a shard of the frame "
-    "schema (validates with hdtf3d validate), plus OUT's .wav next to it. Frames: round(duration x "
-    "--fps) at t = i/fps. Expression and jaw come from the network with style --style; identity "
-    "(shape, albedo, light, neck and eye poses) from --reference; every camera column is the median "
-    "camera of --camera-from (head pose from an external video, repeated); landmarks_px are the face "
-    "model's landmarks projected with it (ids the embedding lacks keep the camera shard's median "
-    "landmark). --emotion NAME adds --emotion-weight x the template from --templates (eq. 16) with "
-    "the mouth components 1 and 4 masked out.\n\n" + _EXIT))
+    "Synthesise per-frame FLAME parameters from an audio file (paper §3.4, eq. 14) into a shard of the "
+    "frame schema (validates with hdtf3d validate), plus OUT's .wav next to it; watch it with hdtf3d "
+    "render OUT -o OUT.mp4. Frames: round(duration x --fps) at t = i/fps. Expression and jaw come from "
+    "the network with style --style; identity (shape, albedo, light) and the neck and eye poses from "
+    "--reference; the head pose from --camera-from, followed frame by frame: its fitted camera is "
+    "interpolated at the output frame times (rotations by slerp); when the audio is longer than that "
+    "clip the camera plays back and forth (ping-pong), so the head never freezes or jumps.\n\n"
+    "--reference and --camera-from take a shard (.parquet) or a video / still image, tracked on the fly "
+    "with the default track settings and --assets (a reference video over its first 4 s, a camera "
+    "video whole).\n\n"
+    "Rows are synthesised, not measured: face_found, fit_ok and interpolated are false and the "
+    "detector and fit measurements (det_box, det_score, landmark_confidence, reprojection_px, the "
+    "encoder's cam_weak / pose_global) are NaN; landmarks_px are the synthesised face's landmarks "
+    "projected with each frame's camera (NaN for ids the face model does not embed). --emotion NAME "
+    "adds --emotion-weight x the template from --templates (eq. 16) with psi components 1 and 4 "
+    "(mouth) masked out.\n\n" + _EXIT))
 @click.argument("audio", type=_FILE)
 @click.option("--checkpoint", required=True, type=_FILE, help="Trained checkpoint (RUN_DIR/last.pt).")
 @click.option("--style", type=click.IntRange(min=0), default=0, show_default=True,
               help="Style index (the checkpoint's config.json lists the speakers in order).")
-@click.option("--reference", required=True, type=_FILE, help="Shard giving the identity.")
-@click.option("--camera-from", required=True, type=_FILE, help="Shard giving the camera (median).")
+@click.option("--reference", required=True, type=_FILE,
+              help="Identity + neck/eye poses: a shard, or a video / image tracked on the fly.")
+@click.option("--camera-from", required=True, type=_FILE,
+              help="Head pose followed frame by frame: a shard, or a video tracked on the fly.")
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output shard (.parquet); its stem is the clip id.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=25.0, show_default=True,
@@ -166,8 +176,11 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_
 def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, camera_from: Path, out_path: Path,
                 fps: float, emotion: str | None, emotion_weight: float, templates: Path | None,
                 assets_dir: Path | None, as_json: bool) -> None:
+    import tempfile
+
     from hdtf3d.train.animate import AnimateConfig, animate
     from hdtf3d.train.emotion import load_templates
+    from pipelines.reference import REFERENCE_SECONDS, shard_for
 
     template = None
     if emotion is not None:
@@ -176,8 +189,12 @@ def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, came
         template = load_templates(templates).template(emotion, templates)
     geometry, assets = _geometry(assets_dir)
     config = AnimateConfig(fps=fps, style=style, emotion=emotion, emotion_weight=emotion_weight)
-    summary = animate(audio, checkpoint, reference, camera_from, out_path, geometry, config, template,
-                      assets=assets.describe(), demo_assets=assets.any_demo)
+    with tempfile.TemporaryDirectory(prefix="hdtf3d-animate-") as tmp:
+        ref_shard = shard_for(reference, "reference", assets, Path(tmp), REFERENCE_SECONDS)
+        cam_shard = shard_for(camera_from, "camera", assets, Path(tmp))
+        summary = animate(audio, checkpoint, ref_shard, cam_shard, out_path, geometry, config, template,
+                          assets=assets.describe(), demo_assets=assets.any_demo,
+                          inputs={"reference": str(reference), "camera_from": str(camera_from)})
     if as_json:
         emit_json(summary)
     else:

@@ -1,14 +1,26 @@
 """Inference (paper §3.4): audio + style + reference identity + an external camera -> a frame shard.
 
-Output columns follow schemas/frame.v1.json: one synthesised frame per 1/fps of audio (frame count
-``round(duration * fps)``, timestamps ``i / fps``), ``face_found`` true, ``fit_ok`` true. Identity (shape,
-albedo, light, neck and eye poses) comes from the reference shard (see
-:func:`hdtf3d.train.dataset.clip_identity`); every camera column is the median over the camera shard's
-fitted frames, repeated. ``landmarks_px`` are the face model's embedded MediaPipe landmarks projected with
-that camera; landmark ids the embedding does not hold (real FLAME embeds only some) keep the camera
-shard's median detected landmark, so no value is NaN; ``reprojection_px`` is 0 (the projected landmarks
-are exact) and ``det_box_xyxy`` is the landmarks' bounding box. The input audio is written next to the
-shard as ``<stem>.wav`` (16 kHz mono), so the output is a complete shard + wav pair.
+Eq. 14: ``M(beta^r, theta~, psi)`` with ``theta~ = (theta^{r,neck}, theta^{r,eye}, theta~_jaw)``: psi and
+jaw come from the network; shape beta, albedo, light, neck and eye poses from the reference (see
+:func:`hdtf3d.train.dataset.clip_identity`: beta from the shard's identity, the others from its first
+face frame where all are finite); the head pose is the camera of an external video.
+
+Camera: ``--camera-from``'s fitted camera (frames with fit_ok or interpolated and a finite camera)
+followed frame by frame: each output frame time ``i / fps`` is mapped onto the camera clip's time
+line and the camera is interpolated there (rotation by spherical linear interpolation, translation,
+focal, principal point and full-frame weak camera linearly). When the audio is longer than the camera
+clip the camera plays back and forth (ping-pong: forwards, then backwards, ...), so the head keeps
+moving without a jump; a one-frame camera is held. See :func:`resample_camera`.
+
+Output rows follow the frame schema: one synthesised frame per 1/fps of audio (frame count
+``round(duration * fps)``, timestamps ``i / fps``). Nothing in them was detected or fitted, so the
+measurement flags are false (``face_found``, ``fit_ok``, ``interpolated``; ``num_faces`` -1) and the
+measurements are NaN: ``det_box_xyxy``, ``det_score``, ``landmark_confidence``, ``reprojection_px``,
+the encoder's ``cam_weak`` / ``pose_global``. The model parameters and the camera are finite in every
+row; ``landmarks_px`` holds the synthesised face's landmarks projected with the frame's camera (the ids
+the face model's embedding holds; NaN for the others). The metadata says ``source.kind = "animate"``
+and ``synthesised: true``. The input audio is written next to the shard as ``<stem>.wav`` (16 kHz
+mono), so the output is a complete shard + wav pair.
 """
 
 from __future__ import annotations
@@ -21,7 +33,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 import hdtf3d
 from hdtf3d.checksums import sha256_file
@@ -36,8 +48,6 @@ from hdtf3d.train.emotion import apply_emotion
 from hdtf3d.train.geometry import FaceGeometry, project
 from hdtf3d.train.model import AnimationNet, one_hot
 from hdtf3d.train.trainer import load_checkpoint
-
-CAMERA_MEDIAN_COLUMNS = ("cam_rotation", "cam_translation", "focal_px", "principal_point_px", "cam_weak_full")
 
 
 @dataclass(frozen=True)
@@ -74,54 +84,86 @@ def predict_sequence(model: AnimationNet, mel: np.ndarray, style: int) -> tuple[
     return expr[:n], jaw[:n]
 
 
-def median_camera(shard: Shard) -> dict[str, np.ndarray]:
-    """Median camera of a shard over frames with a fit (fit_ok or interpolated) and finite values.
+@dataclass(frozen=True)
+class CameraTrack:
+    """A shard's fitted camera over time: M frames with a finite fit, times ascending.
 
-    Returns each CAMERA_MEDIAN_COLUMNS array at its schema shape plus ``landmarks_px`` (478, 2) (median over
-    face frames) and ``cam_weak``/``pose_global`` (median over face frames).
+    times (M,) s; cam_rotation, cam_translation, cam_weak_full (M, 3); focal_px (M,);
+    principal_point_px (M, 2); image_size (2,) = (width, height).
     """
+
+    times: np.ndarray
+    cam_rotation: np.ndarray
+    cam_translation: np.ndarray
+    cam_weak_full: np.ndarray
+    focal_px: np.ndarray
+    principal_point_px: np.ndarray
+    image_size: np.ndarray
+
+
+CAMERA_COLUMNS = ("cam_rotation", "cam_translation", "cam_weak_full", "focal_px", "principal_point_px")
+
+
+def camera_track(shard: Shard) -> CameraTrack:
+    """The fitted camera of every frame with fit_ok or interpolated and finite camera columns."""
     ok = shard.array("fit_ok") | shard.array("interpolated")
-    for name in CAMERA_MEDIAN_COLUMNS:
+    for name in CAMERA_COLUMNS:
         ok &= np.isfinite(shard.array(name).reshape(shard.num_frames, -1)).all(1)
     if not ok.any():
         raise ShardError(shard.path, "no frame with a fitted camera to take the camera from")
-    out = {name: np.median(shard.array(name)[ok], axis=0) for name in CAMERA_MEDIAN_COLUMNS}
-    if "cam_rotation" in out:  # rotations: the chordal L2 mean on SO(3), not a per-component median
-        rot = Rotation.from_rotvec(shard.array("cam_rotation")[ok].astype(np.float64))
-        out["cam_rotation"] = rot.mean().as_rotvec().astype(np.float32)
-    found = shard.array("face_found")
-    for name in ("landmarks_px", "cam_weak", "pose_global"):
-        arr = shard.array(name)
-        rows = found & np.isfinite(arr.reshape(shard.num_frames, -1)).all(1)
-        if not rows.any():
-            raise ShardError(shard.path, f"no face frame with a finite {name}")
-        out[name] = np.median(arr[rows], axis=0)
-    out["image_size"] = np.array([shard.metadata["width"], shard.metadata["height"]], np.int32)
+    cols = {name: shard.array(name)[ok].astype(np.float64) for name in CAMERA_COLUMNS}
+    size = np.array([shard.metadata["width"], shard.metadata["height"]], np.int32)
+    return CameraTrack(times=shard.array("timestamp_s")[ok].astype(np.float64), image_size=size, **cols)
+
+
+def pingpong_times(times: np.ndarray, start: float, span: float) -> np.ndarray:
+    """Output times (N,) s -> times on a camera clip [start, start + span] played back and forth."""
+    if span <= 0:
+        return np.full_like(times, start, dtype=np.float64)
+    u = np.mod(np.asarray(times, np.float64), 2.0 * span)
+    return start + np.where(u > span, 2.0 * span - u, u)
+
+
+def resample_camera(track: CameraTrack, times: np.ndarray) -> dict[str, np.ndarray]:
+    """The camera at output times (N,) (0 = the camera clip's first fitted frame), ping-pong beyond.
+
+    Returns CAMERA_COLUMNS arrays (N, ...) float32: rotations by Slerp between the neighbouring fitted
+    frames, everything else linearly (gaps between fitted frames are bridged the same way).
+    """
+    t0, t1 = float(track.times[0]), float(track.times[-1])
+    q = pingpong_times(times, t0, t1 - t0)
+    out: dict[str, np.ndarray] = {}
+    if len(track.times) == 1:
+        for name in CAMERA_COLUMNS:
+            out[name] = np.repeat(getattr(track, name)[:1], len(q), axis=0).astype(np.float32)
+        return out
+    slerp = Slerp(track.times, Rotation.from_rotvec(track.cam_rotation))
+    out["cam_rotation"] = slerp(np.clip(q, t0, t1)).as_rotvec().astype(np.float32)
+    for name in ("cam_translation", "cam_weak_full", "focal_px", "principal_point_px"):
+        v = getattr(track, name).reshape(len(track.times), -1)
+        cols = [np.interp(q, track.times, v[:, k]) for k in range(v.shape[1])]
+        out[name] = np.stack(cols, 1).reshape(len(q), *getattr(track, name).shape[1:]).astype(np.float32)
     return out
 
 
 def synth_columns(clip_id: str, timestamps: np.ndarray, expr: np.ndarray, jaw: np.ndarray,
-                  ident: dict[str, np.ndarray], cam: dict[str, np.ndarray],
+                  ident: dict[str, np.ndarray], cam: dict[str, np.ndarray], image_size: np.ndarray,
                   geometry: FaceGeometry) -> dict[str, np.ndarray]:
-    """Schema columns of N synthesised frames.
+    """Schema columns of N synthesised frames (measurement columns NaN, flags false).
 
-    timestamps (N,), expr (N, 50), jaw (N, 3); ident from ``clip_identity``; cam from ``median_camera``.
+    timestamps (N,), expr (N, 50), jaw (N, 3); ident from ``clip_identity``; cam from
+    ``resample_camera`` (N rows); image_size (2,).
     """
     n = len(timestamps)
     out = empty_columns(n)
     out["clip_id"][:] = clip_id
     out["timestamp_s"] = timestamps
-    out["face_found"][:] = True
-    out["fit_ok"][:] = True
-    out["num_faces"][:] = 1
-    out["det_score"][:] = 1.0
-    out["landmark_confidence"][:] = 1.0
-    out["reprojection_px"][:] = 0.0
     out["expression"], out["pose_jaw"] = expr, jaw
     for name in ("shape", *IDENTITY_COLUMNS):
         out[name][:] = ident[name]
-    for name in (*CAMERA_MEDIAN_COLUMNS, "cam_weak", "pose_global", "image_size"):
-        out[name][:] = cam[name]
+    for name in CAMERA_COLUMNS:
+        out[name] = cam[name]
+    out["image_size"][:] = image_size
 
     def rep(x: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.repeat(np.asarray(x, np.float32)[None], n, 0))
@@ -130,26 +172,26 @@ def synth_columns(clip_id: str, timestamps: np.ndarray, expr: np.ndarray, jaw: n
         verts = geometry.vertices(rep(ident["shape"]), torch.from_numpy(expr), torch.from_numpy(jaw),
                                   rep(ident["pose_neck"]), rep(ident["pose_eye_left"]),
                                   rep(ident["pose_eye_right"]))
-        px = project(geometry.landmarks(verts), rep(cam["cam_rotation"]), rep(cam["cam_translation"]),
-                     rep(cam["focal_px"]), rep(cam["principal_point_px"])).numpy()
-    landmarks = np.repeat(cam["landmarks_px"][None].astype(np.float32), n, 0)
-    ids = np.asarray(geometry.embedding.landmark_ids, np.int64)
-    landmarks[:, ids] = px
-    if not np.isfinite(landmarks).all():
+        px = project(geometry.landmarks(verts), torch.from_numpy(cam["cam_rotation"]),
+                     torch.from_numpy(cam["cam_translation"]), torch.from_numpy(cam["focal_px"]),
+                     torch.from_numpy(cam["principal_point_px"])).numpy()
+    if not np.isfinite(px).all():
         raise ShardError(None, "projected landmarks are not finite (camera behind the face?)")
+    landmarks = np.full((n, out["landmarks_px"].shape[1], 2), np.nan, np.float32)
+    landmarks[:, np.asarray(geometry.embedding.landmark_ids, np.int64)] = px
     out["landmarks_px"] = landmarks
-    out["det_box_xyxy"] = np.concatenate([landmarks.min(1), landmarks.max(1)], axis=1)
-
     return out
 
 
 def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Path, out_path: Path,
             geometry: FaceGeometry, config: AnimateConfig, templates: np.ndarray | None = None,
-            assets: dict[str, Any] | None = None, demo_assets: bool = False) -> dict[str, Any]:
+            assets: dict[str, Any] | None = None, demo_assets: bool = False,
+            inputs: dict[str, str] | None = None) -> dict[str, Any]:
     """Write ``out_path`` (+ ``<stem>.wav``) and return a summary (frames, duration, files).
 
     templates: the (50,) emotion template when ``config.emotion`` is set. assets: the asset description
-    stored in the shard metadata (``AssetSet.describe()``).
+    stored in the shard metadata (``AssetSet.describe()``). inputs: what the metadata records as
+    ``reference`` / ``camera_from`` (the user's files when the shards were tracked from them).
     """
     ckpt = load_checkpoint(checkpoint)
     if not 0 <= config.style < ckpt.model.config.num_styles:
@@ -171,9 +213,10 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
     ref = read_shard(reference)
     cols = {name: ref.array(name) for name in ("shape", *IDENTITY_COLUMNS)}
     ident = clip_identity(ref.metadata, cols, ref.array("face_found"), reference)
-    cam = median_camera(read_shard(camera_from))
+    track = camera_track(read_shard(camera_from))
+    cam = resample_camera(track, timestamps)
 
-    out = synth_columns(out_path.stem, timestamps, expr, jaw, ident, cam, geometry)
+    out = synth_columns(out_path.stem, timestamps, expr, jaw, ident, cam, track.image_size, geometry)
 
     wav_path = out_path.with_suffix(".wav")
     if wav_path.resolve() == Path(audio_path).resolve():
@@ -184,9 +227,12 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
         "clip_id": out_path.stem, "hdtf3d_version": hdtf3d.__version__,
         "source": {"kind": "animate", "audio": str(audio_path), "audio_sha256": sha256_file(audio_path),
                    "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
-                   "reference": str(reference), "camera_from": str(camera_from),
+                   "reference": str(reference), "camera_from": str(camera_from), **(inputs or {}),
+                   "camera_frames": len(track.times), "camera_beyond_span": "ping-pong",
+                   "camera_span_s": float(track.times[-1] - track.times[0]),
                    "style_speaker": ckpt.speakers[config.style], **settings},
-        "fps": float(config.fps), "width": int(cam["image_size"][0]), "height": int(cam["image_size"][1]),
+        "synthesised": True,
+        "fps": float(config.fps), "width": int(track.image_size[0]), "height": int(track.image_size[1]),
         "num_frames": n, "assets": assets or {}, "demo_assets": bool(demo_assets),
         "config_hash": hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16],
         "identity": {k: [float(v) for v in ident[k]] for k in ("shape", "albedo", "light_sh")},
@@ -201,4 +247,6 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
     return {"shard": str(out_path), "wav": str(wav_path), "frames": n, "duration_s": audio.duration_s,
             "fps": config.fps, "style": config.style, "style_speaker": ckpt.speakers[config.style],
             "emotion": config.emotion, "emotion_weight": config.emotion_weight,
-            "landmarks_projected": len(geometry.embedding.landmark_ids)}
+            "landmarks_projected": len(geometry.embedding.landmark_ids), "camera_frames": len(track.times),
+            "camera_span_s": float(track.times[-1] - track.times[0]),
+            "camera_pingpong": bool(timestamps[-1] > track.times[-1] - track.times[0])}

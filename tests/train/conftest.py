@@ -82,7 +82,8 @@ def _targets(num_tones: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: int,
-               geometry: FaceGeometry, nan_tail: int = 0, coarse: bool = True) -> None:
+               geometry: FaceGeometry, nan_tail: int = 0, coarse: bool = True,
+               moving_camera: bool = False) -> None:
     """One synthetic clip: <clip_id>.wav + <clip_id>.parquet + its manifest entry."""
     rng = np.random.default_rng(seed)
     tones = rng.integers(0, len(TONES_HZ), size=(n + SEGMENT - 1) // SEGMENT).repeat(SEGMENT)[:n]
@@ -105,6 +106,10 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     cols["light_sh"][:, 0] = 1.0
     for name, value in CAMERA.items():
         cols[name][:] = value
+    if moving_camera:  # the head turns and slides: yaw 0.15 sin(2 pi t / 1.2 s), x = 0.02 cos(...)
+        phase = 2 * np.pi * np.arange(n) / FPS / 1.2
+        cols["cam_rotation"][:, 1] = 0.15 * np.sin(phase)
+        cols["cam_translation"][:, 0] = 0.02 * np.cos(phase)
     cols["cam_weak"][:] = [8.0, 0.0, 0.0]
     cols["cam_weak_full"][:] = [600.0 / 0.6, 128.0, 128.0]
     cols["image_size"][:] = IMAGE
@@ -118,8 +123,9 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     with torch.no_grad():
         verts = geometry.vertices(torch.zeros(n, 100), torch.from_numpy(cols["expression"]),
                                   torch.from_numpy(cols["pose_jaw"]), z, z, z)
-        px = project(geometry.landmarks(verts), rep(CAMERA["cam_rotation"]), rep(CAMERA["cam_translation"]),
-                     rep(CAMERA["focal_px"]), rep(CAMERA["principal_point_px"])).numpy()
+        px = project(geometry.landmarks(verts), torch.from_numpy(cols["cam_rotation"]),
+                     torch.from_numpy(cols["cam_translation"]), rep(CAMERA["focal_px"]),
+                     rep(CAMERA["principal_point_px"])).numpy()
     lm = np.full((n, 478, 2), 128.0, np.float32)
     lm[:, geometry.embedding.landmark_ids] = px
     cols["landmarks_px"] = lm

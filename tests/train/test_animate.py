@@ -44,10 +44,69 @@ def test_animate_writes_valid_shard(shard_dir: Path, trained_run: Path, geometry
     assert summary["frames"] == n
     assert validate_shard(out) == []
     s = read_shard(out)
-    assert s.num_frames == n and s.array("face_found").all()
+    assert s.num_frames == n and s.metadata["synthesised"] is True
     assert np.allclose(np.diff(s.array("timestamp_s")), 1 / 30.0)
-    assert np.isfinite(s.array("landmarks_px")).all()
+    # synthesised rows: nothing detected or fitted -> flags false, measurements NaN (never 0 / true)
+    for flag in ("face_found", "fit_ok", "interpolated"):
+        assert not s.array(flag).any(), flag
+    for name in ("reprojection_px", "det_score", "landmark_confidence", "det_box_xyxy", "cam_weak"):
+        assert np.isnan(s.array(name)).all(), name
+    for name in ("expression", "pose_jaw", "shape", "cam_rotation", "cam_translation", "focal_px"):
+        assert np.isfinite(s.array(name)).all(), name
+    ids = geometry.embedding.landmark_ids
+    assert np.isfinite(s.array("landmarks_px")[:, ids]).all()
     assert (tmp_path / "anim_000.wav").exists()
+
+
+def _tone_wav(path: Path, seconds: float) -> None:
+    from hdtf3d.media.audio import wav_bytes
+
+    t = np.arange(int(seconds * 16000)) / 16000
+    path.write_bytes(wav_bytes(0.3 * np.sin(2 * np.pi * 440 * t), 16000))
+
+
+def test_animate_camera_follows_the_source_frame_by_frame(trained_run: Path, geometry: FaceGeometry,
+                                                          tmp_path: Path) -> None:
+    from .conftest import write_clip
+
+    cams = tmp_path / "cams"
+    cams.mkdir()
+    write_clip(cams, "spkA_000", "train", n=40, seed=0, geometry=geometry, moving_camera=True)
+    src = read_shard(cams / "spkA_000.parquet")
+    src_rot, src_tr = src.array("cam_rotation"), src.array("cam_translation")
+    span = float(src.array("timestamp_s")[-1])  # 39 / 25 = 1.56 s
+    audio = tmp_path / "talk.wav"
+    _tone_wav(audio, 2.5 * span)  # longer than the camera clip: ping-pong
+    out = tmp_path / "anim.parquet"
+    summary = animate(audio, trained_run / "last.pt", cams / "spkA_000.parquet", cams / "spkA_000.parquet",
+                      out, geometry, AnimateConfig(fps=25.0))
+    assert summary["camera_pingpong"] is True and validate_shard(out) == []
+    s = read_shard(out)
+    rot, tr = s.array("cam_rotation"), s.array("cam_translation")
+    assert s.num_frames > 80 and np.std(rot[:, 1]) > 0.05  # the head moves (no repeated median)
+    # same fps: the first 40 frames are the source's cameras, then it plays backwards, then forwards again
+    assert np.allclose(rot[:40], src_rot, atol=1e-5) and np.allclose(tr[:40], src_tr, atol=1e-6)
+    assert np.allclose(rot[40:79], src_rot[38::-1], atol=1e-5)  # frame 39 + k plays source 39 - k
+    assert np.allclose(rot[78:], src_rot[:s.num_frames - 78], atol=1e-5)
+    # another fps: the camera is interpolated at the output times
+    out30 = tmp_path / "anim30.parquet"
+    animate(audio, trained_run / "last.pt", cams / "spkA_000.parquet", cams / "spkA_000.parquet", out30,
+            geometry, AnimateConfig(fps=30.0))
+    s30 = read_shard(out30)
+    t30 = s30.array("timestamp_s")[:40]
+    inside = t30 <= span
+    expect = np.interp(t30[inside], src.array("timestamp_s"), src_tr[:, 0])
+    assert np.allclose(s30.array("cam_translation")[:40][inside, 0], expect, atol=1e-6)
+    assert np.corrcoef(s30.array("cam_rotation")[:40][inside, 1],
+                       0.15 * np.sin(2 * np.pi * t30[inside] / 1.2))[0, 1] > 0.999
+
+
+def test_pingpong_times() -> None:
+    from hdtf3d.train.animate import pingpong_times
+
+    t = np.array([0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+    assert np.allclose(pingpong_times(t, 10.0, 1.0), [10.0, 10.5, 11.0, 10.5, 10.0, 10.5, 11.0])
+    assert np.allclose(pingpong_times(t, 3.0, 0.0), 3.0)  # a one-frame camera is held
 
 
 def test_animate_refuses_to_overwrite_its_audio(shard_dir: Path, trained_run: Path, geometry: FaceGeometry,

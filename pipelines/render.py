@@ -1,4 +1,11 @@
-"""`hdtf3d render`: overlay a shard on its source video (PyAV encode, audio muxed back in)."""
+"""`hdtf3d render`: the shaded face model of a shard, alone or next to the overlay on its source video.
+
+Without a video: the posed face model of every row (software rasteriser, see pipelines/render_model.py)
+in the shard's camera or a front view, one output frame per shard row at the shard's fps, the shard's
+audio muxed in: works for tracked shards and for ``animate`` output. With ``video`` (the shard's
+source, sha256 checked): side by side, the source with detected/projected landmarks and wireframe on
+the left and the shaded model in the shard's camera on the right.
+"""
 
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ from hdtf3d.shards.reader import Shard, read_shard
 from hdtf3d.viz.draw import DEFAULT_STYLE, OverlayStyle, contact_sheet, draw_overlay, mesh_edges
 from hdtf3d.viz.geometry import FrameParams, posed_pixels
 from hdtf3d.viz.video_out import OverlayVideoWriter
+from pipelines.render_model import ModelFrames
 
 _PARAM_COLUMNS = (
     "expression",
@@ -95,40 +103,70 @@ def _overlays(
         raise MediaError(video, f"has {decoded} frames in the clip interval, the shard {n}")
 
 
+def shard_wav(shard_path: Path, metadata: dict) -> Path | None:
+    """The shard's audio file (None when it has none or the file is missing)."""
+    name = metadata.get("audio", {}).get("file")
+    wav = shard_path.parent / name if name else None
+    return wav if wav is not None and wav.exists() else None
+
+
+def _side_by_side(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    h = max(left.shape[0], right.shape[0])
+    pad = [np.pad(x, ((0, h - x.shape[0]), (0, 0), (0, 0))) for x in (left, right)]
+    return np.concatenate(pad, axis=1)
+
+
 def render_shard(
     shard_path: Path,
-    video: Path,
+    video: Path | None,
     assets: AssetSet,
     out_video: Path | None,
     png_grid: Path | None = None,
     every: int = 1,
     style: OverlayStyle = DEFAULT_STYLE,
     grid_tiles: int = 12,
+    view: str = "camera",
 ) -> RenderResult:
-    """Render every ``every``-th frame of the shard's clip with detected/projected landmarks + wireframe.
+    """Render every ``every``-th row of a shard: the shaded model, next to the overlay when ``video``.
 
     The video must be the shard's source (sha256 checked) with the same frame count in the clip interval.
-    Frames are written at the shard's constant fps (variable-frame-rate sources are re-timed).
+    Frames are written at the shard's constant fps (variable-frame-rate sources are re-timed). ``view``
+    (camera or front) applies without a video; next to the video the model is drawn in its camera.
     """
     shard = read_shard(shard_path)
     _check_face_model(shard, assets)
     md = shard.metadata
-    want = md.get("source", {}).get("sha256")
-    if want and sha256_file(video) != want:
-        raise MediaError(video, f"is not the source video of {shard_path.name} (sha256 differs)")
+    if video is not None:
+        want = md.get("source", {}).get("sha256")
+        if want and sha256_file(video) != want:
+            raise MediaError(video, f"is not the source video of {shard_path.name} (sha256 differs)")
     face = load_face_assets(assets.path("face_model"), assets.path("mediapipe_embedding"))
     n = shard.num_frames
     grid_every = max(1, n // grid_tiles)
+    params = _shard_params(shard, np.asarray(md["identity"]["shape"], np.float64))
+    model_frames = ModelFrames(shard, face, params, view if video is None else "camera")
+    rows = np.arange(n)
+    keep = (rows % every == 0) | (rows % grid_every == 0)
+    frames: Iterator[tuple[int, np.ndarray]]
+    if video is None:
+        frames = model_frames.iter_all(keep, str(md["clip_id"]))
+        width, height = model_frames.size
+    else:
+        def paired() -> Iterator[tuple[int, np.ndarray]]:
+            for f, img in _overlays(shard, video, face, lambda f: bool(keep[f]), style):
+                yield f, _side_by_side(img, model_frames.render(np.array([f]), ["model"])[0])
+
+        frames = paired()
+        width, height = int(md["width"]) * 2, int(md["height"])
     writer = None
     if out_video is not None:
-        wav_name = md.get("audio", {}).get("file")
-        wav = shard_path.parent / wav_name if wav_name else None
-        audio = load_audio(wav) if wav is not None and wav.exists() and every == 1 else None
-        writer = OverlayVideoWriter(out_video, int(md["width"]), int(md["height"]), float(md["fps"]) / every,
+        wav = shard_wav(shard_path, md)
+        audio = load_audio(wav) if wav is not None and every == 1 else None
+        writer = OverlayVideoWriter(out_video, width, height, float(md["fps"]) / every,
                                     audio.samples if audio is not None else None)  # fmt: skip
     tiles: list[np.ndarray] = []
     try:
-        for f, img in _overlays(shard, video, face, lambda f: f % every == 0 or f % grid_every == 0, style):
+        for f, img in frames:
             if f % grid_every == 0 and len(tiles) < grid_tiles:
                 tiles.append(img)
             if writer is not None and f % every == 0:

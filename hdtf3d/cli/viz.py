@@ -13,11 +13,17 @@ from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
 @click.command(
     "render",
     help=(
-        "Overlay a shard on its source video: detected MediaPipe landmarks (green), the fitted model's "
-        "landmarks projected with the optimised camera (magenta) and the fitted mesh wireframe (blue); "
-        "frames flagged interpolated (amber) or low-confidence (red) get a border and a tag. The clip's "
-        "audio is muxed back in (when --every is 1).\n\n"
-        "Example: hdtf3d render shards/clip.parquet --video clip.mp4 -o overlay.mp4 --png-grid sheet.png\n\n"
+        "Watch a shard. Without --video: the posed face model itself, one video frame per shard row at "
+        "the shard's fps, drawn with a software rasteriser (shaded triangles, numpy + OpenCV) in the "
+        "shard's camera (--view camera: the head moves as tracked, or as animate resampled it) or a "
+        "fixed front view (--view front: head pose left out); works for tracked shards and animate "
+        "output. With --video (the shard's source): side by side, the source with detected MediaPipe "
+        "landmarks (green), the fitted model's projected landmarks (magenta) and wireframe (blue) on the "
+        "left, the shaded model in the shard's camera on the right; frames flagged interpolated (amber) "
+        "or low-confidence (red) get a border and a tag. The shard's audio is muxed in (when --every is "
+        "1).\n\n"
+        "Examples: hdtf3d render anim.parquet -o anim.mp4; hdtf3d render shards/clip.parquet --video "
+        "clip.mp4 -o overlay.mp4 --png-grid sheet.png\n\n"
         + EXIT_CODES_HELP
     ),
 )
@@ -25,8 +31,15 @@ from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
 @click.option(
     "--video",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    required=True,
-    help="The source video the shard was made from.",
+    default=None,
+    help="The source video the shard was made from (side by side with the model).",
+)
+@click.option(
+    "--view",
+    type=click.Choice(["camera", "front"]),
+    default="camera",
+    show_default=True,
+    help="Model view without --video: the shard's camera, or a fixed front view.",
 )
 @click.option(
     "-o",
@@ -54,7 +67,8 @@ from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
 @one_line_errors
 def render_command(
     shard: Path,
-    video: Path,
+    video: Path | None,
+    view: str,
     out_video: Path | None,
     png_grid: Path | None,
     every: int,
@@ -66,7 +80,7 @@ def render_command(
 
     if out_video is None and png_grid is None:
         raise HDTF3DError(None, "nothing to do: give -o OUT.mp4 and/or --png-grid SHEET.png")
-    res = render_shard(shard, video, resolve_assets(assets_dir), out_video, png_grid, every)
+    res = render_shard(shard, video, resolve_assets(assets_dir), out_video, png_grid, every, view=view)
     payload = {
         "video": str(res.video_path) if res.video_path else None,
         "png_grid": str(res.png_path) if res.png_path else None,

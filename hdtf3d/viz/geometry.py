@@ -31,6 +31,28 @@ class FrameParams:
     principal_point_px: np.ndarray
 
 
+def finite_frames(p: FrameParams) -> np.ndarray:
+    """(N,) bool: frames whose expression, jaw and camera rotation/translation are finite."""
+    return (
+        np.isfinite(p.expression).all(1)
+        & np.isfinite(p.pose_jaw).all(1)
+        & np.isfinite(p.cam_rotation).all(1)
+        & np.isfinite(p.cam_translation).all(1)
+    )
+
+
+def posed_vertices(model: FaceModel, p: FrameParams, idx: np.ndarray) -> np.ndarray:
+    """Model-space vertices (len(idx), V, 3) of frames ``idx`` (global pose zero; NaN neck/eyes -> 0)."""
+    return model.forward(
+        shape=np.broadcast_to(p.shape, (idx.size, p.shape.shape[0])),
+        expression=p.expression[idx],
+        pose_jaw=p.pose_jaw[idx],
+        pose_neck=np.nan_to_num(p.pose_neck[idx]),
+        pose_eye_left=np.nan_to_num(p.pose_eye_left[idx]),
+        pose_eye_right=np.nan_to_num(p.pose_eye_right[idx]),
+    ).vertices
+
+
 def posed_pixels(
     model: FaceModel, data: FaceModelData, emb: LandmarkEmbedding, p: FrameParams
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -40,28 +62,17 @@ def posed_pixels(
     parameters are NaN.
     """
     n = p.expression.shape[0]
-    ok = (
-        np.isfinite(p.expression).all(1)
-        & np.isfinite(p.cam_rotation).all(1)
-        & np.isfinite(p.cam_translation).all(1)
-    )
+    ok = finite_frames(p)
     v_px = np.full((n, data.v_template.shape[0], 2), np.nan)
     l_px = np.full((n, len(emb.landmark_ids), 2), np.nan)
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return v_px, l_px
-    out = model.forward(
-        shape=np.broadcast_to(p.shape, (idx.size, p.shape.shape[0])),
-        expression=p.expression[idx],
-        pose_jaw=p.pose_jaw[idx],
-        pose_neck=np.nan_to_num(p.pose_neck[idx]),
-        pose_eye_left=np.nan_to_num(p.pose_eye_left[idx]),
-        pose_eye_right=np.nan_to_num(p.pose_eye_right[idx]),
-    )
-    lmk = vertices_to_landmarks(out.vertices, data.faces, emb)
+    vertices = posed_vertices(model, p, idx)
+    lmk = vertices_to_landmarks(vertices, data.faces, emb)
     # focal length and principal point are shared by the clip (schema conventions.camera)
     f, pp = float(p.focal_px[idx[0]]), p.principal_point_px[idx[0]]
     rot, tr = p.cam_rotation[idx], p.cam_translation[idx]
-    v_px[idx] = project_points(out.vertices, rot, tr, f, pp)
+    v_px[idx] = project_points(vertices, rot, tr, f, pp)
     l_px[idx] = project_points(lmk, rot, tr, f, pp)
     return v_px, l_px

@@ -295,8 +295,9 @@ def _decode_loop(
         if last_pts is not None and pts <= last_pts:
             zero = origin or 0
             now, before = float((pts - zero) * tb), float((last_pts - zero) * tb)
-            raise MediaError(path, f"non-increasing presentation timestamp after frame {builder.count} "
-                                   f"({now:.6f} s <= {before:.6f} s)")
+            index = builder.count + len(builder.pts)  # this frame's index in the clip (0-based)
+            raise MediaError(path, f"non-increasing presentation timestamp at frame {index} "
+                                   f"({now:.6f} s <= {before:.6f} s of frame {index - 1})")
         last_pts = pts
         builder.add(frame, pts)
         frame_end = pts + max(int(frame.duration or 0), nominal_dur)

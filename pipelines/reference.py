@@ -2,8 +2,9 @@
 
 ``--reference`` (identity, neck and eye poses) and ``--camera-from`` (head pose) take a shard, or a
 video / image that is tracked here with the default track configuration into a temporary folder.
-A reference video is tracked over its first ``REFERENCE_SECONDS`` only (identity needs a few frames,
-not the whole clip); a camera video is tracked whole (its camera is followed frame by frame).
+A reference video is tracked over its first seconds only (``animate --reference-seconds``, default
+4: identity needs a few frames, not the whole clip); a camera video is tracked whole (its camera is
+followed frame by frame).
 A still image decodes as a one-frame video; it needs the tracker to accept one-frame clips.
 """
 
@@ -13,8 +14,6 @@ from pathlib import Path
 
 from hdtf3d.assets.registry import AssetSet
 from pipelines.track import ClipSpec, TrackConfig, track_clip
-
-REFERENCE_SECONDS = 4.0  #: seconds of a reference video tracked for the identity
 
 
 def shard_for(path: Path, role: str, assets: AssetSet, work_dir: Path, seconds: float | None = None) -> Path:

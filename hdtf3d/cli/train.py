@@ -146,8 +146,8 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_
     "interpolated at the output frame times (rotations by slerp); when the audio is longer than that "
     "clip the camera plays back and forth (ping-pong), so the head never freezes or jumps.\n\n"
     "--reference and --camera-from take a shard (.parquet) or a video / still image, tracked on the fly "
-    "with the default track settings and --assets (a reference video over its first 4 s, a camera "
-    "video whole).\n\n"
+    "with the default track settings and --assets (a reference video over its first "
+    "--reference-seconds, a camera video whole).\n\n"
     "Rows are synthesised, not measured: face_found, fit_ok and interpolated are false and the "
     "detector and fit measurements (det_box, det_score, landmark_confidence, reprojection_px, the "
     "encoder's cam_weak / pose_global) are NaN; landmarks_px are the synthesised face's landmarks "
@@ -162,6 +162,8 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_
               help="Identity + neck/eye poses: a shard, or a video / image tracked on the fly.")
 @click.option("--camera-from", required=True, type=_FILE,
               help="Head pose followed frame by frame: a shard, or a video tracked on the fly.")
+@click.option("--reference-seconds", type=click.FloatRange(min=0, min_open=True), default=4.0,
+              show_default=True, help="Seconds of a --reference video tracked for the identity.")
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output shard (.parquet); its stem is the clip id.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=25.0, show_default=True,
@@ -173,14 +175,15 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 @one_line_errors
-def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, camera_from: Path, out_path: Path,
-                fps: float, emotion: str | None, emotion_weight: float, templates: Path | None,
-                assets_dir: Path | None, as_json: bool) -> None:
+def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, camera_from: Path,
+                reference_seconds: float, out_path: Path, fps: float, emotion: str | None,
+                emotion_weight: float, templates: Path | None, assets_dir: Path | None,
+                as_json: bool) -> None:
     import tempfile
 
     from hdtf3d.train.animate import AnimateConfig, animate
     from hdtf3d.train.emotion import load_templates
-    from pipelines.reference import REFERENCE_SECONDS, shard_for
+    from pipelines.reference import shard_for
 
     template = None
     if emotion is not None:
@@ -190,7 +193,7 @@ def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, came
     geometry, assets = _geometry(assets_dir)
     config = AnimateConfig(fps=fps, style=style, emotion=emotion, emotion_weight=emotion_weight)
     with tempfile.TemporaryDirectory(prefix="hdtf3d-animate-") as tmp:
-        ref_shard = shard_for(reference, "reference", assets, Path(tmp), REFERENCE_SECONDS)
+        ref_shard = shard_for(reference, "reference", assets, Path(tmp), reference_seconds)
         cam_shard = shard_for(camera_from, "camera", assets, Path(tmp))
         summary = animate(audio, checkpoint, ref_shard, cam_shard, out_path, geometry, config, template,
                           assets=assets.describe(), demo_assets=assets.any_demo,

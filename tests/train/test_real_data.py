@@ -70,6 +70,13 @@ def test_tiny_training_on_real_tracked_frames(real_shards: Path, tmp_path: Path)
     src_cam = read_shard(real_shards / "hdtf_RD_Radio34_001.parquet").array("cam_rotation")
     assert np.allclose(shard.array("cam_rotation"), src_cam, atol=1e-5)  # same fps: frame for frame
     assert shard.metadata["source"]["reference"] == str(DEMO_CLIP)
+    image = tmp_path / "face.png"  # a still image as the reference: a one-frame track
+    with av.open(str(DEMO_CLIP)) as c:
+        next(c.decode(video=0)).to_image().save(image)
+    test_clip = real_shards / "hdtf_RD_Radio34_001"
+    still = _run(["animate", f"{test_clip}.wav", "--checkpoint", str(s1 / "last.pt"), "--reference",
+                  str(image), "--camera-from", f"{test_clip}.parquet", "-o", str(tmp_path / "s.parquet")])
+    assert still["frames"] == shard.num_frames
     video = tmp_path / "anim.mp4"
     _run(["render", str(anim), "-o", str(video)])
     with av.open(str(video)) as c:

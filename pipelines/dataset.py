@@ -239,6 +239,7 @@ def _same_source(source: dict[str, Any], job: ClipJob) -> bool:
 def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> bool:
     """A finished shard that validates, was made with config hash ``chash`` (and has its wav) and,
     given ``job``, from the job's source video and interval."""
+    from hdtf3d.shards.layout import wav_for_shard
     from hdtf3d.shards.reader import read_shard
     from hdtf3d.shards.validate import validate_shard
 
@@ -255,20 +256,22 @@ def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> boo
     if job is not None and not _same_source(meta.get("source") or {}, job):
         return False
     audio = meta.get("audio") or {}
-    return not audio.get("present") or (shard.parent / str(audio.get("file"))).is_file()
+    return not audio.get("present") or wav_for_shard(shard).is_file()
 
 
 def remove_temp_leftovers(out_dir: Path) -> list[str]:
     """Delete temp files of interrupted atomic writes (names from ``hdtf3d.shards.writer``) and clips
     left half-staged in ``.incoming-<clip>/`` by a killed run (only the run holding the lock writes there)."""
+    from hdtf3d.shards.layout import ShardLayout, is_temp_name
     from hdtf3d.shards.publish import STAGING_PREFIX
-    from hdtf3d.shards.writer import is_temp_name
 
     removed = []
-    for path in sorted(out_dir.iterdir()):
-        if path.is_file() and is_temp_name(path.name):
-            path.unlink(missing_ok=True)
-            removed.append(path.name)
+    layout = ShardLayout.of(out_dir)
+    for folder in sorted({out_dir, layout.frames_dir, layout.audio_dir}):
+        for path in sorted(folder.iterdir()) if folder.is_dir() else []:
+            if path.is_file() and is_temp_name(path.name):
+                path.unlink(missing_ok=True)
+                removed.append(layout.relative(path))
     for staging in sorted(out_dir.glob(f"{STAGING_PREFIX}*")):
         if staging.is_dir():
             for path in sorted(staging.iterdir()):
@@ -316,12 +319,15 @@ def run_dataset(
     ``config`` is a ``pipelines.track.TrackConfig`` and ``assets`` an ``AssetSet``; ``on_clip`` is called
     in the parent with each finished clip's outcome (the CLI drives its progress bar from it).
     """
+    from hdtf3d.shards.card import write_card
+    from hdtf3d.shards.layout import ShardLayout
     from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
     from pipelines.dataset_summary import Summary
 
     if options.workers < 1:
         raise HDTF3DError(None, f"--workers must be >= 1, got {options.workers}")
     out_dir.mkdir(parents=True, exist_ok=True)
+    layout = ShardLayout.for_writing(out_dir)
     chash = importlib.import_module(options.track_module).config_hash(config, assets)
     summary = Summary(total=len(plan.jobs), plan=plan, split=split.info, config_hash=chash,
                       workers=options.workers, backend=options.backend)
@@ -332,9 +338,9 @@ def run_dataset(
         manifest = load_manifest(out_dir, missing_ok=True)["clips"]
         todo: list[ClipJob] = []
         for job in plan.jobs:
-            shard = out_dir / f"{job.clip_id}.parquet"
+            shard = layout.shard(job.clip_id)
             if shard_is_current(shard, chash, job):
-                wav = out_dir / f"{job.clip_id}.wav"
+                wav = layout.wav(job.clip_id)
                 entry = manifest_entry(
                     shard, wav if wav.is_file() else None, split.assignment[job.clip_id], job.speaker
                 )
@@ -376,15 +382,18 @@ def run_dataset(
             write_failures(out_dir, failures)
             if on_clip is not None:
                 on_clip(clip_id, outcome)
+        write_card(out_dir)
         summary.finish()
     return summary.to_json()
 
 
 def _drop_stale(out_dir: Path, clip_id: str) -> None:
     """A clip that failed now must not keep an older shard (other config) in the directory."""
+    from hdtf3d.shards.layout import ShardLayout
     from hdtf3d.shards.manifest import update_manifest
 
-    for suffix in (".parquet", ".wav"):
-        (out_dir / f"{clip_id}{suffix}").unlink(missing_ok=True)
+    layout = ShardLayout.of(out_dir)
+    for path in (layout.shard(clip_id), layout.wav(clip_id)):
+        path.unlink(missing_ok=True)
     update_manifest(out_dir, {clip_id: None})
 

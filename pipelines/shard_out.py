@@ -43,8 +43,8 @@ def clip_columns(
     cols: dict[str, Any] = empty_columns(n, schema, include_optional=True)
     cols["clip_id"] = [clip_id] * n
     cols["frame_index"] = np.arange(n, dtype=np.int32)
-    for column, source in _MEASURED.items():
-        cols[column] = arrays[source]
+    for column, source in _MEASURED.items():  # flat encoder outputs take the column's shape ((27,) -> (9, 3))
+        cols[column] = np.asarray(arrays[source]).reshape(n, *schema.column(column).shape)
     for column, value in fitted.columns.items():
         if column in cols:
             cols[column] = value

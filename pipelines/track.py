@@ -33,6 +33,7 @@ from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
 from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches, probe_video
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
@@ -167,7 +168,8 @@ def track_clip(
     assets: AssetSet,
     progress: ProgressFn | None = None,
 ) -> TrackResult:
-    """Track one clip and write ``<clip_id>.parquet`` (+ ``<clip_id>.wav``) atomically into ``out_dir``.
+    """Track one clip and write ``frames/<clip_id>.parquet`` (+ ``audio/<clip_id>.wav``) atomically into the
+    dataset folder ``out_dir`` (paths from :class:`hdtf3d.shards.layout.ShardLayout`).
 
     ``progress(n)`` is called with the number of frames finished after every batch. Raises MediaError for
     undecodable input and NoFaceError when no face is tracked; in both cases nothing is written.
@@ -210,12 +212,13 @@ def track_clip(
 
     fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer)
 
+    layout = ShardLayout.for_writing(out_dir, create=False)  # publish_clip creates the folders
     audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
     frames_s = frames_duration(float(arrays["timestamps_s"][-1]), info.fps) if info.fps > 0 else 0.0
     audio_fit: dict[str, int] = {}
     if audio is not None:
         audio, audio_fit = fit_to_duration(audio, frames_s)
-    wav_path = out_dir / f"{spec.clip_id}.wav" if audio is not None else None
+    wav_path = layout.wav(spec.clip_id) if audio is not None else None
     problems = _input_problems(truncated, decode_stats, audio, audio_fit)
     metadata = {
         "clip_id": spec.clip_id,
@@ -255,7 +258,7 @@ def track_clip(
     }
     if assets.any_demo:
         metadata["demo_warning"] = DEMO_WARNING
-    shard_path = out_dir / f"{spec.clip_id}.parquet"
+    shard_path = layout.shard(spec.clip_id)
     with timer("write"):
         wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
         publish_clip(out_dir, spec.clip_id, wav, lambda path: write_clip_shard(

@@ -50,8 +50,9 @@ def _summary_lines(r: TrackResult) -> list[str]:
 @click.command(
     "track",
     help=(
-        "Track one video into OUT_DIR/<clip_id>.parquet (+ <clip_id>.wav, 16 kHz mono) and update "
-        "OUT_DIR/_manifest.json.\n\n"
+        "Track one video into the dataset folder OUT_DIR: OUT_DIR/frames/<clip_id>.parquet (+ "
+        "OUT_DIR/audio/<clip_id>.wav, 16 kHz mono), and update OUT_DIR/_manifest.json and the dataset card "
+        "OUT_DIR/README.md.\n\n"
         "Stages: decode (PyAV) -> face detection + 478 MediaPipe landmarks -> 224x224 crops -> EMOCA "
         "encoders (E_c, E_e) -> perspective camera fit -> RTS smoothing -> shard. The shard passes "
         "`hdtf3d validate OUT_DIR`.\n\n"
@@ -127,6 +128,7 @@ def track_command(
     from hdtf3d.assets.registry import resolve_assets
     from hdtf3d.clip_ids import check_clip_id
     from hdtf3d.media.decode import probe_video
+    from hdtf3d.shards.card import write_card
     from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
     from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip
 
@@ -151,6 +153,7 @@ def track_command(
     if split is None:  # keep the split the manifest already records for this clip
         split = load_manifest(out_dir, missing_ok=True)["clips"].get(spec.clip_id, {}).get("split")
     update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})
+    write_card(out_dir)
     for warning in result.warnings:  # partial input: said on stderr, recorded in the metadata
         click.secho(warning, err=True, fg="yellow")
     if as_json:

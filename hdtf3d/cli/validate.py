@@ -1,4 +1,4 @@
-"""CLI: ``hdtf3d validate DIR [--json]``."""
+"""CLI: ``hdtf3d validate DIR [--json]`` and ``hdtf3d card DIR``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from hdtf3d.cli.common import emit_json
+from hdtf3d.cli.common import emit_json, one_line_errors
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, HDTF3DError
 from hdtf3d.shards.validate import validate_dir
 
@@ -15,8 +15,11 @@ from hdtf3d.shards.validate import validate_dir
 @click.command(
     "validate",
     help=(
-        "Check a shard directory before training: readable Parquet, schema and its version, file metadata, "
-        "files vs _manifest.json (missing/extra), row counts, checksums, frame_index gaps/duplicates, "
+        "Check a dataset folder (DIR/frames/*.parquet, DIR/audio/*.wav, DIR/_manifest.json, DIR/README.md; "
+        "or a version-1 flat folder) before training: readable Parquet, schema and its version, file "
+        "metadata, files vs _manifest.json (missing/extra), row counts, checksums, the manifest's copy of "
+        "the footer facts (demo flag, assets, resolution, source, config hash, track summary), the "
+        "dataset card, frame_index gaps/duplicates, "
         "monotonic timestamps, NaN/inf where a face was found or interpolated, physical ranges "
         "(rotations <= pi, focal > 0, landmarks near the image, scores in [0, 1]) and audio duration "
         "vs frames.\n\n"
@@ -48,4 +51,23 @@ def validate(directory: Path, as_json: bool, max_frames: int) -> None:
     sys.exit(EXIT_OK if report.ok else EXIT_PROBLEMS)
 
 
-COMMANDS: list[click.Command] = [validate]
+@click.command(
+    "card",
+    help=(
+        "Rewrite the dataset card DIR/README.md from DIR/_manifest.json (hdtf3d track and dataset write it "
+        "themselves; use this after editing the manifest by hand).\n\n"
+        "Exit codes: 0 written; 2 usage or I/O error; 6 shard error (no or unreadable manifest, "
+        "version-1 folder)."
+    ),
+)
+@click.argument("directory", metavar="DIR", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@one_line_errors
+def card(directory: Path) -> None:
+    from hdtf3d.shards.card import write_card
+    from hdtf3d.shards.layout import ShardLayout
+
+    ShardLayout.for_writing(directory)
+    click.echo(str(write_card(directory)))
+
+
+COMMANDS: list[click.Command] = [validate, card]

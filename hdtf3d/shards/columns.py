@@ -99,8 +99,19 @@ def to_arrow(spec: ColumnSpec, value: Any, n: int, where: str = "") -> pa.Array:
     arr = _numeric(spec, value, n, where)
     if not spec.is_vector:
         return pa.array(arr, type=field.type)
-    flat = pa.array(arr.reshape(-1), type=field.type.value_type)
-    return pa.FixedSizeListArray.from_arrays(flat, spec.size)
+    sizes = spec.shape if spec.nested else (spec.size,)
+    out: pa.Array = pa.array(arr.reshape(-1), type=pa.from_numpy_dtype(arr.dtype))
+    for size in reversed(sizes):
+        out = pa.FixedSizeListArray.from_arrays(out, size)
+    return out
+
+
+def leaf_values(arr: pa.Array) -> pa.Array:
+    """The innermost values of a (nested) ``fixed_size_list`` array, respecting slices (``len * size``)."""
+    while pa.types.is_fixed_size_list(arr.type):
+        k = arr.type.list_size
+        arr = arr.values.slice(arr.offset * k, len(arr) * k)
+    return arr
 
 
 def to_record_batch(columns: ColumnBatch, schema: FrameSchema, where: str = "") -> pa.RecordBatch:
@@ -130,7 +141,9 @@ def to_numpy(spec: ColumnSpec, column: pa.ChunkedArray | pa.Array) -> np.ndarray
     if not spec.is_vector:
         out = arr.to_numpy(zero_copy_only=False)
         return out.astype(spec.numpy_dtype, copy=False)
-    values = arr.values.slice(arr.offset * spec.size, n * spec.size)
+    values = leaf_values(arr)
+    if len(values) != n * spec.size:
+        raise ShardError(None, f"column '{spec.name}': {len(values)} values, expected {n} x {spec.size}")
     out = values.to_numpy(zero_copy_only=False).astype(spec.numpy_dtype, copy=False).reshape(n, *spec.shape)
     if arr.null_count:
         out = out.copy()

@@ -1,12 +1,22 @@
-"""The shard directory manifest ``_manifest.json``: one entry per clip with rows, duration, checksums, split.
+"""The dataset folder's manifest ``_manifest.json``: one entry per clip, what a tool needs to pick clips.
 
-Layout::
+Version 2 (written now)::
 
-    {"schema_version": 1,
-     "clips": {"<clip_id>": {"rows": int, "duration_s": float, "fps": float,
-                             "parquet_sha256": hex, "wav_sha256": hex | null,
-                             "split": "train" | "test" | null}},
-     ...other top-level keys (kept as they are by updates)}
+    {"schema_version": 2,
+     "clips": {"<clip_id>": {
+         "rows": int, "duration_s": float, "fps": float, "width": int, "height": int,
+         "parquet": "frames/<clip>.parquet", "parquet_sha256": hex,
+         "wav": "audio/<clip>.wav" | null, "wav_sha256": hex | null,
+         "split": "train" | "test" | null, "speaker": str,
+         "demo_assets": bool, "assets": {asset_id: sha256}, "config_hash": str,
+         "source": {"path": str, "sha256": hex | null},
+         "track": {"residual_median_px": float | null, "residual_p95_px": float | null,
+                   "face_ratio": float | null}}},
+     ...other top-level keys (e.g. "split": the split's parameters; kept as they are by updates)}
+
+Every value of an entry is derived from the shard's footer metadata (the complete record) and the files on
+disk by :func:`clip_entry` / :func:`manifest_entry`; a value that was not measured is null. Version 1
+(flat folders, read only) had only rows, duration_s, fps, the two checksums, split and speaker.
 
 Updates are read-modify-write under an exclusive ``fcntl`` lock on ``.manifest.lock`` and land atomically.
 """
@@ -16,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import math
 import os
 import re
 from collections.abc import Iterator
@@ -24,14 +35,22 @@ from typing import Any
 
 from hdtf3d.checksums import sha256_file  # re-exported
 from hdtf3d.errors import ShardError
+from hdtf3d.shards.layout import MANIFEST_NAME, ShardLayout, layout_of_shard
 from hdtf3d.shards.reader import file_metadata, open_parquet
 from hdtf3d.shards.writer import atomic_write_bytes
 
-MANIFEST_NAME = "_manifest.json"
 LOCK_NAME = ".manifest.lock"
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2  # written now; version 1 manifests (flat folders) are read only
 SPLITS = ("train", "test", None)
-ENTRY_KEYS = ("rows", "duration_s", "fps", "parquet_sha256", "wav_sha256", "split")
+ENTRY_KEYS_V1 = ("rows", "duration_s", "fps", "parquet_sha256", "wav_sha256", "split")
+#: keys of a version-2 entry that come from the shard footer (validate compares them with it)
+FOOTER_KEYS = ("fps", "width", "height", "demo_assets", "assets", "config_hash", "source", "track")
+ENTRY_KEYS = (*ENTRY_KEYS_V1, "speaker", "parquet", "wav", *FOOTER_KEYS[1:])
+
+
+def entry_keys(version: int) -> tuple[str, ...]:
+    """The keys every clip entry of a manifest of ``version`` has."""
+    return ENTRY_KEYS_V1 if version == 1 else ENTRY_KEYS
 
 
 def frames_duration(last_timestamp_s: float, fps: float) -> float:
@@ -42,7 +61,7 @@ def frames_duration(last_timestamp_s: float, fps: float) -> float:
 def _check_manifest(doc: Any, path: Path) -> dict[str, Any]:
     if not isinstance(doc, dict) or not isinstance(doc.get("clips"), dict):
         raise ShardError(path, "manifest must be a JSON object with a 'clips' object")
-    if doc.get("schema_version") != MANIFEST_VERSION:
+    if doc.get("schema_version") not in (1, MANIFEST_VERSION):
         raise ShardError(path, f"unknown manifest schema_version {doc.get('schema_version')!r}")
     return doc
 
@@ -55,7 +74,7 @@ def load_manifest(directory: Path, missing_ok: bool = False) -> dict[str, Any]:
         missing_ok: return an empty manifest instead of raising when the file does not exist.
 
     Raises:
-        ShardError: missing (unless ``missing_ok``), not JSON, or not a version-1 manifest.
+        ShardError: missing (unless ``missing_ok``), not JSON, or not a version-1/2 manifest.
     """
     path = Path(directory) / MANIFEST_NAME
     if not path.exists():
@@ -105,7 +124,7 @@ def update_manifest(
     directory = Path(directory)
     for clip_id, entry in entries.items():
         if entry is not None:
-            missing = [k for k in ENTRY_KEYS if k not in entry]
+            missing = [k for k in entry_keys(MANIFEST_VERSION) if k not in entry]
             if missing:
                 raise ShardError(directory / MANIFEST_NAME, f"entry '{clip_id}' lacks {missing}")
             if entry["split"] not in SPLITS:
@@ -114,6 +133,10 @@ def update_manifest(
                 )
     with _locked(directory):
         doc = load_manifest(directory, missing_ok=True)
+        if doc["schema_version"] != MANIFEST_VERSION:
+            raise ShardError(
+                directory / MANIFEST_NAME, "a version-1 manifest is read only: convert with `hdtf3d migrate`"
+            )
         for clip_id, entry in entries.items():
             if entry is None:
                 doc["clips"].pop(clip_id, None)
@@ -140,33 +163,123 @@ def speaker_of(clip_id: str) -> str:
     return base
 
 
+def _finite_or_none(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+
+def footer_facts(meta: dict[str, Any]) -> dict[str, Any]:
+    """The entry keys :data:`FOOTER_KEYS` derived from a shard's footer metadata (unmeasured: null)."""
+    def block(key: str) -> dict[str, Any]:
+        value = meta.get(key)
+        return value if isinstance(value, dict) else {}
+
+    source, assets, stats = block("source"), block("assets"), block("stats")
+    return {
+        "fps": meta.get("fps"),
+        "width": meta.get("width"),
+        "height": meta.get("height"),
+        "demo_assets": meta.get("demo_assets"),
+        "assets": {k: (v.get("sha256") if isinstance(v, dict) else None) for k, v in sorted(assets.items())},
+        "config_hash": meta.get("config_hash"),
+        "source": {"path": source.get("path"), "sha256": source.get("sha256")},
+        "track": {
+            "residual_median_px": _finite_or_none(stats.get("residual_median_px")),
+            "residual_p95_px": _finite_or_none(stats.get("residual_p95_px")),
+            "face_ratio": _finite_or_none(stats.get("face_found_ratio")),
+        },
+    }
+
+
+def clip_entry(
+    meta: dict[str, Any],
+    *,
+    rows: int,
+    last_timestamp_s: float,
+    parquet: str,
+    parquet_sha256: str,
+    wav: str | None,
+    wav_sha256: str | None,
+    split: str | None,
+    speaker: str | None = None,
+) -> dict[str, Any]:
+    """One version-2 manifest entry from a shard's footer metadata and its files' facts (pure function).
+
+    Args:
+        meta: the shard's file-level ``hdtf3d`` metadata (the footer).
+        rows: rows in the shard.
+        last_timestamp_s: ``timestamp_s`` of the last row.
+        parquet, wav: the files' paths relative to the dataset root (``frames/x.parquet``, ``audio/x.wav``).
+        parquet_sha256, wav_sha256: SHA-256 of the files as on disk (wav: None when there is no audio).
+        split: ``"train"``, ``"test"`` or None.
+        speaker: default :func:`speaker_of` the clip id.
+    """
+    if split not in SPLITS:
+        raise ShardError(parquet, f"bad split {split!r} (train, test or None)")
+    if rows <= 0:
+        raise ShardError(parquet, "shard has no rows")
+    facts = footer_facts(meta)
+    fps = facts["fps"]
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
+        raise ShardError(parquet, f"footer fps {fps!r} is not a positive number")
+    clip_id = str(meta.get("clip_id") or Path(parquet).stem)
+    return {
+        "rows": int(rows),
+        "duration_s": round(frames_duration(last_timestamp_s, float(facts["fps"])), 6),
+        **facts,
+        "fps": float(facts["fps"]),
+        "parquet": parquet,
+        "parquet_sha256": parquet_sha256,
+        "wav": wav,
+        "wav_sha256": wav_sha256,
+        "split": split,
+        "speaker": speaker or speaker_of(clip_id),
+    }
+
+
 def manifest_entry(
     shard_path: Path, wav_path: Path | None, split: str | None, speaker: str | None = None
 ) -> dict[str, Any]:
-    """Build a manifest entry from a written shard (and its wav).
+    """Build the manifest entry of a written shard (and its wav) in a version-2 dataset folder.
 
-    ``rows`` and ``fps`` come from the shard, ``duration_s`` is the last timestamp + 1/fps, checksums are
-    SHA-256 of the files as they are on disk; ``speaker`` defaults to :func:`speaker_of` the file stem.
+    Reads the footer and the last timestamp, hashes the files as they are on disk and calls
+    :func:`clip_entry`. Used by ``hdtf3d track``, the dataset run and ``hdtf3d migrate``.
     """
     shard_path = Path(shard_path)
     if split not in SPLITS:
         raise ShardError(shard_path, f"bad split {split!r} (train, test or None)")
+    layout = layout_of_shard(shard_path)
+    if layout.version != MANIFEST_VERSION:
+        raise ShardError(shard_path, "not in a dataset folder's frames/ (version-1 folders are read only)")
     pf = open_parquet(shard_path)
     meta = file_metadata(pf, shard_path)
     rows = pf.metadata.num_rows
     if rows == 0:
         raise ShardError(shard_path, "shard has no rows")
-    fps = float(meta["fps"])
     last_group = pf.read_row_group(pf.num_row_groups - 1, columns=["timestamp_s"])
     last_ts = last_group.column("timestamp_s")[-1].as_py()
     if wav_path is not None and not Path(wav_path).is_file():
         raise ShardError(wav_path, "audio file does not exist")
-    return {
-        "rows": int(rows),
-        "duration_s": round(frames_duration(last_ts, fps), 6),
-        "fps": fps,
-        "parquet_sha256": sha256_file(shard_path),
-        "wav_sha256": sha256_file(Path(wav_path)) if wav_path is not None else None,
-        "split": split,
-        "speaker": speaker or speaker_of(shard_path.stem),
-    }
+    return clip_entry(
+        meta,
+        rows=int(rows),
+        last_timestamp_s=float(last_ts),
+        parquet=layout.relative(shard_path),
+        parquet_sha256=sha256_file(shard_path),
+        wav=layout.relative(Path(wav_path)) if wav_path is not None else None,
+        wav_sha256=sha256_file(Path(wav_path)) if wav_path is not None else None,
+        split=split,
+        speaker=speaker or speaker_of(shard_path.stem),
+    )
+
+
+__all__ = [
+    "MANIFEST_NAME",
+    "ShardLayout",
+    "clip_entry",
+    "footer_facts",
+    "load_manifest",
+    "manifest_entry",
+    "sha256_file",
+    "speaker_of",
+    "update_manifest",
+]

@@ -14,8 +14,8 @@ import pyarrow.parquet as pq
 
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.columns import to_numpy
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.schema import FrameSchema, load_schema
-from hdtf3d.shards.writer import is_temp_name
 
 
 def open_parquet(path: Path) -> pq.ParquetFile:
@@ -113,15 +113,13 @@ def read_shard(path: Path) -> Shard:
     return Shard(path=path, table=table, metadata=meta, schema=schema)
 
 
-def shard_paths(directory: Path) -> list[Path]:
-    """The ``*.parquet`` shards of a directory, sorted (temp files of interrupted writes excluded)."""
-    return sorted(p for p in Path(directory).glob("*.parquet") if p.is_file() and not is_temp_name(p.name))
-
-
 def open_shard_dataset(directory: Path, schema: FrameSchema | None = None) -> ds.Dataset:
-    """A ``pyarrow.dataset`` over every shard in ``directory`` (one fragment per clip, sorted by name)."""
-    paths = shard_paths(directory)
+    """A ``pyarrow.dataset`` over every shard of a dataset folder (one fragment per clip, sorted by name).
+
+    The schema defaults to the folder's version (v1 flat folders: schema v1)."""
+    layout = ShardLayout.of(directory)
+    paths = layout.shards()
     if not paths:
         raise ShardError(directory, "no .parquet shards")
-    schema = schema or load_schema()
+    schema = schema or load_schema(layout.version)
     return ds.dataset([str(p) for p in paths], schema=schema.arrow_schema, format="parquet")

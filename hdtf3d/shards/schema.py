@@ -1,8 +1,15 @@
 """Load the versioned frame schema (``schemas/frame.v<N>.json``) into typed column specs.
 
-The JSON file is the single source of truth: column names, Arrow types, fixed vector sizes and the
-required file-level metadata keys all come from it. Vector columns are stored as flat Arrow
-``fixed_size_list`` of ``prod(shape)`` values with the shape recorded in the field metadata.
+The JSON file is the single source of truth: column names, Arrow types, fixed vector sizes, units,
+descriptions and the file-level metadata keys all come from it. Version 1 stores vector columns as one
+flat Arrow ``fixed_size_list`` of ``prod(shape)`` values (``"vectors": "flat"``, the default); version 2
+(``"vectors": "nested"``) nests one ``fixed_size_list`` per dimension, so ``landmarks_px`` is
+``fixed_size_list<fixed_size_list<float32, 2>, 478>``. Field metadata carries ``shape`` (JSON) and, from
+version 2 on, ``description`` and ``unit``.
+
+Extending version 2: add a column object to ``schemas/frame.v2.json`` (``name``, ``type``, ``shape``,
+``unit``, ``doc``, ``optional``, ``finite_where``) or a documented key to ``file_metadata.keys``; nothing
+here changes.
 """
 
 from __future__ import annotations
@@ -19,6 +26,9 @@ import pyarrow as pa
 from hdtf3d.errors import ShardError
 
 SHAPE_KEY = b"shape"  # field-metadata key holding the JSON shape, e.g. b"[478, 2]"
+DESCRIPTION_KEY = b"description"  # field-metadata key holding the column's doc (v2)
+UNIT_KEY = b"unit"  # field-metadata key holding the column's unit (v2), e.g. b"px"
+CURRENT_VERSION = 2  # the version writers produce
 VERSION_KEY = b"hdtf3d.schema_version"  # schema-level metadata key holding the version as text
 
 _ARROW_TYPES: dict[str, pa.DataType] = {
@@ -44,6 +54,9 @@ class ColumnSpec:
         optional: the column may be omitted by writers (stored as nulls).
         finite_where: boolean columns (OR-ed) under which the values must be finite (floats only).
         doc: one-line description from the schema file.
+        unit: unit of the values (``"px"``, ``"rad"``, ``"1"`` dimensionless, ``""`` not a quantity;
+            see the schema file's ``units``); empty in version 1.
+        nested: stored as one nested ``fixed_size_list`` per dimension (version 2) instead of flat.
     """
 
     name: str
@@ -53,6 +66,8 @@ class ColumnSpec:
     optional: bool = False
     finite_where: tuple[str, ...] = ()
     doc: str = ""
+    unit: str = ""
+    nested: bool = False
 
     @property
     def size(self) -> int:
@@ -72,13 +87,28 @@ class ColumnSpec:
     def is_float(self) -> bool:
         return self.dtype.startswith("float")
 
-    def arrow_field(self) -> pa.Field:
-        """The Arrow field: scalar type, or ``fixed_size_list<dtype>[size]`` with the shape in metadata."""
+    @property
+    def arrow_type(self) -> pa.DataType:
+        """Scalar type; flat ``fixed_size_list<dtype, size>`` (v1) or one nested list per dimension (v2)."""
         element = _ARROW_TYPES[self.dtype]
         if not self.is_vector:
-            return pa.field(self.name, element, nullable=self.optional)
-        metadata = {SHAPE_KEY: json.dumps(list(self.shape)).encode()}
-        return pa.field(self.name, pa.list_(element, self.size), nullable=self.optional, metadata=metadata)
+            return element
+        if not self.nested:
+            return pa.list_(element, self.size)
+        out = element
+        for dim in reversed(self.shape):
+            out = pa.list_(out, dim)
+        return out
+
+    def arrow_field(self) -> pa.Field:
+        """The Arrow field with its metadata: shape (vectors), and description and unit (v2)."""
+        metadata: dict[bytes, bytes] = {}
+        if self.is_vector:
+            metadata[SHAPE_KEY] = json.dumps(list(self.shape)).encode()
+        if self.nested:
+            metadata[DESCRIPTION_KEY] = self.doc.encode()
+            metadata[UNIT_KEY] = self.unit.encode()
+        return pa.field(self.name, self.arrow_type, nullable=self.optional, metadata=metadata or None)
 
 
 @dataclass(frozen=True)
@@ -93,6 +123,9 @@ class FrameSchema:
         metadata_key: Parquet key-value metadata key holding the file-level JSON.
         required_metadata: keys that the file-level JSON must contain.
         conventions: pixel/camera/rotation conventions (free text from the schema file).
+        metadata_keys: documented file-level metadata keys ``{key: doc}`` (required and optional).
+        units: the unit strings used by the columns ``{unit: meaning}``.
+        doc: the schema's description.
     """
 
     version: int
@@ -102,6 +135,9 @@ class FrameSchema:
     metadata_key: str
     required_metadata: tuple[str, ...]
     conventions: dict[str, str] = field(default_factory=dict)
+    metadata_keys: dict[str, str] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
+    doc: str = ""
 
     @functools.cached_property
     def _by_name(self) -> dict[str, ColumnSpec]:
@@ -183,7 +219,7 @@ def _resolve_shape(raw: list[str | int], sizes: dict[str, int], column: str, sou
 
 
 @functools.cache
-def load_schema(version: int = 1) -> FrameSchema:
+def load_schema(version: int = CURRENT_VERSION) -> FrameSchema:
     """Load ``schemas/frame.v<version>.json``; ShardError for an unknown version or a malformed file."""
     source = f"schemas/frame.v{version}.json"
     resource = files("schemas").joinpath(f"frame.v{version}.json")
@@ -192,11 +228,17 @@ def load_schema(version: int = 1) -> FrameSchema:
     try:
         doc = json.loads(resource.read_text(encoding="utf-8"))
         sizes = {str(k): int(v) for k, v in doc["sizes"].items()}
+        vectors = doc.get("vectors", "flat")
+        if vectors not in ("flat", "nested"):
+            raise ShardError(source, f"'vectors' must be 'flat' or 'nested', got {vectors!r}")
+        units = {str(k): str(v) for k, v in doc.get("units", {}).items()}
         columns = []
         for col in doc["columns"]:
             if col["type"] not in _ARROW_TYPES:
                 raise ShardError(source, f"column '{col['name']}' has unsupported type '{col['type']}'")
             raw = list(col.get("shape", []))
+            if vectors == "nested" and not ("unit" in col and col.get("doc")):
+                raise ShardError(source, f"column '{col['name']}' needs a 'unit' and a 'doc'")
             columns.append(
                 ColumnSpec(
                     name=col["name"],
@@ -206,8 +248,12 @@ def load_schema(version: int = 1) -> FrameSchema:
                     optional=bool(col.get("optional", False)),
                     finite_where=tuple(col.get("finite_where", ())),
                     doc=col.get("doc", ""),
+                    unit=str(col.get("unit", "")),
+                    nested=vectors == "nested",
                 )
             )
+            if units and columns[-1].unit not in units:
+                raise ShardError(source, f"column '{col['name']}' has undeclared unit {col.get('unit')!r}")
         meta = doc["file_metadata"]
         schema = FrameSchema(
             version=int(doc["version"]),
@@ -217,9 +263,16 @@ def load_schema(version: int = 1) -> FrameSchema:
             metadata_key=str(meta["key"]),
             required_metadata=tuple(meta["required"]),
             conventions=dict(doc.get("conventions", {})),
+            metadata_keys={str(k): str(v) for k, v in meta.get("keys", {}).items()},
+            units=units,
+            doc=str(doc.get("doc", "")),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ShardError(source, f"malformed schema file: {exc!r}") from exc
+    documented = schema.metadata_keys
+    undocumented = [k for k in schema.required_metadata if documented and k not in documented]
+    if undocumented:
+        raise ShardError(source, f"required metadata keys without a doc (file_metadata.keys): {undocumented}")
     if schema.version != version:
         raise ShardError(source, f"file declares version {schema.version}, expected {version}")
     if len(set(schema.names)) != len(schema.names):

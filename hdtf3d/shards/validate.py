@@ -1,10 +1,13 @@
-"""Validate a shard directory: files vs manifest, checksums, audio, and every shard's frames.
+"""Validate a dataset folder (layout v2, or v1 flat): files vs manifest, checksums, audio, card, frames.
 
-Directory rules: every ``<clip_id>.parquet`` is listed in ``_manifest.json`` and vice versa; a listed
-``wav_sha256`` needs ``<clip_id>.wav`` (16-bit PCM mono 16 kHz) and an unlisted wav is a problem; rows,
-fps, duration and SHA-256 checksums match the manifest; the audio lasts as long as the frames
-(last timestamp + 1/fps) within one frame. Names starting with ``_`` or ``.`` are auxiliary and ignored,
-except leftover temp files of interrupted writes; any other file is unexpected.
+Folder rules: every shard (``frames/<clip>.parquet``; v1: ``<clip>.parquet``) is listed in
+``_manifest.json`` and vice versa; a listed ``wav_sha256`` needs the clip's wav (16-bit PCM mono 16 kHz)
+and an unlisted wav is a problem; rows, fps, duration and SHA-256 checksums match the manifest; the audio
+lasts as long as the frames (last timestamp + 1/fps) within one frame. Version 2 also checks every footer
+fact the manifest repeats (demo flag, assets, resolution, source, config hash, track summary), the
+entries' relative paths, and that the dataset card ``README.md`` is the one the manifest generates.
+Names starting with ``_`` or ``.`` are auxiliary and ignored, except leftover temp files of interrupted
+writes; any other file is unexpected. Problems name files relative to the folder (``frames/a.parquet``).
 """
 
 from __future__ import annotations
@@ -16,17 +19,20 @@ from pathlib import Path
 from typing import Any
 
 from hdtf3d.errors import ShardError
+from hdtf3d.shards.card import card_problem
+from hdtf3d.shards.layout import AUDIO_DIR, CARD_NAME, FRAMES_DIR, ShardLayout, is_temp_name
 from hdtf3d.shards.manifest import (
-    ENTRY_KEYS,
+    FOOTER_KEYS,
     MANIFEST_NAME,
     SPLITS,
+    entry_keys,
+    footer_facts,
     frames_duration,
     load_manifest,
     sha256_file,
 )
 from hdtf3d.shards.problems import MAX_FRAMES_PER_CHECK, Problem, Problems
 from hdtf3d.shards.shard_checks import ShardInfo, check_shard, validate_shard
-from hdtf3d.shards.writer import is_temp_name
 
 __all__ = ["Problem", "ValidationReport", "validate_dir", "validate_shard"]
 
@@ -126,13 +132,25 @@ def _check_audio_metadata(info: ShardInfo, wav: Path | None, out: Problems) -> N
         _check_wav(wav, fps_f, info.last_timestamp_s, audio.get("num_samples"), out)
 
 
-def _check_entry(clip_id: str, entry: Any, out: Problems) -> bool:
-    """Manifest entry structure; False when unusable."""
+def _check_entry(clip_id: str, entry: Any, layout: ShardLayout, out: Problems) -> bool:
+    """Manifest entry structure (and v2 relative paths); False when unusable."""
     if not isinstance(entry, dict):
         out.add(clip_id, "manifest entry is not an object")
         return False
     ok = True
-    for key in ENTRY_KEYS:
+    if layout.version == 2:
+        expected = {
+            "parquet": layout.relative(layout.shard(clip_id)),
+            "wav": layout.relative(layout.wav(clip_id)),
+        }
+        if "parquet" in entry and entry["parquet"] != expected["parquet"]:
+            out.add(f"{clip_id}.parquet", f"path {entry['parquet']!r} != {expected['parquet']!r}")
+        wav_ok = entry.get("wav") in (None, expected["wav"]) and (entry.get("wav") is None) == (
+            entry.get("wav_sha256") is None
+        )
+        if "wav" in entry and not wav_ok:
+            out.add(f"{clip_id}.wav", f"path {entry['wav']!r} != {expected['wav']!r} (or null without audio)")
+    for key in entry_keys(layout.version):
         if key not in entry:
             out.add(f"{clip_id}.{key}", "missing manifest key")
             ok = False
@@ -155,10 +173,36 @@ def _compare(clip_id: str, entry: dict[str, Any], info: ShardInfo, out: Problems
             or abs(duration - entry["duration_s"]) > DURATION_TOL_S
         ):
             out.add(None, f"duration {duration:.6f}s != manifest duration_s {entry['duration_s']}")
+    if "track" not in entry:
+        return  # a version-1 entry repeats nothing else from the footer
+    facts = footer_facts(info.metadata)
+    for key in FOOTER_KEYS[1:]:
+        if entry.get(key) != facts[key]:
+            out.add(None, f"manifest {key} {entry.get(key)!r} disagrees with the shard footer {facts[key]!r}")
 
 
-def _classify(directory: Path, dir_out: Problems) -> tuple[dict[str, Path], dict[str, Path], bool]:
+def _scan(folder: Path, suffix: str, prefix: str, out: Problems) -> dict[str, Path]:
+    """Files ``*<suffix>`` of ``folder`` by stem; temp leftovers and other entries are reported."""
+    found: dict[str, Path] = {}
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError as exc:
+        raise ShardError(folder, f"cannot list directory: {exc.strerror or exc}") from exc
+    for p in entries:
+        name = prefix + p.name
+        if is_temp_name(p.name):
+            out.items.append(Problem(name, None, None, "leftover temp file of an interrupted write"))
+        elif p.is_file() and p.suffix == suffix:
+            found[p.stem] = p
+        else:
+            kind = "directory" if p.is_dir() else "file"
+            out.items.append(Problem(name, None, None, f"unexpected {kind}"))
+    return found
+
+
+def _classify(layout: ShardLayout, dir_out: Problems) -> tuple[dict[str, Path], dict[str, Path], bool]:
     """Shards and wavs by stem, and whether a manifest exists; other entries are reported."""
+    directory = layout.root
     shards: dict[str, Path] = {}
     wavs: dict[str, Path] = {}
     has_manifest = False
@@ -173,9 +217,15 @@ def _classify(directory: Path, dir_out: Problems) -> tuple[dict[str, Path], dict
             has_manifest = True
         elif p.name.startswith(("_", ".")):
             continue
-        elif p.is_file() and p.suffix == ".parquet":
+        elif layout.version == 2 and p.name == CARD_NAME and p.is_file():
+            continue  # checked against the manifest
+        elif layout.version == 2 and p.name == FRAMES_DIR and p.is_dir():
+            shards = _scan(p, ".parquet", f"{FRAMES_DIR}/", dir_out)
+        elif layout.version == 2 and p.name == AUDIO_DIR and p.is_dir():
+            wavs = _scan(p, ".wav", f"{AUDIO_DIR}/", dir_out)
+        elif layout.version == 1 and p.is_file() and p.suffix == ".parquet":
             shards[p.stem] = p
-        elif p.is_file() and p.suffix == ".wav":
+        elif layout.version == 1 and p.is_file() and p.suffix == ".wav":
             wavs[p.stem] = p
         else:
             kind = "directory" if p.is_dir() else "file"
@@ -184,10 +234,10 @@ def _classify(directory: Path, dir_out: Problems) -> tuple[dict[str, Path], dict
 
 
 def validate_dir(directory: Path, max_frames: int = MAX_FRAMES_PER_CHECK) -> ValidationReport:
-    """Check a shard directory and every file in it; reports every problem found.
+    """Check a dataset folder (layout v2 or v1) and every file in it; reports every problem found.
 
     Args:
-        directory: the shard directory.
+        directory: the dataset folder.
         max_frames: per (file, column, reason), frames listed one by one before the rest are counted
             (<= 0: list all).
 
@@ -197,23 +247,30 @@ def validate_dir(directory: Path, max_frames: int = MAX_FRAMES_PER_CHECK) -> Val
     directory = Path(directory)
     if not directory.is_dir():
         raise ShardError(directory, "not a directory")
+    layout = ShardLayout.of(directory)
     report = ValidationReport(directory)
     dir_out = Problems(str(directory), max_frames)
-    shards, wavs, has_manifest = _classify(directory, dir_out)
+    shards, wavs, has_manifest = _classify(layout, dir_out)
     clips: dict[str, Any] = {}
     man_out = Problems(MANIFEST_NAME, max_frames)
+    card_out = Problems(CARD_NAME, max_frames)
     if not has_manifest and not shards:
         dir_out.add(None, "empty directory: no shards and no manifest")
     elif not has_manifest:
         man_out.add(None, "missing manifest (the directory has shards)")
     else:
         try:
-            clips = load_manifest(directory)["clips"]
+            doc = load_manifest(directory)
+            clips = doc["clips"]
+            if layout.version == 2:
+                problem = card_problem(directory, doc)
+                if problem is not None:
+                    card_out.add(None, problem)
         except ShardError as exc:
             man_out.add(None, exc.reason)
         if has_manifest and not clips and not shards and not man_out.items:
             man_out.add(None, "empty dataset: the manifest lists no clips")
-    problems = dir_out.items + man_out.items
+    problems = dir_out.items + man_out.items + card_out.items
     names = sorted(set(clips) | set(shards) | set(wavs))
     report.clips = len(set(clips) | set(shards))
     for clip_id in names:
@@ -222,7 +279,7 @@ def validate_dir(directory: Path, max_frames: int = MAX_FRAMES_PER_CHECK) -> Val
             clips.get(clip_id),
             shards.get(clip_id),
             wavs,
-            directory,
+            layout,
             max_frames,
             report,
             has_manifest and not man_out.items,
@@ -236,16 +293,16 @@ def _validate_clip(
     entry: Any,
     shard: Path | None,
     wavs: dict[str, Path],
-    directory: Path,
+    layout: ShardLayout,
     max_frames: int,
     report: ValidationReport,
     manifest_ok: bool,
 ) -> list[Problem]:
     """All problems of one clip: its manifest entry, shard and wav."""
     man_out = Problems(MANIFEST_NAME, max_frames)
-    shard_out = Problems(f"{clip_id}.parquet", max_frames)
-    wav_out = Problems(f"{clip_id}.wav", max_frames)
-    listed = entry is not None and _check_entry(clip_id, entry, man_out)
+    shard_out = Problems(layout.relative(layout.shard(clip_id)), max_frames)
+    wav_out = Problems(layout.relative(layout.wav(clip_id)), max_frames)
+    listed = entry is not None and _check_entry(clip_id, entry, layout, man_out)
     wav = wavs.get(clip_id)
     if shard is None:
         if entry is not None:

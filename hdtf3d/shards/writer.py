@@ -21,12 +21,12 @@ import pyarrow.parquet as pq
 
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.columns import ColumnBatch, empty_columns, to_record_batch
+from hdtf3d.shards.layout import TEMP_MARKER, is_temp_name
 from hdtf3d.shards.schema import FrameSchema, load_schema
 
 __all__ = ["ShardWriter", "atomic_write_bytes", "empty_columns", "is_temp_name", "temp_path_for"]
 
 ROW_GROUP_ROWS = 256  # frames per Parquet row group (a few MB): the writer's only buffering
-TEMP_MARKER = ".tmp-"  # temp files are ".<final name>.tmp-<pid>-<token>"
 WRITER_OPTIONS: dict[str, Any] = {
     "version": "2.6",
     "compression": "zstd",
@@ -43,11 +43,6 @@ AUTO_METADATA = ("schema_version", "num_frames")  # filled by the writer
 def temp_path_for(path: Path) -> Path:
     """A unique temp path next to ``path`` whose name does not end in ``.parquet``/``.wav``/``.json``."""
     return path.with_name(f".{path.name}{TEMP_MARKER}{os.getpid()}-{secrets.token_hex(4)}")
-
-
-def is_temp_name(name: str) -> bool:
-    """True for names produced by :func:`temp_path_for` (leftovers of interrupted writes)."""
-    return name.startswith(".") and TEMP_MARKER in name
 
 
 def fsync_path(path: Path) -> None:
@@ -84,11 +79,11 @@ def encode_metadata(metadata: dict[str, Any], where: Path | str) -> bytes:
 
 
 class ShardWriter:
-    """Stream frames of one clip into ``<clip_id>.parquet``.
+    """Stream frames of one clip into a shard file named ``<clip_id>.parquet``.
 
     Usage::
 
-        with ShardWriter(out_dir / f"{clip_id}.parquet", metadata) as writer:
+        with ShardWriter(ShardLayout(out_dir).shard(clip_id), metadata) as writer:
             for batch in batches:
                 writer.write_batch(batch)  # {name: (B, *shape)}
 

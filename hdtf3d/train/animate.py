@@ -40,6 +40,7 @@ from hdtf3d.checksums import sha256_file
 from hdtf3d.errors import MediaError, ShardError
 from hdtf3d.media.audio import load_audio, log_mel, mel_windows, wav_bytes
 from hdtf3d.shards.columns import empty_columns
+from hdtf3d.shards.layout import layout_of_shard
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.reader import Shard, read_shard
 from hdtf3d.shards.writer import ShardWriter
@@ -160,7 +161,7 @@ def synth_columns(clip_id: str, timestamps: np.ndarray, expr: np.ndarray, jaw: n
     out["timestamp_s"] = timestamps
     out["expression"], out["pose_jaw"] = expr, jaw
     for name in ("shape", *IDENTITY_COLUMNS):
-        out[name][:] = ident[name]
+        out[name][:] = np.reshape(ident[name], out[name].shape[1:])  # light_sh (27,) -> (9, 3)
     for name in CAMERA_COLUMNS:
         out[name] = cam[name]
     out["image_size"][:] = image_size
@@ -218,7 +219,9 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
 
     out = synth_columns(out_path.stem, timestamps, expr, jaw, ident, cam, track.image_size, geometry)
 
-    wav_path = out_path.with_suffix(".wav")
+    # DIR/frames/x.parquet: into that dataset folder; else the shard and its wav side by side
+    layout = layout_of_shard(out_path)
+    wav_path = layout.wav(out_path.stem)
     if wav_path.resolve() == Path(audio_path).resolve():
         raise ShardError(out_path, f"the output's audio {wav_path.name} would overwrite the input audio: "
                                    "choose another -o name")
@@ -243,7 +246,7 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
         with ShardWriter(path, metadata) as writer:
             writer.write_batch(out)
 
-    publish_clip(out_path.parent, out_path.stem, wav_bytes(audio.samples, audio.sample_rate), write)
+    publish_clip(layout.root, out_path.stem, wav_bytes(audio.samples, audio.sample_rate), write, layout)
     return {"shard": str(out_path), "wav": str(wav_path), "frames": n, "duration_s": audio.duration_s,
             "fps": config.fps, "style": config.style, "style_speaker": ckpt.speakers[config.style],
             "emotion": config.emotion, "emotion_weight": config.emotion_weight,

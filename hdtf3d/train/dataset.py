@@ -1,4 +1,4 @@
-"""Training windows from a shard directory (``<clip>.parquet`` + ``<clip>.wav`` + ``_manifest.json``).
+"""Training windows from a dataset folder (``frames/<clip>.parquet``, ``audio/<clip>.wav``, manifest).
 
 A window is T consecutive frames of one clip that all carry usable targets (``face_found`` or
 ``interpolated`` and finite expression and jaw). Per frame it holds the 16x80 log-mel window of the clip's
@@ -31,6 +31,7 @@ from torch.utils.data import Dataset
 
 from hdtf3d.errors import ShardError
 from hdtf3d.media.audio import load_audio, log_mel, mel_windows
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import load_manifest, speaker_of
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
@@ -77,13 +78,14 @@ def manifest_clips(
     and returned in the second list (every training window needs its audio features).
     """
     entries = load_manifest(shard_dir)["clips"]
+    layout = ShardLayout.of(shard_dir)
     out, skipped = [], []
     for clip_id in sorted(entries):
         entry = entries[clip_id]
         if need_audio and entry.get("wav_sha256") is None:
             skipped.append(clip_id)
             continue
-        shard, wav = shard_dir / f"{clip_id}.parquet", shard_dir / f"{clip_id}.wav"
+        shard, wav = layout.shard(clip_id), layout.wav(clip_id)
         speaker = entry.get("speaker") or speaker_of(clip_id)
         out.append((clip_id, shard, wav, entry.get("split") or "train", speaker))
     return out, skipped
@@ -110,7 +112,8 @@ def clip_identity(shard_metadata: dict, columns: dict[str, np.ndarray], face_fou
     if not ok.any():
         raise ShardError(where, "no face frame with finite albedo, light, neck and eye poses")
     ref = int(np.argmax(ok))
-    out = {name: columns[name][ref].astype(np.float32) for name in IDENTITY_COLUMNS}
+    # flat per column: light_sh (9, 3) -> (27,)
+    out = {name: columns[name][ref].astype(np.float32).reshape(-1) for name in IDENTITY_COLUMNS}
     out["shape"] = shape
     return out
 

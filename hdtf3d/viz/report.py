@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from hdtf3d.errors import ShardError
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.reader import Shard, read_shard
 
 #: parameter groups whose frame-to-frame velocity is reported (jitter)
@@ -101,10 +102,10 @@ def _overall(clips: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def write_report(shard_dir: Path, out_dir: Path) -> dict[str, Any]:
-    """Report for every shard in shard_dir: out_dir/index.html, report.json and PNG plots."""
-    paths = sorted(shard_dir.glob("*.parquet"))
+    """Report for every shard of the dataset folder shard_dir: out_dir/index.html, report.json, PNG plots."""
+    paths = ShardLayout.of(shard_dir).shards()
     if not paths:
-        raise ShardError(shard_dir, "no shards (*.parquet) to report on")
+        raise ShardError(shard_dir, "no shards (frames/*.parquet) to report on")
     out_dir.mkdir(parents=True, exist_ok=True)
     clips = []
     for path in paths:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from hdtf3d.errors import MediaError, NoFaceError
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
 
@@ -100,7 +101,8 @@ def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: An
     if words[0] == "crash":
         os.kill(os.getpid(), signal.SIGKILL)
     n = int(words[1])
-    wav_path = out_dir / f"{spec.clip_id}.wav"
+    layout = ShardLayout.for_writing(out_dir)
+    wav_path = layout.wav(spec.clip_id)
     meta = {
         "hdtf3d_version": "test", "clip_id": spec.clip_id,
         "source": {"path": spec.video.name, "start_s": spec.start_s, "end_s": spec.end_s, **spec.extra},
@@ -109,7 +111,7 @@ def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: An
         "audio": {"present": True, "file": wav_path.name, "sample_rate": 16000},
     }
     atomic_write_bytes(wav_path, _wav(n))
-    shard_path = out_dir / f"{spec.clip_id}.parquet"
+    shard_path = layout.shard(spec.clip_id)
     with ShardWriter(shard_path, meta) as writer:
         writer.write_batch(_columns(n, spec.clip_id))
     return TrackResult(spec.clip_id, shard_path, wav_path, n, n / FPS)

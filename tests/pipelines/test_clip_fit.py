@@ -91,8 +91,8 @@ def test_long_run_of_failed_fits_gives_a_valid_shard(face: FaceAssets, tmp_path:
     }  # fmt: skip
     publish_clip(tmp_path, "synthetic", None,
                  lambda p: write_clip_shard(p, "synthetic", arrays, fitted, (SIZE, SIZE), md))  # fmt: skip
-    assert validate_shard(tmp_path / "synthetic.parquet") == []
-    assert read_shard(tmp_path / "synthetic.parquet").num_frames == N
+    assert validate_shard(tmp_path / "frames" / "synthetic.parquet") == []
+    assert read_shard(tmp_path / "frames" / "synthetic.parquet").num_frames == N
     assert not list(tmp_path.glob(".incoming*"))
 
 
@@ -111,4 +111,4 @@ def test_invalid_shard_is_not_published(face: FaceAssets, tmp_path: Path) -> Non
         publish_clip(
             tmp_path, "bad", None, lambda p: write_clip_shard(p, "bad", arrays, fitted, (SIZE, SIZE), md)
         )
-    assert not (tmp_path / "bad.parquet").exists() and not list(tmp_path.glob(".incoming*"))
+    assert not (tmp_path / "frames" / "bad.parquet").exists() and not list(tmp_path.glob(".incoming*"))

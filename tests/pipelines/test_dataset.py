@@ -81,10 +81,10 @@ def test_mixed_batch_ledger_split_and_resume(tmp_path: Path) -> None:
     assert manifest["split"]["test_clips"] == 1 and manifest["split"]["train_clips"] == 4
 
     # Rerun: nothing recomputed, same failures. Then fix one clip: it leaves the ledger.
-    before = {p.name: p.stat().st_mtime_ns for p in out.glob("*.parquet")}
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("frames/*.parquet")}
     again = _run(videos, out, split_test=1)
     assert again["clips"] == {"total": 5, "ok": 0, "failed": 2, "skipped": 3}
-    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.parquet")} == before
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("frames/*.parquet")} == before
     (videos / "faceless.mp4").write_text("ok 5")
     fixed = _run(videos, out, split_test=1)
     assert fixed["clips"]["ok"] == 1 and "faceless" not in _ledger(out)
@@ -108,13 +108,17 @@ def test_config_change_recomputes_and_failure_drops_stale_shard(tmp_path: Path) 
     (videos / "b.mp4").write_text("media")
     res = _run(videos, out, workers=1, tag=2)
     assert res["clips"] == {"total": 2, "ok": 1, "failed": 1, "skipped": 0}
-    assert not (out / "b.parquet").exists() and not (out / "b.wav").exists()
+    assert not (out / "frames" / "b.parquet").exists() and not (out / "audio" / "b.wav").exists()
     assert sorted(load_manifest(out)["clips"]) == ["a"]
     assert validate_dir(out).ok
 
 
 def _files(out: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(out.iterdir()) if not p.name.endswith(".lock")}
+    return {
+        p.relative_to(out).as_posix(): p.read_bytes()
+        for p in sorted(out.rglob("*"))
+        if p.is_file() and not p.name.endswith(".lock")
+    }
 
 
 _SCRIPT = """
@@ -143,16 +147,16 @@ def test_kill9_then_rerun_equals_uninterrupted(tmp_path: Path) -> None:
 
     proc = subprocess.Popen([*cmd, str(killed)], env=os.environ, start_new_session=True)
     deadline = time.monotonic() + 60
-    while not list(killed.glob("*.parquet")) and time.monotonic() < deadline:
+    while not list(killed.glob("frames/*.parquet")) and time.monotonic() < deadline:
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)  # the orchestrator and its workers, mid-run
     proc.wait()
-    done_before = {p.name: p.stat().st_mtime_ns for p in killed.glob("*.parquet")}
+    done_before = {p.name: p.stat().st_mtime_ns for p in killed.glob("frames/*.parquet")}
     assert 1 <= len(done_before) < 6
     _run_like_script(videos, killed)
     assert _files(killed) == _files(ref)
     # clips finished before the kill were not recomputed
-    assert {n: (killed / n).stat().st_mtime_ns for n in done_before} == done_before
+    assert {n: (killed / "frames" / n).stat().st_mtime_ns for n in done_before} == done_before
     assert validate_dir(killed).ok
 
 
@@ -223,7 +227,7 @@ def test_changed_interval_or_replaced_video_is_recomputed(tmp_path: Path) -> Non
 
     videos, out = _videos(tmp_path / "v", {"s1_000.mp4": "ok 5"}), tmp_path / "out"
     _run(videos, out, workers=1)
-    shard = out / "s1_000.parquet"
+    shard = out / "frames" / "s1_000.parquet"
     chash = read_shard(shard).metadata["config_hash"]
     job = ClipJob("s1_000", videos / "s1_000.mp4")
     assert shard_is_current(shard, chash, job)

@@ -86,7 +86,7 @@ def test_mixed_folder_real_tracker(tmp_path: Path, demo_clip: Path) -> None:
     assert stages == {"corrupt": "decode", "empty": "decode", "text": "decode", "noise": "perception"}
     ledger = [json.loads(x) for x in (out / "_failures.jsonl").read_text().splitlines()]
     assert [r["clip"] for r in ledger] == ["corrupt", "empty", "noise", "text"]
-    assert sorted(p.name for p in out.glob("*.parquet")) == ["good_a.parquet", "good_b.parquet"]
+    assert sorted(p.name for p in out.glob("frames/*.parquet")) == ["good_a.parquet", "good_b.parquet"]
     report = validate_dir(out)
     assert report.ok, report.to_json()
 
@@ -115,7 +115,7 @@ def test_hdtf_annotations_real_tracker(tmp_path: Path, demo_clip: Path) -> None:
     assert {c: e["split"] for c, e in manifest["clips"].items()} == {"RD_Radio34_0": "train",
                                                                      "RD_Radio34_1": "test"}
     assert manifest["split"]["method"] == "file"
-    shard = read_shard(out / "RD_Radio34_0.parquet")
+    shard = read_shard(out / "frames" / "RD_Radio34_0.parquet")
     assert shard.num_frames == 25
     assert shard.metadata["source"]["hdtf"]["crop_wh"] == [10, 400, 0, 400]
     assert validate_dir(out).ok

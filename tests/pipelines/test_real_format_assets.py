@@ -69,7 +69,7 @@ def test_installed_flame_format_assets_track_without_code_change(tmp_path: Path)
     assert res.exit_code == 0, res.output
     payload = json.loads(res.stdout[res.stdout.index("{") :])
     assert validate_dir(out).ok
-    md = read_shard(out / f"{DEMO_CLIP.stem}.parquet").metadata
+    md = read_shard(out / "frames" / f"{DEMO_CLIP.stem}.parquet").metadata
     assert md["assets"]["face_model"]["demo"] is False  # the installed model was used...
     assert md["assets"]["encoder_coarse"]["demo"] is True  # ...with the bundled demo encoders
     assert payload["residual_median_px"] < 10.0  # 105 landmarks through the FLAME-style embedding

@@ -44,7 +44,7 @@ def test_demo_clip_shard_validates(tracked: tuple[Path, dict]) -> None:
 
 def test_demo_shard_contents(tracked: tuple[Path, dict]) -> None:
     out, _ = tracked
-    shard = read_shard(out / "hdtf_RD_Radio34_000.parquet")
+    shard = read_shard(out / "frames" / "hdtf_RD_Radio34_000.parquet")
     md = shard.metadata
     assert md["demo_assets"] is True and "NOT meaningful" in md["demo_warning"]
     assert md["assets"]["encoder_coarse"]["demo"] is True
@@ -60,7 +60,7 @@ def test_demo_shard_contents(tracked: tuple[Path, dict]) -> None:
     assert (shard.array("focal_px") > 0).all()
     # frontal speaker: head rotation well below 45 degrees
     assert np.linalg.norm(shard.array("cam_rotation"), axis=1).max() < np.pi / 4
-    assert (out / "hdtf_RD_Radio34_000.wav").exists()
+    assert (out / "audio" / "hdtf_RD_Radio34_000.wav").exists()
 
 
 def test_zero_byte_video_fails_cleanly(tmp_path: Path) -> None:
@@ -90,7 +90,7 @@ def test_no_face_video_exits_4_and_writes_nothing(tmp_path: Path) -> None:
     res = CliRunner().invoke(main, ["track", str(video), "-o", str(out)])
     assert res.exit_code == 4, res.output
     assert "no face" in res.output
-    assert not (out / "noise.parquet").exists()
+    assert not (out / "frames" / "noise.parquet").exists()
 
 
 @pytest.mark.parametrize("name", ["lp_s18_1280x720.mp4", "vrt_face4.mp4"])
@@ -133,7 +133,7 @@ def test_face_gaps_are_interpolated_or_left_empty(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     report = validate_dir(out)
     assert report.ok, [str(p) for p in report.problems]
-    shard = read_shard(out / "gappy.parquet")
+    shard = read_shard(out / "frames" / "gappy.parquet")
     found, interp = shard.array("face_found"), shard.array("interpolated")
     blank = np.zeros(50, bool)
     blank[list(short_gap) + list(long_gap)] = True

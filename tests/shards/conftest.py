@@ -1,4 +1,7 @@
-"""Builders for synthetic, schema-conforming shard directories (plausible values, stdlib-wave audio)."""
+"""Builders for synthetic, schema-conforming dataset folders (plausible values, stdlib-wave audio).
+
+``shard_dir`` is parametrised over the layouts: v2 (``frames/``, ``audio/``, card) and v1 (flat, the old
+schema and manifest), so every validation test runs on both."""
 
 from __future__ import annotations
 
@@ -13,8 +16,17 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from hdtf3d.shards.columns import empty_columns
-from hdtf3d.shards.manifest import manifest_entry, update_manifest
+from hdtf3d.checksums import sha256_file
+from hdtf3d.shards.card import write_card
+from hdtf3d.shards.columns import empty_columns, leaf_values
+from hdtf3d.shards.layout import ShardLayout
+from hdtf3d.shards.manifest import (
+    ENTRY_KEYS_V1,
+    dump_manifest,
+    load_manifest,
+    manifest_entry,
+    update_manifest,
+)
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter
 
@@ -24,11 +36,11 @@ SAMPLE_RATE = 16000
 CLIPS = {"clip_a": (40, True, "train"), "clip_b": (30, False, "test")}  # frames, has audio, split
 
 
-def clip_columns(clip_id: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """Plausible per-frame values for ``n`` frames: a face everywhere except one interpolated frame
-    (index 5) and one frame with no face and no fill (index 7)."""
+def clip_columns(clip_id: str, n: int, seed: int = 0, version: int = 2) -> dict[str, np.ndarray]:
+    """Plausible per-frame values for ``n`` frames of schema ``version``: a face everywhere except one
+    interpolated frame (index 5) and one frame with no face and no fill (index 7)."""
     rng = np.random.default_rng(seed)
-    schema = load_schema()
+    schema = load_schema(version)
     cols = empty_columns(n, schema)
     cols["clip_id"] = np.array([clip_id] * n, dtype=object)
     cols["timestamp_s"] = np.arange(n) / FPS
@@ -101,16 +113,45 @@ def write_wav(path: Path, seconds: float, seed: int = 0) -> int:
     return samples
 
 
-def write_clip(directory: Path, clip_id: str, n: int, audio: bool, split: str | None, seed: int = 0) -> None:
-    """Shard (+ wav) of one clip and its manifest entry."""
-    wav = directory / f"{clip_id}.wav"
+def write_clip(
+    directory: Path, clip_id: str, n: int, audio: bool, split: str | None, seed: int = 0, version: int = 2
+) -> None:
+    """Shard (+ wav) of one clip and its manifest entry, in a folder of layout ``version`` (v2: the card
+    is rewritten too; v1: schema v1 and a version-1 manifest, as hdtf3d 0.1 wrote them)."""
+    layout = ShardLayout(directory, version)
+    for folder in (layout.frames_dir, layout.audio_dir):
+        folder.mkdir(parents=True, exist_ok=True)
+    shard, wav = layout.shard(clip_id), layout.wav(clip_id)
     samples = write_wav(wav, n / FPS, seed) if audio else None
-    cols = clip_columns(clip_id, n, seed)
-    with ShardWriter(directory / f"{clip_id}.parquet", clip_metadata(clip_id, n, samples)) as writer:
+    cols = clip_columns(clip_id, n, seed, version)
+    with ShardWriter(shard, clip_metadata(clip_id, n, samples), load_schema(version)) as writer:
         for start in range(0, n, 16):
             writer.write_batch({k: v[start : start + 16] for k, v in cols.items()})
-    entry = manifest_entry(directory / f"{clip_id}.parquet", wav if audio else None, split)
-    update_manifest(directory, {clip_id: entry})
+    if version == 1:
+        write_v1_entry(directory, clip_id, shard, wav if audio else None, split)
+        return
+    update_manifest(directory, {clip_id: manifest_entry(shard, wav if audio else None, split)})
+    write_card(directory)
+
+
+def write_v1_entry(directory: Path, clip_id: str, shard: Path, wav: Path | None, split: str | None) -> None:
+    """The version-1 manifest entry of a flat-folder clip (as hdtf3d 0.1 wrote it)."""
+    doc = load_manifest(directory, missing_ok=True)
+    doc["schema_version"] = 1
+    pf = pq.ParquetFile(str(shard))
+    last = pf.read_row_group(pf.num_row_groups - 1, columns=["timestamp_s"]).column(0)[-1].as_py()
+    entry = {
+        "rows": pf.metadata.num_rows,
+        "duration_s": round(last + 1.0 / FPS, 6),
+        "fps": FPS,
+        "parquet_sha256": sha256_file(shard),
+        "wav_sha256": sha256_file(wav) if wav is not None else None,
+        "split": split,
+        "speaker": clip_id,
+    }
+    assert set(ENTRY_KEYS_V1) <= set(entry)
+    doc["clips"][clip_id] = entry
+    (directory / "_manifest.json").write_bytes(dump_manifest(doc))
 
 
 class Factory:
@@ -123,8 +164,10 @@ class Factory:
     clip_metadata = staticmethod(clip_metadata)
     write_wav = staticmethod(write_wav)
     write_clip = staticmethod(write_clip)
+    make_dir = staticmethod(lambda *a, **k: make_dir(*a, **k))
     rewrite_table = staticmethod(lambda *a, **k: rewrite_table(*a, **k))
     replace_column = staticmethod(lambda *a, **k: replace_column(*a, **k))
+    flat_values = staticmethod(lambda *a, **k: flat_values(*a, **k))
 
 
 @pytest.fixture
@@ -132,14 +175,36 @@ def factory() -> type[Factory]:
     return Factory
 
 
-@pytest.fixture
-def shard_dir(tmp_path: Path) -> Path:
-    """A valid directory with two clips (clip_a with audio, clip_b without)."""
-    directory = tmp_path / "shards"
-    directory.mkdir()
+@pytest.fixture(params=[2, 1], ids=["v2", "v1"])
+def layout_version(request: pytest.FixtureRequest) -> int:
+    """The dataset-folder layout (and schema) version of ``shard_dir``."""
+    return int(request.param)
+
+
+def make_dir(directory: Path, version: int = 2) -> Path:
+    """A valid folder with two clips (clip_a with audio, clip_b without) of layout ``version``."""
+    directory.mkdir(parents=True)
     for seed, (clip_id, (n, audio, split)) in enumerate(CLIPS.items()):
-        write_clip(directory, clip_id, n, audio, split, seed)
+        write_clip(directory, clip_id, n, audio, split, seed, version)
     return directory
+
+
+@pytest.fixture
+def shard_dir(tmp_path: Path, layout_version: int) -> Path:
+    """A valid dataset folder with two clips (clip_a with audio, clip_b without), layout v2 and v1."""
+    return make_dir(tmp_path / "shards", layout_version)
+
+
+@pytest.fixture
+def v2_dir(tmp_path: Path) -> Path:
+    """A valid version-2 dataset folder (two clips)."""
+    return make_dir(tmp_path / "shards_v2", 2)
+
+
+@pytest.fixture
+def v1_dir(tmp_path: Path) -> Path:
+    """A valid version-1 (flat) dataset folder as hdtf3d 0.1 wrote it (two clips)."""
+    return make_dir(tmp_path / "shards_v1", 1)
 
 
 def rewrite_table(
@@ -159,11 +224,22 @@ def rewrite_table(
 
 
 def replace_column(table: pa.Table, name: str, values: np.ndarray) -> pa.Table:
-    """``table`` with column ``name`` replaced by numpy ``values (N, *shape)`` of the same Arrow type."""
+    """``table`` with column ``name`` replaced by numpy ``values (N, ...)``, same (nested) Arrow type."""
     field = table.schema.field(name)
-    if pa.types.is_fixed_size_list(field.type):
-        flat = pa.array(values.reshape(len(values), -1).reshape(-1), type=field.type.value_type)
-        arr: pa.Array = pa.FixedSizeListArray.from_arrays(flat, field.type.list_size)
-    else:
-        arr = pa.array(values, type=field.type)
+    sizes, leaf = [], field.type
+    while pa.types.is_fixed_size_list(leaf):
+        sizes.append(leaf.list_size)
+        leaf = leaf.value_type
+    arr: pa.Array = pa.array(np.asarray(values).reshape(-1) if sizes else values, type=leaf)
+    for size in reversed(sizes):
+        arr = pa.FixedSizeListArray.from_arrays(arr, size)
     return table.set_column(table.schema.get_field_index(name), field, arr)
+
+
+def flat_values(table: pa.Table, name: str) -> np.ndarray:
+    """Column ``name`` as numpy ``(N, prod(shape))`` (scalars: ``(N,)``), whatever the nesting."""
+    column = table.column(name).combine_chunks()
+    if not pa.types.is_fixed_size_list(column.type):
+        return column.to_numpy(zero_copy_only=False).copy()
+    leaf = leaf_values(column)
+    return leaf.to_numpy(zero_copy_only=False).copy().reshape(len(table), -1)

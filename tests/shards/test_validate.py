@@ -19,12 +19,27 @@ from hdtf3d.shards.validate import validate_dir, validate_shard
 
 A = "clip_a.parquet"
 F: Any = None  # the conftest Factory (set by the autouse fixture below)
+V = 2  # layout version of this test's shard_dir (set by the autouse fixture below)
 
 
 @pytest.fixture(autouse=True)
-def _factory(factory: Any) -> None:
-    global F
-    F = factory
+def _factory(factory: Any, layout_version: int) -> None:
+    global F, V
+    F, V = factory, layout_version
+
+
+def rel(name: str) -> str:
+    """A clip file's name as validate reports it: relative to the folder (``frames/a.parquet`` in v2)."""
+    if V == 2 and name.endswith(".parquet"):
+        return f"frames/{name}"
+    if V == 2 and name.endswith(".wav"):
+        return f"audio/{name}"
+    return name
+
+
+def at(directory: Path, name: str) -> Path:
+    """The path of a clip file (``clip_a.parquet``, ``clip_a.wav``) in this test's layout."""
+    return directory / rel(name)
 
 
 def problems_of(directory: Path) -> list[tuple[str, str | None, int | None, str]]:
@@ -33,7 +48,7 @@ def problems_of(directory: Path) -> list[tuple[str, str | None, int | None, str]
 
 def has(problems: list, file: str, column: str | None, reason: str, frame: int | None = None) -> bool:
     return any(
-        f == file and c == column and reason in r and (frame is None or fr == frame)
+        f == rel(file) and c == column and reason in r and (frame is None or fr == frame)
         for f, c, fr, r in problems
     )
 
@@ -48,7 +63,7 @@ def resync(directory: Path, clip: str = "clip_a") -> None:
     """Refresh the manifest checksum/rows after an edit, so only the edit's own problem remains."""
 
     def fix(doc: dict) -> None:
-        doc["clips"][clip]["parquet_sha256"] = sha256_file(directory / f"{clip}.parquet")
+        doc["clips"][clip]["parquet_sha256"] = sha256_file(at(directory, f"{clip}.parquet"))
 
     edit_manifest(directory, fix)
 
@@ -57,7 +72,7 @@ def test_valid_directory_passes(shard_dir: Path) -> None:
     report = validate_dir(shard_dir)
     assert report.ok, [str(p) for p in report.problems]
     assert (report.clips, report.frames) == (2, 70)
-    assert validate_shard(shard_dir / A) == []
+    assert validate_shard(at(shard_dir, A)) == []
     runner = CliRunner()
     result = runner.invoke(validate, [str(shard_dir)])
     assert result.exit_code == 0, result.output
@@ -73,37 +88,37 @@ def test_cli_exit_codes_and_help(shard_dir: Path, tmp_path: Path) -> None:
     help_text = runner.invoke(validate, ["--help"]).output
     assert "Exit codes: 0 valid; 1 problems found; 2 usage or I/O error" in help_text
     assert runner.invoke(validate, [str(tmp_path / "nope")]).exit_code == 2
-    (shard_dir / "clip_b.wav").write_bytes(b"junk")
+    (at(shard_dir, "clip_b.wav")).write_bytes(b"junk")
     result = runner.invoke(validate, [str(shard_dir)])
     assert result.exit_code == 1
     lines = result.output.strip().splitlines()
-    assert lines[0].startswith("clip_b.wav: ")
+    assert lines[0].startswith(f"{rel('clip_b.wav')}: ")
     assert "problems in" in lines[-1]
     doc = json.loads(runner.invoke(validate, [str(shard_dir), "--json"]).output)
     assert doc["ok"] is False and {"file", "column", "frame", "reason"} <= set(doc["problems"][0])
 
 
 def test_truncated_parquet(shard_dir: Path) -> None:
-    data = (shard_dir / A).read_bytes()
-    (shard_dir / A).write_bytes(data[: len(data) // 2])
+    data = (at(shard_dir, A)).read_bytes()
+    (at(shard_dir, A)).write_bytes(data[: len(data) // 2])
     found = problems_of(shard_dir)
     assert has(found, A, None, "unreadable Parquet (truncated or corrupt)")
     assert has(found, A, None, "parquet sha256 does not match the manifest")
 
 
 def test_flipped_bytes_in_data_page(shard_dir: Path) -> None:
-    path = shard_dir / A
+    path = at(shard_dir, A)
     data = bytearray(path.read_bytes())
     for offset in range(200, 260):  # inside the first data pages, far from the footer
         data[offset] ^= 0xFF
     path.write_bytes(bytes(data))
     found = problems_of(shard_dir)
     assert has(found, A, None, "parquet sha256 does not match the manifest")
-    assert any(f == A and "unreadable" in r for f, _, _, r in found), found
+    assert any(f == rel(A) and "unreadable" in r for f, _, _, r in found), found
 
 
 def test_dropped_row(shard_dir: Path) -> None:
-    F.rewrite_table(shard_dir / A, lambda t: pa.concat_tables([t.slice(0, 10), t.slice(11)]))
+    F.rewrite_table(at(shard_dir, A), lambda t: pa.concat_tables([t.slice(0, 10), t.slice(11)]))
     resync(shard_dir)
     found = problems_of(shard_dir)
     assert has(found, A, "frame_index", "gap: frame_index missing", frame=10)
@@ -112,7 +127,7 @@ def test_dropped_row(shard_dir: Path) -> None:
 
 
 def test_duplicated_frame(shard_dir: Path) -> None:
-    F.rewrite_table(shard_dir / A, lambda t: pa.concat_tables([t.slice(0, 11), t.slice(10)]))
+    F.rewrite_table(at(shard_dir, A), lambda t: pa.concat_tables([t.slice(0, 11), t.slice(10)]))
     resync(shard_dir)
     found = problems_of(shard_dir)
     assert has(found, A, "frame_index", "duplicate frame_index 10", frame=11)
@@ -125,21 +140,18 @@ def test_non_monotonic_timestamps(shard_dir: Path) -> None:
         ts[[20, 21]] = ts[[21, 20]]
         return F.replace_column(t, "timestamp_s", ts)
 
-    F.rewrite_table(shard_dir / A, swap)
+    F.rewrite_table(at(shard_dir, A), swap)
     resync(shard_dir)
     assert has(problems_of(shard_dir), A, "timestamp_s", "timestamp not strictly increasing", frame=21)
 
 
 def _edit_values(directory: Path, name: str, frame: int, value: object, clip: str = "clip_a") -> None:
     def edit(t: pa.Table) -> pa.Table:
-        spec_values = t.column(name).combine_chunks()
-        size = spec_values.type.list_size if pa.types.is_fixed_size_list(spec_values.type) else 1
-        flat = (spec_values.values if size > 1 else spec_values).to_numpy(zero_copy_only=False).copy()
-        values = flat.reshape(len(t), -1) if size > 1 else flat
+        values = F.flat_values(t, name)
         values[frame] = value
         return F.replace_column(t, name, values)
 
-    F.rewrite_table(directory / f"{clip}.parquet", edit)
+    F.rewrite_table(at(directory, f"{clip}.parquet"), edit)
     resync(directory, clip)
 
 
@@ -175,7 +187,7 @@ def test_clip_id_column_differs_from_stem(shard_dir: Path) -> None:
         ids[3] = "other"
         return F.replace_column(t, "clip_id", ids)
 
-    F.rewrite_table(shard_dir / A, edit)
+    F.rewrite_table(at(shard_dir, A), edit)
     resync(shard_dir)
     assert has(problems_of(shard_dir), A, "clip_id", "clip_id differs from the file stem 'clip_a'", frame=3)
 
@@ -201,36 +213,37 @@ def test_clip_id_column_differs_from_stem(shard_dir: Path) -> None:
 def test_schema_changes(
     shard_dir: Path, edit: Callable[[pa.Table], pa.Table], column: str, reason: str
 ) -> None:
-    F.rewrite_table(shard_dir / A, edit)
+    F.rewrite_table(at(shard_dir, A), edit)
     resync(shard_dir)
     found = problems_of(shard_dir)
     assert has(found, A, column, reason), found
 
 
 def test_unknown_schema_version(shard_dir: Path) -> None:
-    F.rewrite_table(shard_dir / A, lambda t: t, lambda m: {**m, "schema_version": 99})
+    F.rewrite_table(at(shard_dir, A), lambda t: t, lambda m: {**m, "schema_version": 99})
     resync(shard_dir)
     assert has(problems_of(shard_dir), A, "metadata.schema_version", "unknown schema version 99")
 
 
 def test_metadata_missing_keys(shard_dir: Path) -> None:
-    F.rewrite_table(shard_dir / A, lambda t: t, lambda m: {k: v for k, v in m.items() if k != "config_hash"})
+    drop = lambda m: {k: v for k, v in m.items() if k != "config_hash"}  # noqa: E731
+    F.rewrite_table(at(shard_dir, A), lambda t: t, drop)
     resync(shard_dir)
     assert has(problems_of(shard_dir), A, "metadata.config_hash", "missing required metadata key")
 
 
 def test_deleted_audio(shard_dir: Path) -> None:
-    (shard_dir / "clip_a.wav").unlink()
+    (at(shard_dir, "clip_a.wav")).unlink()
     found = problems_of(shard_dir)
     assert has(found, "clip_a.wav", None, "missing audio listed in manifest")
     assert has(found, "clip_a.wav", None, "missing audio: shard metadata audio.present is true")
 
 
 def test_audio_duration_mismatch(shard_dir: Path) -> None:
-    samples = F.write_wav(shard_dir / "clip_a.wav", 40 / F.FPS + 3 / F.FPS)  # three frames too long
+    samples = F.write_wav(at(shard_dir, "clip_a.wav"), 40 / F.FPS + 3 / F.FPS)  # three frames too long
 
     def fix(doc: dict) -> None:
-        doc["clips"]["clip_a"]["wav_sha256"] = sha256_file(shard_dir / "clip_a.wav")
+        doc["clips"]["clip_a"]["wav_sha256"] = sha256_file(at(shard_dir, "clip_a.wav"))
 
     edit_manifest(shard_dir, fix)
     found = problems_of(shard_dir)
@@ -239,19 +252,20 @@ def test_audio_duration_mismatch(shard_dir: Path) -> None:
 
 
 def test_audio_within_one_frame_is_fine(shard_dir: Path) -> None:
-    F.write_wav(shard_dir / "clip_a.wav", 40 / F.FPS + 0.5 / F.FPS)
-    F.rewrite_table(shard_dir / A, lambda t: t, lambda m: {**m, "audio": {**m["audio"], "num_samples": None}})
+    F.write_wav(at(shard_dir, "clip_a.wav"), 40 / F.FPS + 0.5 / F.FPS)
+    unknown = lambda m: {**m, "audio": {**m["audio"], "num_samples": None}}  # noqa: E731
+    F.rewrite_table(at(shard_dir, A), lambda t: t, unknown)
 
     def fix(doc: dict) -> None:
-        doc["clips"]["clip_a"]["wav_sha256"] = sha256_file(shard_dir / "clip_a.wav")
-        doc["clips"]["clip_a"]["parquet_sha256"] = sha256_file(shard_dir / A)
+        doc["clips"]["clip_a"]["wav_sha256"] = sha256_file(at(shard_dir, "clip_a.wav"))
+        doc["clips"]["clip_a"]["parquet_sha256"] = sha256_file(at(shard_dir, A))
 
     edit_manifest(shard_dir, fix)
     assert validate_dir(shard_dir).ok
 
 
 def test_wav_format_and_truncation(shard_dir: Path) -> None:
-    wav = shard_dir / "clip_a.wav"
+    wav = at(shard_dir, "clip_a.wav")
     wav.write_bytes(wav.read_bytes()[:-1000])
     assert has(problems_of(shard_dir), "clip_a.wav", None, "wav truncated")
 
@@ -296,7 +310,7 @@ def test_edited_manifest(
 
 def test_extra_files(shard_dir: Path) -> None:
     (shard_dir / "notes.txt").write_text("hi")
-    shutil.copy(shard_dir / A, shard_dir / "clip_c.parquet")
+    shutil.copy(at(shard_dir, A), at(shard_dir, "clip_c.parquet"))
     (shard_dir / "_failures.jsonl").write_text("")  # auxiliary names (leading _ or .) are allowed
     found = problems_of(shard_dir)
     assert has(found, "notes.txt", None, "unexpected file")
@@ -318,7 +332,7 @@ def test_every_problem_reported_with_cap(shard_dir: Path) -> None:
     def edit(t: pa.Table) -> pa.Table:
         return F.replace_column(t, "focal_px", np.full(len(t), -1.0, np.float32))
 
-    F.rewrite_table(shard_dir / A, edit)
+    F.rewrite_table(at(shard_dir, A), edit)
     resync(shard_dir)
     found = [p for p in validate_dir(shard_dir, max_frames=5).problems if p.column == "focal_px"]
     assert [p.frame for p in found[:5]] == [0, 1, 2, 3, 4]
@@ -329,4 +343,4 @@ def test_every_problem_reported_with_cap(shard_dir: Path) -> None:
 def test_problem_line_format(shard_dir: Path) -> None:
     _edit_values(shard_dir, "focal_px", 14, -1.0)
     result = CliRunner().invoke(validate, [str(shard_dir)])
-    assert result.output.splitlines()[0] == "clip_a.parquet: focal_px: frame 14: focal length not positive"
+    assert result.output.splitlines()[0] == f"{rel(A)}: focal_px: frame 14: focal length not positive"

@@ -17,7 +17,15 @@ import pytest
 
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.columns import empty_columns
-from hdtf3d.shards.manifest import MANIFEST_NAME, load_manifest, manifest_entry, update_manifest
+from hdtf3d.shards.layout import ShardLayout
+from hdtf3d.shards.manifest import (
+    ENTRY_KEYS,
+    MANIFEST_NAME,
+    clip_entry,
+    load_manifest,
+    manifest_entry,
+    update_manifest,
+)
 from hdtf3d.shards.reader import open_shard_dataset, read_shard
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.validate import validate_dir, validate_shard
@@ -36,12 +44,22 @@ def _write(path: Path, cols: dict[str, np.ndarray], meta: dict[str, Any], batch:
 
 def test_schema_loaded_from_json() -> None:
     schema = load_schema()
-    doc = json.loads((REPO / "schemas" / "frame.v1.json").read_text())
+    assert schema.version == 2
+    doc = json.loads((REPO / "schemas" / "frame.v2.json").read_text())
     assert schema.names == [c["name"] for c in doc["columns"]]
     assert schema.column("landmarks_px").shape == (478, 2)
-    field = schema.arrow_schema.field("landmarks_px")
-    assert field.type.list_size == 956 and json.loads(field.metadata[b"shape"]) == [478, 2]
+    field = schema.arrow_schema.field("landmarks_px")  # nested: 478 rows of (x, y)
+    assert field.type.list_size == 478 and field.type.value_type.list_size == 2
+    assert json.loads(field.metadata[b"shape"]) == [478, 2] and field.metadata[b"unit"] == b"px"
+    assert field.metadata[b"description"].decode() == schema.column("landmarks_px").doc
+    assert schema.column("light_sh").shape == (9, 3)
+    for spec in schema.columns:  # every column has a unit declared in the schema and a description
+        meta = schema.arrow_schema.field(spec.name).metadata
+        assert spec.unit in schema.units and meta[b"unit"].decode() == spec.unit and spec.doc
+    assert set(schema.required_metadata) <= set(schema.metadata_keys)
     assert {c.name for c in schema.rotation_columns()} >= {"pose_jaw", "cam_rotation", "pose_eye_left"}
+    v1 = load_schema(1).arrow_schema.field("landmarks_px")  # version 1 stays readable: flat, shape only
+    assert v1.type.list_size == 956 and set(v1.metadata) == {b"shape"}
     with pytest.raises(ShardError, match="unknown schema version 7"):
         load_schema(7)
 
@@ -58,11 +76,12 @@ def test_deterministic_bytes_independent_of_batching(tmp_path: Path, factory: An
     assert pq.ParquetFile(str(tmp_path / "a" / "clip.parquet")).metadata.num_row_groups == 2
 
 
-def test_reader_views_and_roundtrip(shard_dir: Path, factory: Any) -> None:
-    shard = read_shard(shard_dir / "clip_a.parquet")
-    cols = factory.clip_columns("clip_a", 40, seed=0)
+def test_reader_views_and_roundtrip(shard_dir: Path, factory: Any, layout_version: int) -> None:
+    shard = read_shard(ShardLayout.of(shard_dir).shard("clip_a"))
+    cols = factory.clip_columns("clip_a", 40, seed=0, version=layout_version)
     assert shard.num_frames == 40 and shard.metadata["num_frames"] == 40
-    assert shard.metadata["schema_version"] == 1
+    assert shard.metadata["schema_version"] == layout_version
+    np.testing.assert_array_equal(shard.array("light_sh"), cols["light_sh"].astype(np.float32))
     lm = shard.array("landmarks_px")
     assert lm.shape == (40, 478, 2) and lm.dtype == np.float32
     np.testing.assert_array_equal(lm, cols["landmarks_px"].astype(np.float32))
@@ -76,8 +95,9 @@ def test_reader_views_and_roundtrip(shard_dir: Path, factory: Any) -> None:
 
 
 def test_duckdb_reads_directory_unchanged(shard_dir: Path, factory: Any) -> None:
+    frames = ShardLayout.of(shard_dir).frames_dir
     query = (
-        f"SELECT clip_id, frame_index, landmarks_px, image_size FROM read_parquet('{shard_dir}/*.parquet') "
+        f"SELECT clip_id, frame_index, landmarks_px, image_size FROM read_parquet('{frames}/*.parquet') "
         "ORDER BY clip_id, frame_index"
     )
     relation = duckdb.sql(query)
@@ -191,12 +211,18 @@ def test_atomic_write_bytes(tmp_path: Path) -> None:
         atomic_write_bytes(tmp_path / "missing" / "x.json", b"")
 
 
-def test_manifest_update_keeps_unknown_keys_and_removes(shard_dir: Path) -> None:
+def test_manifest_update_keeps_unknown_keys_and_removes(v2_dir: Path, v1_dir: Path) -> None:
+    shard_dir = v2_dir
     path = shard_dir / MANIFEST_NAME
     doc = json.loads(path.read_text())
     doc["split"] = {"seed": 0, "test_speakers": ["RD_Radio34"]}
     path.write_text(json.dumps(doc))
-    entry = manifest_entry(shard_dir / "clip_b.parquet", None, "train")
+    entry = manifest_entry(shard_dir / "frames" / "clip_b.parquet", None, "train")
+    assert entry["parquet"] == "frames/clip_b.parquet" and entry["wav"] is None
+    assert entry["demo_assets"] is True and entry["assets"] == {"face_model": "1" * 64}
+    assert (entry["width"], entry["height"], entry["config_hash"]) == (512, 384, "abc123")
+    assert entry["source"] == {"path": "/videos/clip_b.mp4", "sha256": "0" * 64}
+    assert entry["track"] == {"residual_median_px": None, "residual_p95_px": None, "face_ratio": None}
     assert (
         entry["rows"] == 30 and entry["duration_s"] == pytest.approx(30 / 25) and entry["wav_sha256"] is None
     )
@@ -208,20 +234,32 @@ def test_manifest_update_keeps_unknown_keys_and_removes(shard_dir: Path) -> None
     update_manifest(shard_dir, {"clip_a": None})
     assert set(load_manifest(shard_dir)["clips"]) == {"clip_b"}
     with pytest.raises(ShardError, match="bad split"):
-        manifest_entry(shard_dir / "clip_b.parquet", None, "val")
+        manifest_entry(shard_dir / "frames" / "clip_b.parquet", None, "val")
     with pytest.raises(ShardError, match="no manifest"):
         load_manifest(shard_dir.parent)
+    assert load_manifest(v1_dir)["schema_version"] == 1  # read, but never updated in place
+    with pytest.raises(ShardError, match="version-1 manifest is read only"):
+        update_manifest(v1_dir, {"clip_a": None})
+    with pytest.raises(ShardError, match="read only"):
+        manifest_entry(v1_dir / "clip_a.parquet", None, "train")
+
+
+def test_manifest_entry_track_summary_from_footer(v2_dir: Path, factory: Any) -> None:
+    shard = v2_dir / "frames" / "clip_a.parquet"
+    stats = {"residual_median_px": 1.25, "residual_p95_px": float("nan"), "face_found_ratio": 0.95}
+    meta = {**read_shard(shard).metadata, "stats": {**stats, "residual_p95_px": None}}
+    entry = clip_entry(meta, rows=40, last_timestamp_s=1.56, parquet="frames/clip_a.parquet",
+                       parquet_sha256="x", wav=None, wav_sha256=None, split="test")  # fmt: skip
+    assert entry["track"] == {"residual_median_px": 1.25, "residual_p95_px": None, "face_ratio": 0.95}
+    assert entry["duration_s"] == pytest.approx(1.6) and entry["speaker"] == "clip_a"
+    with pytest.raises(ShardError, match="fps"):
+        clip_entry({**meta, "fps": 0}, rows=40, last_timestamp_s=1.0, parquet="p", parquet_sha256="x",
+                   wav=None, wav_sha256=None, split=None)  # fmt: skip
 
 
 def _update_many(directory: str, worker: int) -> None:
-    entry = {
-        "rows": 1,
-        "duration_s": 0.04,
-        "fps": 25.0,
-        "parquet_sha256": "0",
-        "wav_sha256": None,
-        "split": None,
-    }
+    entry: dict[str, Any] = dict.fromkeys(ENTRY_KEYS)
+    entry.update(rows=1, duration_s=0.04, fps=25.0, parquet_sha256="0")
     for i in range(10):
         update_manifest(Path(directory), {f"w{worker}_{i}": entry})
 

@@ -19,6 +19,7 @@ from hdtf3d.face_model.flame import FaceModelData, save_face_model_npz
 from hdtf3d.face_model.landmarks import LandmarkEmbedding, save_mediapipe_embedding
 from hdtf3d.media.audio import wav_bytes
 from hdtf3d.shards.columns import empty_columns
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import manifest_entry, update_manifest
 from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
 from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
@@ -84,7 +85,7 @@ def _targets(num_tones: int) -> tuple[np.ndarray, np.ndarray]:
 def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: int,
                geometry: FaceGeometry, nan_tail: int = 0, coarse: bool = True,
                moving_camera: bool = False) -> None:
-    """One synthetic clip: <clip_id>.wav + <clip_id>.parquet + its manifest entry."""
+    """One synthetic clip: audio/<clip_id>.wav + frames/<clip_id>.parquet + its manifest entry."""
     rng = np.random.default_rng(seed)
     tones = rng.integers(0, len(TONES_HZ), size=(n + SEGMENT - 1) // SEGMENT).repeat(SEGMENT)[:n]
     t_audio = np.arange(int(round(n / FPS * SR))) / SR
@@ -135,13 +136,14 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
         for name, value in cols.items():
             if value.dtype.kind == "f" and name != "timestamp_s":
                 value[-nan_tail:] = np.nan
-    wav = directory / f"{clip_id}.wav"
+    layout = ShardLayout.for_writing(directory)
+    wav = layout.wav(clip_id)
     atomic_write_bytes(wav, wav_bytes(samples, SR))
     meta = {"clip_id": clip_id, "hdtf3d_version": "test", "source": {"kind": "synthetic"}, "fps": FPS,
             "width": IMAGE[0], "height": IMAGE[1], "num_frames": n, "assets": {}, "demo_assets": True,
             "config_hash": "test", "identity": {"shape": [0.0] * 100},
             "audio": {"present": True, "file": wav.name, "sample_rate": SR, "num_samples": len(samples)}}
-    shard = directory / f"{clip_id}.parquet"
+    shard = layout.shard(clip_id)
     with ShardWriter(shard, meta) as writer:
         writer.write_batch(cols)
     update_manifest(directory, {clip_id: manifest_entry(shard, wav, split)})

@@ -14,6 +14,7 @@ from click.testing import CliRunner
 from hdtf3d.assets.registry import sha256_file, write_manifest
 from hdtf3d.cli import main
 from hdtf3d.errors import ShardError
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
 from hdtf3d.train.animate import AnimateConfig, animate, predict_sequence
@@ -29,6 +30,14 @@ from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.trainer import load_checkpoint
 
 
+def _pq(directory: Path, clip_id: str) -> Path:
+    return ShardLayout(directory).shard(clip_id)
+
+
+def _wav(directory: Path, clip_id: str) -> Path:
+    return ShardLayout(directory).wav(clip_id)
+
+
 def _duration(wav: Path) -> float:
     with wave.open(str(wav)) as w:
         return w.getnframes() / w.getframerate()
@@ -36,10 +45,10 @@ def _duration(wav: Path) -> float:
 
 def test_animate_writes_valid_shard(shard_dir: Path, trained_run: Path, geometry: FaceGeometry,
                                     tmp_path: Path) -> None:
-    audio = shard_dir / "spkA_002.wav"
+    audio = _wav(shard_dir, "spkA_002")
     out = tmp_path / "anim_000.parquet"
-    summary = animate(audio, trained_run / "last.pt", shard_dir / "spkA_000.parquet",
-                      shard_dir / "spkB_000.parquet", out, geometry, AnimateConfig(fps=30.0, style=1))
+    summary = animate(audio, trained_run / "last.pt", _pq(shard_dir, "spkA_000"),
+                      _pq(shard_dir, "spkB_000"), out, geometry, AnimateConfig(fps=30.0, style=1))
     n = round(_duration(audio) * 30.0)
     assert summary["frames"] == n
     assert validate_shard(out) == []
@@ -112,11 +121,11 @@ def test_pingpong_times() -> None:
 def test_animate_refuses_to_overwrite_its_audio(shard_dir: Path, trained_run: Path, geometry: FaceGeometry,
                                                tmp_path: Path) -> None:
     audio = tmp_path / "talk.wav"
-    shutil.copy(shard_dir / "spkA_002.wav", audio)
+    shutil.copy(_wav(shard_dir, "spkA_002"), audio)
     before = audio.read_bytes()
     with pytest.raises(ShardError, match="would overwrite the input audio"):
-        animate(audio, trained_run / "last.pt", shard_dir / "spkA_000.parquet",
-                shard_dir / "spkB_000.parquet", tmp_path / "talk.parquet", geometry, AnimateConfig(style=0))
+        animate(audio, trained_run / "last.pt", _pq(shard_dir, "spkA_000"),
+                _pq(shard_dir, "spkB_000"), tmp_path / "talk.parquet", geometry, AnimateConfig(style=0))
     assert audio.read_bytes() == before and not (tmp_path / "talk.parquet").exists()
 
 
@@ -147,7 +156,7 @@ def test_emotion_templates_average_labelled_frames(shard_dir: Path, tmp_path: Pa
     labels = tmp_path / "labels.csv"
     labels.write_text("clip_id,frame_index,emotion\nspkA_000,0,happy\nspkA_000,7,happy\n"
                       "spkB_000,3,angry\nspkA_001,39,angry\n")  # frame 39 of spkA_001 has no face
-    psi_a, psi_b = read_shard(shard_dir / "spkA_000.parquet"), read_shard(shard_dir / "spkB_000.parquet")
+    psi_a, psi_b = read_shard(_pq(shard_dir, "spkA_000")), read_shard(_pq(shard_dir, "spkB_000"))
     for source in ("expression_coarse", "expression"):  # default first: E_c's psi, as the paper
         t = build_templates(shard_dir, labels, source) if source == "expression" else \
             build_templates(shard_dir, labels)
@@ -184,8 +193,8 @@ def test_cli_emotion_template_and_weight_range(shard_dir: Path, tmp_path: Path) 
                                   "--json"])
     assert r.exit_code == 0, r.output
     assert load_templates(out).names == ["sad"]
-    base = ["animate", str(shard_dir / "spkA_002.wav"), "--checkpoint", str(labels), "--reference",
-            str(shard_dir / "spkA_000.parquet"), "--camera-from", str(shard_dir / "spkA_000.parquet"),
+    base = ["animate", str(_wav(shard_dir, "spkA_002")), "--checkpoint", str(labels), "--reference",
+            str(_pq(shard_dir, "spkA_000")), "--camera-from", str(_pq(shard_dir, "spkA_000")),
             "-o", str(tmp_path / "x.parquet"), "--emotion", "sad", "--templates", str(out)]
     for bad in ("1.5", "-0.2"):
         r = CliRunner().invoke(main, [*base, "--emotion-weight", bad])
@@ -216,12 +225,12 @@ def test_cli_evaluate_and_animate(shard_dir: Path, trained_run: Path, face_asset
     metrics = json.loads(r.output)
     assert {"LDE", "LVE", "EDE", "EVE", "LDE_mm"} <= set(metrics["model"]) and metrics["face_model"]
     out = tmp_path / "cli_anim.parquet"
-    r = CliRunner().invoke(main, ["animate", str(shard_dir / "spkA_002.wav"), "--checkpoint", ckpt,
-                                  "--style", "0", "--reference", str(shard_dir / "spkA_000.parquet"),
-                                  "--camera-from", str(shard_dir / "spkA_001.parquet"), "-o", str(out),
+    r = CliRunner().invoke(main, ["animate", str(_wav(shard_dir, "spkA_002")), "--checkpoint", ckpt,
+                                  "--style", "0", "--reference", str(_pq(shard_dir, "spkA_000")),
+                                  "--camera-from", str(_pq(shard_dir, "spkA_001")), "-o", str(out),
                                   "--assets", str(demo), "--json"])
     assert r.exit_code == 0, r.output
-    assert json.loads(r.output)["frames"] == round(_duration(shard_dir / "spkA_002.wav") * 25)
+    assert json.loads(r.output)["frames"] == round(_duration(_wav(shard_dir, "spkA_002")) * 25)
     assert validate_shard(out) == []
     assert read_shard(out).metadata["demo_assets"] is True
     r = CliRunner().invoke(main, ["evaluate", ckpt, str(shard_dir), "--assets", str(demo), "--style", "9"])

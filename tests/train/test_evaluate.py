@@ -40,7 +40,7 @@ def test_train_mean_is_the_mean_of_usable_train_frames(shard_dir: Path) -> None:
     e, j, n = train_mean(shard_dir)
     rows_e, rows_j = [], []
     for clip in ("spkA_000", "spkA_001", "spkB_000"):  # spkB_000 has a null split: train
-        s = read_shard(shard_dir / f"{clip}.parquet")
+        s = read_shard(shard_dir / "frames" / f"{clip}.parquet")
         ok = s.array("face_found")
         rows_e.append(s.array("expression")[ok])
         rows_j.append(s.array("pose_jaw")[ok])

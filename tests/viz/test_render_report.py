@@ -56,7 +56,7 @@ def _write_shard(path: Path, video: Path) -> np.ndarray:
         pose_eye_left=n3,
         pose_eye_right=n3,
         albedo=np.zeros((N, 50)),
-        light_sh=np.zeros((N, 27)),
+        light_sh=np.zeros((N, 9, 3)),
         cam_weak=np.tile([9.0, 0, 0], (N, 1)),
         cam_weak_full=np.tile([500.0, 240, 120], (N, 1)),
         cam_rotation=n3,

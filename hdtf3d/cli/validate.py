@@ -1,4 +1,4 @@
-"""CLI: ``hdtf3d validate DIR [--json]`` and ``hdtf3d card DIR``."""
+"""CLI for dataset folders: ``hdtf3d validate DIR``, ``migrate DIR_V1 -o DIR_V2``, ``card DIR``."""
 
 from __future__ import annotations
 
@@ -70,4 +70,34 @@ def card(directory: Path) -> None:
     click.echo(str(write_card(directory)))
 
 
-COMMANDS: list[click.Command] = [validate, card]
+@click.command(
+    "migrate",
+    help=(
+        "Convert a version-1 dataset folder (flat DIR/<clip>.parquet + DIR/<clip>.wav, made by hdtf3d 0.1) "
+        "into a new version-2 folder OUT without re-tracking: frames/<clip>.parquet (nested "
+        "matrices, units and descriptions in the field metadata), audio/<clip>.wav (copied as is), a "
+        "version-2 _manifest.json (split, speaker and the other top-level keys kept) and the dataset card. "
+        "Every value keeps its float32 bits; the footer gains migrated_from (the old file's sha256). "
+        "DIR_V1 must validate first; OUT is validated before it appears (built in a hidden sibling "
+        "folder, then renamed). The same DIR_V1 always gives a byte-identical OUT.\n\n"
+        "Example: hdtf3d migrate shards_v1/ -o shards/\n\n"
+        "Exit codes: 0 migrated; 2 usage or I/O error; 6 shard error (DIR_V1 not a valid v1 folder, OUT "
+        "not empty)."
+    ),
+)
+@click.argument("src", metavar="DIR_V1", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="The new version-2 folder (must not exist or be empty).")  # fmt: skip
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary instead of the one line.")
+@one_line_errors
+def migrate(src: Path, out: Path, as_json: bool) -> None:
+    from hdtf3d.shards.migrate import migrate_dir
+
+    summary = migrate_dir(src, out)
+    if as_json:
+        emit_json(summary)
+    else:
+        click.echo(f"{out}: migrated {summary['clips']} clips, {summary['frames']} frames from {src} (valid)")
+
+
+COMMANDS: list[click.Command] = [validate, migrate, card]

@@ -1,9 +1,10 @@
 """Publishing a clip into a dataset folder: stage, validate as a dataset folder, then move into place.
 
 The clip is staged in its own hidden folder ``<out>/.incoming-<clip_id>/`` as a complete one-clip v2
-dataset folder (``frames/`` shard, ``audio/`` wav, manifest, card). :func:`hdtf3d.shards.validate.validate_dir`
-— the checks of ``hdtf3d validate`` — must accept that folder before anything is moved into ``<out>``; so a
-published clip always passes ``hdtf3d validate`` (audio vs frames, checksums, metadata, every frame).
+dataset folder (``frames/`` shard, ``audio/`` wav, manifest, card).
+:func:`hdtf3d.shards.validate.validate_dir` — the checks of ``hdtf3d validate`` — must accept that folder
+before anything is moved into ``<out>``; so a published clip always passes ``hdtf3d validate`` (audio vs
+frames, checksums, metadata, every frame).
 """
 
 from __future__ import annotations

@@ -81,13 +81,13 @@ def test_animate_camera_follows_the_source_frame_by_frame(trained_run: Path, geo
     cams = tmp_path / "cams"
     cams.mkdir()
     write_clip(cams, "spkA_000", "train", n=40, seed=0, geometry=geometry, moving_camera=True)
-    src = read_shard(cams / "spkA_000.parquet")
+    src = read_shard(_pq(cams, "spkA_000"))
     src_rot, src_tr = src.array("cam_rotation"), src.array("cam_translation")
     span = float(src.array("timestamp_s")[-1])  # 39 / 25 = 1.56 s
     audio = tmp_path / "talk.wav"
     _tone_wav(audio, 2.5 * span)  # longer than the camera clip: ping-pong
     out = tmp_path / "anim.parquet"
-    summary = animate(audio, trained_run / "last.pt", cams / "spkA_000.parquet", cams / "spkA_000.parquet",
+    summary = animate(audio, trained_run / "last.pt", _pq(cams, "spkA_000"), _pq(cams, "spkA_000"),
                       out, geometry, AnimateConfig(fps=25.0))
     assert summary["camera_pingpong"] is True and validate_shard(out) == []
     s = read_shard(out)
@@ -99,7 +99,7 @@ def test_animate_camera_follows_the_source_frame_by_frame(trained_run: Path, geo
     assert np.allclose(rot[78:], src_rot[:s.num_frames - 78], atol=1e-5)
     # another fps: the camera is interpolated at the output times
     out30 = tmp_path / "anim30.parquet"
-    animate(audio, trained_run / "last.pt", cams / "spkA_000.parquet", cams / "spkA_000.parquet", out30,
+    animate(audio, trained_run / "last.pt", _pq(cams, "spkA_000"), _pq(cams, "spkA_000"), out30,
             geometry, AnimateConfig(fps=30.0))
     s30 = read_shard(out30)
     t30 = s30.array("timestamp_s")[:40]

@@ -178,7 +178,7 @@ def test_track_bad_input(case: Case, inputs: dict[str, Path], tmp_path: Path) ->
     assert report.ok, [str(p) for p in report.problems]
     assert CliRunner().invoke(main, ["validate", str(out)]).exit_code == 0
     assert not [p for p in _leftovers(out) if p.startswith(".incoming")]
-    shard = read_shard(next(out.glob("*.parquet")))
+    shard = read_shard(next(out.glob("frames/*.parquet")))
     if case.reason:  # partial input: recorded in the metadata too
         source, audio = shard.metadata["source"], shard.metadata["audio"]
         recorded = "truncated" in source or source["decode"]["skipped_video_packets"] > 0
@@ -189,7 +189,7 @@ def test_audio_fit_is_recorded(inputs: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "out"
     result = CliRunner().invoke(main, ["track", str(inputs["aac16k.mp4"]), "-o", str(out), "--no-progress"])
     assert result.exit_code == 0, result.stderr
-    audio = read_shard(out / "aac16k.parquet").metadata["audio"]
+    audio = read_shard(out / "frames" / "aac16k.parquet").metadata["audio"]
     assert audio["num_samples"] == round(13 / 25 * 16000)  # exactly the frames' span
     assert audio["trimmed_samples"] == audio["source_num_samples"] - audio["num_samples"] > 0
     assert audio["padded_samples"] == 0
@@ -208,7 +208,7 @@ def test_subprocess_png_still_named_mp4_and_option_tracebacks(
     """A real process: PyAV's side-data double free was a SIGSEGV, option errors were tracebacks."""
     ok = _run(["track", str(inputs["still_png.mp4"]), "-o", str(tmp_path / "still"), "--no-progress"])
     assert ok.returncode == 0, ok.stderr
-    assert read_shard(tmp_path / "still" / "still_png.parquet").num_frames == 1
+    assert read_shard(tmp_path / "still" / "frames" / "still_png.parquet").num_frames == 1
     bad = _run(["track", str(inputs["start_nan.mp4"]), "-o", str(tmp_path / "nan"), "--start", "nan"])
     assert bad.returncode == EXIT_USAGE and "Traceback" not in bad.stderr
     assert not (tmp_path / "nan").exists()
@@ -228,7 +228,7 @@ def test_ctrl_c_exits_130_and_leaves_nothing(tmp_path: Path) -> None:
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == EXIT_INTERRUPTED, err
     assert "Traceback" not in err and "interrupted" in err
-    assert not list(out.glob("*.parquet")) and not list(out.glob(".incoming*"))
+    assert not list(out.glob("frames/*.parquet")) and not list(out.glob(".incoming*"))
 
 
 def test_dataset_over_a_folder_of_bad_inputs(inputs: dict[str, Path], tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ import torch
 from click.testing import CliRunner
 
 from hdtf3d.cli import main
+from hdtf3d.shards.layout import shard_paths
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
 from hdtf3d.train.config import DataConfig, TrainConfig
@@ -62,20 +63,20 @@ def test_tiny_training_on_real_tracked_frames(real_shards: Path, tmp_path: Path)
     for name in ("model", "mean", "shifted"):
         assert all(np.isfinite(m[name][k]) for k in ("LDE", "EDE", "LDE_mm", "EVE_mm")), name
     anim = tmp_path / "anim" / "talk.parquet"
-    _run(["animate", str(real_shards / "hdtf_RD_Radio34_001.wav"), "--checkpoint", str(s1 / "last.pt"),
+    test_wav, test_shard = shard_paths(real_shards, "hdtf_RD_Radio34_001")[::-1]
+    _run(["animate", str(test_wav), "--checkpoint", str(s1 / "last.pt"),
           "--reference", str(DEMO_CLIP), "--reference-seconds", "0.5", "--camera-from",
-          str(real_shards / "hdtf_RD_Radio34_001.parquet"), "-o", str(anim)])
+          str(test_shard), "-o", str(anim)])
     assert validate_shard(anim) == []
     shard = read_shard(anim)
-    src_cam = read_shard(real_shards / "hdtf_RD_Radio34_001.parquet").array("cam_rotation")
+    src_cam = read_shard(test_shard).array("cam_rotation")
     assert np.allclose(shard.array("cam_rotation"), src_cam, atol=1e-5)  # same fps: frame for frame
     assert shard.metadata["source"]["reference"] == str(DEMO_CLIP)
     image = tmp_path / "face.png"  # a still image as the reference: a one-frame track
     with av.open(str(DEMO_CLIP)) as c:
         next(c.decode(video=0)).to_image().save(image)
-    test_clip = real_shards / "hdtf_RD_Radio34_001"
-    still = _run(["animate", f"{test_clip}.wav", "--checkpoint", str(s1 / "last.pt"), "--reference",
-                  str(image), "--camera-from", f"{test_clip}.parquet", "-o", str(tmp_path / "s.parquet")])
+    still = _run(["animate", str(test_wav), "--checkpoint", str(s1 / "last.pt"), "--reference",
+                  str(image), "--camera-from", str(test_shard), "-o", str(tmp_path / "s.parquet")])
     assert still["frames"] == shard.num_frames
     video = tmp_path / "anim.mp4"
     _run(["render", str(anim), "-o", str(video)])

@@ -8,8 +8,8 @@ set -euo pipefail
 OUT=${1:-runs/proof}
 HDTF3D=${2:-.venv/bin/hdtf3d}
 MEDIA=${3:-../shared/media}
-STEPS1=${STEPS1:-1500}
-STEPS2=${STEPS2:-300}
+STEPS1=${STEPS1:-300}
+STEPS2=${STEPS2:-60}
 mkdir -p "$OUT"
 cat > "$OUT/split.txt" <<SPLIT
 hdtf_RD_Radio34_000 train
@@ -18,6 +18,7 @@ vrt_face4 test
 SPLIT
 "$HDTF3D" dataset "$MEDIA/hdtf_RD_Radio34_000.mp4" "$MEDIA/lp_s18_1280x720.mp4" "$MEDIA/vrt_face4.mp4" \
     -o "$OUT/shards" --split-file "$OUT/split.txt" --workers 1
+rm -rf "$OUT/s1" "$OUT/s2"  # the dataset step resumes (skips clips already tracked); training restarts
 "$HDTF3D" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --lr 1e-3 --json > "$OUT/s1.json"
 "$HDTF3D" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/last.pt" --steps "$STEPS2" \
     --lr 1e-4 --json > "$OUT/s2.json"

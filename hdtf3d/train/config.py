@@ -17,7 +17,7 @@ class ModelConfig:
     mel_bins: int = 80  #: mel bins
     conv_channels: tuple[int, ...] = (16, 32, 64)  #: channels of each conv stage of the audio encoder
     res_blocks: int = 1  #: residual blocks after each strided conv stage
-    first_stride: int = 1  #: stride of the first conv stage (Wav2Lip: 1; 2 makes a 4x cheaper encoder)
+    first_stride: int = 2  #: stride of the first conv stage (Wav2Lip and the paper preset: 1; 2: ~3x cheaper)
     audio_dim: int = 128  #: per-frame audio feature a'_t (paper: 512)
     model_dim: int = 128  #: transformer width d
     heads: int = 4  #: attention heads
@@ -34,8 +34,9 @@ class ModelConfig:
     @classmethod
     def paper(cls, num_styles: int) -> ModelConfig:
         """Sizes closer to the paper (Wav2Lip-like encoder, 512-d audio feature)."""
-        return cls(conv_channels=(32, 64, 128, 256), res_blocks=2, audio_dim=512, model_dim=512, heads=8,
-                   layers=4, ff_dim=1024, dropout=0.1, num_styles=num_styles, style_dim=64, head_hidden=256)
+        return cls(conv_channels=(32, 64, 128, 256), res_blocks=2, first_stride=1, audio_dim=512,
+                   model_dim=512, heads=8, layers=4, ff_dim=1024, dropout=0.1, num_styles=num_styles,
+                   style_dim=64, head_hidden=256)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -23,6 +23,7 @@ from hdtf3d.errors import AssetError, MediaError, ShardError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.media.audio import load_audio
 from hdtf3d.media.decode import iter_frame_batches
+from hdtf3d.shards.layout import wav_for_shard
 from hdtf3d.shards.reader import Shard, read_shard
 from hdtf3d.viz.draw import DEFAULT_STYLE, OverlayStyle, contact_sheet, draw_overlay, mesh_edges
 from hdtf3d.viz.geometry import FrameParams, posed_pixels
@@ -104,10 +105,11 @@ def _overlays(
 
 
 def shard_wav(shard_path: Path, metadata: dict) -> Path | None:
-    """The shard's audio file (None when it has none or the file is missing)."""
-    name = metadata.get("audio", {}).get("file")
-    wav = shard_path.parent / name if name else None
-    return wav if wav is not None and wav.exists() else None
+    """The shard's audio file through the folder layout (None when it has none or the file is missing)."""
+    if not metadata.get("audio", {}).get("present", True):
+        return None
+    wav = wav_for_shard(shard_path)
+    return wav if wav.exists() else None
 
 
 def _side_by_side(left: np.ndarray, right: np.ndarray) -> np.ndarray:

@@ -19,9 +19,9 @@ SPLIT
 "$HDTF3D" dataset "$MEDIA/hdtf_RD_Radio34_000.mp4" "$MEDIA/lp_s18_1280x720.mp4" "$MEDIA/vrt_face4.mp4" \
     -o "$OUT/shards" --split-file "$OUT/split.txt" --workers 1
 rm -rf "$OUT/s1" "$OUT/s2"  # the dataset step resumes (skips clips already tracked); training restarts
-"$HDTF3D" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --lr 1e-3 --json > "$OUT/s1.json"
+"$HDTF3D" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --lr 1e-3 --threads 1 --json > "$OUT/s1.json"
 "$HDTF3D" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/last.pt" --steps "$STEPS2" \
-    --lr 1e-4 --json > "$OUT/s2.json"
+    --lr 1e-4 --threads 1 --json > "$OUT/s2.json"
 for run in s1 s2; do
     "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split test --json > "$OUT/eval_$run.json"
     "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split test

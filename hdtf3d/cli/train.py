@@ -66,6 +66,8 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
               help="Start a new run from this checkpoint's weights (e.g. stage 2 from stage 1).")
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=100, show_default=True,
               help="Steps between checkpoints (one is always written at the end).")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="CPU threads for torch (default: torch's choice; 1 is faster on a busy machine).")
 @click.option("--preset", type=click.Choice(["cpu", "paper"]), default="cpu", show_default=True,
               help="Network and batch sizes: the paper's, or a small CPU-friendly network (the network "
                    "size is ignored with --resume/--init, which keep the checkpoint's).")
@@ -73,8 +75,8 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
 @one_line_errors
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float, stage: int,
-              seed: int, resume: bool, init: Path | None, checkpoint_every: int, preset: str,
-              assets_dir: Path | None, as_json: bool) -> None:
+              seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
+              preset: str, assets_dir: Path | None, as_json: bool) -> None:
     from hdtf3d.train.config import PRESET_BATCH, TrainConfig, preset_model
     from hdtf3d.train.trainer import train
 
@@ -82,6 +84,10 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
         raise click.UsageError("--resume and --init exclude each other")
     if batch_size is None:
         batch_size = PRESET_BATCH[preset][stage]
+    if threads is not None:
+        from hdtf3d import threads as thread_budget
+
+        thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
     config = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, stage=stage, seed=seed,
                          checkpoint_every=checkpoint_every)
     geometry = _geometry(assets_dir)[0] if stage == 2 else None

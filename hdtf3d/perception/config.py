@@ -58,8 +58,8 @@ class PerceptionConfig:
 class CropConfig:
     """DECA/EMOCA-style square crop around the landmarks for the encoders.
 
-    DECA's ``bbox2point(type='kpt68')`` (EMOCA uses the same for MediaPipe landmarks): side =
-    mean(box w, box h) * 1.1, centred on the landmark box, then scaled by 1.25.
+    DECA's ``bbox2point(type='kpt68')`` on the box of 68 FAN/iBUG landmarks (as EMOCA's video
+    pipeline): side = mean(box w, box h) * 1.1, centred on the landmark box, then scaled by 1.25.
     """
 
     size: int = 224  #: output side, pixels
@@ -67,3 +67,4 @@ class CropConfig:
     box_factor: float = 1.1  #: DECA's landmark-box enlargement before ``scale``
     box_side: str = "mean"  #: "mean" (DECA/EMOCA) or "max" of the landmark box width and height
     centre_shift_y: float = 0.0  #: centre shift down, as a fraction of the side (DECA kpt68: 0)
+    box_points: str = "ibug68"  #: box from "ibug68" (EMOCA's 68 points, via MediaPipe) or "all" points

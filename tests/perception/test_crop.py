@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from hdtf3d.perception import CropConfig, FaceTracker, PerceptionModels, make_encoder_crops
-from hdtf3d.perception.crop import crop_rects
+from hdtf3d.perception.crop import IBUG68_FROM_MEDIAPIPE, box_points, crop_rects, ibug68_from_mediapipe
 from hdtf3d.perception.roi import apply_affine
 from hdtf3d.types import FaceTrack, FrameBatch
 
@@ -61,8 +61,24 @@ def test_real_landmarks_map_into_crop(models: PerceptionModels, demo_clip: Path,
     track = FaceTracker(models).run(frames)
     crops = make_encoder_crops(frames, track, CropConfig())
     assert crops.valid.all()
-    mapped = apply_affine(track.landmarks.astype(np.float64), crops.affine)
+    points = ibug68_from_mediapipe(track.landmarks.astype(np.float64))
+    mapped = apply_affine(points, crops.affine)
     assert (mapped > 0).all() and (mapped < 224).all()
-    # the face fills the crop like DECA's: landmark box mean side = 224 / (1.1 * 1.25) pixels
+    # the face fills the crop like DECA's: 68-point box mean side = 224 / (1.1 * 1.25) pixels
     side = (mapped.max(1) - mapped.min(1)).mean(1)
     np.testing.assert_allclose(side, 224 / (1.1 * 1.25), rtol=1e-6)
+
+
+def test_ibug68_box_vs_all_points_on_the_demo_clip(models: PerceptionModels, demo_clip: Path,
+                                                   read_frames: Callable[[Path, int], FrameBatch]) -> None:
+    """The measured difference the README quotes (all 200 frames: the 478-point box is 8.1 % larger,
+    1.069-1.095, and its centre 5.2 % of the side higher); checked here on 20 frames."""
+    frames = read_frames(demo_clip, 20)
+    lm = FaceTracker(models).run(frames).landmarks.astype(np.float64)
+    assert ibug68_from_mediapipe(lm).shape == (20, 68, 2) and len(IBUG68_FROM_MEDIAPIPE) == 68
+    c68, s68 = crop_rects(box_points(lm, CropConfig()), CropConfig())
+    c_all, s_all = crop_rects(box_points(lm, CropConfig(box_points="all")), CropConfig())
+    ratio, up = s_all / s68, (c68[:, 1] - c_all[:, 1]) / s68
+    assert 1.06 < ratio.mean() < 1.10, ratio.mean()
+    assert 0.04 < up.mean() < 0.065, up.mean()
+    assert np.abs(c68[:, 0] - c_all[:, 0]).max() < 0.01 * s68.min()  # no sideways shift

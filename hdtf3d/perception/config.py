@@ -17,7 +17,7 @@ class DetectorConfig:
     nms_iou: float = 0.3  #: weighted-NMS overlap threshold (MediaPipe: 0.3)
     score_clip: float = 100.0  #: logits are clipped to +-this before the sigmoid
     short_range_fallback: bool = True  #: run short-range when full-range finds nothing
-    upside_down: bool = True  #: also detect on the frame turned 180 deg; keep that if it scores higher
+    upside_down: bool = True  #: also start from the frame turned 180 deg; the higher mesh presence wins
 
 
 @dataclass(frozen=True)

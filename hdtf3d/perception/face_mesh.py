@@ -32,12 +32,14 @@ class MeshResult:
 
     points: (468, 2) frame pixels.  z: (468,) relative depth in frame pixels (smaller = nearer).
     presence: face-presence probability in [0, 1].  roi: the rect the mesh was run on.
+    logit: the presence logit (clipped to +-100; it still orders results whose presence rounds to 1).
     """
 
     points: np.ndarray
     z: np.ndarray
     presence: float
     roi: RotatedRect
+    logit: float = float("nan")
 
 
 def roi_from_detection(keypoints: np.ndarray, box: np.ndarray, scale: float) -> RotatedRect:
@@ -71,4 +73,4 @@ class FaceMesh:
         logit = float(np.clip(self.model.output_by_size(outs, 1)[0], -100.0, 100.0))
         points = apply_affine(raw[:, :2], invert_affine(affine))
         z = raw[:, 2] / affine_scale(affine)
-        return MeshResult(points, z, 1.0 / (1.0 + np.exp(-logit)), roi)
+        return MeshResult(points, z, 1.0 / (1.0 + np.exp(-logit)), roi, logit)

@@ -6,6 +6,12 @@ drops below ``min_presence``, the landmark box collapses or the plausibility che
 detector (full-range, short-range as fallback) and start from the detection ROI.  Among several
 detections the primary face is the largest/most central one at the start of the clip and, after
 that, the one overlapping the last tracked box (continuity), so a clip keeps one identity.
+
+Upside-down faces: BlazeFace gives the roll of a face turned by up to ~90 deg, but on a face turned
+180 deg it returns upright eye keypoints, so the mesh would be laid upright over it (and accepted).
+With ``detector.upside_down`` every detection step also detects on the frame turned 180 deg; both
+starts are meshed and the one with the higher face-presence logit wins (the mesh run the right way
+up scores higher in every case we measured: 128 px to 720p, upright and turned).
 """
 
 from __future__ import annotations
@@ -70,6 +76,7 @@ class _Face:
     z: np.ndarray  # (478,)
     presence: float
     box: np.ndarray  # (4,) xyxy of the 468 mesh points
+    logit: float  # face-presence logit of the mesh
 
 
 class FaceTracker:
@@ -91,22 +98,7 @@ class FaceTracker:
         self._since_detect = 0
 
     def detect(self, image: np.ndarray) -> Detections:
-        """All faces in ``image (H, W, 3)`` uint8: full-range, then short-range if it found none.
-
-        BlazeFace gives the roll of a face turned by up to ~90 deg, but on an upside-down face it
-        returns upright eye keypoints (and a lower score), so the mesh would be laid upright over it.
-        With ``detector.upside_down`` the frame turned by 180 deg is searched too and its detections
-        (mapped back) are kept when their best score is higher: the ROI then carries the 180 deg roll
-        and the mesh, and the tracking that follows it, are the right way round.
-        """
-        dets = self._detect(image)
-        if self.config.detector.upside_down:
-            turned = self._detect(np.ascontiguousarray(image[::-1, ::-1]))
-            if len(turned) and (len(dets) == 0 or turned.scores.max() > dets.scores.max()):
-                dets = turned.turned_180(image.shape[1], image.shape[0])
-        return dets
-
-    def _detect(self, image: np.ndarray) -> Detections:
+        """All faces in ``image (H, W, 3)`` uint8: full-range, then short-range if it found none."""
         dets = self.full.detect(image)
         if len(dets) == 0 and self.config.detector.short_range_fallback:
             dets = self.short.detect(image)
@@ -143,16 +135,31 @@ class FaceTracker:
         if face is None:
             dets = self.detect(image)
             num_faces, self._since_detect = len(dets), 0
-            for k in self._preference(dets, image.shape[1], image.shape[0]):
-                roi = roi_from_detection(dets.keypoints[k], dets.boxes[k], cfg.roi_scale_detection)
-                face = self._accept(image, self.mesh.run(image, roi))
-                if face is not None:
-                    self._det_score = float(dets.scores[k])
-                    break
+            face = self._start(image, dets)
+            if cfg.detector.upside_down:
+                h, w = image.shape[:2]
+                turned = self.detect(np.ascontiguousarray(image[::-1, ::-1])).turned_180(w, h)
+                score = self._det_score
+                other = self._start(image, turned)
+                if other is not None and (face is None or other.logit > face.logit):
+                    face = other
+                else:
+                    self._det_score = score
         self._prev = None if face is None else face.points
         if face is not None:
             self._last_box = face.box
         return face, num_faces
+
+    def _start(self, image: np.ndarray, dets: Detections) -> _Face | None:
+        """The first acceptable mesh over the detections, most likely primary face first."""
+        cfg = self.config
+        for k in self._preference(dets, image.shape[1], image.shape[0]):
+            roi = roi_from_detection(dets.keypoints[k], dets.boxes[k], cfg.roi_scale_detection)
+            face = self._accept(image, self.mesh.run(image, roi))
+            if face is not None:
+                self._det_score = float(dets.scores[k])
+                return face
+        return None
 
     def _accept(self, image: np.ndarray, mesh: MeshResult) -> _Face | None:
         """Iris + checks on a mesh result; None when the face is lost or implausible."""
@@ -171,7 +178,7 @@ class FaceTracker:
         points, z = assemble_478(mesh.points, mesh.z, iris_pts, iris_z)
         if cfg.plausibility.enabled and not check_face(points, cfg.plausibility).ok:
             return None
-        return _Face(points, z, float(mesh.presence), np.concatenate([lo, hi]))
+        return _Face(points, z, float(mesh.presence), np.concatenate([lo, hi]), float(mesh.logit))
 
     def _preference(self, dets: Detections, width: int, height: int) -> list[int]:
         """Detection indices, most likely primary face first."""

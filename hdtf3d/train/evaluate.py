@@ -20,6 +20,7 @@ still mean baseline).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -46,7 +47,7 @@ READINGS = {
 }
 
 
-def train_mean(shard_dir: Any) -> tuple[np.ndarray, np.ndarray, int]:
+def train_mean(shard_dir: Path) -> tuple[np.ndarray, np.ndarray, int]:
     """Mean psi (50,) and jaw (3,) over the usable frames of the train split, and the frame count."""
     sums, count = None, 0
     for _clip_id, shard, _wav, split, _speaker in manifest_clips(shard_dir)[0]:
@@ -78,7 +79,7 @@ def _openings(lips: torch.Tensor, pairs: np.ndarray) -> np.ndarray:
     return torch.linalg.norm(lips[:, p[:, 0]] - lips[:, p[:, 1]], dim=-1).mean(-1).numpy()
 
 
-def evaluate(checkpoint: Any, shard_dir: Any, geometry: FaceGeometry, split: str = "test", style: int = 0,
+def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: str = "test", style: int = 0,
              batch_size: int = 16) -> dict[str, Any]:
     """Metrics of the model and both baselines on ``split`` (test, train or all) of ``shard_dir``."""
     if split not in SPLITS:

@@ -12,10 +12,12 @@ predictions are scored on the same windows against the tracked psi/jaw, posed wi
   the last with the first): real, plausibly-moving lips at the wrong time. Clips with a single window
   have no such partner and are left out of this baseline only (its ``windows`` count says how many).
 
-Every predictor reports both readings (see :mod:`hdtf3d.train.metrics`) and ``mouth_open_r``: the
+Every predictor reports both readings (see :mod:`hdtf3d.train.metrics`), ``mouth_open_r``: the
 Pearson correlation, over all scored frames, between predicted and tracked inner-lip opening (mean
-distance of the paired inner upper/lower lip points of the posed meshes); NaN where undefined (the
-still mean baseline).
+distance of the paired inner upper/lower lip points of the posed meshes), and
+``mouth_open_r_detected``: the same against the opening of the detected MediaPipe landmarks (face-box
+units, frames with landmarks), which does not depend on how well the tracker's parameters fit them.
+None where undefined (the still mean baseline).
 """
 
 from __future__ import annotations
@@ -74,9 +76,30 @@ def _no_windows_message(split: str, window: int, clips_in_split: int) -> str:
 
 
 def _openings(lips: torch.Tensor, pairs: np.ndarray) -> np.ndarray:
-    """Lip points (N, K, 3), pairs (P, 2) -> (N,) mean distance of the pairs."""
+    """Lip points (N, K, D), pairs (P, 2) -> (N,) mean distance of the pairs."""
     p = torch.as_tensor(pairs)
     return torch.linalg.norm(lips[:, p[:, 0]] - lips[:, p[:, 1]], dim=-1).mean(-1).numpy()
+
+
+def _detected_openings(batch: dict[str, torch.Tensor], pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Detected inner-lip opening per frame in face-box units (B*T,) and its validity mask (B*T,)."""
+    b, t = batch["lip_mask"].shape
+    lips = torch.nan_to_num(batch["lips_px"]).reshape(b * t, -1, 2)
+    box = torch.nan_to_num(batch["face_box"]).reshape(b * t, 4)
+    side = torch.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]).clamp(min=1e-6)
+    ok = batch["lip_mask"].reshape(-1).numpy() & (len(pairs) > 0)
+    return _openings(lips, pairs) / side.numpy(), ok
+
+
+def _r(pred: list[np.ndarray], ref: list[np.ndarray], ok: list[np.ndarray] | None = None) -> float | None:
+    if not pred:
+        return None
+    p, q = np.concatenate(pred), np.concatenate(ref)
+    if ok is not None:
+        keep = np.concatenate(ok)
+        p, q = p[keep], q[keep]
+    r = pearson_r(p, q)
+    return None if np.isnan(r) else r
 
 
 def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: str = "test", style: int = 0,
@@ -95,9 +118,12 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
     except ShardError as err:
         raise ShardError(shard_dir, _no_windows_message(split, t, len(in_split))) from err
     mean_e, mean_j, mean_frames = train_mean(shard_dir)
-    pairs = geometry.opening_pairs()
+    pairs, det_pairs = geometry.opening_pairs(), geometry.opening_pairs(geometry.mouth_ids)
     rows: dict[str, list[dict[str, float]]] = {k: [] for k in PREDICTORS}
-    opening: dict[str, list[np.ndarray]] = {k: [] for k in (*PREDICTORS, "gt", "gt_shifted")}
+    opening: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}
+    gt: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}  # tracked opening aligned with each
+    det: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}  # detected opening aligned with each
+    det_ok: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}
     with torch.no_grad():
         for c, clip in enumerate(ds.clips):
             first, last = int(ds._offsets[c]), int(ds._offsets[c + 1])
@@ -117,15 +143,17 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
                 }
                 gv = geometry.window_vertices(batch, batch["expression"], batch["pose_jaw"])
                 gl = geometry.lips(gv)
-                opening["gt"].append(_openings(gl, pairs))
+                gt_open = _openings(gl, pairs)
+                det_open, det_valid = _detected_openings(batch, det_pairs)
                 for name, (e, j) in preds.items():
                     if name == "shifted" and last - first < 2:
                         continue
                     pv = geometry.window_vertices(batch, e, j)
                     pl = geometry.lips(pv)
                     opening[name].append(_openings(pl, pairs))
-                    if name == "shifted":
-                        opening["gt_shifted"].append(opening["gt"][-1])
+                    gt[name].append(gt_open)
+                    det[name].append(det_open)
+                    det_ok[name].append(det_valid)
                     for w in range(n):
                         s = slice(w * t, (w + 1) * t)
                         rows[name].append(window_metrics(pl[s].numpy(), gl[s].numpy(), pv[s].numpy(),
@@ -138,18 +166,19 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
         got = rows[name]
         summary: dict[str, float | int | None] = {
             k: (float(np.mean([w[k] for w in got])) if got else None) for k in (got[0] if got else {})}
-        gt_key = "gt_shifted" if name == "shifted" else "gt"
-        r = pearson_r(np.concatenate(opening[name]), np.concatenate(opening[gt_key])) if got else float("nan")
-        summary["mouth_open_r"] = None if np.isnan(r) else r
+        summary["mouth_open_r"] = _r(opening[name], gt[name])
+        summary["mouth_open_r_detected"] = _r(opening[name], det[name], det_ok[name])
         summary["windows"] = len(got)
         result[name] = summary
     return result
 
 
-METRIC_ROWS = (("LDE", "paper, m"), ("LVE", "paper, m"), ("EDE", "paper, m"), ("EVE", "paper, m"),
+METRIC_ROWS: tuple[tuple[str, str], ...] = (
+               ("LDE", "paper, m"), ("LVE", "paper, m"), ("EDE", "paper, m"), ("EVE", "paper, m"),
                ("LDE_mm", "per-vertex mean, mm"), ("LVE_mm", "per-vertex mean, mm/frame"),
                ("EDE_mm", "per-vertex mean, mm"), ("EVE_mm", "per-vertex mean, mm/frame"),
-               ("mouth_open_r", "Pearson r, predicted vs tracked opening"))
+               ("mouth_open_r", "Pearson r, predicted vs tracked opening"),
+               ("mouth_open_r_detected", "Pearson r, predicted vs detected opening"))
 
 
 def format_table(result: dict[str, Any]) -> list[str]:

@@ -105,9 +105,10 @@ class FaceGeometry:
         """vertices (B, V, 3) -> inner-lip points (B, K, 3)."""
         return self.landmarks(vertices)[:, torch.as_tensor(self.lip_rows)]
 
-    def opening_pairs(self) -> np.ndarray:
-        """(P, 2) columns of :meth:`lips` pairing inner-upper with inner-lower points (corners left out)."""
-        col = {int(i): c for c, i in enumerate(self.lip_ids)}
+    def opening_pairs(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """(P, 2) columns of a point set with MediaPipe ``ids`` (default: :meth:`lips`' ``lip_ids``)
+        pairing inner-upper with inner-lower lip points (corners left out)."""
+        col = {int(i): c for c, i in enumerate(self.lip_ids if ids is None else ids)}
         pairs = [(col[u], col[lo]) for u, lo in zip(MP_INNER_LIP_UPPER[1:-1], MP_INNER_LIP_LOWER[1:-1],
                                                     strict=True) if u in col and lo in col]
         return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)

@@ -161,18 +161,18 @@ def _check_entry(clip_id: str, entry: Any, layout: ShardLayout, out: Problems) -
 
 def _compare(clip_id: str, entry: dict[str, Any], info: ShardInfo, out: Problems) -> None:
     """Shard facts vs its manifest entry (problems are reported against the shard file)."""
-    if entry["rows"] != info.num_rows:
-        out.add(None, f"rows {info.num_rows} != manifest rows {entry['rows']}")
+    if entry["rows"] != info.num_rows:  # repr: a string "75" must not read as the number 75
+        out.add(None, f"rows {info.num_rows} != manifest rows {entry['rows']!r}")
     fps = info.metadata.get("fps")
     if isinstance(fps, (int, float)) and fps != entry["fps"]:
-        out.add("metadata.fps", f"fps {fps} != manifest fps {entry['fps']}")
+        out.add("metadata.fps", f"fps {fps} != manifest fps {entry['fps']!r}")
     if isinstance(fps, (int, float)) and fps > 0 and math.isfinite(info.last_timestamp_s):
         duration = frames_duration(info.last_timestamp_s, fps)
         if (
             not isinstance(entry["duration_s"], (int, float))
             or abs(duration - entry["duration_s"]) > DURATION_TOL_S
         ):
-            out.add(None, f"duration {duration:.6f}s != manifest duration_s {entry['duration_s']}")
+            out.add(None, f"duration {duration:.6f}s != manifest duration_s {entry['duration_s']!r}")
     if "track" not in entry:
         return  # a version-1 entry repeats nothing else from the footer
     facts = footer_facts(info.metadata)

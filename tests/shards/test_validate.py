@@ -274,6 +274,7 @@ def test_wav_format_and_truncation(shard_dir: Path) -> None:
     ("edit", "file", "column", "reason"),
     [
         (lambda d: d["clips"]["clip_a"].update(rows=41), A, None, "rows 40 != manifest rows 41"),
+        (lambda d: d["clips"]["clip_a"].update(rows="40"), A, None, "rows 40 != manifest rows '40'"),
         (lambda d: d["clips"]["clip_b"].update(parquet_sha256="0" * 64), "clip_b.parquet", None, "sha256"),
         (lambda d: d["clips"]["clip_a"].update(wav_sha256="0" * 64), "clip_a.wav", None, "wav sha256"),
         (lambda d: d["clips"].pop("clip_b"), "clip_b.parquet", None, "shard not listed in manifest"),

@@ -202,3 +202,24 @@ def test_truncated_audio(tmp_path: Path, make_video, synth) -> None:
     partial = load_audio(cut, allow_truncated=True)
     assert partial is not None and 0 < len(partial.samples) < 2 * 16000
     assert err.value.frames_decoded == len(partial.samples)
+
+
+def test_corrupt_audio_packet_is_skipped_as_silence_in_place(make_audio, synth) -> None:
+    """A packet the decoder rejects: the rest still decodes and keeps its time (silence in the gap)."""
+    import av
+
+    tone = synth.sine(16000, 1.0, freq=1000.0, amp=0.5)
+    path = make_audio("aac_bad_packet.mp4", np.stack([tone]), 16000, "aac", "fltp")
+    with av.open(str(path)) as c:
+        where = [(p.pos, p.size) for p in c.demux(audio=0) if p.size]
+    data = bytearray(path.read_bytes())
+    pos, size = where[6]
+    data[pos : pos + size] = b"\xff" * size
+    bad = path.with_name("aac_bad_packet_x.mp4")
+    bad.write_bytes(bytes(data))
+    clean, broken = load_audio(path), load_audio(bad)
+    assert clean is not None and broken is not None
+    assert clean.skipped_packets == 0 and broken.skipped_packets >= 1
+    assert abs(len(broken.samples) - len(clean.samples)) <= 1024  # nothing after the gap moved
+    tail = slice(12000, 15000)  # well after the bad packet (~0.4 s): the same samples as the clean file
+    np.testing.assert_allclose(broken.samples[tail], clean.samples[tail], atol=0.02)

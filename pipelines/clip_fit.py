@@ -20,9 +20,16 @@ from hdtf3d.fitting.camera import fit_camera
 from hdtf3d.fitting.config import KalmanGroupConfig
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
-from hdtf3d.fitting.projection import focal_from_fov, seed_from_weak_perspective, weak_perspective_full
+from hdtf3d.fitting.lip_metrics import lip_residual_px, lip_signal
+from hdtf3d.fitting.projection import (
+    focal_from_fov,
+    project_points,
+    seed_from_weak_perspective,
+    weak_perspective_full,
+)
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
 from hdtf3d.types import EncoderCrops, FaceTrack, FlameCodes, FrameBatch
+from pipelines.clip_landmark_fit import LandmarkStage, landmark_stage, model_points, stored_camera
 
 if TYPE_CHECKING:
     from pipelines.track import TrackConfig
@@ -93,6 +100,7 @@ class FittedClip:
     columns: dict[str, np.ndarray]
     identity: dict[str, Any]
     stats: dict[str, Any]
+    fit_info: dict[str, Any] = field(default_factory=dict)  #: metadata ``expression_fit``
 
 
 def _model_landmarks(
@@ -140,9 +148,13 @@ def fit_and_smooth(
     face: FaceAssets,
     config: TrackConfig,
     timer: StageTimer,
+    encoders_informative: bool = False,
 ) -> FittedClip:
-    """Smooth the encoder's motion parameters, fit the perspective camera against the 2D landmarks with
-    that (smoothed) geometry, then smooth the camera: the stored camera and stored geometry agree."""
+    """Smooth the encoder's motion parameters; with ``config.landmark_fit.enabled`` fit expression, jaw,
+    eyes and the clip shape to the landmarks and smooth them (pipelines.clip_landmark_fit); then fit
+    the perspective camera against the 2D landmarks with that (smoothed) geometry, and smooth the
+    camera: the stored camera and stored geometry agree. ``encoders_informative``: the encoder
+    outputs carry information (real weights), so the fit's priors may use them."""
     found = arrays["face_found"]
     n = found.shape[0]
     ts = arrays["timestamps_s"]
@@ -152,32 +164,47 @@ def fit_and_smooth(
         expression_c, _ = _smooth(arrays["expression_coarse"], found, sm["expression"], ts)
         jaw, gated_j = _smooth(arrays["pose_jaw"], found, sm["jaw"], ts)
 
-    with timer("fit"):
-        data, emb = face.data, face.embedding
-        model = face.model(arrays["shape"].shape[1], arrays["expression"].shape[1])
-        identity_shape = clip_identity(arrays["shape"], found)
-        model_pts = _model_landmarks(
-            model, data.faces, emb, identity_shape, np.nan_to_num(expression), np.nan_to_num(jaw)
-        )
-        image_pts = arrays["landmarks"][:, emb.landmark_ids].astype(np.float64)
-        weights = mediapipe_landmark_weights()[emb.landmark_ids]
-        pp = np.asarray(config.camera.principal_point or (image_size[0] / 2, image_size[1] / 2), np.float64)
-        seed_focal = focal_from_fov(config.camera.fov_deg, image_size[0])
-        seed = np.full((n, 3), np.nan)
-        seed[found] = seed_from_weak_perspective(
-            arrays["cam_weak"][found], arrays["crop_affine"][found], seed_focal, pp
-        )
-        cam = fit_camera(
-            model_pts, image_pts, found, weights, image_size, config.camera,
-            seed_translation=seed, seed_focal_px=seed_focal,
-        )  # fmt: skip
+    data, emb = face.data, face.embedding
+    image_pts = arrays["landmarks"][:, emb.landmark_ids].astype(np.float64)
+    weights = mediapipe_landmark_weights()[emb.landmark_ids]
+    pp = np.asarray(config.camera.principal_point or (image_size[0] / 2, image_size[1] / 2), np.float64)
+    seed_focal = focal_from_fov(config.camera.fov_deg, image_size[0])
+    seed = np.full((n, 3), np.nan)
+    seed[found] = seed_from_weak_perspective(
+        arrays["cam_weak"][found], arrays["crop_affine"][found], seed_focal, pp
+    )
+    stage: LandmarkStage | None = None
+    if config.landmark_fit.enabled:
+        stage = landmark_stage(arrays, image_size, face, config, encoders_informative, expression, jaw,
+                               seed, seed_focal, timer)  # fmt: skip
+        identity_shape = stage.shape
+        expression, jaw = stage.expression, stage.pose_jaw
+        gated_e, gated_j = np.zeros(n, bool), np.zeros(n, bool)
+        model_pts = model_points(stage.bases, identity_shape, expression, jaw, stage.pose_eye_left,
+                                 stage.pose_eye_right)  # fmt: skip
+        cam = stored_camera(stage, model_pts, image_pts, weights, config)
+    else:
+        with timer("fit"):
+            model = face.model(arrays["shape"].shape[1], arrays["expression"].shape[1])
+            identity_shape = clip_identity(arrays["shape"], found)
+            model_pts = _model_landmarks(
+                model, data.faces, emb, identity_shape, np.nan_to_num(expression), np.nan_to_num(jaw)
+            )
+            cam = fit_camera(
+                model_pts, image_pts, found, weights, image_size, config.camera,
+                seed_translation=seed, seed_focal_px=seed_focal,
+            )  # fmt: skip
     fit_ok = found & cam.ok
 
-    with timer("smooth"):
-        rot_meas = unwrap_axis_angle(np.where(fit_ok[:, None], cam.rotation, np.nan))
-        rotation, gated_r = _smooth(rot_meas, fit_ok, sm["cam_rotation"], ts)
-        rotation = wrap_axis_angle(rotation)
-        translation, gated_t = _smooth(cam.translation, fit_ok, sm["cam_translation"], ts)
+    if stage is not None:
+        rotation, translation = stage.cam_rotation, stage.cam_translation
+        gated_r, gated_t = stage.gated_rotation, stage.gated_translation
+    else:
+        with timer("smooth"):
+            rot_meas = unwrap_axis_angle(np.where(fit_ok[:, None], cam.rotation, np.nan))
+            rotation, gated_r = _smooth(rot_meas, fit_ok, sm["cam_rotation"], ts)
+            rotation = wrap_axis_angle(rotation)
+            translation, gated_t = _smooth(cam.translation, fit_ok, sm["cam_translation"], ts)
 
     camera_defined = _defined(rotation) & _defined(translation)
     # a frame without a face is usable (interpolated) only when every smoothed group bridged it
@@ -186,6 +213,8 @@ def fit_and_smooth(
     low_conf = found & (gated | ~cam.ok | (arrays["confidence"] < config.perception.min_presence))
     posed = found | interpolated
     zeros3 = np.where(posed[:, None], np.zeros((n, 3)), np.nan)  # EMOCA predicts no neck/eye pose
+    eye_l = zeros3 if stage is None else np.where(posed[:, None], stage.pose_eye_left, np.nan)
+    eye_r = zeros3 if stage is None else np.where(posed[:, None], stage.pose_eye_right, np.nan)
     cam_rows = camera_defined & posed
     cam_weak_full = np.full((n, 3), np.nan)
     if cam_rows.any():
@@ -198,8 +227,8 @@ def fit_and_smooth(
         "expression_coarse": expression_c,
         "pose_jaw": jaw,
         "pose_neck": zeros3,
-        "pose_eye_left": zeros3,
-        "pose_eye_right": zeros3,
+        "pose_eye_left": eye_l,
+        "pose_eye_right": eye_r,
         "cam_rotation": np.where(cam_rows[:, None], rotation, np.nan),
         "cam_translation": np.where(cam_rows[:, None], translation, np.nan),
         "cam_weak_full": cam_weak_full,
@@ -232,10 +261,45 @@ def fit_and_smooth(
         "focal_source": cam.focal_source,
         "max_faces_seen": int(arrays["num_faces"].max(initial=0)),
     }  # fmt: skip
+    with timer("fit"):
+        lip_px, lip_stats = _lip_figures(arrays, emb, model_pts, columns, cam)
+    columns["lip_residual_px"] = lip_px
+    stats["lip"] = lip_stats
+    shape_method = (
+        "landmark fit: one shape for the clip (Tikhonov prior towards "
+        + (
+            "the encoders' clip median)"
+            if stage is not None and stage.info["prior_mean"] == "encoder"
+            else "zero)"
+        )
+        if stage is not None
+        else "median over frames with a tracked face"
+    )
     identity = {
         "shape": [float(x) for x in identity_shape],
         "albedo": [float(x) for x in clip_identity(arrays["albedo"], found)],
         "light_sh": [float(x) for x in clip_identity(arrays["light_sh"], found)],
-        "method": "median over frames with a tracked face; the trainer uses these clip values",
+        "method": f"shape: {shape_method}; albedo, light: median over frames with a tracked face; "
+        "the trainer uses these clip values",
     }
-    return FittedClip(columns=columns, identity=identity, stats=stats)
+    info = stage.info if stage is not None else {"expression_source": "encoder", "prior_mean": None}
+    return FittedClip(columns=columns, identity=identity, stats=stats, fit_info=info)
+
+
+def _lip_figures(
+    arrays: dict[str, np.ndarray], emb: Any, model_pts: np.ndarray, columns: dict[str, np.ndarray], cam: Any
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Per-frame ``lip_residual_px`` (N,) and the clip's lip figures (hdtf3d.fitting.lip_metrics) of
+    the stored geometry posed by the stored camera."""
+    n = model_pts.shape[0]
+    ok = columns["fit_ok"] & np.isfinite(columns["cam_rotation"]).all(1)
+    proj = np.full((n, model_pts.shape[1], 2), np.nan)
+    if ok.any():
+        proj[ok] = project_points(model_pts[ok], columns["cam_rotation"][ok], columns["cam_translation"][ok],
+                                  cam.focal_px, cam.principal_point)  # fmt: skip
+    detected = arrays["landmarks"].astype(np.float64)
+    lip = np.where(ok, lip_residual_px(proj, detected, emb.landmark_ids), np.nan)
+    boxes = arrays["boxes_xyxy"]
+    widths = (boxes[:, 2] - boxes[:, 0])[arrays["face_found"]]
+    face_w = float(np.median(widths)) if widths.size else float("nan")
+    return lip, lip_signal(proj, detected, emb.landmark_ids, ok, face_w)

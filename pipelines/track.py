@@ -27,7 +27,7 @@ from hdtf3d.clip_ids import check_clip_id
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
-from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig
+from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
 from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
 from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches, probe_video
@@ -64,6 +64,7 @@ class TrackConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     smoothing: dict[str, KalmanGroupConfig] = field(default_factory=default_group_configs)
+    landmark_fit: LandmarkFitConfig = field(default_factory=LandmarkFitConfig)  #: psi/jaw/eyes/shape fit
     min_face_frames: int = 1  #: fewer tracked frames than this -> NoFaceError (no shard is written)
     keep_expression_coarse: bool = True  #: also store E_c's expression (column expression_coarse)
 
@@ -210,7 +211,8 @@ def track_clip(
     if int(arrays["face_found"].sum()) < config.min_face_frames:
         raise NoFaceError(video, f"no face tracked in any of {meas.num_frames} frames")
 
-    fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer)
+    fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer,
+                            encoders_informative=not models.encoders.is_demo)  # fmt: skip
 
     layout = ShardLayout.for_writing(out_dir, create=False)  # publish_clip creates the folders
     audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
@@ -247,6 +249,7 @@ def track_clip(
         "config_hash": chash,
         "config": json.loads(json.dumps(asdict(config), default=str)),
         "identity": fitted.identity,
+        "expression_fit": fitted.fit_info,
         "audio": {
             "present": audio is not None,
             "file": wav_path.name if wav_path else None,

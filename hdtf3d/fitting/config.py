@@ -89,3 +89,45 @@ class IdentityConfig:
     """
 
     min_weight: float = 0.5
+
+
+@dataclass(frozen=True)
+class LandmarkFitConfig:
+    """Fit of expression, jaw, eye poses and clip shape to the 2D landmarks (hdtf3d.fitting.expression_fit).
+
+    enabled: run the fit (default True). False reproduces the encoder-only pipeline exactly
+        (expression and jaw from the encoders, eye poses zero, shape = the encoders' clip median).
+    prior_mean: what the Tikhonov priors pull towards: "auto" (default) the encoders' smoothed
+        output when they are real weights, zero when they are demo weights or not run; "encoder";
+        "zero". The shard metadata records the mode used.
+    lam_expression: prior weight per unit^2 of an expression coefficient (default 1e-3), in mm^2
+        of mean landmark error (the data term is the weighted mean squared landmark error in mm).
+    lam_jaw: prior weight per rad^2 of jaw rotation (default 1.0).
+    lam_eyes: prior weight per rad^2 of each eye's rotation (default 0.5).
+    lam_shape: prior weight per unit^2 of a shape coefficient, per frame used (default 1e-3).
+    robust_scale_mm: scale of the Cauchy loss on each landmark's error, mm on the face (3.0).
+    iterations: Levenberg-Marquardt iterations per round at most (default 5).
+    shape_rounds: alternations of the per-frame fit and the clip-shape solve (default 2; 0 keeps
+        the shape at its prior mean).
+    shape_frames: frames, evenly spread over the fitted ones, that the shape solve uses (64).
+    iris_weight: weight of the 10 iris landmarks, which drive the eye poses (default 1.0; the face
+        oval keeps the camera fit's 0.5).
+    response_s: response time (s) of the constant-velocity RTS smoother of the fitted expression and
+        jaw (default 0.03: lip motion at 25-30 fps survives, frame-to-frame jitter is damped). No
+        outlier gate: the robust fit already discounts bad landmarks.
+    eye_response_s: the same for the eye poses (default 0.05).
+    """
+
+    enabled: bool = True
+    prior_mean: Literal["auto", "encoder", "zero"] = "auto"
+    lam_expression: float = 1e-3
+    lam_jaw: float = 1.0
+    lam_eyes: float = 0.5
+    lam_shape: float = 1e-3
+    robust_scale_mm: float = 3.0
+    iterations: int = 5
+    shape_rounds: int = 2
+    shape_frames: int = 64
+    iris_weight: float = 1.0
+    response_s: float = 0.03
+    eye_response_s: float = 0.05

@@ -1,0 +1,275 @@
+"""Clip-level landmark fit: clip shape beta + per-frame expression, jaw, eye poses and camera.
+
+Alternates the batched per-frame LM of ``landmark_fit.refine_frames`` (beta fixed) with a
+Gauss-Newton step on beta over ``shape_frames`` frames spread over the clip, in which each frame's
+unknowns are eliminated exactly (Schur complement of the joint normal equations), so the step
+accounts for what expression and camera would absorb. beta has a Tikhonov prior towards ``beta0``.
+Initial camera: the rigid fit (``hdtf3d.fitting.camera.fit_camera``) of the prior-mean geometry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hdtf3d.face_model import lbs
+from hdtf3d.fitting.config import LandmarkFitConfig
+from hdtf3d.fitting.landmark_basis import LandmarkBases, apply_shape
+from hdtf3d.fitting.landmark_fit import (
+    FrameState,
+    Priors,
+    Problem,
+    _jacobians,
+    add_priors,
+    apply_step,
+    frame_cost,
+    log_so3,
+    make_problem,
+    refine_frames,
+)
+from hdtf3d.fitting.projection import FLIP
+from hdtf3d.fitting.weights import IRIS_IDS, mediapipe_landmark_weights
+
+
+def fit_landmark_weights(landmark_ids: np.ndarray, iris_weight: float) -> np.ndarray:
+    """Weights ``(K,)`` of the embedding's landmarks for the fit: the camera fit's rule
+    (``mediapipe_landmark_weights``) with the iris landmarks at ``iris_weight``."""
+    w = mediapipe_landmark_weights()
+    w[list(IRIS_IDS)] = iris_weight
+    return w[np.asarray(landmark_ids)]
+
+
+@dataclass(frozen=True)
+class ExpressionFit:
+    """Result of ``fit_expression`` (N frames).
+
+    shape (S,) clip beta; expression (N, E), pose_jaw / pose_eye_left / pose_eye_right (N, 3)
+    axis-angle; cam_rotation / cam_translation (N, 3) the per-frame camera of the fit; all NaN
+    where ``ok`` (N,) is False; cost (N,) final per-frame cost (mm^2, NaN where not fitted).
+    """
+
+    shape: np.ndarray
+    expression: np.ndarray
+    pose_jaw: np.ndarray
+    pose_eye_left: np.ndarray
+    pose_eye_right: np.ndarray
+    cam_rotation: np.ndarray
+    cam_translation: np.ndarray
+    ok: np.ndarray
+    cost: np.ndarray
+
+
+def shape_step(
+    bases: LandmarkBases, pb: Problem, st: FrameState, beta: np.ndarray, beta0: np.ndarray, lam_shape: float
+) -> np.ndarray:
+    """One damped Gauss-Newton step on the clip shape over the frames of ``pb``/``st``; the new beta
+    ``(S,)``. The frames' unknowns are eliminated (Schur complement); the step is halved until the
+    joint cost (with the frames' predicted updates) decreases, at most 4 times (else beta stays)."""
+    s = bases.n_shape
+    dirs = (bases.lbar[..., 1 : 1 + s], bases.q[..., 1 : 1 + s])
+    jac, jac_s, wr, r = _jacobians(pb, st, dirs)
+    assert jac_s is not None
+    jw, jsw = jac * wr[..., None], jac_s * wr[..., None]
+    a = np.einsum("nki,nkj->nij", jw, jac, optimize=True)
+    gx = np.einsum("nki,nk->ni", jw, r)
+    add_priors(pb, st, a, gx)
+    b = np.einsum("nki,nkj->nij", jw, jac_s, optimize=True)
+    c = np.einsum("nki,nkj->ij", jsw, jac_s, optimize=True)
+    gb = np.einsum("nki,nk->i", jsw, r)
+    m = st.psi.shape[0]
+    ainv_b = np.linalg.solve(a, b)
+    ainv_g = np.linalg.solve(a, gx[..., None])[..., 0]
+    h_red = c - np.einsum("nis,nit->st", b, ainv_b) + lam_shape * m * np.eye(s)
+    g_red = gb - np.einsum("nis,ni->s", b, ainv_g) + lam_shape * m * (beta - beta0)
+    d_beta = -np.linalg.solve(h_red, g_red)
+
+    def total(bt: np.ndarray, frames: FrameState) -> float:
+        sub = Problem(apply_shape(bases, bt), pb.uv, pb.w, pb.focal, pb.pp, pb.scale, pb.c_mm, pb.priors)
+        return float(np.sum(frame_cost(sub, frames))) + lam_shape * m * float(np.sum((bt - beta0) ** 2))
+
+    before = total(beta, st)
+    for _ in range(4):
+        dx = -(ainv_g + np.einsum("nis,s->ni", ainv_b, d_beta))
+        if total(beta + d_beta, apply_step(st, dx)) < before:
+            return beta + d_beta
+        d_beta = 0.5 * d_beta
+    return beta
+
+
+def refit_local(
+    bases: LandmarkBases,
+    fit: ExpressionFit,
+    uv: np.ndarray,
+    weights: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    focal_px: float,
+    principal_point: np.ndarray,
+    psi0: np.ndarray,
+    jaw0: np.ndarray,
+    config: LandmarkFitConfig,
+) -> ExpressionFit:
+    """Re-fit expression, jaw and eyes of the frames of ``fit.ok`` with the camera held at
+    ``rotation`` / ``translation`` (N, 3) (e.g. the smoothed camera), from ``fit``'s values, shape
+    ``fit.shape``; frames where that camera is undefined are dropped (ok False)."""
+    n = uv.shape[0]
+    ok = fit.ok & np.isfinite(rotation).all(1) & np.isfinite(translation).all(1)
+    idx = np.flatnonzero(ok)
+    out = {
+        k: np.full((n, v.shape[1]), np.nan)
+        for k, v in (
+            ("expression", fit.expression),
+            ("jaw", fit.pose_jaw),
+            ("eye_left", fit.pose_jaw),
+            ("eye_right", fit.pose_jaw),
+        )
+    }
+    cost_full = np.full(n, np.nan)
+    if idx.size:
+        usable = np.isfinite(uv[idx]).all(-1) & (weights > 0)[None]
+        joints = (fit.pose_jaw, fit.pose_eye_left, fit.pose_eye_right)
+        st = FrameState(
+            FLIP @ Rotation.from_rotvec(rotation[idx]).as_matrix(),
+            np.asarray(translation[idx], np.float64).copy(),
+            fit.expression[idx].copy(),
+            np.stack([lbs.rodrigues(x[idx]) for x in joints], 1),
+        )
+        priors = Priors(
+            np.asarray(psi0[idx], np.float64),
+            np.asarray(jaw0[idx], np.float64),
+            config.lam_expression,
+            config.lam_jaw,
+            config.lam_eyes,
+        )
+        st, cost = refine_frames(
+            apply_shape(bases, fit.shape), np.where(usable[..., None], uv[idx], 0.0),
+            np.where(usable, weights[None], 0.0), st, focal_px, np.asarray(principal_point, np.float64),
+            priors, config.robust_scale_mm, config.iterations, fixed_camera=True,
+        )  # fmt: skip
+        theta = log_so3(st.rot)
+        for key, value in (
+            ("expression", st.psi),
+            ("jaw", theta[:, 0]),
+            ("eye_left", theta[:, 1]),
+            ("eye_right", theta[:, 2]),
+        ):
+            out[key][idx] = value
+        cost_full[idx] = cost
+    cam_r = np.where(ok[:, None], rotation, np.nan)
+    cam_t = np.where(ok[:, None], translation, np.nan)
+    return ExpressionFit(
+        fit.shape,
+        out["expression"],
+        out["jaw"],
+        out["eye_left"],
+        out["eye_right"],
+        cam_r,
+        cam_t,
+        ok,
+        cost_full,
+    )
+
+
+def fit_expression(
+    bases: LandmarkBases,
+    uv: np.ndarray,
+    valid: np.ndarray,
+    weights: np.ndarray,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    focal_px: float,
+    principal_point: np.ndarray,
+    psi0: np.ndarray,
+    jaw0: np.ndarray,
+    beta0: np.ndarray,
+    config: LandmarkFitConfig,
+) -> ExpressionFit:
+    """Fit the clip.
+
+    uv (N, K, 2) detected landmarks of the embedding (px); valid (N,) frames to fit (a camera
+    start is needed: finite ``rotation``/``translation`` (N, 3), schema convention); weights (K,);
+    psi0 (N, E) / jaw0 (N, 3) prior means (also the start); beta0 (S,) shape prior mean.
+    """
+    n = uv.shape[0]
+    e, s = bases.n_expr, bases.n_shape
+    usable = np.isfinite(uv).all(-1) & (weights > 0)[None]
+    ok = (
+        np.asarray(valid, bool)
+        & np.isfinite(rotation).all(1)
+        & np.isfinite(translation).all(1)
+        & np.isfinite(psi0).all(1)
+        & np.isfinite(jaw0).all(1)
+        & (usable.sum(1) >= 12)
+    )
+    idx = np.flatnonzero(ok)
+    nan3 = np.full((n, 3), np.nan)
+    beta0 = np.asarray(beta0, np.float64).reshape(s)
+    if idx.size == 0:
+        return ExpressionFit(
+            beta0.copy(),
+            np.full((n, e), np.nan),
+            nan3,
+            nan3.copy(),
+            nan3.copy(),
+            nan3.copy(),
+            nan3.copy(),
+            ok,
+            np.full(n, np.nan),
+        )
+    w = np.where(usable[idx], weights[None], 0.0)
+    uvi = np.where(usable[idx][..., None], uv[idx], 0.0)
+    eye = np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy()
+    st = FrameState(
+        FLIP @ Rotation.from_rotvec(rotation[idx]).as_matrix(),
+        np.asarray(translation[idx], np.float64).copy(),
+        np.asarray(psi0[idx], np.float64).copy(),
+        np.stack([lbs.rodrigues(jaw0[idx]), eye, eye.copy()], 1),
+    )
+    priors = Priors(
+        np.asarray(psi0[idx], np.float64),
+        np.asarray(jaw0[idx], np.float64),
+        config.lam_expression,
+        config.lam_jaw,
+        config.lam_eyes,
+    )
+    beta = beta0.copy()
+    pp = np.asarray(principal_point, np.float64)
+    for rnd in range(config.shape_rounds + 1):
+        fb = apply_shape(bases, beta)
+        st, cost = refine_frames(
+            fb, uvi, w, st, focal_px, pp, priors, config.robust_scale_mm, config.iterations
+        )
+        if rnd == config.shape_rounds:
+            break
+        sub = np.unique(np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int))
+        sst = st.take(sub)
+        pb = make_problem(
+            fb,
+            uvi[sub],
+            w[sub],
+            sst,
+            focal_px,
+            pp,
+            Priors(
+                priors.psi0[sub], priors.jaw0[sub], priors.lam_expression, priors.lam_jaw, priors.lam_eyes
+            ),
+            config.robust_scale_mm,
+        )
+        beta = shape_step(bases, pb, sst, beta, beta0, config.lam_shape)
+
+    def put(values: np.ndarray, width: int) -> np.ndarray:
+        out = np.full((n, width), np.nan)
+        out[idx] = values
+        return out
+
+    theta = log_so3(st.rot)
+    cost_full = np.full(n, np.nan)
+    cost_full[idx] = cost
+    return ExpressionFit(
+        shape=beta, expression=put(st.psi, e), pose_jaw=put(theta[:, 0], 3),
+        pose_eye_left=put(theta[:, 1], 3), pose_eye_right=put(theta[:, 2], 3),
+        cam_rotation=put(Rotation.from_matrix(FLIP @ st.rc).as_rotvec(), 3),
+        cam_translation=put(st.t, 3), ok=ok, cost=cost_full,
+    )  # fmt: skip

@@ -1,0 +1,136 @@
+"""The face model restricted to its landmark embedding, as linear bases (precomputed once per clip).
+
+With the global and neck joints at rest (the camera carries the head pose), linear blend skinning of
+a FLAME-format model gives, for landmark k (barycentric over vertices u with weights b_ku),
+
+    L_k = Lbar_k + PL_k f + sum_j (R_j - I) (Q_jk + PM_jk f),       j in (jaw, eye_left, eye_right)
+
+    Lbar_k = sum_u b_ku v_u                  v = v_template + shapedirs beta + exprdirs psi
+    Q_jk   = sum_u b_ku w_uj (v_u - J_j)     J_j = J_regressor_j v  (the joints follow beta and psi)
+    f      = vec(R_j - I) over j            (27 pose-corrective features; neck's are zero)
+
+so Lbar and Q are affine in (beta, psi) and the rotations enter only through R_j and f. This is
+exactly ``FaceModel.forward`` + ``vertices_to_landmarks`` (checked in tests), for any embedding
+(478 one-hot points of the demo model or FLAME's 105 barycentric points).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hdtf3d.face_model import lbs
+from hdtf3d.face_model.flame import FaceModelData
+from hdtf3d.face_model.landmarks import LandmarkEmbedding
+
+#: joints with a fitted rotation: jaw, left eye, right eye (FLAME joint ids)
+ROT_JOINTS = (2, 3, 4)
+
+
+@dataclass(frozen=True)
+class LandmarkBases:
+    """Affine landmark bases of a model + embedding (K landmarks, S shape, E expression components).
+
+    lbar: (K, 3, 1 + S + E) rest landmarks, column 0 the template part, then shape, then expression.
+    q: (3, K, 3, 1 + S + E) per rotated joint (jaw, eye_left, eye_right), ``Q_jk`` as above.
+    pl: (K, 3, 27) and pm: (3, K, 3, 27) pose-corrective bases (None when the model has none).
+    rows: per rotated joint, the landmark rows it moves (indices into K).
+    n_shape, n_expr: S, E.
+    """
+
+    lbar: np.ndarray
+    q: np.ndarray
+    pl: np.ndarray | None
+    pm: np.ndarray | None
+    rows: tuple[np.ndarray, ...]
+    n_shape: int
+    n_expr: int
+
+
+@dataclass(frozen=True)
+class FrameBases:
+    """``LandmarkBases`` with the clip shape beta applied: affine in psi only.
+
+    l0 (K, 3), le (K, 3, E); q0 (3, K, 3), qe (3, K, 3, E); pl, pm as in LandmarkBases.
+    """
+
+    l0: np.ndarray
+    le: np.ndarray
+    q0: np.ndarray
+    qe: np.ndarray
+    pl: np.ndarray | None
+    pm: np.ndarray | None
+    rows: tuple[np.ndarray, ...]
+
+
+def landmark_bases(data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_expr: int) -> LandmarkBases:
+    """Precompute the bases of ``data`` restricted to ``emb``'s landmarks (first n_shape / n_expr
+    components)."""
+    corners = data.faces[emb.face_idx]  # (K, 3) vertex ids
+    bary = emb.bary  # (K, 3)
+    verts = np.concatenate(
+        [data.v_template[..., None], data.shapedirs[..., :n_shape], data.exprdirs[..., :n_expr]], axis=-1
+    )  # (V, 3, C)
+    cv = verts[corners]  # (K, 3 corners, 3, C)
+    lbar = np.einsum("kc,kcxd->kxd", bary, cv)
+    joints = np.einsum("jv,vxd->jxd", data.j_regressor, verts)  # (J, 3, C)
+    qs, rows = [], []
+    for j in ROT_JOINTS:
+        bw = bary * data.lbs_weights[corners, j]  # (K, 3)
+        a = bw.sum(1)
+        qs.append(np.einsum("kc,kcxd->kxd", bw, cv) - a[:, None, None] * joints[j][None])
+        rows.append(np.flatnonzero(np.abs(bw).sum(1) > 0))
+    pl = pm = None
+    if np.any(data.posedirs[9:] != 0):  # features of joints 2..4 (neck's rotation is never fitted)
+        v = data.v_template.shape[0]
+        pd = data.posedirs[9:].reshape(27, v, 3).transpose(1, 2, 0)  # (V, 3, 27)
+        pc = pd[corners]  # (K, 3, 3, 27)
+        pl = np.einsum("kc,kcxf->kxf", bary, pc)
+        pm = np.stack(
+            [np.einsum("kc,kcxf->kxf", bary * data.lbs_weights[corners, j], pc) for j in ROT_JOINTS]
+        )
+        rows = [np.union1d(r, np.flatnonzero(np.abs(pm[i]).sum((1, 2)) > 0)) for i, r in enumerate(rows)]
+    return LandmarkBases(lbar, np.stack(qs), pl, pm, tuple(rows), n_shape, n_expr)
+
+
+def apply_shape(b: LandmarkBases, beta: np.ndarray) -> FrameBases:
+    """Fix the clip shape ``beta (S,)``: the bases become affine in psi only."""
+    s = b.n_shape
+    beta = np.asarray(beta, np.float64).reshape(s)
+    l0 = b.lbar[..., 0] + b.lbar[..., 1 : 1 + s] @ beta
+    q0 = b.q[..., 0] + b.q[..., 1 : 1 + s] @ beta
+    return FrameBases(l0, b.lbar[..., 1 + s :], q0, b.q[..., 1 + s :], b.pl, b.pm, b.rows)
+
+
+def pose_features(rot: np.ndarray) -> np.ndarray:
+    """``rot (N, 3, 3, 3)`` (jaw, eye_left, eye_right matrices) -> pose-corrective features ``(N, 27)``."""
+    return (rot - np.eye(3)).reshape(rot.shape[0], 27)
+
+
+def landmarks(fb: FrameBases, psi: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Posed model-space landmarks ``(N, K, 3)`` for ``psi (N, E)`` and joint rotations
+    ``rot (N, 3, 3, 3)`` (jaw, eye_left, eye_right)."""
+    out = fb.l0 + np.einsum("kxe,ne->nkx", fb.le, psi)
+    feat = pose_features(rot) if fb.pl is not None else None
+    if feat is not None and fb.pl is not None:
+        out = out + np.einsum("kxf,nf->nkx", fb.pl, feat)
+    for i, idx in enumerate(fb.rows):
+        u = rest_offsets(fb, i, idx, psi, feat)
+        out[:, idx] += np.einsum("nxy,nky->nkx", rot[:, i] - np.eye(3), u)
+    return out
+
+
+def rest_offsets(
+    fb: FrameBases, i: int, idx: np.ndarray, psi: np.ndarray, feat: np.ndarray | None
+) -> np.ndarray:
+    """``Q_jk + PM_jk f`` of rotated joint ``i`` on landmark rows ``idx``: ``(N, len(idx), 3)``."""
+    u = fb.q0[i, idx][None] + np.einsum("kxe,ne->nkx", fb.qe[i, idx], psi)
+    if feat is not None and fb.pm is not None:
+        u = u + np.einsum("kxf,nf->nkx", fb.pm[i, idx], feat)
+    return u
+
+
+def joint_rotations(jaw: np.ndarray, eye_left: np.ndarray, eye_right: np.ndarray) -> np.ndarray:
+    """Axis-angle ``(N, 3)`` each -> the ``rot (N, 3, 3, 3)`` argument of ``landmarks``."""
+    return np.stack([lbs.rodrigues(np.asarray(x, np.float64)) for x in (jaw, eye_left, eye_right)], 1)

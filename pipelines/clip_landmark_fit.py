@@ -1,0 +1,214 @@
+"""The landmark-fit stage of `track` (TrackConfig.landmark_fit): expression, jaw, eyes and clip shape
+fitted to the face model's landmarks (478 for the demo model, FLAME's 105 + none of the iris), then
+smoothed so that the stored camera and the stored geometry agree.
+
+Order: prior means (encoder outputs, or zero for demo / absent encoders) -> rigid camera of the
+prior-mean geometry (start, and the clip's focal) -> ``fit_expression`` (shape + per frame
+expression, jaw, eyes, camera) -> RTS smoothing of the camera -> ``refit_local`` (expression, jaw,
+eyes under the smoothed camera) -> light RTS smoothing of those (``response_s``, no gate).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hdtf3d.face_model.loaded import FaceAssets
+from hdtf3d.fitting.camera import CameraTrack, fit_camera
+from hdtf3d.fitting.config import KalmanGroupConfig
+from hdtf3d.fitting.expression_fit import ExpressionFit, fit_expression, fit_landmark_weights, refit_local
+from hdtf3d.fitting.identity import clip_identity
+from hdtf3d.fitting.kalman import cv_process_std, rts_smooth, unwrap_axis_angle, wrap_axis_angle
+from hdtf3d.fitting.landmark_basis import (
+    LandmarkBases,
+    apply_shape,
+    joint_rotations,
+    landmark_bases,
+    landmarks,
+)
+from hdtf3d.fitting.projection import project_points
+from hdtf3d.fitting.weights import mediapipe_landmark_weights
+
+if TYPE_CHECKING:
+    from pipelines.clip_fit import StageTimer
+    from pipelines.track import TrackConfig
+
+
+@dataclass(frozen=True)
+class LandmarkStage:
+    """Smoothed fitted geometry of a clip (N frames) and what the metadata records.
+
+    shape (S,) clip beta; expression (N, E), pose_jaw / pose_eye_left / pose_eye_right (N, 3),
+    cam_rotation / cam_translation (N, 3) the smoothed camera they were fitted under; all NaN where
+    the smoother has no value; gated_rotation / gated_translation (N,) the camera smoother gated the
+    frame; fit the raw per-frame fit; start_camera the rigid start (its focal is the clip's); info:
+    metadata ``expression_fit`` (source, prior mode, cost).
+    """
+
+    bases: LandmarkBases
+    shape: np.ndarray
+    expression: np.ndarray
+    pose_jaw: np.ndarray
+    pose_eye_left: np.ndarray
+    pose_eye_right: np.ndarray
+    cam_rotation: np.ndarray
+    cam_translation: np.ndarray
+    gated_rotation: np.ndarray
+    gated_translation: np.ndarray
+    fit: ExpressionFit
+    start_camera: CameraTrack
+    info: dict[str, Any]
+
+
+def prior_mode(config: TrackConfig, encoders_informative: bool) -> str:
+    """ "encoder" or "zero": what the priors pull towards (config.landmark_fit.prior_mean resolved)."""
+    mode = config.landmark_fit.prior_mean
+    if mode == "auto":
+        return "encoder" if encoders_informative else "zero"
+    if mode == "encoder" and not encoders_informative:
+        raise ValueError("landmark_fit.prior_mean='encoder' needs encoder outputs (encoders are off)")
+    return mode
+
+
+def model_points(
+    bases: LandmarkBases,
+    shape: np.ndarray,
+    expression: np.ndarray,
+    jaw: np.ndarray,
+    eye_left: np.ndarray,
+    eye_right: np.ndarray,
+) -> np.ndarray:
+    """Model-space landmarks ``(N, K, 3)`` of the clip shape and per-frame parameters (NaN -> 0)."""
+    rot = joint_rotations(np.nan_to_num(jaw), np.nan_to_num(eye_left), np.nan_to_num(eye_right))
+    return landmarks(apply_shape(bases, shape), np.nan_to_num(expression), rot)
+
+
+def _smooth(
+    values: np.ndarray, valid: np.ndarray, cfg: KalmanGroupConfig, ts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    res = rts_smooth(np.asarray(values, np.float64), valid, cfg, timestamps_s=ts)
+    return res.mean, res.gated
+
+
+def landmark_stage(
+    arrays: dict[str, np.ndarray],
+    image_size: tuple[int, int],
+    face: FaceAssets,
+    config: TrackConfig,
+    encoders_informative: bool,
+    smoothed_expression: np.ndarray,
+    smoothed_jaw: np.ndarray,
+    seed_translation: np.ndarray,
+    seed_focal: float,
+    timer: StageTimer,
+) -> LandmarkStage:
+    """Run the stage: fit, smooth the camera, re-fit expression / jaw / eyes under the smoothed
+    camera, smooth those lightly. ``smoothed_*`` are the smoothed encoder outputs (the priors' means
+    in "encoder" mode)."""
+    lf = config.landmark_fit
+    found = arrays["face_found"]
+    n = found.shape[0]
+    ts = arrays["timestamps_s"]
+    emb = face.embedding
+    n_shape, n_expr = arrays["shape"].shape[1], arrays["expression"].shape[1]
+    mode = prior_mode(config, encoders_informative)
+    with timer("fit"):
+        bases = landmark_bases(face.data, emb, n_shape, n_expr)
+        if mode == "encoder":
+            psi0, jaw0 = np.nan_to_num(smoothed_expression), np.nan_to_num(smoothed_jaw)
+            beta0 = clip_identity(arrays["shape"], found)
+        else:
+            psi0, jaw0, beta0 = np.zeros((n, n_expr)), np.zeros((n, 3)), np.zeros(n_shape)
+        zeros = np.zeros((n, 3))
+        start_pts = model_points(bases, beta0, psi0, jaw0, zeros, zeros)
+        image_pts = arrays["landmarks"][:, emb.landmark_ids].astype(np.float64)
+        cam0 = fit_camera(
+            start_pts, image_pts, found, mediapipe_landmark_weights()[emb.landmark_ids], image_size,
+            config.camera, seed_translation=seed_translation, seed_focal_px=seed_focal,
+        )  # fmt: skip
+        weights = fit_landmark_weights(emb.landmark_ids, lf.iris_weight)
+        fit = fit_expression(
+            bases, image_pts, found & cam0.ok, weights,
+            cam0.rotation, cam0.translation, cam0.focal_px, cam0.principal_point, psi0, jaw0, beta0, lf,
+        )  # fmt: skip
+    sm = config.smoothing
+    with timer("smooth"):
+        rot_meas = unwrap_axis_angle(np.where(fit.ok[:, None], fit.cam_rotation, np.nan))
+        rotation, g_r = _smooth(rot_meas, fit.ok, sm["cam_rotation"], ts)
+        rotation = wrap_axis_angle(rotation)
+        translation, g_t = _smooth(fit.cam_translation, fit.ok, sm["cam_translation"], ts)
+    with timer("fit"):  # the stored geometry is fitted under the stored (smoothed) camera
+        local = refit_local(bases, fit, image_pts, weights, rotation, translation, cam0.focal_px,
+                            cam0.principal_point, psi0, jaw0, lf)  # fmt: skip
+    with timer("smooth"):
+        fast, eyes = _fit_group(lf.response_s), _fit_group(lf.eye_response_s)
+        expression, _ = _smooth(local.expression, local.ok, fast, ts)
+        jaw, _ = _smooth(local.pose_jaw, local.ok, fast, ts)
+        eye_l, _ = _smooth(local.pose_eye_left, local.ok, eyes, ts)
+        eye_r, _ = _smooth(local.pose_eye_right, local.ok, eyes, ts)
+    # a tracked frame the fit could not reach and the smoother did not bridge keeps the prior mean
+    for value, prior in ((expression, psi0), (jaw, jaw0), (eye_l, zeros), (eye_r, zeros)):
+        hole = found & ~np.isfinite(value).all(1)
+        value[hole] = prior[hole]
+    cost = local.cost[local.ok]
+    source = "encoder+landmarks" if mode == "encoder" else "landmarks"
+    info = {
+        "expression_source": source,
+        "prior_mean": mode,
+        "prior_note": "priors pull towards the encoders' smoothed outputs"
+        if mode == "encoder"
+        else "zero-mean priors: the encoders are demo weights or not run, their outputs carry no information",
+        "fitted_frames": int(local.ok.sum()),
+        "cost_median_mm2": float(np.median(cost)) if cost.size else float("nan"),
+        "landmarks": int(len(emb.landmark_ids)),
+    }
+    return LandmarkStage(
+        bases, fit.shape, expression, jaw, eye_l, eye_r, rotation, translation, g_r, g_t, fit, cam0, info
+    )
+
+
+def _fit_group(response_s: float) -> KalmanGroupConfig:
+    """Smoother of fitted parameters: response time ``response_s``, no outlier gate (the amount of
+    smoothing depends on the response time only; the nominal std sets no threshold here)."""
+    return KalmanGroupConfig(process_std=cv_process_std(1.0, response_s), measurement_std=1.0, gate_sigma=0.0)
+
+
+def stored_camera(
+    stage: LandmarkStage,
+    model_pts: np.ndarray,
+    image_pts: np.ndarray,
+    weights: np.ndarray,
+    config: TrackConfig,
+) -> CameraTrack:
+    """The ``CameraTrack`` of the stored camera: the smoothed camera, its residual against the stored
+    geometry (RMS over the landmarks of non-zero camera weight, px) and ``ok`` where the per-frame fit
+    ran and that residual is within the camera fit's gate (``CameraConfig.residual_gate``)."""
+    cam0 = stage.start_camera
+    n = model_pts.shape[0]
+    defined = (
+        stage.fit.ok & np.isfinite(stage.cam_rotation).all(1) & np.isfinite(stage.cam_translation).all(1)
+    )
+    residual = np.full(n, np.nan)
+    if defined.any():
+        px = project_points(model_pts[defined], stage.cam_rotation[defined], stage.cam_translation[defined],
+                            cam0.focal_px, cam0.principal_point)  # fmt: skip
+        used = (weights > 0)[None] & np.isfinite(image_pts[defined]).all(-1)
+        err = np.where(used, np.sum((px - np.nan_to_num(image_pts[defined])) ** 2, -1), 0.0)
+        residual[defined] = np.sqrt(err.sum(1) / np.maximum(used.sum(1), 1))
+    seen = ((weights > 0)[None] & np.isfinite(image_pts).all(-1))[..., None]
+    lo = np.where(seen, image_pts, np.inf).min(1)
+    hi = np.where(seen, image_pts, -np.inf).max(1)
+    with np.errstate(invalid="ignore"):
+        diag = np.linalg.norm(hi - lo, axis=1)
+    ok = defined & (np.nan_to_num(residual, nan=np.inf) <= config.camera.residual_gate * diag)
+    return CameraTrack(
+        stage.cam_rotation,
+        stage.cam_translation,
+        cam0.focal_px,
+        cam0.principal_point,
+        residual,
+        ok,
+        cam0.focal_source,
+    )

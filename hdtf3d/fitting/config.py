@@ -103,7 +103,8 @@ class LandmarkFitConfig:
     lam_expression: prior weight per unit^2 of an expression coefficient (default 1e-3), in mm^2
         of mean landmark error (the data term is the weighted mean squared landmark error in mm).
     lam_jaw: prior weight per rad^2 of jaw rotation (default 1.0).
-    lam_eyes: prior weight per rad^2 of each eye's rotation (default 0.5).
+    lam_eyes: prior weight per rad^2 of each eye's rotation (default 0.02; the 10 iris landmarks are ~2 %
+        of the data term, so a stronger prior would shrink the gaze).
     lam_shape: prior weight per unit^2 of a shape coefficient, per frame used (default 1e-3).
     robust_scale_mm: scale of the Cauchy loss on each landmark's error, mm on the face (3.0).
     iterations: Levenberg-Marquardt iterations per round at most (default 5).
@@ -122,7 +123,7 @@ class LandmarkFitConfig:
     prior_mean: Literal["auto", "encoder", "zero"] = "auto"
     lam_expression: float = 1e-3
     lam_jaw: float = 1.0
-    lam_eyes: float = 0.5
+    lam_eyes: float = 0.02
     lam_shape: float = 1e-3
     robust_scale_mm: float = 3.0
     iterations: int = 5

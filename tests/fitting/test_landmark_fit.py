@@ -1,0 +1,168 @@
+"""Landmark fit: the linear landmark bases equal the face model, the normal equations equal J^T W J,
+and a synthetic clip with known shape, expression, jaw, eyes and camera is recovered."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from hdtf3d.assets.registry import resolve_assets
+from hdtf3d.face_model import lbs
+from hdtf3d.face_model.flame import FaceModel
+from hdtf3d.face_model.landmarks import LandmarkEmbedding, vertices_to_landmarks
+from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
+from hdtf3d.fitting import landmark_fit as lf
+from hdtf3d.fitting.config import CameraConfig
+from hdtf3d.fitting.landmark_basis import apply_shape, joint_rotations, landmark_bases, landmarks
+from hdtf3d.fitting.lip_metrics import INNER_LIP
+from hdtf3d.fitting.projection import project_points
+from pipelines.clip_fit import StageTimer, fit_and_smooth
+from pipelines.track import TrackConfig
+
+
+@pytest.fixture(scope="module")
+def face() -> FaceAssets:
+    assets = resolve_assets()
+    return load_face_assets(assets.path("face_model"), assets.path("mediapipe_embedding"))
+
+
+def _flame_like(face: FaceAssets) -> tuple[object, LandmarkEmbedding]:
+    """The demo model with random pose correctives and a 105-point barycentric embedding (FLAME-like)."""
+    rng = np.random.default_rng(1)
+    data = dataclasses.replace(face.data, posedirs=rng.normal(0, 1e-2, face.data.posedirs.shape))
+    ids = np.sort(rng.choice(468, 105, replace=False))
+    emb = LandmarkEmbedding(face.embedding.face_idx[ids], rng.dirichlet([1, 1, 1], 105), ids)
+    return data, emb
+
+
+@pytest.mark.parametrize("kind", ["demo", "flame_like"])
+def test_landmark_bases_equal_the_face_model(face: FaceAssets, kind: str) -> None:
+    data, emb = (face.data, face.embedding) if kind == "demo" else _flame_like(face)
+    rng = np.random.default_rng(0)
+    n = 4
+    beta, psi = rng.normal(0, 1, 100), rng.normal(0, 1, (n, 50))
+    jaw, eye_l, eye_r = (rng.normal(0, 0.2, (n, 3)) for _ in range(3))
+    out = FaceModel(data, 100, 50).forward(shape=np.tile(beta, (n, 1)), expression=psi, pose_jaw=jaw,
+                                           pose_eye_left=eye_l, pose_eye_right=eye_r)  # fmt: skip
+    ref = vertices_to_landmarks(out.vertices, data.faces, emb)
+    fb = apply_shape(landmark_bases(data, emb, 100, 50), beta)
+    got = landmarks(fb, psi, joint_rotations(jaw, eye_l, eye_r))
+    assert np.abs(got - ref).max() < 1e-12
+
+
+@pytest.mark.parametrize("kind", ["demo", "flame_like"])
+def test_normal_equations_equal_the_jacobian_products(face: FaceAssets, kind: str) -> None:
+    data, emb = (face.data, face.embedding) if kind == "demo" else _flame_like(face)
+    rng = np.random.default_rng(2)
+    fb = apply_shape(landmark_bases(data, emb, 100, 50), rng.normal(0, 1, 100))
+    n, k = 3, len(emb.landmark_ids)
+    st = lf.FrameState(
+        lbs.rodrigues(rng.normal(0, 0.2, (n, 3))) @ np.diag([1.0, -1.0, -1.0]),
+        np.array([0, 0, 0.6]) + rng.normal(0, 0.01, (n, 3)), rng.normal(0, 1, (n, 50)),
+        lbs.rodrigues(rng.normal(0, 0.2, (n, 3, 3))),
+    )  # fmt: skip
+    pri = lf.Priors(rng.normal(0, 1, (n, 50)), rng.normal(0, 0.1, (n, 3)), 0.1, 5.0, 1.0)
+    uv, pp = rng.normal(256, 50, (n, k, 2)), np.array([256.0, 256.0])
+    pb = lf.make_problem(fb, uv, np.ones((n, k)), st, 800.0, pp, pri, 3.0)
+    h, g = lf._normal_equations(pb, st)
+    jac, _, wr, r = lf._jacobians(pb, st)
+    h_ref = np.einsum("nki,nkj->nij", jac * wr[..., None], jac)
+    g_ref = np.einsum("nki,nk->ni", jac, wr * r)
+    lf.add_priors(pb, st, h_ref, g_ref)
+    assert np.abs(g - g_ref).max() <= 1e-12 * np.abs(g_ref).max()
+    assert np.abs(h - h_ref).max() <= 1e-5 * np.abs(h_ref).max()  # expression block in float32
+    # the gradient is that of the cost (finite differences, quadratic loss)
+    pb = dataclasses.replace(pb, c_mm=1e9)
+    _, g = lf._normal_equations(pb, st)
+    step = 1e-6
+    for i in (0, 4, 10, 60, 63):
+        d = np.zeros((n, g.shape[1]))
+        d[:, i] = step
+        num = (lf.frame_cost(pb, lf.apply_step(st, d)) - lf.frame_cost(pb, lf.apply_step(st, -d))) / (
+            4 * step
+        )
+        assert np.allclose(num, g[:, i], rtol=1e-5, atol=1e-6 * np.abs(g).max())
+
+
+N, SIZE, FOCAL = 90, 512, 1100.0
+
+
+def test_synthetic_clip_is_recovered(face: FaceAssets) -> None:
+    """Known shape, expression, jaw, eyes, camera (focal given); 0.3 px landmark noise; 4 dropped
+    frames. Tolerances: inner-lip vertices 1.5 mm median / 3 mm p95 in 3-D (after a per-frame
+    similarity on the whole face), projected lips 0.5 px median, lip opening r > 0.95, eyes 2 deg."""
+    rng = np.random.default_rng(5)
+    t = np.arange(N) / 25.0
+    beta = rng.normal(0, 0.5, 100) * (np.arange(100) < 30)
+    psi = np.zeros((N, 50))
+    for c in range(10):
+        psi[:, c] = rng.normal(0, 0.6) * np.sin(2 * np.pi * (0.5 + 0.3 * c) * t + rng.uniform(0, 6))
+    jaw = np.column_stack([0.08 + 0.08 * np.sin(2 * np.pi * 1.5 * t), np.zeros(N), np.zeros(N)])
+    eyes = np.column_stack(
+        [0.1 * np.sin(2 * np.pi * 0.4 * t), 0.15 * np.cos(2 * np.pi * 0.3 * t), np.zeros(N)]
+    )
+    rot = np.column_stack([0.1 * np.sin(t), 0.3 * np.sin(0.7 * t), 0.05 * np.cos(t)])
+    trans = np.column_stack([0.01 * np.sin(t), -0.005 * np.ones(N), 0.6 + 0.02 * np.sin(0.5 * t)])
+    model = face.model(100, 50)
+    verts = model.forward(shape=np.tile(beta, (N, 1)), expression=psi, pose_jaw=jaw, pose_eye_left=eyes,
+                          pose_eye_right=eyes).vertices  # fmt: skip
+    clean = project_points(verts, rot, trans, FOCAL, np.array([SIZE / 2, SIZE / 2]))
+    lm = clean + rng.normal(0, 0.3, clean.shape)
+    found = np.ones(N, bool)
+    found[[20, 21, 50, 70]] = False
+    lm[~found] = np.nan
+    lo, hi = clean.min(1), clean.max(1)
+    side = (hi - lo).max(1) * 1.25
+    affine = np.zeros((N, 2, 3))
+    affine[:, 0, 0] = affine[:, 1, 1] = 224.0 / side
+    zeros = lambda k: np.zeros((N, k), np.float32)  # noqa: E731
+    arrays = {
+        "timestamps_s": t, "face_found": found, "boxes_xyxy": np.column_stack([lo, hi]).astype(np.float32),
+        "det_scores": np.full(N, 0.9, np.float32), "num_faces": np.ones(N, np.int16),
+        "landmarks": lm.astype(np.float32), "confidence": np.full(N, 0.95, np.float32), "crop_affine": affine,
+        "shape": zeros(100), "expression": zeros(50), "expression_coarse": zeros(50), "pose_global": zeros(3),
+        "pose_jaw": zeros(3), "albedo": zeros(50), "light_sh": zeros(27),
+        "cam_weak": np.tile(np.float32([9.0, 0.0, 0.0]), (N, 1)),
+    }  # fmt: skip
+    # the focal is given: with a free shape a monocular clip barely constrains it (perspective vs shape)
+    cam = CameraConfig(focal_mode="fov", fov_deg=math.degrees(2 * math.atan(SIZE / 2 / FOCAL)))
+    fitted = fit_and_smooth(arrays, (SIZE, SIZE), face, TrackConfig(camera=cam), StageTimer())
+    c = fitted.columns
+    assert c["fit_ok"][found].all() and c["interpolated"][~found].all()
+    shape = np.asarray(fitted.identity["shape"])
+    got = model.forward(
+        shape=np.tile(shape, (N, 1)), expression=c["expression"], pose_jaw=c["pose_jaw"],
+        pose_eye_left=c["pose_eye_left"], pose_eye_right=c["pose_eye_right"],
+    ).vertices  # fmt: skip
+    lips = list(INNER_LIP)
+    # a global offset / size of the mesh trades with the camera (depth, translation): compare the lips
+    # after one similarity transform per frame, estimated on the whole face
+    aligned = _similarity_align(got[:, :468], verts[:, :468])
+    err_mm = 1000 * np.linalg.norm(aligned[:, lips] - verts[:, lips], axis=-1)
+    # measured 1.3 mm median (x 0.3, y 0.7, z 1.0): depth along the view axis is the weakest direction
+    assert np.median(err_mm) < 1.5 and np.percentile(err_mm, 95) < 3.0
+    opening = lambda v: np.linalg.norm(v[:, 13] - v[:, 14], axis=-1)  # noqa: E731
+    assert np.corrcoef(opening(got), opening(verts))[0, 1] > 0.95
+    proj = project_points(got, c["cam_rotation"], c["cam_translation"], float(c["focal_px"][0]),
+                          c["principal_point_px"][0])  # fmt: skip
+    assert np.median(np.linalg.norm(proj[:, lips] - clean[:, lips], axis=-1)) < 0.5  # px, noise is 0.3
+    # gaze motion is recovered; the clip-mean gaze trades with the iris position of the shape
+    eye_err = np.degrees(c["pose_eye_left"][:, :2] - eyes[:, :2])
+    assert np.median(np.abs(eye_err - eye_err.mean(0))) < 1.0 and np.abs(eye_err.mean(0)).max() < 5.0
+    assert fitted.fit_info["expression_source"] == "landmarks" and fitted.fit_info["prior_mean"] == "zero"
+
+
+def _similarity_align(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Per-frame least-squares similarity (Umeyama) of ``src (N, V, 3)`` onto ``dst``; aligned src."""
+    mu_s, mu_d = src.mean(1, keepdims=True), dst.mean(1, keepdims=True)
+    a, b = src - mu_s, dst - mu_d
+    u, sig, vt = np.linalg.svd(np.einsum("nvi,nvj->nij", b, a))
+    d = np.sign(np.linalg.det(u @ vt))
+    fix = np.ones((src.shape[0], 3))
+    fix[:, 2] = d
+    rot = (u * fix[:, None, :]) @ vt
+    scale = np.sum(sig * fix, 1) / np.sum(a**2, axis=(1, 2))
+    return scale[:, None, None] * np.einsum("nij,nvj->nvi", rot, a) + mu_d

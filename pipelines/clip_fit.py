@@ -225,6 +225,8 @@ def fit_and_smooth(
     columns = {
         "expression": expression,
         "expression_coarse": expression_c,
+        "expression_encoder": arrays["expression"],
+        "pose_jaw_encoder": arrays["pose_jaw"],
         "pose_jaw": jaw,
         "pose_neck": zeros3,
         "pose_eye_left": eye_l,

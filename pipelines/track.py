@@ -250,6 +250,7 @@ def track_clip(
         "config": json.loads(json.dumps(asdict(config), default=str)),
         "identity": fitted.identity,
         "expression_fit": fitted.fit_info,
+        "encoders": "on",
         "audio": {
             "present": audio is not None,
             "file": wav_path.name if wav_path else None,

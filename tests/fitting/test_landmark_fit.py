@@ -153,6 +153,8 @@ def test_synthetic_clip_is_recovered(face: FaceAssets) -> None:
     eye_err = np.degrees(c["pose_eye_left"][:, :2] - eyes[:, :2])
     assert np.median(np.abs(eye_err - eye_err.mean(0))) < 1.0 and np.abs(eye_err.mean(0)).max() < 5.0
     assert fitted.fit_info["expression_source"] == "landmarks" and fitted.fit_info["prior_mean"] == "zero"
+    assert np.nanmedian(c["lip_residual_px"][found]) < 0.6 and np.isnan(c["lip_residual_px"][~found]).all()
+    assert fitted.stats["lip"]["lip_r"] > 0.95  # the project's own figures (hdtf3d.fitting.lip_metrics)
 
 
 def _similarity_align(src: np.ndarray, dst: np.ndarray) -> np.ndarray:

@@ -13,7 +13,8 @@ predictions are scored on the same windows against the tracked psi/jaw, posed wi
   have no such partner and are left out of this baseline only (its ``windows`` count says how many).
 
 Every predictor reports both readings (see :mod:`hdtf3d.train.metrics`), ``mouth_open_r``: the
-Pearson correlation, over all scored frames, between predicted and tracked inner-lip opening (mean
+Pearson correlation, per clip over its scored frames (then averaged, weighted by frames), between
+predicted and tracked inner-lip opening (mean
 distance of the paired inner upper/lower lip points of the posed meshes), and
 ``mouth_open_r_detected``: the same against the opening of the detected MediaPipe landmarks (face-box
 units, frames with landmarks), which does not depend on how well the tracker's parameters fit them.
@@ -91,15 +92,32 @@ def _detected_openings(batch: dict[str, torch.Tensor], pairs: np.ndarray) -> tup
     return _openings(lips, pairs) / side.numpy(), ok
 
 
-def _r(pred: list[np.ndarray], ref: list[np.ndarray], ok: list[np.ndarray] | None = None) -> float | None:
+def clip_mean_r(pred: np.ndarray, ref: np.ndarray, clip: np.ndarray) -> float | None:
+    """Pearson r per clip (N,) series, averaged over the clips where it is defined, weighted by frames.
+
+    Per clip, not pooled: a prediction that is constant within each clip (the mean baseline posed with
+    each clip's identity) must not earn a correlation from differences between clips. None when no
+    clip has a defined r.
+    """
+    rs, weights = [], []
+    for c in np.unique(clip):
+        sel = clip == c
+        r = pearson_r(pred[sel], ref[sel])
+        if np.isfinite(r):
+            rs.append(r)
+            weights.append(int(sel.sum()))
+    return float(np.average(rs, weights=weights)) if rs else None
+
+
+def _r(pred: list[np.ndarray], ref: list[np.ndarray], clip: list[np.ndarray],
+       ok: list[np.ndarray] | None = None) -> float | None:
     if not pred:
         return None
-    p, q = np.concatenate(pred), np.concatenate(ref)
+    p, q, c = np.concatenate(pred), np.concatenate(ref), np.concatenate(clip)
     if ok is not None:
         keep = np.concatenate(ok)
-        p, q = p[keep], q[keep]
-    r = pearson_r(p, q)
-    return None if np.isnan(r) else r
+        p, q, c = p[keep], q[keep], c[keep]
+    return clip_mean_r(p, q, c)
 
 
 def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: str = "test", style: int = 0,
@@ -124,6 +142,7 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
     gt: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}  # tracked opening aligned with each
     det: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}  # detected opening aligned with each
     det_ok: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}
+    clip_of: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}
     with torch.no_grad():
         for c, clip in enumerate(ds.clips):
             first, last = int(ds._offsets[c]), int(ds._offsets[c + 1])
@@ -154,6 +173,7 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
                     gt[name].append(gt_open)
                     det[name].append(det_open)
                     det_ok[name].append(det_valid)
+                    clip_of[name].append(np.full(len(gt_open), c))
                     for w in range(n):
                         s = slice(w * t, (w + 1) * t)
                         rows[name].append(window_metrics(pl[s].numpy(), gl[s].numpy(), pv[s].numpy(),
@@ -166,8 +186,8 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
         got = rows[name]
         summary: dict[str, float | int | None] = {
             k: (float(np.mean([w[k] for w in got])) if got else None) for k in (got[0] if got else {})}
-        summary["mouth_open_r"] = _r(opening[name], gt[name])
-        summary["mouth_open_r_detected"] = _r(opening[name], det[name], det_ok[name])
+        summary["mouth_open_r"] = _r(opening[name], gt[name], clip_of[name])
+        summary["mouth_open_r_detected"] = _r(opening[name], det[name], clip_of[name], det_ok[name])
         summary["windows"] = len(got)
         result[name] = summary
     return result

@@ -65,3 +65,15 @@ def test_no_test_split_names_the_fix(geometry: FaceGeometry, trained_run: Path, 
     assert r.exit_code == 6 and "--split-test" in r.output and "--split all" in r.output
     m = evaluate(trained_run / "last.pt", tmp_path, geometry, split="all")
     assert m["clips"] == 2
+
+
+def test_mouth_r_is_per_clip() -> None:
+    from hdtf3d.train.evaluate import clip_mean_r
+
+    ref = np.r_[np.arange(5.0), np.arange(5.0)]
+    clip = np.r_[np.zeros(5), np.ones(5)]
+    still = np.r_[np.full(5, 1.0), np.full(5, 3.0)]  # constant within each clip
+    assert clip_mean_r(still, ref + 2 * clip, clip) is None  # no credit for between-clip differences
+    pred = np.r_[np.arange(5.0), -np.arange(5.0)]  # clip 0: r = 1, clip 1: r = -1
+    assert clip_mean_r(pred, ref, clip) == pytest.approx(0.0)
+    assert clip_mean_r(pred[:5], ref[:5], clip[:5]) == pytest.approx(1.0)

@@ -10,7 +10,6 @@ whole sequence.
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import math
 import time
@@ -33,6 +32,7 @@ from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
 from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches, probe_video
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.shards.config_hash import config_hash_of
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
@@ -111,15 +111,10 @@ def json_ready(value: Any) -> Any:
 
 
 def config_hash(config: TrackConfig, assets: AssetSet) -> str:
-    """sha256 over the config, the asset checksums, the schema version and the hdtf3d version."""
-    payload = {
-        "config": asdict(config),
-        "assets": {k: v["sha256"] for k, v in sorted(assets.describe().items())},
-        "schema": load_schema().version,
-        "hdtf3d": hdtf3d.__version__,
-    }
-    blob = json.dumps(payload, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:16]
+    """sha256 over the config, the asset checksums, the schema version and the hdtf3d version
+    (:func:`hdtf3d.shards.config_hash.config_hash_of`, which ``hdtf3d migrate`` uses too)."""
+    shas = {k: v["sha256"] for k, v in assets.describe().items()}
+    return config_hash_of(asdict(config), shas, load_schema().version, hdtf3d.__version__)
 
 
 ProgressFn = Callable[[int], None]

@@ -4,8 +4,11 @@ Per clip: the v1 shard is read, every column is reshaped to its v2 shape (flat v
 lists, ``light_sh`` 27 -> (9, 3); the values are the same float32 bits), optional v2 columns that v1 did
 not have are null, and the shard is rewritten with the v2 writer under ``frames/``; the wav is copied
 byte for byte to ``audio/``. The footer keeps every v1 key and gains ``migrated_from`` (the original
-file's schema version and sha256). Split, speaker and the manifest's other top-level keys carry over;
-the manifest and the card are generated as for a fresh run. Same input folder -> byte-identical output.
+file's schema version, sha256 and config hash); a ``config_hash`` made by tracking is restated for schema
+v2 (:func:`hdtf3d.shards.config_hash.restated_hash`), so ``hdtf3d dataset`` resumed on the migrated
+folder with the same config and assets skips those clips instead of re-tracking them. Split, speaker
+and the manifest's other top-level keys carry over; the manifest and the card are generated as for a
+fresh run. Same input folder -> byte-identical output.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 from hdtf3d.checksums import sha256_file
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.card import write_card
+from hdtf3d.shards.config_hash import restated_hash
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import LOCK_NAME, load_manifest, manifest_entry, update_manifest
 from hdtf3d.shards.reader import Shard, read_shard
@@ -54,7 +58,14 @@ def migrate_shard(src: Path, dst: Path, schema: FrameSchema | None = None) -> Pa
     if shard.schema.version != 1:
         raise ShardError(src, f"schema v{shard.schema.version} shard: only v1 shards are migrated")
     meta = {k: v for k, v in shard.metadata.items() if k not in AUTO_KEYS}
-    meta["migrated_from"] = {"schema_version": 1, "parquet_sha256": sha256_file(src)}
+    meta["migrated_from"] = {
+        "schema_version": 1,
+        "parquet_sha256": sha256_file(src),
+        "config_hash": shard.metadata.get("config_hash"),
+    }
+    restated = restated_hash(shard.metadata, schema.version)  # same config + assets: resume skips the clip
+    if restated is not None:
+        meta["config_hash"] = restated
     cols = _v2_columns(shard, schema)
     with ShardWriter(dst, meta, schema) as writer:
         for start in range(0, shard.num_frames, ROW_GROUP_ROWS):

@@ -114,17 +114,28 @@ def write_wav(path: Path, seconds: float, seed: int = 0) -> int:
 
 
 def write_clip(
-    directory: Path, clip_id: str, n: int, audio: bool, split: str | None, seed: int = 0, version: int = 2
+    directory: Path,
+    clip_id: str,
+    n: int,
+    audio: bool,
+    split: str | None,
+    seed: int = 0,
+    version: int = 2,
+    metadata: dict[str, Any] | None = None,
 ) -> None:
     """Shard (+ wav) of one clip and its manifest entry, in a folder of layout ``version`` (v2: the card
-    is rewritten too; v1: schema v1 and a version-1 manifest, as hdtf3d 0.1 wrote them)."""
+    is rewritten too; v1: schema v1 and a version-1 manifest, as hdtf3d 0.1 wrote them). ``metadata``
+    replaces :func:`clip_metadata` (its ``audio`` block is filled in here)."""
     layout = ShardLayout(directory, version)
     for folder in (layout.frames_dir, layout.audio_dir):
         folder.mkdir(parents=True, exist_ok=True)
     shard, wav = layout.shard(clip_id), layout.wav(clip_id)
     samples = write_wav(wav, n / FPS, seed) if audio else None
     cols = clip_columns(clip_id, n, seed, version)
-    with ShardWriter(shard, clip_metadata(clip_id, n, samples), load_schema(version)) as writer:
+    meta = clip_metadata(clip_id, n, samples)
+    if metadata is not None:
+        meta = {**metadata, "audio": meta["audio"]}
+    with ShardWriter(shard, meta, load_schema(version)) as writer:
         for start in range(0, n, 16):
             writer.write_batch({k: v[start : start + 16] for k, v in cols.items()})
     if version == 1:

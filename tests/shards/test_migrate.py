@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -72,3 +73,34 @@ def test_migrate_refuses_bad_input(v1_dir: Path, v2_dir: Path, tmp_path: Path) -
     result = CliRunner().invoke(main, ["migrate", str(v1_dir), "-o", str(tmp_path / "y")])
     assert result.exit_code == 6 and "fix the v1 folder first" in result.output
     assert not (tmp_path / "y").exists() and not list(tmp_path.glob(".y.*"))
+
+
+def test_migrate_restates_the_tracking_config_hash(tmp_path: Path, factory: Any) -> None:
+    """Same config + assets after migrate: the v2 hash a fresh run computes, so a resumed run skips."""
+    from dataclasses import asdict
+
+    from hdtf3d import __version__
+    from hdtf3d.assets.registry import resolve_assets
+    from hdtf3d.shards.config_hash import config_hash_of
+    from pipelines.track import TrackConfig, config_hash
+
+    config, assets = TrackConfig(), resolve_assets()
+    footer_config = json.loads(json.dumps(asdict(config), default=str))  # as track stores it
+    shas = {k: v["sha256"] for k, v in assets.describe().items()}
+    assert config_hash(config, assets) == config_hash_of(footer_config, shas, 2, __version__)
+
+    src = tmp_path / "v1"
+    src.mkdir()
+    meta = factory.clip_metadata("clip_a", 40, None)
+    meta.update(config=footer_config, assets={k: {"sha256": s} for k, s in shas.items()},
+                hdtf3d_version=__version__, config_hash=config_hash_of(footer_config, shas, 1, __version__))
+    factory.write_clip(src, "clip_a", 40, False, "train", version=1, metadata=meta)
+    other = factory.clip_metadata("clip_b", 30, None)  # a hash not made from its footer: kept as it is
+    factory.write_clip(src, "clip_b", 30, False, "test", seed=1, version=1, metadata=other)
+    migrate_dir(src, tmp_path / "v2")
+    layout = ShardLayout.of(tmp_path / "v2")
+    new = read_shard(layout.shard("clip_a")).metadata
+    assert new["config_hash"] == config_hash(config, assets)
+    assert new["migrated_from"]["config_hash"] == meta["config_hash"] != new["config_hash"]
+    assert read_shard(layout.shard("clip_b")).metadata["config_hash"] == other["config_hash"] == "abc123"
+    assert load_manifest(tmp_path / "v2")["clips"]["clip_a"]["config_hash"] == new["config_hash"]

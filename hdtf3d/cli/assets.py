@@ -8,8 +8,8 @@ from pathlib import Path
 import click
 
 from hdtf3d.assets.registry import ENV_VAR, resolve_assets, user_assets_dir
-from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
-from hdtf3d.errors import EXIT_ASSET, EXIT_CODES_HELP, EXIT_OK
+from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
+from hdtf3d.errors import EXIT_ASSET, EXIT_OK
 
 ORDER_HELP = (
     f"Resolution order, first match per asset: --assets DIR, ${ENV_VAR}, the user cache dir "
@@ -89,7 +89,7 @@ def check(assets_dir: Path | None, as_json: bool) -> None:
         "(mediapipe_landmark_embedding.npz), copy both into DIR (default: the user cache dir) and record "
         "their sha256 in DIR/manifest.json.\n\n"
         "Example: hdtf3d assets install-flame FLAME2020/generic_model.pkl --embedding "
-        "mediapipe_landmark_embedding.npz\n\n" + EXIT_CODES_HELP
+        "mediapipe_landmark_embedding.npz\n\n" + exit_codes(0, 2, 5)
     ),
 )
 @click.argument("model", type=click.Path(path_type=Path, dir_okay=False, exists=True))
@@ -100,15 +100,19 @@ def check(assets_dir: Path | None, as_json: bool) -> None:
 @click.option("--flame-release", type=click.Choice(["2020", "2023"]), default=None,
               help="Which FLAME release the file is (default: from its name or folder, e.g. "
                    "FLAME2020/generic_model.pkl). EMOCA expects 2020; 2023 gets a warning.")  # fmt: skip
+@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON on stdout.")
 @one_line_errors
 def install_flame_cmd(
-    model: Path, embedding: Path | None, to: Path | None, flame_release: str | None
+    model: Path, embedding: Path | None, to: Path | None, flame_release: str | None, as_json: bool
 ) -> None:
     from hdtf3d.assets.install import install_flame
 
     entries = install_flame(model, embedding, to, flame_release)
-    for asset_id, entry in entries.items():
-        click.echo(f"installed {asset_id}: {entry['file']} sha256 {entry['sha256'][:12]}")
+    if as_json:
+        emit_json({"ok": True, "installed": entries})
+    else:
+        for asset_id, entry in entries.items():
+            click.echo(f"installed {asset_id}: {entry['file']} sha256 {entry['sha256'][:12]}")
     face = entries["face_model"]
     if face.get("warning"):
         click.secho(f"{model}: warning: {face['warning']}", err=True, fg="yellow")
@@ -125,7 +129,7 @@ def install_flame_cmd(
         "against torch on a random batch (max abs diff <= 1e-4, printed) and write DIR/manifest.json with "
         "the sha256s. The checkpoint is read without running pickled code.\n\n"
         "Example: hdtf3d assets export-emoca EMOCA_v2_lr_mse_20/detail/checkpoints/deca-epoch=10.ckpt "
-        "-o ~/.cache/hdtf3d/assets\n\n" + EXIT_CODES_HELP
+        "-o ~/.cache/hdtf3d/assets\n\n" + exit_codes(0, 2, 5)
     ),
 )
 @click.argument("checkpoint", type=click.Path(path_type=Path, dir_okay=False, exists=True))
@@ -133,11 +137,15 @@ def install_flame_cmd(
               help="Assets folder to write the ONNX files and manifest.json into.")  # fmt: skip
 @click.option("--expression-pose", type=click.Choice(["jaw", "global"]), default=None,
               help="What E_e's 3 extra outputs are if it has 53 (default: jaw, as in EMOCA-v2).")  # fmt: skip
+@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON on stdout.")
 @one_line_errors
-def export_emoca_cmd(checkpoint: Path, out_dir: Path, expression_pose: str | None) -> None:
+def export_emoca_cmd(checkpoint: Path, out_dir: Path, expression_pose: str | None, as_json: bool) -> None:
     from hdtf3d.encoders.export import export_emoca
 
     entries = export_emoca(checkpoint, out_dir, expression_pose)  # type: ignore[arg-type]
+    if as_json:
+        emit_json({"ok": True, "written": entries, "out": str(out_dir)})
+        return
     for asset_id, entry in entries.items():
         click.echo(f"wrote {asset_id}: {out_dir / entry['file']} sha256 {entry['sha256'][:12]} "
                    f"outputs {','.join(entry['outputs'])}")  # fmt: skip
@@ -149,18 +157,24 @@ def export_emoca_cmd(checkpoint: Path, out_dir: Path, expression_pose: str | Non
         "Rebuild the bundled demo assets in hdtf3d/assets/demo: MediaPipe models from the "
         "mediapipe==0.10.21 wheel (pip download), the demo face model on MediaPipe's canonical mesh, and "
         "the demo EMOCA-v2 encoders (seeded weights, DEMO — NOT MEANINGFUL; ~200 MB, not committed, "
-        "built by `make setup` with --encoders-only). Rewrites the demo manifest.json.\n\n" + EXIT_CODES_HELP
+        "built by `make setup` with --encoders-only). Rewrites the demo manifest.json.\n\n"
+        + exit_codes(0, 2, 5)
     ),
 )
 @click.option("--encoders-only", is_flag=True, help="Only (re)build the demo encoders (no download).")
 @click.option("--wheel", type=click.Path(path_type=Path, dir_okay=False, exists=True), default=None,
               help="Use this mediapipe wheel instead of downloading it.")  # fmt: skip
+@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON on stdout.")
 @one_line_errors
-def build_demo_cmd(encoders_only: bool, wheel: Path | None) -> None:
+def build_demo_cmd(encoders_only: bool, wheel: Path | None, as_json: bool) -> None:
     from hdtf3d.assets.build_demo import build_demo
 
-    for path in build_demo(encoders_only=encoders_only, wheel=wheel):
-        click.echo(f"wrote {path}")
+    written = [str(p) for p in build_demo(encoders_only=encoders_only, wheel=wheel)]
+    if as_json:
+        emit_json({"ok": True, "written": written})
+    else:
+        for path in written:
+            click.echo(f"wrote {path}")
 
 
 COMMANDS: list[click.Command] = [assets]

@@ -1,4 +1,11 @@
-"""Shared CLI plumbing: map HDTF3DError to a one-line message and its exit code."""
+"""Shared CLI plumbing and conventions.
+
+- Errors: an HDTF3DError (or OSError) becomes one line ``hdtf3d: error: <file>: <reason>`` on stderr and
+  its exit code; with ``--json`` the same error is also a JSON object on stdout
+  (``{"ok": false, "error": reason, "file": file, "kind": ..., "exit_code": n}``), so scripts read one
+  document either way.
+- Help: every command's ``--help`` ends with the exit codes that command can return (:func:`exit_codes`).
+"""
 
 from __future__ import annotations
 
@@ -11,28 +18,68 @@ from typing import Any, TypeVar
 
 import click
 
-from hdtf3d.errors import EXIT_INTERRUPTED, EXIT_USAGE, HDTF3DError
+from hdtf3d.errors import (
+    EXIT_ASSET,
+    EXIT_INTERRUPTED,
+    EXIT_MEDIA,
+    EXIT_NO_FACE,
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    EXIT_SHARD,
+    EXIT_USAGE,
+    HDTF3DError,
+)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+#: the meaning of each exit code, as the help of a command lists it
+EXIT_MEANINGS = {
+    EXIT_OK: "ok",
+    EXIT_PROBLEMS: "problems found",
+    EXIT_USAGE: "usage or I/O error",
+    EXIT_MEDIA: "media error (input cannot be decoded)",
+    EXIT_NO_FACE: "no face",
+    EXIT_ASSET: "asset error (missing, corrupt or wrong model file)",
+    EXIT_SHARD: "shard error (cannot be written or read)",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C)",
+}
+
+
+def exit_codes(*codes: int, **meanings: str) -> str:
+    """The ``Exit codes: ...`` paragraph of a command's help: ``codes`` with their standard meaning,
+    overridden per command by ``meanings`` keyed ``c<code>`` (e.g. ``c1="some clips failed"``)."""
+    parts = [f"{c} {meanings.get(f'c{c}', EXIT_MEANINGS[c])}" for c in sorted({*codes, EXIT_INTERRUPTED})]
+    return "Exit codes: " + "; ".join(parts) + "."
+
+
+def fail(file: str | None, reason: str, code: int, as_json: bool, kind: str = "error") -> None:
+    """Report an error the CLI way (one line on stderr; with ``as_json`` also a JSON object on stdout)
+    and exit with ``code``."""
+    click.echo(f"hdtf3d: error: {file}: {reason}" if file else f"hdtf3d: error: {reason}", err=True)
+    if as_json:
+        emit_json({"ok": False, "error": reason, "file": file, "kind": kind, "exit_code": code})
+    sys.exit(code)
+
 
 def one_line_errors(func: F) -> F:
-    """Decorator: an HDTF3DError becomes ``hdtf3d: error: <file>: <reason>`` on stderr + its exit code;
-    Ctrl-C exits 130."""
+    """Decorator: an HDTF3DError becomes ``hdtf3d: error: <file>: <reason>`` on stderr + its exit code
+    (with the command's ``--json``: also a JSON error object on stdout); Ctrl-C exits 130."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        as_json = bool(kwargs.get("as_json"))
         try:
             return func(*args, **kwargs)
         except HDTF3DError as err:
-            click.echo(f"hdtf3d: error: {err}", err=True)
-            sys.exit(err.exit_code)
+            fail(err.path, err.reason, err.exit_code, as_json, type(err).__name__)
         except OSError as err:  # disk full, read-only folder, permissions: still one line, exit 2
-            where = f"{err.filename}: " if err.filename else ""
-            click.echo(f"hdtf3d: error: {where}{err.strerror or err}", err=True)
-            sys.exit(EXIT_USAGE)
+            path = str(err.filename) if err.filename else None
+            fail(path, str(err.strerror or err), EXIT_USAGE, as_json, "OSError")
         except KeyboardInterrupt:  # click would turn it into "Aborted!" and exit 1 ("problems found")
             click.echo("hdtf3d: interrupted", err=True)
+            if as_json:
+                emit_json({"ok": False, "error": "interrupted", "file": None, "kind": "interrupted",
+                           "exit_code": EXIT_INTERRUPTED})  # fmt: skip
             sys.exit(EXIT_INTERRUPTED)
 
     return wrapper  # type: ignore[return-value]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
+from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 
 
@@ -21,7 +21,7 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
         "Clips whose shard is valid and made with the same config + assets are skipped, so an "
         "interrupted run (even kill -9) is resumed by running the same command again. Failed clips go to "
         "SHARDS/_failures.jsonl and never stop the batch.\n\n"
-        "Exit codes: 0 every clip ok; 1 some clips failed (see _failures.jsonl); 2 usage error."
+        + exit_codes(0, 1, 2, 5, 6, c0="every clip ok", c1="some clips failed (see _failures.jsonl)")
     ),
 )
 @click.argument("inputs", nargs=-1, required=True, metavar="INPUT...")

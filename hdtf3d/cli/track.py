@@ -9,8 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
-from hdtf3d.errors import EXIT_CODES_HELP
+from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
 
 if TYPE_CHECKING:
     from pipelines.track import TrackResult
@@ -57,7 +56,8 @@ def _summary_lines(r: TrackResult) -> list[str]:
         "encoders (E_c, E_e) -> perspective camera fit -> RTS smoothing -> shard. The shard passes "
         "`hdtf3d validate OUT_DIR`.\n\n"
         "With the bundled demo assets the encoder outputs are NOT meaningful (a loud line says so, and "
-        "so does every shard's metadata); install real ones with `hdtf3d assets`.\n\n" + EXIT_CODES_HELP
+        "so does every shard's metadata); install real ones with `hdtf3d assets`.\n\n"
+        + exit_codes(0, 2, 3, 4, 5, 6)
     ),
 )
 @click.argument("video", type=click.Path(exists=True, dir_okay=False, path_type=Path))

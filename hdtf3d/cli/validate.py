@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from hdtf3d.cli.common import emit_json, one_line_errors
+from hdtf3d.cli.common import emit_json, fail, one_line_errors
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, HDTF3DError
 from hdtf3d.shards.validate import validate_dir
 
@@ -40,8 +40,7 @@ def validate(directory: Path, as_json: bool, max_frames: int) -> None:
     try:
         report = validate_dir(directory, max_frames=max_frames)
     except HDTF3DError as err:
-        click.echo(f"hdtf3d: error: {err}", err=True)
-        sys.exit(EXIT_USAGE)
+        fail(err.path, err.reason, EXIT_USAGE, as_json, type(err).__name__)
     if as_json:
         emit_json(report.to_json())
     else:

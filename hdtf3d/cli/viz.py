@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
-from hdtf3d.cli.common import assets_option, emit_json, one_line_errors
-from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
+from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
+from hdtf3d.errors import HDTF3DError
 
 
 @click.command(
@@ -24,7 +24,7 @@ from hdtf3d.errors import EXIT_CODES_HELP, HDTF3DError
         "1).\n\n"
         "Examples: hdtf3d render anim.parquet -o anim.mp4; hdtf3d render shards/clip.parquet --video "
         "clip.mp4 -o overlay.mp4 --png-grid sheet.png\n\n"
-        + EXIT_CODES_HELP
+        + exit_codes(0, 2, 3, 5, 6)
     ),
 )
 @click.argument("shard", type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -101,7 +101,7 @@ def render_command(
         "QA report for a shard directory: per clip and overall — residual over time, detection score, "
         "face-found ratio, per-parameter velocity (jitter) and the tracker's raw-vs-smoothed jitter — as "
         "PNG plots, one static OUT/index.html (no server) and the same numbers in OUT/report.json.\n\n"
-        + EXIT_CODES_HELP
+        + exit_codes(0, 2, 6)
     ),
 )
 @click.argument("shards", type=click.Path(exists=True, file_okay=False, path_type=Path))

@@ -6,7 +6,7 @@ Everything here works on parameters only (never pixels), so memory is O(frames x
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -50,12 +50,15 @@ FORWARD_CHUNK = 512
 
 @dataclass
 class StageTimer:
-    """Accumulates wall time per named stage."""
+    """Accumulates wall time per named stage; ``on_stage(name)`` (when set) hears each stage start."""
 
     seconds: dict[str, float] = field(default_factory=dict)
+    on_stage: Callable[[str], None] | None = None
 
     @contextmanager
     def __call__(self, stage: str) -> Iterator[None]:
+        if self.on_stage is not None:
+            self.on_stage(stage)
         t0 = time.perf_counter()
         try:
             yield

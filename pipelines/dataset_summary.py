@@ -32,19 +32,16 @@ class Summary:
         self._bar: Any = None
 
     def start(self, todo: int, progress: bool) -> None:
-        """Open the progress bar over the ``todo`` clips that need tracking."""
-        from tqdm import tqdm
+        """Open the progress over the ``todo`` clips that need tracking (a bar on a terminal, a plain
+        line every few seconds in a log: clips, frames, frames/s over all workers, ETA)."""
+        from hdtf3d.progress import Progress
 
         self.t0 = time.perf_counter()
-        self._bar = tqdm(total=todo, unit="clip", desc="dataset", disable=not progress or todo == 0,
-                         dynamic_ncols=True)
+        self._bar = Progress(todo, "dataset", unit="clip", enabled=progress and todo > 0)
 
-    def _tick(self) -> None:
+    def _tick(self, frames: int = 0) -> None:
         if self._bar is not None:
-            elapsed = max(time.perf_counter() - self.t0, 1e-9)
-            self._bar.set_postfix(ok=self.ok, failed=self.failed, fps=f"{self.frames / elapsed:.1f}",
-                                  refresh=False)
-            self._bar.update(1)
+            self._bar.update(1, frames=frames)
 
     def add_skipped(self, entry: dict[str, Any]) -> None:
         """A clip whose shard was already current (``entry`` is its manifest entry)."""
@@ -61,7 +58,7 @@ class Summary:
         self.dataset_video_s += float(entry["duration_s"])
         if outcome.get("truncated"):
             self.truncated[outcome["clip"]] = outcome["truncated"]
-        self._tick()
+        self._tick(int(outcome["frames"]))
 
     def add_failed(self, row: dict[str, Any]) -> None:
         """A clip that failed (``row`` is its ledger row)."""

@@ -163,11 +163,13 @@ def track_clip(
     config: TrackConfig,
     assets: AssetSet,
     progress: ProgressFn | None = None,
+    on_stage: Callable[[str], None] | None = None,
 ) -> TrackResult:
     """Track one clip and write ``frames/<clip_id>.parquet`` (+ ``audio/<clip_id>.wav``) atomically into the
     dataset folder ``out_dir`` (paths from :class:`hdtf3d.shards.layout.ShardLayout`).
 
-    ``progress(n)`` is called with the number of frames finished after every batch. Raises MediaError for
+    ``progress(n)`` is called with the number of frames finished after every batch, ``on_stage(name)``
+    when a stage after the frame loop starts (fit, smooth, write). Raises MediaError for
     undecodable input and NoFaceError when no face is tracked; in both cases nothing is written.
     The manifest is not touched: the caller (CLI or dataset orchestrator) updates it.
     """
@@ -205,6 +207,7 @@ def track_clip(
     arrays = meas.finish()
     if int(arrays["face_found"].sum()) < config.min_face_frames:
         raise NoFaceError(video, f"no face tracked in any of {meas.num_frames} frames")
+    timer.on_stage = on_stage  # the stages after the frame loop are named to the caller
 
     fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer,
                             encoders_informative=not models.encoders.is_demo)  # fmt: skip

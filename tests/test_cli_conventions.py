@@ -62,3 +62,20 @@ def test_asset_commands_speak_json() -> None:
     assert result.exit_code == 0 and "face_model" in json.loads(result.stdout)["assets"]
     for sub in ("install-flame", "export-emoca", "build-demo", "check"):
         assert "--json" in CliRunner().invoke(main, ["assets", sub, "--help"]).output
+
+
+def test_litert_delegate_line_stays_out_of_the_output() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import glob, os\n"
+        "from hdtf3d.perception.runtime import TfliteModel, filtered_native_stderr\n"
+        "TfliteModel(sorted(glob.glob('hdtf3d/assets/demo/mediapipe/*.tflite'))[0])\n"
+        "with filtered_native_stderr():\n"
+        "    os.write(2, b'INFO: Created TensorFlow Lite XNNPACK delegate for CPU.\\nnative: a real error\\n')\n"
+    )
+    repo = Path(__file__).resolve().parents[1]
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=repo)
+    assert result.returncode == 0, result.stderr
+    assert "XNNPACK" not in result.stderr and "native: a real error" in result.stderr

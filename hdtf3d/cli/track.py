@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
+from hdtf3d.progress import Progress
 
 if TYPE_CHECKING:
     from pipelines.track import TrackResult
@@ -106,7 +107,8 @@ def _summary_lines(r: TrackResult) -> list[str]:
     help="Split recorded for this clip in the manifest (default: keep the recorded one, else none).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option("--no-progress", is_flag=True,
+              help="No progress (a bar on a terminal; in a log a plain line every 5 s and the stages).")
 @one_line_errors
 def track_command(
     video: Path,
@@ -122,8 +124,6 @@ def track_command(
     as_json: bool,
     no_progress: bool,
 ) -> None:
-    from tqdm import tqdm
-
     from hdtf3d import threads as thread_budget
     from hdtf3d.assets.registry import resolve_assets
     from hdtf3d.clip_ids import check_clip_id
@@ -146,10 +146,8 @@ def track_command(
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None
-    with tqdm(
-        total=total, unit="frame", desc=spec.clip_id, disable=no_progress or as_json, dynamic_ncols=True
-    ) as bar:
-        result = track_clip(spec, out_dir, config, assets, progress=bar.update)
+    with Progress(total, spec.clip_id, enabled=not (no_progress or as_json)) as bar:
+        result = track_clip(spec, out_dir, config, assets, progress=bar.update, on_stage=bar.stage)
     if split is None:  # keep the split the manifest already records for this clip
         split = load_manifest(out_dir, missing_ok=True)["clips"].get(spec.clip_id, {}).get("split")
     update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})

@@ -98,9 +98,13 @@ def render_command(
 @click.command(
     "report",
     help=(
-        "QA report for a shard directory: per clip and overall — residual over time, detection score, "
-        "face-found ratio, per-parameter velocity (jitter) and the tracker's raw-vs-smoothed jitter — as "
-        "PNG plots, one static OUT/index.html (no server) and the same numbers in OUT/report.json.\n\n"
+        "QA report for a dataset folder, as PNGs, one static OUT/index.html (no server) and the same "
+        "numbers in OUT/report.json: a dataset overview (residual box plot per clip, face-found bars); the "
+        "run's failures (_failures.jsonl); per clip a timeline (residual with low-confidence and "
+        "interpolated frames shaded, face found, raw vs smoothed expression and jaw, velocities with one "
+        "y-axis per unit) and a contact sheet of the worst frames by residual with the overlay drawn "
+        "(decoded again from the source video; the model's projected landmarks too when the face model "
+        "that made the shard is installed).\n\n"
         + exit_codes(0, 2, 6)
     ),
 )
@@ -114,11 +118,23 @@ def render_command(
     help="Report directory.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print report.json on stdout too.")
+@assets_option
 @one_line_errors
-def report_command(shards: Path, out_dir: Path, as_json: bool) -> None:
+def report_command(shards: Path, out_dir: Path, as_json: bool, assets_dir: Path | None) -> None:
+    from hdtf3d.assets.registry import resolve_assets
+    from hdtf3d.errors import AssetError
+    from hdtf3d.face_model.loaded import load_face_assets
     from hdtf3d.viz.report import write_report
 
-    report = write_report(shards, out_dir)
+    face, sha = None, None
+    try:  # only to draw the projected model on the worst-frame sheets; the report works without it
+        assets = resolve_assets(assets_dir)
+        face = load_face_assets(assets.path("face_model"), assets.path("mediapipe_embedding"))
+        sha = assets.describe()["face_model"]["sha256"]
+    except AssetError as err:
+        click.echo(f"hdtf3d: note: no face model ({err}): worst-frame sheets show detected landmarks only",
+                   err=True)  # fmt: skip
+    report = write_report(shards, out_dir, face, sha)
     if as_json:
         emit_json(report)
     else:

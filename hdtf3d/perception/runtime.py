@@ -8,12 +8,39 @@ about 3x faster than onnxruntime on the converted ones for these small models.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from hdtf3d import threads
 from hdtf3d.errors import AssetError
+
+#: native log lines LiteRT prints on every interpreter it creates: kept out of the output
+NATIVE_NOISE = ("Created TensorFlow Lite XNNPACK delegate",)
+
+
+@contextlib.contextmanager
+def filtered_native_stderr(drop: tuple[str, ...] = NATIVE_NOISE) -> Iterator[None]:
+    """Capture what native code writes to fd 2 inside the block and re-emit it minus lines containing
+    ``drop`` (nothing else is lost: a real error message still reaches stderr)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            for line in tmp.read().decode(errors="replace").splitlines():
+                if line.strip() and not any(d in line for d in drop):
+                    print(line, file=sys.stderr)
 
 
 class TfliteModel:
@@ -31,8 +58,9 @@ class TfliteModel:
             raise AssetError(self.path, "model file not found")
         threads_n = num_threads if num_threads is not None else threads.current().intra_op
         try:
-            self._interp = Interpreter(model_path=str(self.path), num_threads=threads_n)
-            self._interp.allocate_tensors()
+            with filtered_native_stderr():
+                self._interp = Interpreter(model_path=str(self.path), num_threads=threads_n)
+                self._interp.allocate_tensors()
         except (ValueError, RuntimeError) as exc:
             raise AssetError(self.path, f"not a loadable tflite model ({exc})") from exc
         inputs = self._interp.get_input_details()

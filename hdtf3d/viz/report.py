@@ -1,25 +1,29 @@
-"""`hdtf3d report`: per-clip and overall QA numbers, PNG plots and one static index.html."""
+"""`hdtf3d report`: per-clip and overall QA numbers, plots, worst-frame pictures and one static index.html.
+
+For a dataset folder: a dataset overview (residual box plot per clip, face-found bars), the failures of
+the run (``_failures.jsonl``), and per clip a timeline (residual with low-confidence and interpolated
+frames shaded, raw vs smoothed ψ/jaw, velocities with one y-axis per unit) and a contact sheet of the
+worst frames by residual with the overlay drawn. The same numbers go to ``report.json``.
+"""
 
 from __future__ import annotations
 
 import html
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.reader import Shard, read_shard
+from hdtf3d.viz.report_plots import JITTER_COLUMNS, plot_clip, plot_overview, velocity
 
-#: parameter groups whose frame-to-frame velocity is reported (jitter)
-JITTER_COLUMNS = ("expression", "pose_jaw", "cam_rotation", "cam_translation")
+if TYPE_CHECKING:
+    from hdtf3d.face_model.loaded import FaceAssets
 
-
-def velocity(values: np.ndarray) -> np.ndarray:
-    """Per-frame velocity magnitude (N-1,) of values (N, D) (NaN where a frame is missing)."""
-    return np.linalg.norm(np.diff(values.reshape(values.shape[0], -1), axis=0), axis=1)
+__all__ = ["clip_numbers", "load_failures", "velocity", "write_report"]
 
 
 def _nanstat(fn: Any, x: np.ndarray) -> float | None:
@@ -28,12 +32,11 @@ def _nanstat(fn: Any, x: np.ndarray) -> float | None:
 
 
 def clip_numbers(shard: Shard) -> dict[str, Any]:
-    """QA numbers for one clip (JSON-serialisable)."""
+    """QA numbers for one clip (JSON-serialisable; a value not measured is null)."""
     found = shard.array("face_found").astype(bool)
     res = shard.array("reprojection_px").astype(np.float64)
-    score = shard.array("det_score").astype(np.float64)
     stats = shard.metadata.get("stats", {})
-    out: dict[str, Any] = {
+    return {
         "clip_id": shard.metadata["clip_id"],
         "frames": shard.num_frames,
         "face_found_ratio": float(found.mean()) if found.size else 0.0,
@@ -41,7 +44,6 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
         "low_confidence_frames": int(shard.array("low_confidence").sum()),
         "residual_median_px": _nanstat(np.median, res),
         "residual_p95_px": _nanstat(lambda a: np.percentile(a, 95), res),
-        "det_score_mean": _nanstat(np.mean, score),
         "demo_assets": bool(shard.metadata.get("demo_assets")),
         "jitter_before_after": {
             "raw": stats.get("jitter_raw"),
@@ -51,48 +53,32 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
         "velocity_mean": {
             c: _nanstat(np.mean, velocity(shard.array(c).astype(np.float64))) for c in JITTER_COLUMNS
         },
+        "velocity_units": {c: f"{shard.schema.column(c).unit}/frame" for c in JITTER_COLUMNS},
     }
-    return out
 
 
-def plot_clip(shard: Shard, out_dir: Path) -> list[Path]:
-    """Write the clip's PNG plots into out_dir; returns their paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = shard.array("timestamp_s").astype(np.float64)
-    paths = []
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    axes[0].plot(t, shard.array("reprojection_px"), lw=0.8)
-    axes[0].set_ylabel("residual px")
-    axes[1].plot(t, shard.array("det_score"), lw=0.8, label="detection score")
-    axes[1].plot(t, shard.array("face_found").astype(float), lw=0.8, label="face found")
-    axes[1].plot(t, shard.array("interpolated").astype(float) * 0.5, lw=0.8, label="interpolated (0.5)")
-    axes[1].legend(loc="lower right", fontsize=7)
-    for c in JITTER_COLUMNS:
-        axes[2].plot(t[1:], velocity(shard.array(c).astype(np.float64)), lw=0.7, label=c)
-    axes[2].set_yscale("symlog", linthresh=1e-4)
-    axes[2].set_ylabel("|velocity| / frame")
-    axes[2].set_xlabel("time (s)")
-    axes[2].legend(loc="upper right", fontsize=7)
-    clip_id = str(shard.metadata["clip_id"])
-    fig.suptitle(clip_id)
-    fig.tight_layout()
-    p = out_dir / f"{clip_id}_timeline.png"
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    paths.append(p)
-    return paths
+def load_failures(layout: ShardLayout) -> list[dict[str, Any]]:
+    """The rows of the folder's ``_failures.jsonl`` (empty when there is none); ShardError for a bad line."""
+    if not layout.failures.is_file():
+        return []
+    rows = []
+    for number, line in enumerate(layout.failures.read_text(encoding="utf-8").splitlines(), 1):
+        if line.strip():
+            try:
+                row = json.loads(line)
+            except ValueError as exc:
+                raise ShardError(f"{layout.failures}:{number}", f"not a JSON line: {exc}") from exc
+            rows.append(row if isinstance(row, dict) else {"row": row})
+    return rows
 
 
-def _overall(clips: list[dict[str, Any]]) -> dict[str, Any]:
+def _overall(clips: list[dict[str, Any]], failures: list[dict[str, Any]]) -> dict[str, Any]:
     frames = sum(c["frames"] for c in clips)
     meds = [c["residual_median_px"] for c in clips if c["residual_median_px"] is not None]
     return {
         "clips": len(clips),
         "frames": frames,
+        "failed_clips": len(failures),
         "face_found_ratio": (sum(c["face_found_ratio"] * c["frames"] for c in clips) / frames)
         if frames
         else 0.0,
@@ -101,56 +87,94 @@ def _overall(clips: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def write_report(shard_dir: Path, out_dir: Path) -> dict[str, Any]:
-    """Report for every shard of the dataset folder shard_dir: out_dir/index.html, report.json, PNG plots."""
-    paths = ShardLayout.of(shard_dir).shards()
-    if not paths:
-        raise ShardError(shard_dir, "no shards (frames/*.parquet) to report on")
+def write_report(
+    shard_dir: Path, out_dir: Path, face: FaceAssets | None = None, face_sha256: str | None = None
+) -> dict[str, Any]:
+    """Report on every shard of the dataset folder ``shard_dir``: out_dir/index.html, report.json, PNGs.
+
+    ``face`` (with its ``face_sha256``): the face model, to draw the projected landmarks on the
+    worst-frame sheets of shards made with that same model.
+    """
+    from hdtf3d.viz.report_sheet import worst_frames_sheet
+
+    layout = ShardLayout.of(shard_dir)
+    paths = layout.shards()
+    failures = load_failures(layout)
+    if not paths and not failures:
+        raise ShardError(shard_dir, "no shards (frames/*.parquet) and no failures to report on")
     out_dir.mkdir(parents=True, exist_ok=True)
-    clips = []
+    clips, residuals = [], {}
     for path in paths:
         shard = read_shard(path)
         numbers = clip_numbers(shard)
         numbers["plots"] = [p.name for p in plot_clip(shard, out_dir)]
+        sheet, caption = worst_frames_sheet(shard, out_dir, face, face_sha256)
+        numbers["worst_frames"] = {"picture": sheet.name if sheet else None, "caption": caption}
+        residuals[numbers["clip_id"]] = shard.array("reprojection_px").astype(np.float64)
         clips.append(numbers)
-    report = {"overall": _overall(clips), "clips": clips}
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+    overview = plot_overview(residuals, {c["clip_id"]: c["face_found_ratio"] for c in clips}, out_dir)
+    report = {"overall": _overall(clips, failures), "overview": overview.name if clips else None,
+              "failures": failures, "clips": clips}  # fmt: skip
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True, allow_nan=False))
     (out_dir / "index.html").write_text(_html(report))
     return report
 
 
 def _fmt(v: Any) -> str:
+    if v is None:
+        return "n/a"
     return f"{v:.3f}" if isinstance(v, float) else html.escape(str(v))
+
+
+def _failures_html(failures: list[dict[str, Any]]) -> str:
+    if not failures:
+        return "<h2>Failures</h2><p>none</p>"
+    keys = sorted({k for row in failures for k in row} - {"clip_id"})
+    head = "".join(f"<th>{html.escape(k)}</th>" for k in ["clip_id", *keys])
+    rows = "".join(
+        "<tr>" + "".join(f"<td>{_fmt(row.get(k))}</td>" for k in ["clip_id", *keys]) + "</tr>"
+        for row in failures
+    )
+    table = f"<table border='1' cellpadding='4'><tr>{head}</tr>{rows}</table>"
+    return f"<h2>Failures ({len(failures)})</h2>{table}"
 
 
 def _html(report: dict[str, Any]) -> str:
     ov = report["overall"]
     rows = "".join(
-        f"<tr><td>{html.escape(c['clip_id'])}</td><td>{c['frames']}</td><td>{_fmt(c['face_found_ratio'])}</td>"
+        f"<tr><td>{html.escape(c['clip_id'])}</td><td>{c['frames']}</td>"
+        f"<td>{_fmt(c['face_found_ratio'])}</td>"
         f"<td>{_fmt(c['residual_median_px'])}</td><td>{_fmt(c['residual_p95_px'])}</td>"
+        f"<td>{c['low_confidence_frames']}</td><td>{c['interpolated_frames']}</td>"
         f"<td>{_fmt(c['jitter_before_after']['raw'])} → "
         f"{_fmt(c['jitter_before_after']['smoothed'])}</td></tr>"
         for c in report["clips"]
     )
-    plots = "".join(
+    clips = "".join(
         f"<h3>{html.escape(c['clip_id'])}</h3>"
-        + "".join(f'<img src="{html.escape(p)}" width="800">' for p in c["plots"])
+        + "".join(f'<img src="{html.escape(p)}" width="800"><br>' for p in c["plots"])
+        + (f'<img src="{html.escape(c["worst_frames"]["picture"])}" width="1120"><br>'
+           if c["worst_frames"]["picture"] else "")
+        + f"<p><i>worst frames: {html.escape(c['worst_frames']['caption'])}</i></p>"
         for c in report["clips"]
-    )
+    )  # fmt: skip
     demo = (
-        (
-            "<p style='color:#b00'><b>Demo assets were used: shape/expression/albedo/light are NOT "
-            "meaningful.</b></p>"
-        )
+        "<p style='color:#b00'><b>Demo assets were used: shape/expression/albedo/light are NOT "
+        "meaningful.</b></p>"
         if ov["demo_assets_used"]
         else ""
     )
+    overview = (
+        f'<h2>Dataset overview</h2><img src="{report["overview"]}" width="800">' if report["overview"] else ""
+    )
     return (
         "<!doctype html><html><head><meta charset='utf-8'><title>hdtf3d report</title></head><body>"
-        f"<h1>hdtf3d report</h1>{demo}<p>{ov['clips']} clips, {ov['frames']} frames, face found "
-        f"{100 * ov['face_found_ratio']:.1f} %, median residual "
-        f"{_fmt(ov['residual_median_px_median_over_clips'])} px"
-        "</p><table border='1' cellpadding='4'><tr><th>clip</th><th>frames</th><th>face ratio</th>"
-        "<th>residual median px</th><th>p95 px</th><th>jitter raw → smoothed</th></tr>"
-        f"{rows}</table>{plots}</body></html>"
+        f"<h1>hdtf3d report</h1>{demo}<p>{ov['clips']} clips, {ov['frames']} frames, {ov['failed_clips']} "
+        f"failed clips, face found {100 * ov['face_found_ratio']:.1f} %, median residual "
+        f"{_fmt(ov['residual_median_px_median_over_clips'])} px</p>{overview}"
+        f"{_failures_html(report['failures'])}"
+        "<h2>Clips</h2><table border='1' cellpadding='4'><tr><th>clip</th><th>frames</th><th>face ratio</th>"
+        "<th>residual median px</th><th>p95 px</th><th>low confidence</th><th>interpolated</th>"
+        "<th>jitter raw → smoothed</th></tr>"
+        f"{rows}</table>{clips}</body></html>"
     )

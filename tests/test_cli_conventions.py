@@ -73,7 +73,8 @@ def test_litert_delegate_line_stays_out_of_the_output() -> None:
         "from hdtf3d.perception.runtime import TfliteModel, filtered_native_stderr\n"
         "TfliteModel(sorted(glob.glob('hdtf3d/assets/demo/mediapipe/*.tflite'))[0])\n"
         "with filtered_native_stderr():\n"
-        "    os.write(2, b'INFO: Created TensorFlow Lite XNNPACK delegate for CPU.\\nnative: a real error\\n')\n"
+        "    noise = b'INFO: Created TensorFlow Lite XNNPACK delegate for CPU.\\n'\n"
+        "    os.write(2, noise + b'native: a real error\\n')\n"
     )
     repo = Path(__file__).resolve().parents[1]
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=repo)

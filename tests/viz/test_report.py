@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import av
 import numpy as np
 from click.testing import CliRunner
 
@@ -15,21 +14,14 @@ from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.writer import ShardWriter
 from hdtf3d.viz.report_plots import runs
 from hdtf3d.viz.report_sheet import worst_frames
+from tests.badinput import media as m
 
 W, H, N, FPS = 160, 120, 12, 25
 
 
 def _video(path: Path) -> Path:
-    with av.open(str(path), "w") as c:
-        s = c.add_stream("mpeg4", rate=FPS)
-        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
-        for k in range(N):
-            frame = av.VideoFrame.from_ndarray(np.full((H, W, 3), 10 * k, np.uint8), format="rgb24")
-            for p in s.encode(frame):
-                c.mux(p)
-        for p in s.encode():
-            c.mux(p)
-    return path
+    frames = [np.full((H, W, 3), 10 * k, np.uint8) for k in range(N)]
+    return m.write_clip(path, frames, fps=FPS, codec="mpeg4")
 
 
 def _shard(layout: ShardLayout, clip_id: str, video: Path) -> np.ndarray:

@@ -24,5 +24,6 @@ rm -rf "$OUT/s1" "$OUT/s2"  # the dataset step resumes (skips clips already trac
     --lr 1e-4 --threads 1 --json > "$OUT/s2.json"
 for run in s1 s2; do
     "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split test --json > "$OUT/eval_$run.json"
+    "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split train --json > "$OUT/eval_train_$run.json"
     "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split test
 done

@@ -60,6 +60,7 @@ class Progress:
         self.current_stage: str | None = None
         self.t0 = time.perf_counter()
         self._last_line = self.t0
+        self._first: tuple[float, int] | None = None  # (time, frames) at the first update
         self._bar: Any = None
         if enabled and self.tty:
             from tqdm import tqdm
@@ -76,7 +77,10 @@ class Progress:
 
     @property
     def fps(self) -> float:
-        """Frames per second since the start."""
+        """Frames per second, measured from the first update on (model loading is not counted)."""
+        if self._first is not None and self.frames > self._first[1]:
+            t_first, frames_first = self._first
+            return (self.frames - frames_first) / max(time.perf_counter() - t_first, 1e-9)
         return self.frames / max(time.perf_counter() - self.t0, 1e-9)
 
     def line(self) -> str:
@@ -89,13 +93,16 @@ class Progress:
         parts = [count] if self.unit == "frame" else [count, f"{self.frames} frames"]
         parts.append(f"{self.fps:.1f} fps")
         if self.total and 0 < self.done < self.total:
-            parts.append(f"ETA {_duration(elapsed / self.done * (self.total - self.done))}")
+            rate = self.fps if self.unit == "frame" else self.done / elapsed  # units per second
+            parts.append(f"ETA {_duration((self.total - self.done) / max(rate, 1e-9))}")
         return f"{self.desc}: " + ", ".join(parts)
 
     def update(self, n: int = 1, frames: int | None = None) -> None:
         """``n`` more units done; ``frames`` more frames (default: ``n`` when the unit is frames)."""
         self.done += n
         self.frames += n if frames is None and self.unit == "frame" else (frames or 0)
+        if self._first is None:
+            self._first = (time.perf_counter(), self.frames)
         if not self.enabled:
             return
         if self._bar is not None:

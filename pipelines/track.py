@@ -177,6 +177,7 @@ def track_clip(
     video = Path(spec.video)
     check_clip_id(spec.clip_id, video, "rename the video or give the clip another id")
     info = probe_video(video)
+    layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
     chash = config_hash(config, assets)
     models = loaded_models(assets, config)
     tracker = FaceTracker(models.perception, config.perception)  # fresh tracking state per clip
@@ -212,7 +213,6 @@ def track_clip(
     fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer,
                             encoders_informative=not models.encoders.is_demo)  # fmt: skip
 
-    layout = ShardLayout.for_writing(out_dir, create=False)  # publish_clip creates the folders
     audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
     frames_s = frames_duration(float(arrays["timestamps_s"][-1]), info.fps) if info.fps > 0 else 0.0
     audio_fit: dict[str, int] = {}

@@ -24,7 +24,8 @@ from hdtf3d.shards.validate import validate_dir
         "(rotations <= pi, focal > 0, landmarks near the image, scores in [0, 1]) and audio duration "
         "vs frames.\n\n"
         "Prints every problem as 'file: column: frame N: reason', then a summary line.\n\n"
-        "Exit codes: 0 valid; 1 problems found; 2 usage or I/O error (e.g. DIR is not a directory)."
+        "Exit codes: 0 valid; 1 problems found; 2 usage or I/O error (e.g. DIR is not a directory); "
+        "130 interrupted (Ctrl-C)."
     ),
 )
 @click.argument("directory", metavar="DIR", type=click.Path(path_type=Path, file_okay=False))
@@ -36,6 +37,7 @@ from hdtf3d.shards.validate import validate_dir
     show_default=True,
     help="Frames listed one by one per file, column and reason before the rest are counted (0: all).",
 )
+@one_line_errors
 def validate(directory: Path, as_json: bool, max_frames: int) -> None:
     try:
         report = validate_dir(directory, max_frames=max_frames)

@@ -104,3 +104,14 @@ def test_migrate_restates_the_tracking_config_hash(tmp_path: Path, factory: Any)
     assert new["migrated_from"]["config_hash"] == meta["config_hash"] != new["config_hash"]
     assert read_shard(layout.shard("clip_b")).metadata["config_hash"] == other["config_hash"] == "abc123"
     assert load_manifest(tmp_path / "v2")["clips"]["clip_a"]["config_hash"] == new["config_hash"]
+
+
+def test_writers_refuse_a_v1_folder_and_name_migrate(v1_dir: Path) -> None:
+    """track and dataset never mix layouts: a v1 folder is refused before any work, untouched."""
+    demo = Path(__file__).resolve().parents[2] / "demo" / "hdtf_RD_Radio34_000.mp4"
+    before = _tree(v1_dir)
+    for args in (["track", str(demo)], ["dataset", str(demo)]):
+        result = CliRunner().invoke(main, [*args, "-o", str(v1_dir), "--json"])
+        doc = json.loads(result.stdout[result.stdout.index("{"):])
+        assert result.exit_code == 6 and doc["ok"] is False and "hdtf3d migrate" in doc["error"], args
+    assert _tree(v1_dir) == before

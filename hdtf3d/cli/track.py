@@ -31,6 +31,11 @@ class Seconds(click.ParamType):
         return seconds
 
 
+def _num(value: float, digits: int = 2) -> str:
+    """A measured value, or "n/a" when it could not be measured (NaN, e.g. jitter of a 1-frame clip)."""
+    return f"{value:.{digits}f}" if math.isfinite(value) else "n/a"
+
+
 def _summary_lines(r: TrackResult) -> list[str]:
     lines = [
         f"clip            {r.clip_id}",
@@ -38,8 +43,9 @@ def _summary_lines(r: TrackResult) -> list[str]:
         f"audio           {r.wav_path or 'none (no audio stream)'}",
         f"frames          {r.num_frames} ({r.duration_s:.2f} s)",
         f"face found      {100 * r.face_ratio:.1f} %",
-        f"residual px     median {r.residual_median_px:.2f}, p95 {r.residual_p95_px:.2f}",
-        f"jitter          raw {r.jitter_raw:.4f} -> smoothed {r.jitter_smoothed:.4f} (|d[psi,jaw]|/frame)",
+        f"residual px     median {_num(r.residual_median_px)}, p95 {_num(r.residual_p95_px)}",
+        f"jitter          raw {_num(r.jitter_raw, 4)} -> smoothed {_num(r.jitter_smoothed, 4)} "
+        "(|d[psi,jaw]|/frame)",
         f"wall time       {r.wall_s:.1f} s ({r.fps:.1f} fps)",
     ]
     if r.truncated:

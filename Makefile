@@ -17,6 +17,9 @@ setup: $(BIN)/python
 	$(BIN)/pip install torch==2.13.0
 	$(BIN)/pip install -e '.[test]'
 	$(BIN)/hdtf3d assets build-demo --encoders-only
+	# int8 encoders (calibrated on the demo clip's crops) and the fast precisions' parity (cached)
+	$(BIN)/hdtf3d assets build-int8
+	$(BIN)/hdtf3d assets parity
 
 test:
 	bash scripts/run_tests.sh $(BIN)/python

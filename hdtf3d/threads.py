@@ -7,8 +7,14 @@ OpenCV and torch, so workers never oversubscribe the machine.
 from __future__ import annotations
 
 import os
+import queue
 import sys
+import threading
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -19,6 +25,8 @@ class ThreadBudget:
 
 
 _ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
 def usable_cores() -> int:
     """Cores this process may run on (CPU affinity, e.g. under Slurm or taskset), not all the machine's."""
     if hasattr(os, "sched_getaffinity"):
@@ -59,3 +67,72 @@ def apply(budget: ThreadBudget) -> ThreadBudget:
 def current() -> ThreadBudget:
     """The budget in force (what inference sessions should use)."""
     return _current
+
+
+@dataclass(frozen=True)
+class OverlapBudget:
+    """How one process's budget is split between two overlapped stages (``split_for_overlap``)."""
+
+    producer: int  #: threads of the stage running ahead (decode + perception in ``track``)
+    consumer: int  #: threads of the heavy stage (the encoders)
+
+
+def split_for_overlap(budget: ThreadBudget, producer_share: float = 0.25) -> OverlapBudget:
+    """Split ``budget.intra_op`` threads: the producer gets ``max(1, round(share * n))``, the consumer
+    the rest, except that below 2 threads left the consumer keeps all ``n`` (the producer's thread then
+    shares a core: on 2 cores that beats 1 + 1, which halves the encoders' speed)."""
+    n = max(1, budget.intra_op)
+    producer = max(1, round(producer_share * n))
+    consumer = n - producer if n - producer >= 2 else n
+    return OverlapBudget(producer=producer, consumer=consumer)
+
+
+_DONE = object()
+
+
+class _Failed:
+    def __init__(self, error: BaseException) -> None:
+        self.error = error
+
+
+def prefetch(items: Iterable[T], depth: int = 1, name: str = "hdtf3d-prefetch") -> Iterator[T]:
+    """Yield ``items`` in order while a background thread computes up to ``depth`` items ahead.
+
+    The producer's exception is re-raised here at the same position (after every earlier item), and
+    leaving the loop early (break, or an exception in the consumer) stops the producer: at most
+    ``depth + 2`` items are alive at once (one being made, ``depth`` queued, one being used).
+    """
+    box: queue.Queue[object] = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                box.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+            put(_DONE)
+        except BaseException as err:  # noqa: BLE001 - handed to the consumer thread
+            put(_Failed(err))
+
+    thread = threading.Thread(target=work, name=name, daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = box.get()
+            if item is _DONE:
+                return
+            if isinstance(item, _Failed):
+                raise item.error
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        thread.join()

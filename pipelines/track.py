@@ -1,5 +1,8 @@
 """One clip: decode -> detect -> landmarks -> crop -> encode -> fit camera -> smooth -> shard (+ wav).
 
+Decode + perception + crop of batch k+1 run in a second thread while the encoders work on batch k
+(``hdtf3d.threads.prefetch``, one batch ahead; the thread budget is split by
+``hdtf3d.threads.split_for_overlap``); results do not depend on the overlap.
 Only this module wires stages together and touches files; every stage is a pure function or a small
 class holding its loaded models. Per-frame work flows in batches; only per-frame measurements (478
 landmarks, encoder outputs, crop affine: ~20 KB per frame with the fit's temporaries, never pixels) are
@@ -13,8 +16,8 @@ import functools
 import json
 import math
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +26,7 @@ from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
 from hdtf3d.clip_ids import check_clip_id
-from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
+from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig, PrecisionPlan, plan_precision
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
@@ -37,6 +40,7 @@ from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
+from hdtf3d.types import EncoderCrops, FaceTrack, FrameBatch
 from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
 from pipelines.shard_out import write_clip_shard
 
@@ -89,7 +93,10 @@ class TrackResult:
     duration_s: float
     truncated: str | None = None  #: why the clip is incomplete (source cut short, packets skipped) or None
     warnings: list[str] = field(default_factory=list)  #: what the CLI prints on stderr (partial input...)
-    stage_seconds: dict[str, float] = field(default_factory=dict)  #: wall time per stage
+    encoder_runtime: str = ""  #: precision, runtime and version the encoders ran with
+    #: wall time per stage; decode/perception/crop run in a second thread while encode runs, so the
+    #: stages' sum can exceed wall_s
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """Strict-JSON dict (a value not measured, NaN, is null)."""
@@ -110,11 +117,25 @@ def json_ready(value: Any) -> Any:
     return value
 
 
+def encoder_plan(config: TrackConfig, assets: AssetSet) -> PrecisionPlan:
+    """The encoders' resolved precision/runtime for ``config`` (auto measures parity once, cached)."""
+    return plan_precision(config.encoder, assets.path("encoder_coarse"), assets.path("encoder_expression"))
+
+
+def resolved_config(config: TrackConfig, assets: AssetSet) -> TrackConfig:
+    """``config`` with ``encoder.precision`` resolved (auto -> what this machine runs: fp32, bf16, ...);
+    what the shard's ``config`` and ``config_hash`` record (the request is in ``encoder_runtime``)."""
+    precision = encoder_plan(config, assets).precision
+    return replace(config, encoder=replace(config.encoder, precision=precision))
+
+
 def config_hash(config: TrackConfig, assets: AssetSet) -> str:
-    """sha256 over the config, the asset checksums, the schema version and the hdtf3d version
-    (:func:`hdtf3d.shards.config_hash.config_hash_of`, which ``hdtf3d migrate`` uses too)."""
+    """sha256 over the config with the precision as resolved here (``resolved_config``), the asset
+    checksums, the schema version and the hdtf3d version (:func:`hdtf3d.shards.config_hash.config_hash_of`,
+    which ``hdtf3d migrate`` uses too, on the footer's ``config``: the resolved one)."""
     shas = {k: v["sha256"] for k, v in assets.describe().items()}
-    return config_hash_of(asdict(config), shas, load_schema().version, hdtf3d.__version__)
+    hashed = asdict(resolved_config(config, assets))
+    return config_hash_of(hashed, shas, load_schema().version, hdtf3d.__version__)
 
 
 ProgressFn = Callable[[int], None]
@@ -131,9 +152,13 @@ class LoadedModels:
 
 @functools.lru_cache(maxsize=2)
 def _load_models(paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, threads: int) -> LoadedModels:
+    """Perception gets the producer's share of ``threads``, the encoders the consumer's (overlap)."""
     p = dict(paths)
+    split = thread_budget.split_for_overlap(thread_budget.ThreadBudget(intra_op=threads))
+    if encoder.threads is None:
+        encoder = replace(encoder, threads=split.consumer)
     return LoadedModels(
-        perception=PerceptionModels.from_paths(p, threads),
+        perception=PerceptionModels.from_paths(p, split.producer),
         encoders=EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder),
         face=load_face_assets(p["face_model"], p["mediapipe_embedding"]),
     )
@@ -185,17 +210,23 @@ def track_clip(
     timer = StageTimer()
     truncated: str | None = None
     decode_stats = DecodeStats()
-    batches = iter_frame_batches(video, config.batch_size, spec.start_s, spec.end_s, stats=decode_stats)
-    try:
+    ahead = StageTimer()  # the producer thread's own timer (merged below)
+
+    def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops]]:
+        batches = iter_frame_batches(video, config.batch_size, spec.start_s, spec.end_s, stats=decode_stats)
         while True:
-            with timer("decode"):
+            with ahead("decode"):
                 batch = next(batches, None)
             if batch is None:
-                break
-            with timer("perception"):
+                return
+            with ahead("perception"):
                 track = tracker.run(batch)
-            with timer("crop"):
+            with ahead("crop"):
                 crops = make_encoder_crops(batch, track, config.crop)
+            yield batch, track, crops
+
+    try:  # decode + perception of batch k+1 run in a second thread while batch k is encoded
+        for batch, track, crops in thread_budget.prefetch(perceived(), depth=1):
             with timer("encode"):
                 codes = models.encoders.run(crops)
             meas.append(batch, track, crops, codes)
@@ -203,6 +234,8 @@ def track_clip(
                 progress(len(batch))
     except TruncatedMediaError as err:
         truncated = str(err)
+    for stage, seconds in ahead.seconds.items():
+        timer.seconds[stage] = timer.seconds.get(stage, 0.0) + seconds
     if meas.num_frames == 0:
         raise MediaError(video, f"no frames decoded in the requested interval ({truncated or 'empty'})")
     arrays = meas.finish()
@@ -245,7 +278,8 @@ def track_clip(
         "assets": assets.describe(),
         "demo_assets": bool(assets.any_demo),
         "config_hash": chash,
-        "config": json.loads(json.dumps(asdict(config), default=str)),
+        "config": json.loads(json.dumps(asdict(resolved_config(config, assets)), default=str)),
+        "encoder_runtime": models.encoders.plan.describe(),
         "identity": fitted.identity,
         "expression_fit": fitted.fit_info,
         "encoders": "on",
@@ -285,6 +319,7 @@ def track_clip(
         duration_s=frames_s,
         truncated="; ".join(problems) or None,
         warnings=[f"{video}: warning: {p}" for p in problems],
+        encoder_runtime=models.encoders.plan.label,
         stage_seconds=dict(timer.seconds),
     )
 

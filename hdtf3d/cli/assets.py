@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
-from hdtf3d.assets.registry import ENV_VAR, resolve_assets, user_assets_dir
+from hdtf3d.assets.registry import ENV_VAR, AssetSet, resolve_assets, user_assets_dir
 from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
+from hdtf3d.encoders.parity import DEFAULT_TOLERANCE
 from hdtf3d.errors import EXIT_ASSET, EXIT_OK
 
 ORDER_HELP = (
@@ -70,15 +72,93 @@ def check(assets_dir: Path | None, as_json: bool) -> None:
     found = resolve_assets(assets_dir)
     problems = found.check()
     bad = {k: v for k, v in problems.items() if v is not None}
+    fast = _precision_status(found, bad)
     if as_json:
-        emit_json({"assets": found.describe(), "any_demo": found.any_demo, "problems": bad, "ok": not bad})
+        emit_json({"assets": found.describe(), "any_demo": found.any_demo, "problems": bad, "ok": not bad,
+                   "encoder_precision": fast})  # fmt: skip
     else:
         _print_table(found.describe(), dict(problems))
         for line in bad.values():
             click.echo(f"hdtf3d: error: {line}", err=True)
         click.echo(f"{len(problems) - len(bad)}/{len(problems)} assets ok" + (
             "; DEMO assets in use (outputs are not meaningful)" if found.any_demo else ""))  # fmt: skip
+        for line in fast["lines"]:
+            click.echo(line)
     sys.exit(EXIT_ASSET if bad else EXIT_OK)
+
+
+def _precision_status(found: AssetSet, bad: dict[str, str]) -> dict[str, Any]:
+    """int8 model state and the cached parity records of the encoder files in use (optional extras)."""
+    if "encoder_coarse" in bad or "encoder_expression" in bad:
+        return {"int8": None, "parity": [], "lines": []}
+    from hdtf3d.encoders.int8 import int8_problem, read_sidecar
+    from hdtf3d.encoders.parity import cached_records, line, summarise
+
+    files = [found.path("encoder_coarse"), found.path("encoder_expression")]
+    int8 = next((p for p in map(int8_problem, files) if p), None)
+    shas = {found.entry(k).sha256 for k in ("encoder_coarse", "encoder_expression")}
+    current = shas | {str((read_sidecar(f) or {}).get("sha256")) for f in files}
+    records = [r for r in cached_records() if shas <= set(r.get("files_sha256", {}).values()) <= current]
+    lines = [f"int8 encoders    {'ok' if int8 is None else int8}"]
+    records = [summarise(r, DEFAULT_TOLERANCE) for r in records]
+    lines += [f"{line(r)}  [{r['cache_file']}]" for r in records]
+    if not records:
+        lines.append("parity           none measured yet for these encoders (measured on first fast use)")
+    return {"int8": int8 or "ok", "parity": records, "lines": lines}
+
+
+@assets.command(
+    "build-int8",
+    help=(
+        "Build the static int8 (QDQ) copies of the encoders in use, next to their fp32 ONNX files: "
+        "<name>.int8.onnx plus <name>.int8.json (sha256 of both files, calibration frames). Calibrated "
+        "on 64 real face crops of the bundled demo clip (even frames; parity is checked on odd ones); "
+        "the same inputs give the same file. Used by --precision int8 / auto; run by `make setup` "
+        "(about a minute on 2 cores).\n\n" + exit_codes(0, 2, 5)
+    ),
+)
+@assets_option
+@one_line_errors
+def build_int8_cmd(assets_dir: Path | None) -> None:
+    from hdtf3d.encoders.int8 import build_int8, read_sidecar
+
+    found = resolve_assets(assets_dir)
+    for asset_id in ("encoder_coarse", "encoder_expression"):
+        fp32 = found.path(asset_id)
+        out = build_int8(fp32)
+        record = read_sidecar(fp32) or {}
+        click.echo(f"wrote {asset_id} int8: {out} sha256 {str(record.get('sha256'))[:12]}")
+
+
+@assets.command(
+    "parity",
+    help=(
+        "Measure (or show the cached) parity with fp32 of every fast precision this machine can run, for "
+        "the encoders in use, on 32 real face crops of the demo clip, and say what --precision auto "
+        "picks and why. Measured once per set of encoder files (cached by sha256); `make setup` runs "
+        "it.\n\n" + exit_codes(0, 2, 5)
+    ),
+)
+@assets_option
+@one_line_errors
+def parity_cmd(assets_dir: Path | None) -> None:
+    from hdtf3d.encoders.int8 import int8_problem
+    from hdtf3d.encoders.parity import line
+    from hdtf3d.encoders.precision import Machine, unusable_reason
+    from hdtf3d.encoders.runtime import EncoderConfig, measure_parity, plan_precision
+
+    found = resolve_assets(assets_dir)
+    files = {"coarse": found.path("encoder_coarse"), "expression": found.path("encoder_expression")}
+    machine, config = Machine.here(), EncoderConfig()
+    for precision in ("int8", "bf16", "fp16"):
+        issue = next((p for p in map(int8_problem, files.values()) if p), None)
+        why = unusable_reason(precision, machine, config.device, issue if precision == "int8" else None)
+        if why:
+            click.echo(f"{precision}: not usable here: {why}")
+        else:
+            click.echo(line(measure_parity(precision, files, config, machine)))
+    plan = plan_precision(config, files["coarse"], files["expression"], machine)
+    click.echo(f"--precision auto -> {plan.label} ({plan.reason})")
 
 
 @assets.command(

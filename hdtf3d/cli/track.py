@@ -47,6 +47,7 @@ def _summary_lines(r: TrackResult) -> list[str]:
         f"jitter          raw {_num(r.jitter_raw, 4)} -> smoothed {_num(r.jitter_smoothed, 4)} "
         "(|d[psi,jaw]|/frame)",
         f"wall time       {r.wall_s:.1f} s ({r.fps:.1f} fps)",
+        f"encoders        {r.encoder_runtime}",
     ]
     if r.truncated:
         lines.append(f"INCOMPLETE INPUT {r.truncated}")
@@ -101,6 +102,16 @@ def _summary_lines(r: TrackResult) -> list[str]:
     help="Execution provider for the encoders (auto: CUDA when onnxruntime has it).",
 )
 @click.option(
+    "--precision",
+    type=click.Choice(["auto", "fp32", "bf16", "int8", "fp16"]),
+    default="auto",
+    show_default=True,
+    help="Encoder precision. auto: the fastest one this machine supports (fp16 on a GPU; int8, then "
+    "bf16 with OpenVINO on CPUs with VNNI/AMX/AVX512-BF16) whose parity with fp32, measured once on "
+    "real face crops and cached, is within tolerance; else fp32, saying why. The choice, its runtime "
+    "and parity are recorded in the shard.",
+)
+@click.option(
     "--threads",
     type=click.IntRange(1, 256),
     default=None,
@@ -125,6 +136,7 @@ def track_command(
     end_s: float | None,
     batch_size: int,
     device: str,
+    precision: str,
     threads: int | None,
     split: str | None,
     as_json: bool,
@@ -148,7 +160,8 @@ def track_command(
     for warning in assets.warnings:  # e.g. FLAME 2023 with EMOCA's FLAME 2020 codes
         click.secho(warning, err=True, fg="yellow")
     config = TrackConfig(batch_size=batch_size)
-    config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, device=device))
+    encoder = dataclasses.replace(config.encoder, device=device, precision=precision)
+    config = dataclasses.replace(config, encoder=encoder)
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None

@@ -75,7 +75,7 @@ def test_demo_encoders_labelled_and_plausible(demo_dir: Path) -> None:
 def test_runtime_runs_batches_and_merges_codes(demo_dir: Path) -> None:
     encoders = EmocaEncoders(
         demo_dir / "demo_emoca_coarse.onnx", demo_dir / "demo_emoca_expression.onnx",
-        EncoderConfig(batch_size=2, threads=1),
+        EncoderConfig(batch_size=2, threads=1, precision="fp32"),
     )  # fmt: skip
     assert encoders.is_demo and encoders.providers == ["CPUExecutionProvider"]
     crops = _crops(5, 3)

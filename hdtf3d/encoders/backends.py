@@ -1,0 +1,132 @@
+"""One encoder ONNX file opened in one runtime: ``session.run(images) -> {output name: (B, K)}``.
+
+``open_session(path, precision, ...)`` hides which runtime executes the file: onnxruntime (fp32 on
+CPU/CUDA, int8 QDQ on CPU, fp16 on CUDA) or OpenVINO (bf16 via ``INFERENCE_PRECISION_HINT``, int8
+QDQ). Every session runs single-stream with a fixed thread count and no CPU pinning, so results are
+the same bit for bit on one machine whatever the batch composition (checked in tests).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hdtf3d.encoders.precision import CUDA_PIP, OPENVINO_PIP
+from hdtf3d.encoders.preprocess import INPUT_NAME
+from hdtf3d.errors import AssetError, MissingDependencyError
+
+
+@dataclass
+class EncoderSession:
+    """A loaded encoder: output names in order, runtime label and the ONNX metadata map."""
+
+    output_names: list[str]
+    runtime: str  #: "onnxruntime" or "openvino"
+    runtime_version: str
+    providers: list[str]  #: onnxruntime providers in use ([] for OpenVINO: ["openvino:CPU"])
+    metadata: dict[str, str]
+    _run: Any = field(repr=False)
+
+    def run(self, images: np.ndarray) -> dict[str, np.ndarray]:
+        """images (B, 3, 224, 224) float32 -> {name: (B, K) float32}."""
+        return dict(zip(self.output_names, self._run(images), strict=True))
+
+
+def _check_signature(path: Path, inputs: list[str], outputs: list[str], required: set[str]) -> None:
+    if inputs != [INPUT_NAME] or not required <= set(outputs):
+        raise AssetError(path, f"unexpected encoder signature: inputs {inputs}, outputs {sorted(outputs)}")
+
+
+def _fp16_model_bytes(path: Path) -> bytes:
+    """The fp32 ONNX at ``path`` converted to fp16 weights/activations, float32 input and outputs."""
+    import onnx
+    from onnxruntime.transformers.float16 import convert_float_to_float16
+
+    model = convert_float_to_float16(onnx.load(str(path)), keep_io_types=True)
+    return bytes(model.SerializeToString())
+
+
+def open_onnxruntime(
+    path: Path, providers: list[str], threads: int, required: set[str], fp16: bool = False
+) -> EncoderSession:
+    """onnxruntime session of ``path`` (fp16: converted in memory, for the CUDA provider)."""
+    import onnxruntime as ort
+
+    if not Path(path).is_file():
+        raise AssetError(path, "encoder ONNX file is missing; fix: hdtf3d assets check")
+    if fp16 and "CUDAExecutionProvider" not in ort.get_available_providers():
+        raise MissingDependencyError(None, f"--precision fp16 needs onnxruntime's CUDA provider: {CUDA_PIP}")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    try:
+        source: str | bytes = _fp16_model_bytes(path) if fp16 else str(path)
+        session = ort.InferenceSession(source, sess_options=options, providers=providers)
+    except Exception as exc:  # noqa: BLE001 - onnxruntime raises several unrelated types
+        raise AssetError(path, f"not a loadable ONNX encoder ({type(exc).__name__}: {exc})") from exc
+    outputs = [o.name for o in session.get_outputs()]
+    _check_signature(path, [i.name for i in session.get_inputs()], outputs, required)
+    return EncoderSession(
+        output_names=outputs,
+        runtime="onnxruntime",
+        runtime_version=ort.__version__,
+        providers=list(session.get_providers()),
+        metadata=dict(session.get_modelmeta().custom_metadata_map),
+        _run=lambda images: session.run(None, {INPUT_NAME: images}),
+    )
+
+
+def _onnx_metadata(path: Path) -> dict[str, str]:
+    import onnx
+
+    return {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+
+
+def openvino_config(precision: str, threads: int) -> dict[str, Any]:
+    """OpenVINO CPU properties: one stream, fixed threads, no pinning; bf16 or f32 inference."""
+    return {
+        "INFERENCE_PRECISION_HINT": "bf16" if precision == "bf16" else "f32",
+        "INFERENCE_NUM_THREADS": int(threads),
+        "NUM_STREAMS": 1,
+        "PERFORMANCE_HINT": "LATENCY",
+        "ENABLE_CPU_PINNING": False,
+        "ENABLE_HYPER_THREADING": False,
+    }
+
+
+def open_openvino(path: Path, precision: str, threads: int, required: set[str]) -> EncoderSession:
+    """OpenVINO CPU session of ``path`` (bf16 or the int8 QDQ model)."""
+    try:
+        import openvino as ov
+    except ImportError as exc:
+        raise MissingDependencyError(
+            None, f"--precision {precision} runs with OpenVINO: {OPENVINO_PIP}"
+        ) from exc
+    if not Path(path).is_file():
+        raise AssetError(path, "encoder ONNX file is missing; fix: hdtf3d assets check")
+    try:
+        core = ov.Core()
+        compiled = core.compile_model(core.read_model(str(path)), "CPU", openvino_config(precision, threads))
+    except Exception as exc:  # noqa: BLE001 - OpenVINO raises RuntimeError subclasses of many kinds
+        raise AssetError(path, f"OpenVINO cannot load this encoder ({type(exc).__name__}: {exc})") from exc
+    outputs = [o.get_any_name() for o in compiled.outputs]
+    _check_signature(path, [i.get_any_name() for i in compiled.inputs], outputs, required)
+    request = compiled.create_infer_request()
+    ports = list(compiled.outputs)
+
+    def run(images: np.ndarray) -> list[np.ndarray]:
+        result = request.infer({0: images})
+        return [np.array(result[p], dtype=np.float32, copy=True) for p in ports]
+
+    return EncoderSession(
+        output_names=outputs,
+        runtime="openvino",
+        runtime_version=ov.__version__.split("-")[0],
+        providers=["openvino:CPU"],
+        metadata=_onnx_metadata(path),
+        _run=run,
+    )

@@ -7,6 +7,7 @@ from fractions import Fraction
 from pathlib import Path
 
 import av
+import numpy as np
 
 from hdtf3d.media.decode import probe_video
 
@@ -47,11 +48,13 @@ def loop_clip(src: Path, dst: Path, seconds: float) -> Path:
 
 
 def encode_clip(
-    src: Path, dst: Path, start_frame: int, num_frames: int, size: tuple[int, int] | None = None
+    src: Path, dst: Path, start_frame: int, num_frames: int, size: tuple[int, int] | None = None,
+    letterbox: bool = False,
 ) -> Path:
     """Re-encode frames ``[start_frame, start_frame + num_frames)`` of ``src`` (video only) into ``dst``.
 
-    size: (width, height) to rescale to (None keeps the source size). H.264 when PyAV has libx264,
+    size: (width, height) to rescale to (None keeps the source size); letterbox: keep the aspect
+    ratio (scale to fit, centred on black) instead of stretching. H.264 when PyAV has libx264,
     MPEG-4 part 2 otherwise; constant frame rate equal to the source's.
     """
     info = probe_video(src)
@@ -70,7 +73,12 @@ def encode_clip(
                 continue
             if written >= num_frames:
                 break
-            image = frame.reformat(width=width, height=height, format="yuv420p")
+            if letterbox:
+                boxed = _letterbox(frame.to_ndarray(format="rgb24"), width, height)
+                image = av.VideoFrame.from_ndarray(boxed)
+                image = image.reformat(format="yuv420p")
+            else:
+                image = frame.reformat(width=width, height=height, format="yuv420p")
             image.pts = written
             image.time_base = Fraction(1) / rate
             for packet in stream.encode(image):
@@ -83,3 +91,15 @@ def encode_clip(
             f"{src}: only {written} of the {num_frames} frames asked for after frame {start_frame}"
         )
     return dst
+
+
+def _letterbox(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``rgb (h, w, 3)`` scaled to fit ``width x height`` with its aspect ratio, centred on black."""
+    import cv2
+
+    scale = min(width / rgb.shape[1], height / rgb.shape[0])
+    w, h = round(rgb.shape[1] * scale), round(rgb.shape[0] * scale)
+    out = np.zeros((height, width, 3), np.uint8)
+    x, y = (width - w) // 2, (height - h) // 2
+    out[y : y + h, x : x + w] = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_LINEAR)
+    return out

@@ -98,7 +98,7 @@ class Workbench:
         )
 
     def clip(self, name: str) -> tuple[Path, int]:
-        """(video, frames) of a named input: "512" (demo clip) or "720p" (shared clip or an upscale)."""
+        """(video, frames) of an input: "512" (demo clip) or "720p" (shared clip or a letterboxed upscale)."""
         if name == "512":
             return DEMO_CLIP, self.settings.frames
         if name != "720p":
@@ -108,7 +108,7 @@ class Workbench:
             return SHARED_720P, n
         dst = self.tmp / "demo_1280x720.mp4"
         if not dst.is_file():
-            encode_clip(DEMO_CLIP, dst, 0, n, (1280, 720))
+            encode_clip(DEMO_CLIP, dst, 0, n, (1280, 720), letterbox=True)
         return dst, n
 
     def perceived(self, name: str) -> Perceived:

@@ -2,12 +2,13 @@
 
 ``open_session(path, precision, ...)`` hides which runtime executes the file: onnxruntime (fp32 on
 CPU/CUDA, int8 QDQ on CPU, fp16 on CUDA) or OpenVINO (bf16 via ``INFERENCE_PRECISION_HINT``, int8
-QDQ). Every session runs single-stream with a fixed thread count and no CPU pinning, so results are
+QDQ; its telemetry is switched off). Every session runs single-stream with a fixed thread count and no CPU pinning, so results are
 the same bit for bit on one machine whatever the batch composition (checked in tests).
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,10 @@ import numpy as np
 from hdtf3d.encoders.precision import CUDA_PIP, OPENVINO_PIP
 from hdtf3d.encoders.preprocess import INPUT_NAME
 from hdtf3d.errors import AssetError, MissingDependencyError
+
+# OpenVINO's telemetry forks a process to send usage data when a model is read; never from here (the
+# fork also copies this process's threads' state: it hung the child in FFmpeg's slice-thread cleanup)
+os.environ.setdefault("OPENVINO_TELEMETRY_OPTOUT", "1")
 
 
 @dataclass

@@ -136,3 +136,36 @@ def cached_records() -> list[dict[str, Any]]:
         if isinstance(record, dict) and record.get("format") == FORMAT:
             out.append({**record, "cache_file": str(path)})
     return out
+
+
+#: the issue's bar for a fast precision on the values a shard stores (after fitting and smoothing)
+STORED_TOLERANCES = {"expression": 0.02, "pose_jaw": 0.02, "rotation_deg": 0.1, "translation_of_depth": 0.001}
+
+
+def stored_value_parity(ref: dict[str, np.ndarray], fast: dict[str, np.ndarray]) -> dict[str, float]:
+    """How far a fast precision moves the stored values of one clip from fp32's.
+
+    ref / fast: ``expression (N, 50)``, ``pose_jaw (N, 3)``, ``cam_rotation (N, 3)`` axis-angle,
+    ``cam_translation (N, 3)`` metres, of the same frames. Returns, over the frames finite in both:
+    ``expression`` and ``pose_jaw``: mean over dimensions of RMS(fast - ref) / std(ref over the clip);
+    ``rotation_deg``: largest angle of R_fast R_ref^T; ``translation_of_depth``: largest
+    |t_fast - t_ref| / t_ref.z. Compare with ``STORED_TOLERANCES``.
+    """
+    from scipy.spatial.transform import Rotation
+
+    out: dict[str, float] = {}
+    for name in ("expression", "pose_jaw"):
+        a, b = np.asarray(ref[name], np.float64), np.asarray(fast[name], np.float64)
+        ok = np.isfinite(a).all(1) & np.isfinite(b).all(1)
+        spread = a[ok].std(axis=0)
+        err = np.sqrt(np.mean((b[ok] - a[ok]) ** 2, axis=0))
+        out[name] = float(np.mean(err[spread > 0] / spread[spread > 0])) if ok.any() else float("nan")
+    ra, rb = np.asarray(ref["cam_rotation"], np.float64), np.asarray(fast["cam_rotation"], np.float64)
+    ta, tb = np.asarray(ref["cam_translation"], np.float64), np.asarray(fast["cam_translation"], np.float64)
+    ok = np.isfinite(ra).all(1) & np.isfinite(rb).all(1) & np.isfinite(ta).all(1) & np.isfinite(tb).all(1)
+    if not ok.any():
+        return out | {"rotation_deg": float("nan"), "translation_of_depth": float("nan")}
+    delta = Rotation.from_rotvec(rb[ok]) * Rotation.from_rotvec(ra[ok]).inv()
+    out["rotation_deg"] = float(np.degrees(delta.magnitude()).max())
+    out["translation_of_depth"] = float((np.linalg.norm(tb[ok] - ta[ok], axis=1) / np.abs(ta[ok, 2])).max())
+    return out

@@ -11,13 +11,14 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-FAMILIES = ("fitting", "stages", "encoder_ratio", "baseline", "dataset", "memory")
+FAMILIES = ("fitting", "stages", "encoder_ratio", "baseline", "dataset", "memory", "precision")
 GOALS = {  # family -> goal strings its summary rows must carry
     "fitting": {"<= 1", "<= 0.1"},
     "encoder_ratio": {">= 0.8"},
     "baseline": {">= 3"},
     "dataset": {">= 1.6"},
     "memory": {"<= 1.2"},
+    "precision": {">= 3"},
 }
 
 

@@ -76,18 +76,20 @@ def _jacobian(y: np.ndarray, p: np.ndarray, focal_px: float) -> np.ndarray:
     u = p[..., 0] * fz / p[..., 2]  # f x / z^2
     v = p[..., 1] * fz / p[..., 2]  # f y / z^2
     y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
-    jac = np.zeros(p.shape[:2] + (2, 6))
+    jac = np.empty(p.shape[:2] + (2, 6))
     # translation block: d proj / dP = [[f/z, 0, -f x/z^2], [0, f/z, -f y/z^2]]
     jac[..., 0, 3] = jac[..., 1, 4] = fz
-    jac[..., 0, 5] = -u
-    jac[..., 1, 5] = -v
+    jac[..., 0, 4] = jac[..., 1, 3] = 0.0
+    np.negative(u, out=jac[..., 0, 5])
+    np.negative(v, out=jac[..., 1, 5])
     # rotation block, written out: Y x (d proj_a / dP) for a = 0, 1
-    jac[..., 0, 0] = -u * y1
+    np.multiply(jac[..., 0, 5], y1, out=jac[..., 0, 0])
     jac[..., 0, 1] = fz * y2 + u * y0
-    jac[..., 0, 2] = -fz * y1
+    np.multiply(fz, y1, out=jac[..., 0, 2])
+    np.negative(jac[..., 0, 2], out=jac[..., 0, 2])
     jac[..., 1, 0] = -v * y1 - fz * y2
-    jac[..., 1, 1] = v * y0
-    jac[..., 1, 2] = fz * y0
+    np.multiply(v, y0, out=jac[..., 1, 1])
+    np.multiply(fz, y0, out=jac[..., 1, 2])
     return jac
 
 
@@ -116,25 +118,33 @@ def refine_poses(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.n
         if not active.any():
             break
         idx = np.flatnonzero(active)
-        ya, pa, ra, wa = y[idx], p[idx], r[idx], w[idx]
-        jac = _jacobian(ya, pa, focal_px).reshape(idx.size, -1, 6)  # (b, 2K, 6)
-        irls = np.repeat(wa / (1.0 + np.sum(ra**2, axis=-1) / c2), 2, axis=1)  # (b, 2K)
-        jw_t = np.swapaxes(jac * irls[..., None], 1, 2)  # (b, 6, 2K)
-        hess = jw_t @ jac
-        grad = (jw_t @ ra.reshape(idx.size, -1, 1))[..., 0]
+        every = idx.size == nb  # all frames active: views instead of gathered copies
+
+        def take(a: np.ndarray) -> np.ndarray:
+            return a if every else a[idx]  # noqa: B023 - used within this iteration only
+
+        ya, pa, ra, wa = take(y), take(p), take(r), take(w)
+        jac = _jacobian(ya, pa, focal_px)  # (b, K, 2, 6)
+        irls = wa / (1.0 + np.sum(ra**2, axis=-1) / c2)  # (b, K)
+        jw = (jac * irls[..., None, None]).reshape(idx.size, -1, 6)  # (b, 2K, 6)
+        hess = np.matmul(np.swapaxes(jw, 1, 2), jac.reshape(idx.size, -1, 6))
+        grad = np.einsum("bki,bk->bi", jw, ra.reshape(idx.size, -1))
         diag = np.diagonal(hess, axis1=1, axis2=2)
         damped = hess + (lam[idx, None] * np.maximum(diag, 1e-9))[..., None] * np.eye(6)
         step = -np.linalg.solve(damped, grad[..., None])[..., 0]
         predicted = -np.einsum("bi,bi->b", grad, step) - 0.5 * np.einsum("bi,bij,bj->b", step, hess, step)
         converged = predicted <= _TOL * cost[idx]  # the quadratic model promises no more progress
-        new_rot = _exp_so3(step[:, :3]) @ rot[idx]
-        new_trans = trans[idx] + step[:, 3:]
-        ny, np_, nr = _residuals(new_rot, new_trans, model[idx], uv[idx], focal_px, pp)
+        new_rot = _exp_so3(step[:, :3]) @ take(rot)
+        new_trans = take(trans) + step[:, 3:]
+        ny, np_, nr = _residuals(new_rot, new_trans, take(model), take(uv), focal_px, pp)
         new_cost = _robust_cost(nr, wa, c2)
         better = new_cost < cost[idx]
         good = idx[better]
-        rot[good], trans[good] = new_rot[better], new_trans[better]
-        y[good], p[good], r[good] = ny[better], np_[better], nr[better]
+        if every and better.all():
+            rot, trans, y, p, r = new_rot, new_trans, ny, np_, nr
+        else:
+            rot[good], trans[good] = new_rot[better], new_trans[better]
+            y[good], p[good], r[good] = ny[better], np_[better], nr[better]
         rel = (cost[good] - new_cost[better]) / np.maximum(cost[good], 1e-12)
         cost[good] = new_cost[better]
         lam[good] = np.maximum(lam[good] / 3.0, 1e-7)

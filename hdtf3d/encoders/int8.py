@@ -48,11 +48,13 @@ def sidecar_path(fp32: Path) -> Path:
 
 @lru_cache(maxsize=16)
 def _sha256(path: Path, size: int, mtime_ns: int) -> str:
-    return sha256_file(path)
+    from hdtf3d.assets.registry import _VerifyCache  # the assets' (size, mtime) -> sha256 memo file
+
+    return _VerifyCache().sha256(path)
 
 
 def file_sha256(path: Path) -> str:
-    """sha256 of ``path``, memoised per process by (path, size, mtime)."""
+    """sha256 of ``path``, memoised by (path, size, mtime) in-process and in the assets' verify cache."""
     st = Path(path).stat()
     return _sha256(Path(path).resolve(), st.st_size, st.st_mtime_ns)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -41,6 +42,9 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 @click.option("--split-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Split file: lines '<clip_id> train|test', or JSON.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of --split-test.")
+@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "int8", "fp16"]), default="auto",
+              show_default=True, help="Encoder precision, as in `hdtf3d track --precision` (resolved once, "
+              "hashed into every shard's config).")  # fmt: skip
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @one_line_errors
@@ -54,6 +58,7 @@ def dataset(
     split_test: int | None,
     split_file: Path | None,
     seed: int,
+    precision: str,
     assets_dir: Path | None,
     as_json: bool,
 ) -> None:
@@ -79,7 +84,9 @@ def dataset(
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
     options = RunOptions(workers=workers, backend=backend, ray_address=ray_address,
                          progress=sys.stderr.isatty() or not as_json)
-    summary = run_dataset(plan, split, out_dir, TrackConfig(), assets, options)
+    config = TrackConfig()
+    config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, precision=precision))
+    summary = run_dataset(plan, split, out_dir, config, assets, options)
     summary["demo_assets"] = bool(assets.any_demo)
     if as_json:
         emit_json(summary)

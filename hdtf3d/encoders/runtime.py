@@ -79,7 +79,7 @@ class PrecisionPlan:
 
     @property
     def label(self) -> str:
-        """e.g. 'bf16 openvino 2026.5.0' (hashed into the shard config hash)."""
+        """e.g. 'bf16 openvino 2026.5.0'."""
         return f"{self.precision} {self.runtime} {self.runtime_version}"
 
     def describe(self) -> dict[str, Any]:

@@ -1,9 +1,9 @@
 """One encoder ONNX file opened in one runtime: ``session.run(images) -> {output name: (B, K)}``.
 
-``open_session(path, precision, ...)`` hides which runtime executes the file: onnxruntime (fp32 on
-CPU/CUDA, int8 QDQ on CPU, fp16 on CUDA) or OpenVINO (bf16 via ``INFERENCE_PRECISION_HINT``, int8
-QDQ; its telemetry is switched off). Every session runs single-stream with a fixed thread count and no CPU pinning, so results are
-the same bit for bit on one machine whatever the batch composition (checked in tests).
+``open_onnxruntime`` (fp32 on CPU/CUDA, int8 QDQ on CPU, fp16 on CUDA) and ``open_openvino`` (bf16
+via ``INFERENCE_PRECISION_HINT``, int8 QDQ; telemetry switched off) return the same ``EncoderSession``.
+Every session runs single-stream with a fixed thread count and no CPU pinning, so results are the
+same bit for bit on one machine whatever the batch composition (checked in tests).
 """
 
 from __future__ import annotations

@@ -45,7 +45,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out: dict[str, Any] = {"plan": plan}
     for name, precision, fit in (("fp32", "fp32", True), ("fast", "auto", True), ("fast_again", "auto", True),
                                  ("fp32_paper", "fp32", False), ("fast_paper", "auto", False)):  # fmt: skip
-        out[name] = track_clip(spec, tmp_path_factory.mktemp(name), _config(precision, fit), assets).shard_path
+        result = track_clip(spec, tmp_path_factory.mktemp(name), _config(precision, fit), assets)
+        out[name] = result.shard_path
     return out
 
 

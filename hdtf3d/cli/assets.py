@@ -130,35 +130,21 @@ def build_int8_cmd(assets_dir: Path | None) -> None:
         click.echo(f"wrote {asset_id} int8: {out} sha256 {str(record.get('sha256'))[:12]}")
 
 
-@assets.command(
-    "parity",
-    help=(
-        "Measure (or show the cached) parity with fp32 of every fast precision this machine can run, for "
-        "the encoders in use, on 32 real face crops of the demo clip, and say what --precision auto "
-        "picks and why. Measured once per set of encoder files (cached by sha256); `make setup` runs "
-        "it.\n\n" + exit_codes(0, 2, 5)
-    ),
+PARITY_HELP = (
+    "Measure (or show the cached) parity with fp32 of every fast precision this machine can run, for the "
+    "encoders in use, on 32 real face crops of the demo clip, and say what --precision auto picks and "
+    "why. Measured once per set of encoder files (cached by sha256); `make setup` runs it.\n\n"
 )
+
+
+@assets.command("parity", help=PARITY_HELP + exit_codes(0, 2, 5))
 @assets_option
 @one_line_errors
 def parity_cmd(assets_dir: Path | None) -> None:
-    from hdtf3d.encoders.int8 import int8_problem
-    from hdtf3d.encoders.parity import line
-    from hdtf3d.encoders.precision import Machine, unusable_reason
-    from hdtf3d.encoders.runtime import EncoderConfig, measure_parity, plan_precision
+    from hdtf3d.encoders.runtime import parity_report
 
     found = resolve_assets(assets_dir)
-    files = {"coarse": found.path("encoder_coarse"), "expression": found.path("encoder_expression")}
-    machine, config = Machine.here(), EncoderConfig()
-    for precision in ("int8", "bf16", "fp16"):
-        issue = next((p for p in map(int8_problem, files.values()) if p), None)
-        why = unusable_reason(precision, machine, config.device, issue if precision == "int8" else None)
-        if why:
-            click.echo(f"{precision}: not usable here: {why}")
-        else:
-            click.echo(line(measure_parity(precision, files, config, machine)))
-    plan = plan_precision(config, files["coarse"], files["expression"], machine)
-    click.echo(f"--precision auto -> {plan.label} ({plan.reason})")
+    click.echo("\n".join(parity_report(found.path("encoder_coarse"), found.path("encoder_expression"))))
 
 
 @assets.command(

@@ -225,6 +225,21 @@ def _plan(config: EncoderConfig, files_stat: tuple[tuple[str, int], ...], machin
     return plan("fp32", "auto: fp32 (" + ("; ".join(rejected) or "no faster precision here") + ")", None)
 
 
+def parity_report(coarse: Path, expression: Path) -> list[str]:
+    """One line per fast precision (its parity, measured now or cached, or why it cannot run here) and
+    what ``auto`` picks (``hdtf3d assets parity``)."""
+    files = {"coarse": Path(coarse), "expression": Path(expression)}
+    machine, config = Machine.here(), EncoderConfig()
+    issue = next((p for p in map(int8_problem, files.values()) if p), None)
+    lines = []
+    for precision in ("int8", "bf16", "fp16"):
+        why = unusable_reason(precision, machine, config.device, issue if precision == "int8" else None)
+        record = None if why else measure_parity(precision, files, config, machine)
+        lines.append(parity_mod.line(record) if record else f"{precision}: not usable here: {why}")
+    plan = plan_precision(config, coarse, expression, machine)
+    return lines + [f"--precision auto -> {plan.label} ({plan.reason})"]
+
+
 class EmocaEncoders:
     """EMOCA-v2 E_c + E_e as two sessions in the planned precision; ``run(crops) -> FlameCodes``."""
 

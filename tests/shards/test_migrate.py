@@ -82,10 +82,11 @@ def test_migrate_restates_the_tracking_config_hash(tmp_path: Path, factory: Any)
     from hdtf3d import __version__
     from hdtf3d.assets.registry import resolve_assets
     from hdtf3d.shards.config_hash import config_hash_of
-    from pipelines.track import TrackConfig, config_hash
+    from pipelines.track import TrackConfig, config_hash, resolved_config
 
     config, assets = TrackConfig(), resolve_assets()
-    footer_config = json.loads(json.dumps(asdict(config), default=str))  # as track stores it
+    stored = resolved_config(config, assets)  # as track stores it (precision resolved)
+    footer_config = json.loads(json.dumps(asdict(stored), default=str))
     shas = {k: v["sha256"] for k, v in assets.describe().items()}
     assert config_hash(config, assets) == config_hash_of(footer_config, shas, 2, __version__)
 

@@ -29,6 +29,7 @@ from hdtf3d.fitting.projection import (
 )
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
 from hdtf3d.types import EncoderCrops, FaceTrack, FlameCodes, FrameBatch
+from pipelines import stage_hook
 from pipelines.clip_landmark_fit import LandmarkStage, landmark_stage, model_points, stored_camera
 
 if TYPE_CHECKING:
@@ -57,6 +58,7 @@ class StageTimer:
 
     @contextmanager
     def __call__(self, stage: str) -> Iterator[None]:
+        stage_hook.enter(stage)  # the dataset run's crash records name the stage a dead worker was in
         if self.on_stage is not None:
             self.on_stage(stage)
         t0 = time.perf_counter()

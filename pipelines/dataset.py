@@ -4,23 +4,26 @@ Flow of ``hdtf3d dataset``::
 
     INPUT... ─► expand_inputs ─► (HDTF annotations?) ─► ClipJob list ─► split ─► run_dataset
                                                                                    │
-    parent: skip valid + same-config shards, fix the manifest, submit the rest ────┘
-    worker (loky process or Ray task): apply thread budget ─► import runtimes ─► track_clip ─► shard + wav
-    parent: per finished clip update _manifest.json and _failures.jsonl (atomic rewrites)
+    parent: fold a killed run's journal into the manifest, skip clips whose entry  │
+            still matches their files (sizes + footer), submit the rest ───────────┘
+    worker (loky process or Ray task): thread budget ─► child process per clip ─► track_clip ─► publish
+            ─► manifest entry (checksums, sizes) returned as data
+    parent: per finished clip append one journal line; at the end fold the journal into _manifest.json
+            and _failures.jsonl (pipelines.dataset_journal)
 
-Only the parent writes ``_manifest.json``/``_failures.jsonl``; workers write ``<clip>.parquet`` and
-``<clip>.wav`` atomically, so a run killed at any moment (even ``kill -9``) leaves only complete files plus
-temp leftovers (removed by the next run). The rerun skips every finished clip and ends with the same
-directory as an uninterrupted run. Each task catches its own exceptions and returns them as data; a worker
-process that dies (segfault, OOM kill) is detected and its clips are retried one at a time in a fresh
-process, so one bad video never stops the batch. One run per directory at a time (``.dataset.lock``).
+Only the parent writes the journal, manifest and ledger; workers publish ``frames/<clip>.parquet`` and
+``audio/<clip>.wav`` atomically, so a run killed at any moment (even ``kill -9``) leaves only complete files
+plus temp leftovers (removed by the next run). The rerun skips every finished clip and ends with the same
+directory as an uninterrupted run. Each clip runs in its own child process and catches its own exceptions
+(application errors: recorded, never retried); a child that dies (segfault, OOM kill) or a lost worker or
+node is a system failure, retried up to ``max_retries`` times, then recorded with its signal and the stage
+it was in, and the batch goes on. One run per directory at a time (``.dataset.lock``).
 """
 
 from __future__ import annotations
 
 import fcntl
 import importlib
-import json
 import os
 import pickle
 from collections.abc import Callable, Sequence
@@ -30,13 +33,11 @@ from typing import Any
 
 from hdtf3d.errors import AssetError, HDTF3DError, MediaError, NoFaceError, ShardError
 from hdtf3d.shards.manifest import speaker_of
-from hdtf3d.threads import budget_for_workers
-from pipelines.dataset_exec import Task, run_tasks
+from pipelines import stage_hook
 from pipelines.hdtf import match_videos, parse_annotations
 from pipelines.inputs import expand_inputs
 from pipelines.split import SplitResult, no_split, split_by_speaker, split_from_file
 
-FAILURES_NAME = "_failures.jsonl"
 LOCK_NAME = ".dataset.lock"
 BACKENDS = ("loky", "ray")
 DEFAULT_TRACK_MODULE = "pipelines.track"
@@ -75,8 +76,10 @@ class RunOptions:
     """How to execute a dataset run."""
 
     workers: int = 1  #: parallel clips (loky processes, or Ray tasks in flight)
-    backend: str = "loky"  #: "loky" (local joblib pool) or "ray"
+    backend: str = "loky"  #: "loky" (local joblib pool) or "ray" (benchmarks: "inline")
     ray_address: str | None = None  #: Ray cluster address (None: start/attach a local instance)
+    max_retries: int = 2  #: extra attempts of a clip after a system failure (its process/node died)
+    gpus_per_worker: float = 0.0  #: Ray GPUs reserved per task (fractional: workers share a GPU)
     progress: bool = True  #: tqdm bar on stderr
     track_module: str = DEFAULT_TRACK_MODULE  #: module with ClipSpec, track_clip, config_hash (tests: a fake)
 
@@ -157,8 +160,11 @@ def _one_line(text: str, limit: int = 500) -> str:
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
-def failure_row(job: ClipJob, stage: str, error: str, message: str) -> dict[str, Any]:
-    """One ``_failures.jsonl`` row."""
+def failure_row(
+    job: ClipJob, stage: str | None, error: str, message: str, signal: str | None = None, attempts: int = 1
+) -> dict[str, Any]:
+    """One ``_failures.jsonl`` row. ``signal``: the signal that killed the clip's process (crashes only);
+    ``stage``: the pipeline stage it failed in (None: unknown, e.g. its node was lost)."""
     return {
         "clip": job.clip_id,
         "video": str(job.video),
@@ -167,118 +173,36 @@ def failure_row(job: ClipJob, stage: str, error: str, message: str) -> dict[str,
         "stage": stage,
         "error": error,
         "message": _one_line(message),
+        "signal": signal,
+        "attempts": attempts,
     }
 
 
 def track_task(payload: bytes) -> dict[str, Any]:
-    """Worker body: unpickle (importing runtimes only now, after the thread budget), track, report as data."""
+    """Worker body: unpickle (importing runtimes only now, after the thread budget), track, record the
+    published files' entry, report as data."""
+    from pipelines.dataset_resume import published_entry
+
     job, config, assets, out_dir, track_module = pickle.loads(payload)
     try:
+        stage_hook.enter("setup")
         mod = importlib.import_module(track_module)
         spec = mod.ClipSpec(video=job.video, clip_id=job.clip_id, start_s=job.start_s, end_s=job.end_s,
                             extra=job.extra)
         res = mod.track_clip(spec, out_dir, config, assets)
+        stage_hook.enter("record")
+        wav = Path(res.wav_path) if res.wav_path else None
+        entry = published_entry(Path(res.shard_path), wav, None, job.speaker)
     except Exception as err:  # one bad clip must never stop the batch: report it as data
         return {"ok": False, "row": failure_row(job, stage_of(err), type(err).__name__, str(err))}
     return {
         "ok": True,
         "clip": job.clip_id,
-        "shard": str(res.shard_path),
-        "wav": str(res.wav_path) if res.wav_path else None,
+        "entry": entry,
         "frames": int(res.num_frames),
         "duration_s": float(res.duration_s),
         "truncated": res.truncated,
     }
-
-
-def load_failures(out_dir: Path) -> dict[str, dict[str, Any]]:
-    """Rows of ``_failures.jsonl`` by clip (missing file: empty; unparsable lines are dropped)."""
-    path = out_dir / FAILURES_NAME
-    rows: dict[str, dict[str, Any]] = {}
-    if path.is_file():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(row, dict) and isinstance(row.get("clip"), str):
-                rows[row["clip"]] = row
-    return rows
-
-
-def write_failures(out_dir: Path, rows: dict[str, dict[str, Any]]) -> None:
-    """Rewrite ``_failures.jsonl`` atomically (sorted by clip; removed when empty)."""
-    from hdtf3d.shards.writer import atomic_write_bytes
-
-    path = out_dir / FAILURES_NAME
-    if not rows:
-        path.unlink(missing_ok=True)
-        return
-    text = "".join(json.dumps(rows[c], sort_keys=True) + "\n" for c in sorted(rows))
-    atomic_write_bytes(path, text.encode())
-
-
-def set_manifest_split(out_dir: Path, info: dict[str, Any]) -> None:
-    """Store the split description as the manifest's top-level ``split`` (parent process only)."""
-    from hdtf3d.shards.manifest import load_manifest, update_manifest
-
-    if load_manifest(out_dir, missing_ok=True).get("split") != info:
-        update_manifest(out_dir, {}, top_level={"split": info})
-
-
-def _same_source(source: dict[str, Any], job: ClipJob) -> bool:
-    """The shard was made from this job's video (file name, size when recorded) and interval."""
-    if Path(str(source.get("path", ""))).name != job.video.name:
-        return False
-    if source.get("start_s") != job.start_s or source.get("end_s") != job.end_s:
-        return False
-    size = source.get("size_bytes")
-    return size is None or (job.video.is_file() and job.video.stat().st_size == size)
-
-
-def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> bool:
-    """A finished shard that validates, was made with config hash ``chash`` (and has its wav) and,
-    given ``job``, from the job's source video and interval."""
-    from hdtf3d.shards.layout import wav_for_shard
-    from hdtf3d.shards.reader import read_shard
-    from hdtf3d.shards.validate import validate_shard
-
-    if not shard.is_file():
-        return False
-    try:
-        if validate_shard(shard):
-            return False
-        meta = read_shard(shard).metadata
-    except HDTF3DError:
-        return False
-    if meta.get("config_hash") != chash:
-        return False
-    if job is not None and not _same_source(meta.get("source") or {}, job):
-        return False
-    audio = meta.get("audio") or {}
-    return not audio.get("present") or wav_for_shard(shard).is_file()
-
-
-def remove_temp_leftovers(out_dir: Path) -> list[str]:
-    """Delete temp files of interrupted atomic writes (names from ``hdtf3d.shards.writer``) and clips
-    left half-staged in ``.incoming-<clip>/`` by a killed run (only the run holding the lock writes there)."""
-    from hdtf3d.shards.layout import ShardLayout, is_temp_name
-    from hdtf3d.shards.publish import STAGING_PREFIX
-
-    removed = []
-    layout = ShardLayout.of(out_dir)
-    for folder in sorted({out_dir, layout.frames_dir, layout.audio_dir}):
-        for path in sorted(folder.iterdir()) if folder.is_dir() else []:
-            if path.is_file() and is_temp_name(path.name):
-                path.unlink(missing_ok=True)
-                removed.append(layout.relative(path))
-    for staging in sorted(out_dir.glob(f"{STAGING_PREFIX}*")):
-        if staging.is_dir():
-            for path in sorted(staging.iterdir()):
-                path.unlink(missing_ok=True)
-                removed.append(f"{staging.name}/{path.name}")
-            staging.rmdir()
-    return removed
 
 
 class _DirLock:
@@ -305,6 +229,44 @@ class _DirLock:
 ProgressHook = Callable[[str, dict[str, Any]], None]
 
 
+def _crash_row(job: ClipJob, outcome: dict[str, Any]) -> dict[str, Any]:
+    crash = outcome["crash"]
+    return failure_row(job, crash.get("stage"), crash["error"], crash["message"], crash.get("signal"),
+                       int(outcome.get("attempts", 1)))  # fmt: skip
+
+
+def _partition(
+    plan: DatasetPlan, layout: Any, clips: dict[str, dict[str, Any]], chash: str, journal: Any
+) -> tuple[list[ClipJob], dict[str, dict[str, Any]]]:
+    """(jobs to run, entries of clips already done). Done = recorded entry still matches (cheap check);
+    a shard without such an entry is checked in full once and adopted into the journal when current."""
+    from pipelines.dataset_resume import entry_is_current, published_entry, shard_is_current
+
+    todo: list[ClipJob] = []
+    done: dict[str, dict[str, Any]] = {}
+    for job in plan.jobs:
+        entry = clips.get(job.clip_id)
+        verdict = entry_is_current(layout, entry, job, chash) if entry is not None else None
+        if verdict is None and shard_is_current(layout.shard(job.clip_id), chash, job):
+            wav = layout.wav(job.clip_id)
+            split = entry.get("split") if entry is not None else None
+            entry = published_entry(layout.shard(job.clip_id), wav if wav.is_file() else None, split,
+                                    job.speaker)  # fmt: skip
+            journal.ok(job.clip_id, entry)
+            verdict = True
+        if verdict and entry is not None:
+            done[job.clip_id] = entry
+        else:
+            todo.append(job)
+    return todo, done
+
+
+def _drop_stale(layout: Any, clip_id: str) -> None:
+    """A clip that failed now must not keep an older shard (other config) in the directory."""
+    layout.shard(clip_id).unlink(missing_ok=True)
+    layout.wav(clip_id).unlink(missing_ok=True)
+
+
 def run_dataset(
     plan: DatasetPlan,
     split: SplitResult,
@@ -313,87 +275,64 @@ def run_dataset(
     assets: Any,
     options: RunOptions,
     on_clip: ProgressHook | None = None,
+    task: Callable[[bytes], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Track every planned clip not already done into ``out_dir``; returns the JSON summary.
 
     ``config`` is a ``pipelines.track.TrackConfig`` and ``assets`` an ``AssetSet``; ``on_clip`` is called
-    in the parent with each finished clip's outcome (the CLI drives its progress bar from it).
+    in the parent with each finished clip's outcome (the CLI drives its progress bar from it). ``task``
+    replaces the worker body :func:`track_task` (the bookkeeping benchmark uses a stub).
     """
     from hdtf3d.shards.card import write_card
     from hdtf3d.shards.layout import ShardLayout
-    from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
+    from pipelines.dataset_exec import ExecOptions, Task, run_tasks
+    from pipelines.dataset_journal import Journal, consolidate
+    from pipelines.dataset_resume import remove_temp_leftovers
     from pipelines.dataset_summary import Summary
 
     if options.workers < 1:
         raise HDTF3DError(None, f"--workers must be >= 1, got {options.workers}")
+    if options.max_retries < 0:
+        raise HDTF3DError(None, f"--max-retries must be >= 0, got {options.max_retries}")
+    if options.backend not in (*BACKENDS, "inline"):
+        raise HDTF3DError(None, f"unknown backend '{options.backend}' (choose: {', '.join(BACKENDS)})")
     out_dir.mkdir(parents=True, exist_ok=True)
     layout = ShardLayout.for_writing(out_dir)
     chash = importlib.import_module(options.track_module).config_hash(config, assets)
     summary = Summary(total=len(plan.jobs), plan=plan, split=split.info, config_hash=chash,
                       workers=options.workers, backend=options.backend)
     with _DirLock(out_dir):
-        remove_temp_leftovers(out_dir)
-        set_manifest_split(out_dir, split.info)
-        failures = load_failures(out_dir)
-        manifest = load_manifest(out_dir, missing_ok=True)["clips"]
-        todo: list[ClipJob] = []
-        for job in plan.jobs:
-            shard = layout.shard(job.clip_id)
-            if shard_is_current(shard, chash, job):
-                wav = layout.wav(job.clip_id)
-                entry = manifest_entry(
-                    shard, wav if wav.is_file() else None, split.assignment[job.clip_id], job.speaker
-                )
-                if manifest.get(job.clip_id) != entry:
-                    update_manifest(out_dir, {job.clip_id: entry})
-                failures.pop(job.clip_id, None)
+        remove_temp_leftovers(layout)
+        state = consolidate(out_dir, split)  # replays the journal of a killed run
+        with Journal(out_dir) as journal:
+            todo, done = _partition(plan, layout, state["clips"], chash, journal)
+            for entry in done.values():
                 summary.add_skipped(entry)
-            else:
-                todo.append(job)
-        write_failures(out_dir, failures)
-        by_id = {j.clip_id: j for j in todo}
-        payloads = [
-            Task(j.clip_id, pickle.dumps((j, config, assets, out_dir, options.track_module))) for j in todo
-        ]
-        budget = budget_for_workers(options.workers)
-        summary.start(len(todo), progress=options.progress)
-        if options.backend not in BACKENDS:
-            raise HDTF3DError(None, f"unknown backend '{options.backend}' (choose: {', '.join(BACKENDS)})")
-        outcomes = run_tasks(
-            payloads, track_task, options.backend, options.workers, budget, options.ray_address
-        )
-        for clip_id, outcome in outcomes:
-            job = by_id[clip_id]
-            if outcome["ok"]:
-                new_wav = Path(outcome["wav"]) if outcome["wav"] else None
-                shard_path = Path(outcome["shard"])
-                entry = manifest_entry(shard_path, new_wav, split.assignment[clip_id], job.speaker)
-                update_manifest(out_dir, {clip_id: entry})
-                failures.pop(clip_id, None)
-                summary.add_ok(outcome, entry)
-            else:
-                crash = outcome.get("crash")
-                row = outcome["row"] if crash is None else failure_row(
-                    job, "worker", crash["error"], crash["message"]
-                )
-                _drop_stale(out_dir, clip_id)
-                failures[clip_id] = row
-                summary.add_failed(row)
-            write_failures(out_dir, failures)
-            if on_clip is not None:
-                on_clip(clip_id, outcome)
+            for clip_id in sorted(done.keys() & state["failures"].keys()):  # done now: leaves the ledger
+                journal.ok(clip_id, done[clip_id])
+            by_id = {j.clip_id: j for j in todo}
+            tasks = [Task(j.clip_id, pickle.dumps((j, config, assets, out_dir, options.track_module)))
+                     for j in todo]  # fmt: skip
+            exec_opts = ExecOptions(backend=options.backend, workers=options.workers,
+                                    max_retries=options.max_retries, ray_address=options.ray_address,
+                                    gpus_per_worker=options.gpus_per_worker,
+                                    preload=(options.track_module,))  # fmt: skip
+            summary.start(len(todo), progress=options.progress)
+            for clip_id, outcome in run_tasks(tasks, task or track_task, exec_opts):
+                job = by_id[clip_id]
+                if outcome["ok"]:
+                    entry = {**outcome["entry"], "split": split.assignment[clip_id]}
+                    journal.ok(clip_id, entry)
+                    summary.add_ok(outcome, entry)
+                else:
+                    row = outcome["row"] if "crash" not in outcome else _crash_row(job, outcome)
+                    row["attempts"] = int(outcome.get("attempts", 1))
+                    _drop_stale(layout, clip_id)
+                    journal.failed(clip_id, row)
+                    summary.add_failed(row)
+                if on_clip is not None:
+                    on_clip(clip_id, outcome)
+        summary.split = consolidate(out_dir, split)["split"]
         write_card(out_dir)
         summary.finish()
     return summary.to_json()
-
-
-def _drop_stale(out_dir: Path, clip_id: str) -> None:
-    """A clip that failed now must not keep an older shard (other config) in the directory."""
-    from hdtf3d.shards.layout import ShardLayout
-    from hdtf3d.shards.manifest import update_manifest
-
-    layout = ShardLayout.of(out_dir)
-    for path in (layout.shard(clip_id), layout.wav(clip_id)):
-        path.unlink(missing_ok=True)
-    update_manifest(out_dir, {clip_id: None})
-

@@ -1,18 +1,25 @@
 """Execution backends of ``hdtf3d dataset``: joblib's loky process pool (local) or Ray tasks (cluster).
 
-Both take opaque pickled payloads, run ``fn(payload) -> dict`` once per task with the thread budget applied
-in the worker *before* ``fn`` unpickles anything (so heavy runtimes start with the right thread counts), and
-yield ``(key, outcome)`` in completion order. ``fn`` catches its own exceptions; what still escapes — the
-worker process dying, or an error outside ``fn`` — is yielded as ``{"ok": False, "crash": {...}}``.
+Both take opaque pickled payloads and yield ``(key, outcome)`` in completion order, at most ``workers``
+tasks in flight. In a worker the thread budget is applied first, then the clip runs in its own child
+process (:mod:`pipelines.dataset_child`), so a clip that segfaults or is OOM-killed is reported with its
+signal and stage and the worker lives on. ``fn`` catches its own exceptions (application errors such as
+an undecodable video come back as data and are never retried).
 
-loky: at most ``workers`` tasks in flight. When a worker dies the pool breaks; the clips that were in flight
-are then rerun one at a time in a fresh single-worker pool, so only the clip that kills its process is
-reported as crashed, and the remaining clips continue in a new full pool.
+System failures are retried, each time in a fresh process, up to ``max_retries`` times: a clip's child
+process dying, a loky worker dying (the tasks it had in flight), a Ray worker or node lost (the task is
+resubmitted and Ray places it on a node that is alive). When the retries are used up the outcome is
+``{"ok": False, "crash": {...}}`` with the signal and stage of the last attempt. Every final outcome
+carries ``attempts``.
 
-Ray: tasks with ``num_cpus = budget.intra_op`` and no retries, at most ``workers`` in flight; a crashed
-task fails on its own. ``address=None`` starts (or joins) a local instance, ``"auto"`` joins the cluster
-started by ``ray start --head`` on this machine, ``"ray://host:10001"`` a remote one. The output folder
-must be on a file system every node sees.
+Ray: each task asks for ``num_cpus`` = the thread budget (the cluster's CPUs split over ``workers``, at
+most one node's CPUs) and ``num_gpus`` = ``gpus_per_worker`` (fractional values let several workers share
+one GPU; Ray sets ``CUDA_VISIBLE_DEVICES`` for each task). ``address=None`` starts a new local instance,
+``"auto"`` joins the cluster of ``ray start`` on this machine, ``"HOST:6379"`` or ``"ray://HOST:10001"``
+a remote one. The output folder must be on a file system every node sees at the same path.
+
+``inline`` (benchmarks and debugging only, not offered by the CLI) runs every task in this process,
+without a child process, retries or thread budget.
 """
 
 from __future__ import annotations
@@ -25,7 +32,8 @@ from typing import Any
 
 from hdtf3d import threads
 from hdtf3d.errors import require
-from hdtf3d.threads import ThreadBudget
+from hdtf3d.threads import ThreadBudget, budget_for_workers
+from pipelines.dataset_child import run_isolated
 
 TaskFn = Callable[[bytes], dict[str, Any]]
 Outcome = tuple[str, dict[str, Any]]
@@ -40,8 +48,22 @@ class Task:
     payload: bytes
 
 
-def _crash(err: BaseException) -> dict[str, Any]:
-    return {"ok": False, "crash": {"error": type(err).__name__, "message": str(err) or repr(err)}}
+@dataclass(frozen=True)
+class ExecOptions:
+    """How tasks are executed."""
+
+    backend: str = "loky"  #: "loky", "ray" or "inline"
+    workers: int = 1  #: tasks in flight (loky processes, or Ray tasks over the cluster)
+    max_retries: int = 2  #: extra attempts after a system failure (worker/node died); 0: none
+    ray_address: str | None = None  #: Ray cluster address (None: a local instance)
+    gpus_per_worker: float = 0.0  #: Ray ``num_gpus`` per task (fractional: workers share a GPU)
+    preload: tuple[str, ...] = ()  #: modules each worker's forkserver imports once (the track module)
+
+
+def _crash(err: BaseException, system: bool, stage: str | None = None) -> dict[str, Any]:
+    message = str(err).strip().splitlines()[0] if str(err).strip() else repr(err)
+    crash = {"error": type(err).__name__, "signal": None, "stage": stage, "message": message}
+    return {"ok": False, "crash": crash, "system": system}
 
 
 def init_worker(intra_op: int) -> None:
@@ -49,11 +71,36 @@ def init_worker(intra_op: int) -> None:
     threads.apply(ThreadBudget(intra_op=intra_op))
 
 
-def run_in_worker(fn: TaskFn, intra_op: int, payload: bytes) -> dict[str, Any]:
-    """Apply the budget (idempotent, cheap once done) then run ``fn`` (the Ray entry point)."""
+def run_in_worker(fn: TaskFn, intra_op: int, payload: bytes, preload: tuple[str, ...]) -> dict[str, Any]:
+    """Worker entry point: apply the budget (its env vars reach the forkserver), run the clip isolated."""
     if threads.current().intra_op != intra_op:
         init_worker(intra_op)
-    return fn(payload)
+    outcome = run_isolated(fn, payload, intra_op, list(preload))
+    if "crash" in outcome:
+        outcome["system"] = True  # the clip's own process died: a system failure, retried
+    return outcome
+
+
+class _Queue:
+    """Pending tasks with their attempt numbers; decides what a finished attempt means."""
+
+    def __init__(self, tasks: list[Task], max_retries: int) -> None:
+        self.pending: deque[tuple[Task, int]] = deque((t, 1) for t in tasks)
+        self.max_retries = max_retries
+
+    def __bool__(self) -> bool:
+        return bool(self.pending)
+
+    def pop(self) -> tuple[Task, int]:
+        return self.pending.popleft()
+
+    def settle(self, task: Task, attempt: int, outcome: dict[str, Any]) -> Outcome | None:
+        """The final ``(key, outcome)``, or None when a system failure was queued for another attempt."""
+        system = bool(outcome.pop("system", False))
+        if "crash" in outcome and system and attempt <= self.max_retries:
+            self.pending.append((task, attempt + 1))
+            return None
+        return task.key, {**outcome, "attempts": attempt}
 
 
 def _executor(workers: int, budget: ThreadBudget) -> Any:
@@ -65,74 +112,93 @@ def _executor(workers: int, budget: ThreadBudget) -> Any:
     )
 
 
-def _run_loky(tasks: list[Task], fn: TaskFn, workers: int, budget: ThreadBudget) -> Iterator[Outcome]:
+def _run_loky(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outcome]:
     from joblib.externals.loky.process_executor import BrokenProcessPool
 
-    pending = deque(tasks)
-    suspects: list[Task] = []
-    while pending or suspects:
-        for task in suspects:  # rerun each clip that was in flight when a worker died, alone
-            try:
-                yield task.key, _executor(1, budget).submit(fn, task.payload).result()
-            except BrokenProcessPool as err:
-                yield task.key, _crash(err)
-        suspects = []
-        executor = _executor(workers, budget)
-        inflight: dict[Future[dict[str, Any]], Task] = {}
+    budget = budget_for_workers(opts.workers)
+    queue = _Queue(tasks, opts.max_retries)
+    inflight: dict[Future[dict[str, Any]], tuple[Task, int]] = {}
+    while queue or inflight:
+        executor = _executor(opts.workers, budget)  # a fresh pool after a worker died
         try:
-            while pending or inflight:
-                while pending and len(inflight) < workers:
-                    task = pending.popleft()
-                    inflight[executor.submit(fn, task.payload)] = task
+            while queue or inflight:
+                while queue and len(inflight) < opts.workers:
+                    task, attempt = queue.pop()
+                    fut = executor.submit(run_in_worker, fn, budget.intra_op, task.payload, opts.preload)
+                    inflight[fut] = (task, attempt)
                 done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-                for fut in sorted(done, key=lambda f: inflight[f].key):
-                    task = inflight[fut]
+                for fut in sorted(done, key=lambda f: inflight[f][0].key):
                     try:
                         outcome = fut.result()
                     except BrokenProcessPool:
                         raise
-                    except Exception as err:  # e.g. the payload could not be unpickled
-                        outcome = _crash(err)
-                    del inflight[fut]
-                    yield task.key, outcome
-        except BrokenProcessPool:
-            suspects = sorted(inflight.values(), key=lambda t: t.key)
+                    except Exception as err:  # e.g. the payload could not be unpickled: not retried
+                        outcome = _crash(err, system=False)
+                    task, attempt = inflight.pop(fut)
+                    final = queue.settle(task, attempt, outcome)
+                    if final is not None:
+                        yield final
+        except BrokenProcessPool as err:  # a worker process itself died: its tasks get another attempt
+            for task, attempt in sorted(inflight.values(), key=lambda ta: ta[0].key):
+                final = queue.settle(task, attempt, _crash(err, system=True))
+                if final is not None:
+                    yield final
+            inflight.clear()
 
 
-def _run_ray(
-    tasks: list[Task], fn: TaskFn, workers: int, budget: ThreadBudget, address: str | None
-) -> Iterator[Outcome]:
+def ray_budget(nodes: list[dict[str, Any]], workers: int) -> ThreadBudget:
+    """CPUs per Ray task: the alive nodes' CPUs split over ``workers``, at most one node's CPUs."""
+    cpus = [int(n.get("Resources", {}).get("CPU", 0)) for n in nodes if n.get("Alive")]
+    if not cpus or max(cpus) < 1:
+        return ThreadBudget(intra_op=1)
+    return ThreadBudget(intra_op=max(1, min(max(cpus), sum(cpus) // max(1, workers))))
+
+
+def _run_ray(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outcome]:
     ray = require("ray", extra="ray")
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {var: str(budget.intra_op) for var in _THREAD_ENV}})
-    remote = ray.remote(num_cpus=budget.intra_op, max_retries=0)(run_in_worker)
-    pending = deque(tasks)
-    inflight: dict[Any, Task] = {}
-    while pending or inflight:
-        while pending and len(inflight) < workers:
-            task = pending.popleft()
-            inflight[remote.remote(fn, budget.intra_op, task.payload)] = task
-        done, _ = ray.wait(list(inflight), num_returns=1)
-        for ref in done:
-            task = inflight.pop(ref)
-            try:
-                yield task.key, ray.get(ref)
-            except Exception as err:  # RayTaskError / WorkerCrashedError: this task only
-                yield task.key, _crash(err)
+    started = not ray.is_initialized()
+    if started:
+        # None: a new local instance ("local"), never a stale cluster recorded in /tmp/ray
+        ray.init(address=opts.ray_address or "local", include_dashboard=False, log_to_driver=False)
+    try:
+        budget = ray_budget(ray.nodes(), opts.workers)
+        remote = ray.remote(run_in_worker).options(
+            num_cpus=budget.intra_op, num_gpus=opts.gpus_per_worker, max_retries=0
+        )
+        queue = _Queue(tasks, opts.max_retries)
+        inflight: dict[Any, tuple[Task, int]] = {}
+        while queue or inflight:
+            while queue and len(inflight) < opts.workers:
+                task, attempt = queue.pop()
+                inflight[remote.remote(fn, budget.intra_op, task.payload, opts.preload)] = (task, attempt)
+            done, _ = ray.wait(list(inflight), num_returns=1)
+            for ref in done:
+                task, attempt = inflight.pop(ref)
+                try:
+                    outcome = ray.get(ref)
+                except ray.exceptions.RayTaskError as err:  # raised by the task itself: not retried
+                    outcome = _crash(err, system=False)
+                except ray.exceptions.RayError as err:  # worker or node lost: another attempt
+                    outcome = _crash(err, system=True)
+                final = queue.settle(task, attempt, outcome)
+                if final is not None:
+                    yield final
+    finally:
+        if started:
+            ray.shutdown()
 
 
-def run_tasks(
-    tasks: list[Task],
-    fn: TaskFn,
-    backend: str,
-    workers: int,
-    budget: ThreadBudget,
-    ray_address: str | None = None,
-) -> Iterator[Outcome]:
-    """Run ``fn`` over ``tasks`` on "loky" or "ray"; yields ``(key, outcome)`` as they finish."""
+def _run_inline(tasks: list[Task], fn: TaskFn) -> Iterator[Outcome]:
+    for task in tasks:
+        yield task.key, {**fn(task.payload), "attempts": 1}
+
+
+def run_tasks(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outcome]:
+    """Run ``fn`` over ``tasks`` as ``opts`` says; yields ``(key, outcome)`` as they finish."""
     if not tasks:
         return iter(())
-    if backend == "ray":
-        return _run_ray(tasks, fn, workers, budget, ray_address)
-    return _run_loky(tasks, fn, workers, budget)
+    if opts.backend == "ray":
+        return _run_ray(tasks, fn, opts)
+    if opts.backend == "inline":
+        return _run_inline(tasks, fn)
+    return _run_loky(tasks, fn, opts)

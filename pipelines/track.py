@@ -246,7 +246,8 @@ def track_clip(
     fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer,
                             encoders_informative=not models.encoders.is_demo)  # fmt: skip
 
-    audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
+    with timer("audio"):
+        audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
     frames_s = frames_duration(float(arrays["timestamps_s"][-1]), info.fps) if info.fps > 0 else 0.0
     audio_fit: dict[str, int] = {}
     if audio is not None:

@@ -21,7 +21,12 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
         "of a source video (RD_Radio11.mp4 or Radio11.mp4) becomes clip RD_Radio11_<k>.\n\n"
         "Clips whose shard is valid and made with the same config + assets are skipped, so an "
         "interrupted run (even kill -9) is resumed by running the same command again. Failed clips go to "
-        "SHARDS/_failures.jsonl and never stop the batch.\n\n"
+        "SHARDS/_failures.jsonl and never stop the batch. Each clip runs in its own process: one that "
+        "kills it (segfault, OOM kill) or whose worker/node is lost is retried --max-retries times in a "
+        "fresh process, then recorded with its signal and stage; application errors are not retried.\n\n"
+        "Cluster: start Ray on every machine (`ray start --head` on one, `ray start --address HEAD:6379` on "
+        "the others), put INPUTs and SHARDS on a file system all of them see at the same path, and run "
+        "with --backend ray --ray-address auto on the head (see README, 'Many machines').\n\n"
         + exit_codes(0, 1, 2, 5, 6, c0="every clip ok", c1="some clips failed (see _failures.jsonl)")
     ),
 )
@@ -29,12 +34,18 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Shard directory (created if needed).")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Clips tracked in parallel; threads per worker = cores // workers.")
+              help="Clips tracked in parallel; threads per worker = cores // workers (Ray: tasks in "
+                   "flight over the cluster, CPUs per task = cluster CPUs // workers, at most one node's).")
 @click.option("--backend", default="loky", show_default=True, type=click.Choice(["loky", "ray"]),
               help="loky: local process pool; ray: Ray tasks (pip install 'hdtf3d[ray]').")
 @click.option("--ray-address", default=None, metavar="ADDR",
               help="Ray cluster to join ('auto' after `ray start --head`, or ray://host:10001); "
                    "default: a local Ray instance.")
+@click.option("--max-retries", default=2, show_default=True, type=click.IntRange(min=0),
+              help="Extra attempts of a clip whose process, worker or node died (never for bad input).")
+@click.option("--gpus-per-worker", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+              help="GPUs Ray reserves per worker; fractions share a GPU (0.25: four workers per GPU). "
+                   "Ray only; the encoders use it only with a GPU runtime installed.")
 @click.option("--hdtf-annotations", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder with HDTF's <RD|WDA|WRA>_annotion_time.txt (+ crop/resolution/url files).")
 @click.option("--split-test", type=int, default=None, metavar="K",
@@ -54,6 +65,8 @@ def dataset(
     workers: int,
     backend: str,
     ray_address: str | None,
+    max_retries: int,
+    gpus_per_worker: float,
     hdtf_annotations: Path | None,
     split_test: int | None,
     split_file: Path | None,
@@ -69,6 +82,8 @@ def dataset(
         raise click.UsageError("--split-test and --split-file are mutually exclusive")
     if ray_address is not None and backend != "ray":
         raise click.UsageError("--ray-address needs --backend ray")
+    if gpus_per_worker > 0 and backend != "ray":
+        raise click.UsageError("--gpus-per-worker needs --backend ray")
     if backend == "ray":
         from hdtf3d.errors import require
 
@@ -82,8 +97,8 @@ def dataset(
     assets = resolve_assets(assets_dir)
     if assets.any_demo:
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
-    options = RunOptions(workers=workers, backend=backend, ray_address=ray_address,
-                         progress=sys.stderr.isatty() or not as_json)
+    options = RunOptions(workers=workers, backend=backend, ray_address=ray_address, max_retries=max_retries,
+                         gpus_per_worker=gpus_per_worker, progress=sys.stderr.isatty() or not as_json)
     config = TrackConfig()
     config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, precision=precision))
     summary = run_dataset(plan, split, out_dir, config, assets, options)

@@ -17,6 +17,8 @@ Version 2 (written now)::
 Every value of an entry is derived from the shard's footer metadata (the complete record) and the files on
 disk by :func:`clip_entry` / :func:`manifest_entry`; a value that was not measured is null. Version 1
 (flat folders, read only) had only rows, duration_s, fps, the two checksums, split and speaker.
+``hdtf3d dataset`` adds ``parquet_bytes`` and ``wav_bytes`` (int | null): the sizes its worker published,
+which a resumed run checks instead of re-reading every shard (``pipelines.dataset_resume``).
 
 Updates are read-modify-write under an exclusive ``fcntl`` lock on ``.manifest.lock`` and land atomically.
 """

@@ -2,12 +2,15 @@
 
 The "video" is a text file of commands: ``ok N`` writes a valid N-frame shard (no face anywhere, NaN
 parameters, a 16 kHz wav), ``media`` raises MediaError, ``noface`` raises NoFaceError, ``crash`` kills the
-worker process, ``sleep S`` waits first. The config is a dict; its ``tag`` feeds the config hash.
+worker process (SIGKILL), ``segv`` segfaults it (SIGSEGV), ``crash-once MARKER`` kills it only while the file
+MARKER does not exist (creating it first: the retry succeeds), ``sleep S`` waits first, ``started DIR``
+first creates ``DIR/<clip_id>``. The config is a dict; its ``tag`` feeds the config hash.
 Every shard's bytes are a pure function of (clip id, commands, config), like the real tracker's.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import signal
@@ -22,6 +25,7 @@ from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
+from pipelines import stage_hook
 
 FPS = 25.0
 
@@ -91,8 +95,11 @@ def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: An
     words = Path(spec.video).read_text().split()
     if not words:
         raise MediaError(spec.video, "empty file")
-    while words and words[0] == "sleep":
-        time.sleep(float(words[1]))
+    while words and words[0] in ("sleep", "started"):
+        if words[0] == "sleep":
+            time.sleep(float(words[1]))
+        else:
+            (Path(words[1]) / spec.clip_id).write_text(str(os.getpid()))
         words = words[2:]
     if words[0] == "media":
         raise MediaError(spec.video, "cannot decode: invalid data")
@@ -100,6 +107,15 @@ def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: An
         raise NoFaceError(spec.video, "no face tracked in any of 10 frames")
     if words[0] == "crash":
         os.kill(os.getpid(), signal.SIGKILL)
+    if words[0] == "segv":
+        stage_hook.enter("decode")  # as the real tracker's StageTimer does
+        ctypes.string_at(0)
+    if words[0] == "crash-once":
+        marker = Path(words[1])
+        if not marker.exists():
+            marker.write_text("crashed once")
+            os.kill(os.getpid(), signal.SIGKILL)
+        words = words[2:]
     n = int(words[1])
     layout = ShardLayout.for_writing(out_dir)
     wav_path = layout.wav(spec.clip_id)

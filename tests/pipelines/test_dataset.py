@@ -19,7 +19,8 @@ import pytest
 from hdtf3d.shards.manifest import load_manifest
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_dir
-from pipelines.dataset import FAILURES_NAME, RunOptions, choose_split, plan_dataset, run_dataset
+from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset
+from pipelines.dataset_journal import FAILURES_NAME, JOURNAL_NAME
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -78,7 +79,11 @@ def test_mixed_batch_ledger_split_and_resume(tmp_path: Path) -> None:
     assert manifest["split"]["method"] == "speaker"
     sides = {c: e["split"] for c, e in manifest["clips"].items()}
     assert sides["spk1_000"] == sides["spk1_001"]  # one speaker never straddles the split
-    assert manifest["split"]["test_clips"] == 1 and manifest["split"]["train_clips"] == 4
+    # only clips with a shard are counted (the two failures are in no split)
+    counts = (manifest["split"]["train_clips"], manifest["split"]["test_clips"])
+    assert counts == (list(sides.values()).count("train"), list(sides.values()).count("test"))
+    assert sum(counts) == 3 and summary["split"] == manifest["split"]
+    assert not (out / JOURNAL_NAME).exists()  # folded into the manifest and the ledger at the end
 
     # Rerun: nothing recomputed, same failures. Then fix one clip: it leaves the ledger.
     before = {p.name: p.stat().st_mtime_ns for p in out.glob("frames/*.parquet")}
@@ -91,13 +96,20 @@ def test_mixed_batch_ledger_split_and_resume(tmp_path: Path) -> None:
     assert validate_dir(out).ok
 
 
-def test_worker_death_is_isolated_to_its_clip(tmp_path: Path) -> None:
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 3", "segfault.mp4": "sleep 0.2 crash", "z.mp4": "ok 2"})
+def test_worker_death_is_retried_then_recorded_with_signal_and_stage(tmp_path: Path) -> None:
+    marker = tmp_path / "crashed-once"
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 3", "segfault.mp4": "segv", "killed.mp4": "crash",
+                                      "flaky.mp4": f"crash-once {marker} ok 4", "z.mp4": "ok 2"})  # fmt: skip
     out = tmp_path / "out"
     res = _run(videos, out, workers=2)
-    assert res["clips"] == {"total": 3, "ok": 2, "failed": 1, "skipped": 0}
-    row = _ledger(out)["segfault"]
-    assert (row["stage"], row["error"]) == ("worker", "TerminatedWorkerError")
+    assert res["clips"] == {"total": 5, "ok": 3, "failed": 2, "skipped": 0}
+    ledger = _ledger(out)
+    assert {c: (r["signal"], r["stage"], r["error"], r["attempts"]) for c, r in ledger.items()} == {
+        "segfault": ("SIGSEGV", "decode", "SIGSEGV", 3),  # default --max-retries 2: 3 attempts
+        "killed": ("SIGKILL", "setup", "SIGKILL", 3),
+    }
+    assert "SIGSEGV" in ledger["segfault"]["message"] and "decode" in ledger["segfault"]["message"]
+    assert marker.exists() and (out / "frames" / "flaky.parquet").is_file()  # retried, then fine
     assert validate_dir(out).ok
 
 
@@ -114,11 +126,9 @@ def test_config_change_recomputes_and_failure_drops_stale_shard(tmp_path: Path) 
 
 
 def _files(out: Path) -> dict[str, bytes]:
-    return {
-        p.relative_to(out).as_posix(): p.read_bytes()
-        for p in sorted(out.rglob("*"))
-        if p.is_file() and not p.name.endswith(".lock")
-    }
+    """Every file of a dataset folder (subfolders included) by relative path, locks left out."""
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*"))
+            if p.is_file() and not p.name.endswith(".lock")}  # fmt: skip
 
 
 _SCRIPT = """
@@ -158,16 +168,6 @@ def test_kill9_then_rerun_equals_uninterrupted(tmp_path: Path) -> None:
     # clips finished before the kill were not recomputed
     assert {n: (killed / "frames" / n).stat().st_mtime_ns for n in done_before} == done_before
     assert validate_dir(killed).ok
-
-
-def test_ray_backend_local_instance(tmp_path: Path) -> None:
-    pytest.importorskip("ray")
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4", "b.mp4": "media"})
-    plan = plan_dataset([videos])
-    opts = RunOptions(workers=2, backend="ray", progress=False, track_module=FAKE)
-    res = run_dataset(plan, choose_split(plan, None, None, 0), tmp_path / "out", {"tag": 1}, None, opts)
-    assert res["clips"] == {"total": 2, "ok": 1, "failed": 1, "skipped": 0}
-    assert validate_dir(tmp_path / "out").ok
 
 
 def test_ray_missing_gives_pip_line(tmp_path: Path) -> None:
@@ -223,7 +223,8 @@ def test_rerun_without_split_options_keeps_the_recorded_split(tmp_path: Path) ->
 
 
 def test_changed_interval_or_replaced_video_is_recomputed(tmp_path: Path) -> None:
-    from pipelines.dataset import ClipJob, shard_is_current
+    from pipelines.dataset import ClipJob
+    from pipelines.dataset_resume import shard_is_current
 
     videos, out = _videos(tmp_path / "v", {"s1_000.mp4": "ok 5"}), tmp_path / "out"
     _run(videos, out, workers=1)

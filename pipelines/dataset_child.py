@@ -1,0 +1,104 @@
+"""One child process per clip: a clip that kills its process is reported with the signal and the stage.
+
+A dataset worker (loky process or Ray task) never runs a clip in its own process. It asks a forkserver
+(started once per worker, with the track module preloaded, so a child starts in milliseconds instead of
+re-importing the runtimes) for a child per clip. The child applies the thread budget, writes the name of
+each pipeline stage it enters (``pipelines.stage_hook``) into a small shared buffer, and sends its outcome
+through a pipe. The parent waits for it:
+
+- outcome received: the outcome (success, or an application error reported as data);
+- otherwise the child died: ``{"ok": False, "crash": {"signal": "SIGSEGV", "stage": "decode", ...}}``,
+  with the exact signal from the exit status and the last stage the child entered.
+
+Cost per clip: one fork plus loading the models (the per-process model cache starts empty in each child;
+about 0.6 s for the demo encoders on 2 cores). The child is killed when its forkserver dies (Linux
+``PR_SET_PDEATHSIG``), and the forkserver exits with the worker, so a lost worker leaves no clip running.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import multiprocessing
+import signal
+import sys
+from collections.abc import Callable
+from typing import Any
+
+TaskFn = Callable[[bytes], dict[str, Any]]
+_STAGE_BYTES = 48
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when its parent (the forkserver) exits. Elsewhere: nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+
+
+def _child(fn: TaskFn, payload: bytes, intra_op: int, conn: Any, stage_buf: Any) -> None:
+    from pipelines import stage_hook
+    from pipelines.dataset_exec import init_worker
+
+    _die_with_parent()
+
+    def mark(stage: str) -> None:
+        stage_buf.value = stage.encode()[: _STAGE_BYTES - 1]
+
+    stage_hook.set_listener(mark)
+    stage_hook.enter("start")
+    init_worker(intra_op)
+    conn.send(fn(payload))
+    conn.close()
+
+
+def signal_name(exitcode: int | None) -> str | None:
+    """``SIGSEGV`` for a child killed by signal 11 (exit code -11); None when it exited by itself."""
+    if exitcode is None or exitcode >= 0:
+        return None
+    try:
+        return signal.Signals(-exitcode).name
+    except ValueError:
+        return f"signal {-exitcode}"
+
+
+def crash_outcome(exitcode: int | None, stage: str | None) -> dict[str, Any]:
+    """The outcome of a child that died (or exited without sending its outcome)."""
+    sig = signal_name(exitcode)
+    where = f" in stage '{stage}'" if stage else ""
+    if sig is not None:
+        message = f"the clip's worker process was killed by {sig}{where}"
+    else:
+        message = f"the clip's worker process exited with status {exitcode} without a result{where}"
+    return {
+        "ok": False,
+        "crash": {"error": sig or "WorkerExited", "signal": sig, "stage": stage, "message": message},
+    }
+
+
+def run_isolated(fn: TaskFn, payload: bytes, intra_op: int, preload: list[str]) -> dict[str, Any]:
+    """Run ``fn(payload)`` in a fresh child of this process's forkserver; see the module docstring.
+
+    ``preload``: modules the forkserver imports once when it starts (the track module).
+    """
+    ctx = multiprocessing.get_context("forkserver")
+    # joblib's loky registers the "loky" start method, which each child's spawn data names in a loky worker
+    ctx.set_forkserver_preload(["joblib.externals.loky", *preload])  # used when the forkserver starts
+    stage = ctx.RawArray(ctypes.c_char, _STAGE_BYTES)
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(fn, payload, intra_op, send, stage), daemon=True)
+    proc.start()
+    send.close()
+    outcome: dict[str, Any] | None = None
+    try:
+        outcome = recv.recv()
+    except EOFError:  # the child died (or exited) before sending its outcome
+        pass
+    finally:
+        recv.close()
+    proc.join()
+    if outcome is not None:  # complete, even if the child then died on its way out
+        return outcome
+    return crash_outcome(proc.exitcode, stage.value.decode(errors="replace") or None)

@@ -21,7 +21,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from benchmarks import dataset_workers, end_to_end, fitting, memory, precision, stages
+from benchmarks import dataset_scale, dataset_workers, end_to_end, fitting, memory, precision, stages
 from benchmarks.common import (
     NOISE_NOTE,
     RESULTS_JSON,
@@ -38,6 +38,7 @@ FAMILIES: dict[str, Callable[[Workbench], FamilyResult]] = {
     "encoder_ratio": end_to_end.run_encoder_ratio,
     "baseline": end_to_end.run_baseline,
     "dataset": dataset_workers.run,
+    "dataset_scale": dataset_scale.run,
     "memory": memory.run,
     "precision": precision.run,
 }

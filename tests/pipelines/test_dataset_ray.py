@@ -190,8 +190,8 @@ def test_real_tracker_ray_cli_matches_loky(cluster: Cluster, tmp_path: Path, dem
         outs[backend] = tmp_path / backend
         extra = ["--ray-address", cluster.address] if backend == "ray" else []
         workers = "2" if backend == "ray" else "1"  # different worker counts: same bytes
-        res = CliRunner().invoke(main, ["dataset", str(videos), "-o", str(outs[backend]), "--workers", workers,
-                                        "--backend", backend, *extra, "--json"])  # fmt: skip
+        args = ["dataset", str(videos), "-o", str(outs[backend]), "--workers", workers, "--backend", backend]
+        res = CliRunner().invoke(main, [*args, *extra, "--json"])
         assert res.exit_code == 1, res.output  # the broken clip fails, on both
     assert _files(outs["ray"]) == _files(outs["loky"])
     assert sorted(_ledger(outs["ray"])) == ["broken"]

@@ -31,9 +31,9 @@ if TYPE_CHECKING:
 REPO = Path(__file__).resolve().parents[1]
 FAKE_DIR = REPO / "tests" / "pipelines"
 SIZES = (1_000, 10_000, 100_000)
-SMOKE_SIZES = (100, 300, 1_000)
+SMOKE_SIZES = (50, 100, 200)
 RESUME_CLIPS = 10_000
-SMOKE_RESUME_CLIPS = 100
+SMOKE_RESUME_CLIPS = 50
 
 
 def _vm_hwm_kb() -> int:

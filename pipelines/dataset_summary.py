@@ -113,7 +113,8 @@ def format_summary(doc: dict[str, Any]) -> str:
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     for row in doc["failures"]:
-        lines.append(f"FAILED {row['clip']} [{row['stage']}] {row['error']}: {row['message']}")
+        tries = f" after {row['attempts']} attempts" if row.get("attempts", 1) > 1 else ""
+        lines.append(f"FAILED {row['clip']} [{row['stage'] or '?'}] {row['error']}{tries}: {row['message']}")
     for clip, why in sorted(doc["truncated"].items()):
         lines.append(f"TRUNCATED {clip}: {why}")
     if doc["missing_videos"]:

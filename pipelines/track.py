@@ -41,6 +41,7 @@ from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.types import EncoderCrops, FaceTrack, FrameBatch
+from pipelines import stage_hook
 from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
 from pipelines.shard_out import write_clip_shard
 
@@ -201,9 +202,11 @@ def track_clip(
     t0 = time.perf_counter()
     video = Path(spec.video)
     check_clip_id(spec.clip_id, video, "rename the video or give the clip another id")
+    stage_hook.enter("probe")  # stages before the timed ones, for the dataset run's crash records
     info = probe_video(video)
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
     chash = config_hash(config, assets)
+    stage_hook.enter("load")
     models = loaded_models(assets, config)
     tracker = FaceTracker(models.perception, config.perception)  # fresh tracking state per clip
     meas = ClipMeasurements()

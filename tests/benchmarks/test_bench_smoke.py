@@ -11,12 +11,13 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-FAMILIES = ("fitting", "stages", "encoder_ratio", "baseline", "dataset", "memory", "precision")
+FAMILIES = ("fitting", "stages", "encoder_ratio", "baseline", "dataset", "dataset_scale", "memory", "precision")
 GOALS = {  # family -> goal strings its summary rows must carry
     "fitting": {"<= 1", "<= 0.1"},
     "encoder_ratio": {">= 0.8"},
     "baseline": {">= 3"},
     "dataset": {">= 1.6"},
+    "dataset_scale": {"<= 1.5", "<= 30"},
     "memory": {"<= 1.2"},
     "precision": {">= 3"},
 }

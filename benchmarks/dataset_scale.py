@@ -73,7 +73,7 @@ def _entry(clip_id: str) -> dict[str, Any]:
     return {**entry, "parquet_bytes": 9_000_000, "wav_bytes": 5_120_044}
 
 
-def stub_task(payload: bytes) -> dict[str, Any]:
+def stub_task(payload: bytes, shared: bytes) -> dict[str, Any]:
     """Worker body of the bookkeeping run: unpickle, return a precomputed ok outcome (no tracking)."""
     job = pickle.loads(payload)[0]
     return {"ok": True, "clip": job.clip_id, "entry": _entry(job.clip_id), "frames": 4000,

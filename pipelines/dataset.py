@@ -178,12 +178,13 @@ def failure_row(
     }
 
 
-def track_task(payload: bytes) -> dict[str, Any]:
+def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
     """Worker body: unpickle (importing runtimes only now, after the thread budget), track, record the
     published files' entry, report as data."""
     from pipelines.dataset_resume import published_entry
 
-    job, config, assets, out_dir, track_module = pickle.loads(payload)
+    job, out_dir, track_module = pickle.loads(payload)
+    config, assets = pickle.loads(shared)
     try:
         stage_hook.enter("setup")
         mod = importlib.import_module(track_module)
@@ -275,7 +276,7 @@ def run_dataset(
     assets: Any,
     options: RunOptions,
     on_clip: ProgressHook | None = None,
-    task: Callable[[bytes], dict[str, Any]] | None = None,
+    task: Callable[[bytes, bytes], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Track every planned clip not already done into ``out_dir``; returns the JSON summary.
 
@@ -311,14 +312,14 @@ def run_dataset(
             for clip_id in sorted(done.keys() & state["failures"].keys()):  # done now: leaves the ledger
                 journal.ok(clip_id, done[clip_id])
             by_id = {j.clip_id: j for j in todo}
-            tasks = [Task(j.clip_id, pickle.dumps((j, config, assets, out_dir, options.track_module)))
-                     for j in todo]  # fmt: skip
+            tasks = [Task(j.clip_id, pickle.dumps((j, out_dir, options.track_module))) for j in todo]
             exec_opts = ExecOptions(backend=options.backend, workers=options.workers,
                                     max_retries=options.max_retries, ray_address=options.ray_address,
                                     gpus_per_worker=options.gpus_per_worker,
                                     preload=(options.track_module,))  # fmt: skip
             summary.start(len(todo), progress=options.progress)
-            for clip_id, outcome in run_tasks(tasks, task or track_task, exec_opts):
+            shared = pickle.dumps((config, assets))  # once, not per clip (~5 KB with the real ones)
+            for clip_id, outcome in run_tasks(tasks, task or track_task, exec_opts, shared):
                 job = by_id[clip_id]
                 if outcome["ok"]:
                     entry = {**outcome["entry"], "split": split.assignment[clip_id]}

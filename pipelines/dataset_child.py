@@ -25,7 +25,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-TaskFn = Callable[[bytes], dict[str, Any]]
+TaskFn = Callable[[bytes, bytes], dict[str, Any]]
 _STAGE_BYTES = 48
 _PR_SET_PDEATHSIG = 1
 
@@ -38,7 +38,7 @@ def _die_with_parent() -> None:
     libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
 
 
-def _child(fn: TaskFn, payload: bytes, intra_op: int, conn: Any, stage_buf: Any) -> None:
+def _child(fn: TaskFn, payload: bytes, shared: bytes, intra_op: int, conn: Any, stage_buf: Any) -> None:
     from pipelines import stage_hook
     from pipelines.dataset_exec import init_worker
 
@@ -50,7 +50,7 @@ def _child(fn: TaskFn, payload: bytes, intra_op: int, conn: Any, stage_buf: Any)
     stage_hook.set_listener(mark)
     stage_hook.enter("start")
     init_worker(intra_op)
-    conn.send(fn(payload))
+    conn.send(fn(payload, shared))
     conn.close()
 
 
@@ -78,8 +78,10 @@ def crash_outcome(exitcode: int | None, stage: str | None) -> dict[str, Any]:
     }
 
 
-def run_isolated(fn: TaskFn, payload: bytes, intra_op: int, preload: list[str]) -> dict[str, Any]:
-    """Run ``fn(payload)`` in a fresh child of this process's forkserver; see the module docstring.
+def run_isolated(
+    fn: TaskFn, payload: bytes, shared: bytes, intra_op: int, preload: list[str]
+) -> dict[str, Any]:
+    """Run ``fn(payload, shared)`` in a fresh child of this process's forkserver; see the module docstring.
 
     ``preload``: modules the forkserver imports once when it starts (the track module).
     """
@@ -88,7 +90,7 @@ def run_isolated(fn: TaskFn, payload: bytes, intra_op: int, preload: list[str]) 
     ctx.set_forkserver_preload(["joblib.externals.loky", *preload])  # used when the forkserver starts
     stage = ctx.RawArray(ctypes.c_char, _STAGE_BYTES)
     recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(fn, payload, intra_op, send, stage), daemon=True)
+    proc = ctx.Process(target=_child, args=(fn, payload, shared, intra_op, send, stage), daemon=True)
     proc.start()
     send.close()
     outcome: dict[str, Any] | None = None

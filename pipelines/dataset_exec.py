@@ -1,6 +1,7 @@
 """Execution backends of ``hdtf3d dataset``: joblib's loky process pool (local) or Ray tasks (cluster).
 
-Both take opaque pickled payloads and yield ``(key, outcome)`` in completion order, at most ``workers``
+Both take opaque pickled payloads (one per task, plus one ``shared`` blob for all: the config and assets,
+sent once to Ray's object store) and yield ``(key, outcome)`` in completion order, at most ``workers``
 tasks in flight. In a worker the thread budget is applied first, then the clip runs in its own child
 process (:mod:`pipelines.dataset_child`), so a clip that segfaults or is OOM-killed is reported with its
 signal and stage and the worker lives on. ``fn`` catches its own exceptions (application errors such as
@@ -35,7 +36,7 @@ from hdtf3d.errors import require
 from hdtf3d.threads import ThreadBudget, budget_for_workers
 from pipelines.dataset_child import run_isolated
 
-TaskFn = Callable[[bytes], dict[str, Any]]
+TaskFn = Callable[[bytes, bytes], dict[str, Any]]
 Outcome = tuple[str, dict[str, Any]]
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -71,11 +72,13 @@ def init_worker(intra_op: int) -> None:
     threads.apply(ThreadBudget(intra_op=intra_op))
 
 
-def run_in_worker(fn: TaskFn, intra_op: int, payload: bytes, preload: tuple[str, ...]) -> dict[str, Any]:
+def run_in_worker(
+    fn: TaskFn, intra_op: int, payload: bytes, shared: bytes, preload: tuple[str, ...]
+) -> dict[str, Any]:
     """Worker entry point: apply the budget (its env vars reach the forkserver), run the clip isolated."""
     if threads.current().intra_op != intra_op:
         init_worker(intra_op)
-    outcome = run_isolated(fn, payload, intra_op, list(preload))
+    outcome = run_isolated(fn, payload, shared, intra_op, list(preload))
     if "crash" in outcome:
         outcome["system"] = True  # the clip's own process died: a system failure, retried
     return outcome
@@ -112,7 +115,7 @@ def _executor(workers: int, budget: ThreadBudget) -> Any:
     )
 
 
-def _run_loky(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outcome]:
+def _run_loky(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) -> Iterator[Outcome]:
     from joblib.externals.loky.process_executor import BrokenProcessPool
 
     budget = budget_for_workers(opts.workers)
@@ -124,7 +127,8 @@ def _run_loky(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outc
             while queue or inflight:
                 while queue and len(inflight) < opts.workers:
                     task, attempt = queue.pop()
-                    fut = executor.submit(run_in_worker, fn, budget.intra_op, task.payload, opts.preload)
+                    fut = executor.submit(run_in_worker, fn, budget.intra_op, task.payload, shared,
+                                          opts.preload)  # fmt: skip
                     inflight[fut] = (task, attempt)
                 done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
                 for fut in sorted(done, key=lambda f: inflight[f][0].key):
@@ -154,7 +158,7 @@ def ray_budget(nodes: list[dict[str, Any]], workers: int) -> ThreadBudget:
     return ThreadBudget(intra_op=max(1, min(max(cpus), sum(cpus) // max(1, workers))))
 
 
-def _run_ray(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outcome]:
+def _run_ray(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) -> Iterator[Outcome]:
     ray = require("ray", extra="ray")
     started = not ray.is_initialized()
     if started:
@@ -165,12 +169,14 @@ def _run_ray(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outco
         remote = ray.remote(run_in_worker).options(
             num_cpus=budget.intra_op, num_gpus=opts.gpus_per_worker, max_retries=0
         )
+        shared_ref = ray.put(shared)  # once for all tasks (Ray passes the value to each)
         queue = _Queue(tasks, opts.max_retries)
         inflight: dict[Any, tuple[Task, int]] = {}
         while queue or inflight:
             while queue and len(inflight) < opts.workers:
                 task, attempt = queue.pop()
-                inflight[remote.remote(fn, budget.intra_op, task.payload, opts.preload)] = (task, attempt)
+                ref = remote.remote(fn, budget.intra_op, task.payload, shared_ref, opts.preload)
+                inflight[ref] = (task, attempt)
             done, _ = ray.wait(list(inflight), num_returns=1)
             for ref in done:
                 task, attempt = inflight.pop(ref)
@@ -188,17 +194,18 @@ def _run_ray(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outco
             ray.shutdown()
 
 
-def _run_inline(tasks: list[Task], fn: TaskFn) -> Iterator[Outcome]:
+def _run_inline(tasks: list[Task], fn: TaskFn, shared: bytes) -> Iterator[Outcome]:
     for task in tasks:
-        yield task.key, {**fn(task.payload), "attempts": 1}
+        yield task.key, {**fn(task.payload, shared), "attempts": 1}
 
 
-def run_tasks(tasks: list[Task], fn: TaskFn, opts: ExecOptions) -> Iterator[Outcome]:
-    """Run ``fn`` over ``tasks`` as ``opts`` says; yields ``(key, outcome)`` as they finish."""
+def run_tasks(tasks: list[Task], fn: TaskFn, opts: ExecOptions, shared: bytes = b"") -> Iterator[Outcome]:
+    """Run ``fn(payload, shared)`` over ``tasks`` as ``opts`` says; yields ``(key, outcome)`` as they
+    finish."""
     if not tasks:
         return iter(())
     if opts.backend == "ray":
-        return _run_ray(tasks, fn, opts)
+        return _run_ray(tasks, fn, shared, opts)
     if opts.backend == "inline":
-        return _run_inline(tasks, fn)
-    return _run_loky(tasks, fn, opts)
+        return _run_inline(tasks, fn, shared)
+    return _run_loky(tasks, fn, shared, opts)

@@ -189,8 +189,8 @@ def test_real_tracker_ray_cli_matches_loky(cluster: Cluster, tmp_path: Path, dem
     for backend in ("loky", "ray"):
         outs[backend] = tmp_path / backend
         extra = ["--ray-address", cluster.address] if backend == "ray" else []
-        workers = "2" if backend == "ray" else "1"  # different worker counts: same bytes
-        args = ["dataset", str(videos), "-o", str(outs[backend]), "--workers", workers, "--backend", backend]
+        # 2 workers on both: 1 thread per clip on both (loky: 2 cores // 2; Ray: 1 CPU per node)
+        args = ["dataset", str(videos), "-o", str(outs[backend]), "--workers", "2", "--backend", backend]
         res = CliRunner().invoke(main, [*args, *extra, "--json"])
         assert res.exit_code == 1, res.output  # the broken clip fails, on both
     assert _files(outs["ray"]) == _files(outs["loky"])

@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-FAMILIES = ("fitting", "stages", "encoder_ratio", "baseline", "dataset", "dataset_scale", "memory", "precision")
+FAMILIES = (
+    "fitting", "stages", "encoder_ratio", "baseline", "dataset", "dataset_scale", "memory", "precision"
+)
 GOALS = {  # family -> goal strings its summary rows must carry
     "fitting": {"<= 1", "<= 0.1"},
     "encoder_ratio": {">= 0.8"},

@@ -21,7 +21,16 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from benchmarks import dataset_scale, dataset_workers, end_to_end, fitting, memory, precision, stages
+from benchmarks import (
+    dataset_scale,
+    dataset_workers,
+    end_to_end,
+    fitting,
+    landmark_fit,
+    memory,
+    precision,
+    stages,
+)
 from benchmarks.common import (
     NOISE_NOTE,
     RESULTS_JSON,
@@ -34,6 +43,7 @@ from benchmarks.workbench import Workbench
 
 FAMILIES: dict[str, Callable[[Workbench], FamilyResult]] = {
     "fitting": fitting.run,
+    "landmark_fit": landmark_fit.run,
     "stages": stages.run,
     "encoder_ratio": end_to_end.run_encoder_ratio,
     "baseline": end_to_end.run_baseline,

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hdtf3d.encoders.emoca import COARSE_SPLITS, N_EXPRESSION
 from hdtf3d.face_model.flame import FaceModel
 from hdtf3d.face_model.landmarks import vertices_to_landmarks
 from hdtf3d.face_model.loaded import FaceAssets
@@ -45,6 +46,13 @@ CODE_FIELDS = (
     "light_sh",
     "cam_weak",
 )
+#: widths of the encoder outputs (EMOCA-v2 / FLAME sizes), for the NaN codes of landmarks-only runs
+CODE_WIDTHS = dict(COARSE_SPLITS) | {"expression_coarse": N_EXPRESSION}
+#: shard columns that hold encoder outputs: null when the encoders were not run
+ENCODER_COLUMNS = (
+    "shape", "expression_coarse", "expression_encoder", "pose_jaw_encoder", "pose_global", "albedo",
+    "light_sh", "cam_weak",
+)  # fmt: skip
 #: face-model forward is chunked to bound memory on long clips
 FORWARD_CHUNK = 512
 
@@ -78,7 +86,10 @@ class ClipMeasurements:
     def _add(self, name: str, value: np.ndarray) -> None:
         self.parts.setdefault(name, []).append(np.asarray(value))
 
-    def append(self, batch: FrameBatch, track: FaceTrack, crops: EncoderCrops, codes: FlameCodes) -> None:
+    def append(
+        self, batch: FrameBatch, track: FaceTrack, crops: EncoderCrops | None, codes: FlameCodes | None
+    ) -> None:
+        """Add one batch; ``crops``/``codes`` None (encoders off) store NaN crop affines and codes."""
         self._add("timestamps_s", batch.timestamps_s.astype(np.float64))
         self._add("face_found", track.found.astype(bool))
         self._add("boxes_xyxy", track.boxes_xyxy.astype(np.float32))
@@ -86,9 +97,16 @@ class ClipMeasurements:
         self._add("num_faces", track.num_faces.astype(np.int16))
         self._add("landmarks", track.landmarks.astype(np.float32))
         self._add("confidence", track.confidence.astype(np.float32))
-        self._add("crop_affine", crops.affine.astype(np.float64))
+        b = len(batch)
+        self._add(
+            "crop_affine",
+            crops.affine.astype(np.float64) if crops is not None else np.full((b, 2, 3), np.nan),
+        )
         for name in CODE_FIELDS:
-            self._add(name, np.asarray(getattr(codes, name), dtype=np.float32))
+            if codes is None:
+                self._add(name, np.full((b, CODE_WIDTHS[name]), np.nan, np.float32))
+            else:
+                self._add(name, np.asarray(getattr(codes, name), dtype=np.float32))
         self.num_frames += len(batch)
 
     def finish(self) -> dict[str, np.ndarray]:
@@ -106,6 +124,7 @@ class FittedClip:
     identity: dict[str, Any]
     stats: dict[str, Any]
     fit_info: dict[str, Any] = field(default_factory=dict)  #: metadata ``expression_fit``
+    null_columns: tuple[str, ...] = ()  #: columns stored as nulls (encoder outputs when not run)
 
 
 def _model_landmarks(
@@ -175,8 +194,9 @@ def fit_and_smooth(
     pp = np.asarray(config.camera.principal_point or (image_size[0] / 2, image_size[1] / 2), np.float64)
     seed_focal = focal_from_fov(config.camera.fov_deg, image_size[0])
     seed = np.full((n, 3), np.nan)
-    seed[found] = seed_from_weak_perspective(
-        arrays["cam_weak"][found], arrays["crop_affine"][found], seed_focal, pp
+    seeded = found & np.isfinite(arrays["cam_weak"]).all(1) & np.isfinite(arrays["crop_affine"]).all((1, 2))
+    seed[seeded] = seed_from_weak_perspective(
+        arrays["cam_weak"][seeded], arrays["crop_affine"][seeded], seed_focal, pp
     )
     stage: LandmarkStage | None = None
     if config.landmark_fit.enabled:
@@ -249,7 +269,10 @@ def fit_and_smooth(
         "low_confidence": low_conf,
     }
     ok_res = cam.residual_px[fit_ok]
-    motion = np.concatenate([arrays["expression"], arrays["pose_jaw"]], axis=1)
+    raw = (
+        (arrays["expression"], arrays["pose_jaw"]) if stage is None else (stage.raw_expression, stage.raw_jaw)
+    )
+    motion = np.concatenate(raw, axis=1)
     motion_s = np.concatenate([expression, jaw], axis=1)
     stats = {
         "frames": int(n),
@@ -284,13 +307,14 @@ def fit_and_smooth(
     )
     identity = {
         "shape": [float(x) for x in identity_shape],
-        "albedo": [float(x) for x in clip_identity(arrays["albedo"], found)],
-        "light_sh": [float(x) for x in clip_identity(arrays["light_sh"], found)],
+        "albedo": [float(x) for x in clip_identity(arrays["albedo"], found)] if config.encoders else None,
+        "light_sh": [float(x) for x in clip_identity(arrays["light_sh"], found)] if config.encoders else None,
         "method": f"shape: {shape_method}; albedo, light: median over frames with a tracked face; "
         "the trainer uses these clip values",
     }
     info = stage.info if stage is not None else {"expression_source": "encoder", "prior_mean": None}
-    return FittedClip(columns=columns, identity=identity, stats=stats, fit_info=info)
+    nulls = () if config.encoders else ENCODER_COLUMNS
+    return FittedClip(columns=columns, identity=identity, stats=stats, fit_info=info, null_columns=nulls)
 
 
 def _lip_figures(

@@ -42,7 +42,8 @@ class LandmarkStage:
 
     shape (S,) clip beta; expression (N, E), pose_jaw / pose_eye_left / pose_eye_right (N, 3),
     cam_rotation / cam_translation (N, 3) the smoothed camera they were fitted under; all NaN where
-    the smoother has no value; gated_rotation / gated_translation (N,) the camera smoother gated the
+    the smoother has no value; raw_expression / raw_jaw the per-frame values before that last
+    smoothing; gated_rotation / gated_translation (N,) the camera smoother gated the
     frame; fit the raw per-frame fit; start_camera the rigid start (its focal is the clip's); info:
     metadata ``expression_fit`` (source, prior mode, cost).
     """
@@ -57,6 +58,8 @@ class LandmarkStage:
     cam_translation: np.ndarray
     gated_rotation: np.ndarray
     gated_translation: np.ndarray
+    raw_expression: np.ndarray
+    raw_jaw: np.ndarray
     fit: ExpressionFit
     start_camera: CameraTrack
     info: dict[str, Any]
@@ -165,8 +168,9 @@ def landmark_stage(
         "landmarks": int(len(emb.landmark_ids)),
     }
     return LandmarkStage(
-        bases, fit.shape, expression, jaw, eye_l, eye_r, rotation, translation, g_r, g_t, fit, cam0, info
-    )
+        bases, fit.shape, expression, jaw, eye_l, eye_r, rotation, translation, g_r, g_t,
+        local.expression, local.pose_jaw, fit, cam0, info,
+    )  # fmt: skip
 
 
 def _fit_group(response_s: float) -> KalmanGroupConfig:

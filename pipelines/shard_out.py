@@ -56,6 +56,8 @@ def clip_columns(
             value = np.array(cols[spec.name], dtype=np.float32, copy=True)
             value[blank] = np.nan
             cols[spec.name] = value
+    for name in fitted.null_columns:
+        cols[name] = None  # not measured (e.g. encoders off): null, not a plausible number
     return cols
 
 
@@ -72,4 +74,4 @@ def write_clip_shard(
     n = len(cols["clip_id"])
     with ShardWriter(path, metadata) as writer:
         for s in range(0, n, WRITE_ROWS):
-            writer.write_batch({k: v[s : s + WRITE_ROWS] for k, v in cols.items()})
+            writer.write_batch({k: v[s : s + WRITE_ROWS] for k, v in cols.items() if v is not None})

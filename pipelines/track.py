@@ -72,6 +72,9 @@ class TrackConfig:
     landmark_fit: LandmarkFitConfig = field(default_factory=LandmarkFitConfig)  #: psi/jaw/eyes/shape fit
     min_face_frames: int = 1  #: fewer tracked frames than this -> NoFaceError (no shard is written)
     keep_expression_coarse: bool = True  #: also store E_c's expression (column expression_coarse)
+    #: run the EMOCA encoders; False = landmarks-only: no encoder session is loaded, the encoder columns
+    #: are null and psi/jaw/eyes/shape come from the landmark fit alone (needs landmark_fit.enabled)
+    encoders: bool = True
 
 
 @dataclass(frozen=True)
@@ -147,7 +150,7 @@ class LoadedModels:
     """Every model one clip needs, loaded once per process and reused across clips."""
 
     perception: PerceptionModels
-    encoders: EmocaEncoders
+    encoders: EmocaEncoders | None  #: None in landmarks-only mode (TrackConfig.encoders False)
     face: FaceAssets
 
 
@@ -158,9 +161,12 @@ def _load_models(paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, th
     split = thread_budget.split_for_overlap(thread_budget.ThreadBudget(intra_op=threads))
     if encoder.threads is None:
         encoder = replace(encoder, threads=split.consumer)
+    encoders = None
+    if "encoder_coarse" in p:
+        encoders = EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder)
     return LoadedModels(
         perception=PerceptionModels.from_paths(p, split.producer),
-        encoders=EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder),
+        encoders=encoders,
         face=load_face_assets(p["face_model"], p["mediapipe_embedding"]),
     )
 
@@ -178,8 +184,10 @@ _MODEL_ASSETS = (
 
 
 def loaded_models(assets: AssetSet, config: TrackConfig) -> LoadedModels:
-    """The models of ``assets``, cached per process by file paths, encoder config and thread budget."""
-    paths = tuple((k, assets.path(k)) for k in _MODEL_ASSETS)
+    """The models of ``assets``, cached per process by file paths, encoder config and thread budget
+    (without the encoders when ``config.encoders`` is False: their files are not even looked up)."""
+    ids = tuple(k for k in _MODEL_ASSETS if config.encoders or not k.startswith("encoder_"))
+    paths = tuple((k, assets.path(k)) for k in ids)
     return _load_models(paths, config.encoder, thread_budget.current().intra_op)
 
 
@@ -200,6 +208,8 @@ def track_clip(
     The manifest is not touched: the caller (CLI or dataset orchestrator) updates it.
     """
     t0 = time.perf_counter()
+    if not config.encoders and not config.landmark_fit.enabled:
+        raise ValueError("with the encoders off the landmark fit must be on (nothing else gives psi)")
     video = Path(spec.video)
     check_clip_id(spec.clip_id, video, "rename the video or give the clip another id")
     stage_hook.enter("probe")  # stages before the timed ones, for the dataset run's crash records
@@ -215,7 +225,7 @@ def track_clip(
     decode_stats = DecodeStats()
     ahead = StageTimer()  # the producer thread's own timer (merged below)
 
-    def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops]]:
+    def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops | None]]:
         batches = iter_frame_batches(video, config.batch_size, spec.start_s, spec.end_s, stats=decode_stats)
         while True:
             with ahead("decode"):
@@ -224,14 +234,18 @@ def track_clip(
                 return
             with ahead("perception"):
                 track = tracker.run(batch)
-            with ahead("crop"):
-                crops = make_encoder_crops(batch, track, config.crop)
+            crops = None
+            if models.encoders is not None:
+                with ahead("crop"):
+                    crops = make_encoder_crops(batch, track, config.crop)
             yield batch, track, crops
 
     try:  # decode + perception of batch k+1 run in a second thread while batch k is encoded
         for batch, track, crops in thread_budget.prefetch(perceived(), depth=1):
-            with timer("encode"):
-                codes = models.encoders.run(crops)
+            codes = None
+            if models.encoders is not None and crops is not None:
+                with timer("encode"):
+                    codes = models.encoders.run(crops)
             meas.append(batch, track, crops, codes)
             if progress is not None:
                 progress(len(batch))
@@ -246,8 +260,9 @@ def track_clip(
         raise NoFaceError(video, f"no face tracked in any of {meas.num_frames} frames")
     timer.on_stage = on_stage  # the stages after the frame loop are named to the caller
 
+    informative = models.encoders is not None and not models.encoders.is_demo
     fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer,
-                            encoders_informative=not models.encoders.is_demo)  # fmt: skip
+                            encoders_informative=informative)  # fmt: skip
 
     with timer("audio"):
         audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
@@ -286,7 +301,7 @@ def track_clip(
         "encoder_runtime": models.encoders.plan.describe(),
         "identity": fitted.identity,
         "expression_fit": fitted.fit_info,
-        "encoders": "on",
+        "encoders": "on" if config.encoders else "off",
         "audio": {
             "present": audio is not None,
             "file": wav_path.name if wav_path else None,

@@ -61,8 +61,10 @@ def _summary_lines(r: TrackResult) -> list[str]:
         "OUT_DIR/audio/<clip_id>.wav, 16 kHz mono), and update OUT_DIR/_manifest.json and the dataset card "
         "OUT_DIR/README.md.\n\n"
         "Stages: decode (PyAV) -> face detection + 478 MediaPipe landmarks -> 224x224 crops -> EMOCA "
-        "encoders (E_c, E_e) -> perspective camera fit -> RTS smoothing -> shard. The shard passes "
-        "`hdtf3d validate OUT_DIR`.\n\n"
+        "encoders (E_c, E_e) -> landmark fit (expression, jaw, eyes, clip shape, camera) -> RTS "
+        "smoothing -> shard. The shard passes `hdtf3d validate OUT_DIR`.\n\n"
+        "Landmarks only (no encoder weights): `hdtf3d track VIDEO --encoders off`. The paper's "
+        "encoder-only expression: `--expression-fit off`.\n\n"
         "With the bundled demo assets the encoder outputs are NOT meaningful (a loud line says so, and "
         "so does every shard's metadata); install real ones with `hdtf3d assets`.\n\n"
         + exit_codes(0, 2, 3, 4, 5, 6)
@@ -123,6 +125,22 @@ def _summary_lines(r: TrackResult) -> list[str]:
     default=None,
     help="Split recorded for this clip in the manifest (default: keep the recorded one, else none).",
 )
+@click.option(
+    "--expression-fit",
+    type=click.Choice(["on", "off"]),
+    default="on",
+    show_default=True,
+    help="Fit expression, jaw, eye poses and the clip shape to the landmarks (README 'Landmark fit'); "
+    "off reproduces the paper's pipeline exactly (expression and jaw from the encoders, eyes zero).",
+)
+@click.option(
+    "--encoders",
+    type=click.Choice(["on", "off"]),
+    default="on",
+    show_default=True,
+    help="off: landmarks only. No encoder is loaded (no EMOCA weights needed, several times faster on a "
+    "CPU); expression, jaw, eyes and shape come from the landmark fit; the encoder columns are null.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--no-progress", is_flag=True,
               help="No progress (a bar on a terminal; in a log a plain line every 5 s and the stages).")
@@ -139,6 +157,8 @@ def track_command(
     precision: str,
     threads: int | None,
     split: str | None,
+    expression_fit: str,
+    encoders: str,
     as_json: bool,
     no_progress: bool,
 ) -> None:
@@ -150,6 +170,8 @@ def track_command(
     from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
     from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip
 
+    if encoders == "off" and expression_fit == "off":
+        raise click.UsageError("--encoders off needs --expression-fit on (nothing else gives the expression)")
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
     clip_id = check_clip_id(clip_id or video.stem, video, "pass --clip-id" if clip_id is None else "")
@@ -159,9 +181,10 @@ def track_command(
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
     for warning in assets.warnings:  # e.g. FLAME 2023 with EMOCA's FLAME 2020 codes
         click.secho(warning, err=True, fg="yellow")
-    config = TrackConfig(batch_size=batch_size)
+    config = TrackConfig(batch_size=batch_size, encoders=encoders == "on")
     encoder = dataclasses.replace(config.encoder, device=device, precision=precision)
-    config = dataclasses.replace(config, encoder=encoder)
+    fit = dataclasses.replace(config.landmark_fit, enabled=expression_fit == "on")
+    config = dataclasses.replace(config, encoder=encoder, landmark_fit=fit)
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None

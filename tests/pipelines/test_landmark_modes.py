@@ -1,0 +1,72 @@
+"""`hdtf3d track --encoders off` (landmarks only) and `--expression-fit off` on the demo clip."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from hdtf3d.cli import main
+from hdtf3d.shards.layout import shard_paths
+from hdtf3d.shards.reader import read_shard
+from hdtf3d.shards.validate import validate_dir
+from pipelines.clip_fit import ENCODER_COLUMNS
+
+
+def _track(out: Path, *extra: str) -> dict:
+    from tests.conftest import DEMO_CLIP
+
+    res = CliRunner().invoke(main, ["track", str(DEMO_CLIP), "-o", str(out), "--end", "1", "--json", *extra])
+    assert res.exit_code == 0, res.output
+    assert validate_dir(out).ok
+    return read_shard(shard_paths(out, DEMO_CLIP.stem)[0]).metadata
+
+
+@pytest.mark.slow
+def test_landmarks_only_loads_no_encoder_and_nulls_their_columns(tmp_path: Path, monkeypatch) -> None:
+    import pipelines.track as track_mod
+    from tests.conftest import DEMO_CLIP
+
+    def refuse(*_a: object, **_k: object) -> None:
+        raise AssertionError("an encoder session was opened with --encoders off")
+
+    monkeypatch.setattr(track_mod, "EmocaEncoders", refuse)
+    track_mod._load_models.cache_clear()
+    md = _track(tmp_path / "lm", "--encoders", "off")
+    assert md["encoders"] == "off"
+    assert md["expression_fit"]["expression_source"] == "landmarks"
+    assert md["expression_fit"]["prior_mean"] == "zero"
+    assert md["identity"]["albedo"] is None and len(md["identity"]["shape"]) == 100
+    shard = read_shard(shard_paths(tmp_path / "lm", DEMO_CLIP.stem)[0])
+    found = shard.array("face_found")
+    for name in ENCODER_COLUMNS:
+        assert shard.table.column(name).null_count == shard.num_frames, name
+    assert np.isfinite(shard.array("expression")[found]).all()
+    assert np.isfinite(shard.array("lip_residual_px")[found]).all()
+    assert md["stats"]["lip"]["lip_r"] > 0.8  # 25 frames of the demo clip, mouth moving
+
+
+@pytest.mark.slow
+def test_expression_fit_off_is_the_encoder_pipeline(tmp_path: Path) -> None:
+    from tests.conftest import DEMO_CLIP
+
+    md = _track(tmp_path / "enc", "--expression-fit", "off")
+    assert md["expression_fit"]["expression_source"] == "encoder" and md["encoders"] == "on"
+    assert md["config"]["landmark_fit"]["enabled"] is False
+    shard = read_shard(shard_paths(tmp_path / "enc", DEMO_CLIP.stem)[0])
+    found = shard.array("face_found")
+    assert np.all(shard.array("pose_eye_left")[found] == 0)  # EMOCA predicts no eye pose
+    raw = shard.array("expression_encoder")[found]
+    assert np.isfinite(raw).all() and not np.allclose(raw, shard.array("expression")[found])  # smoothed
+
+
+def test_both_off_is_a_usage_error(tmp_path: Path) -> None:
+    from tests.conftest import DEMO_CLIP
+
+    res = CliRunner().invoke(main, ["track", str(DEMO_CLIP), "-o", str(tmp_path), "--encoders", "off",
+                                    "--expression-fit", "off"])  # fmt: skip
+    assert res.exit_code != 0 and "--expression-fit on" in res.output
+    assert json.dumps({}) == "{}" and not any(tmp_path.iterdir())

@@ -108,9 +108,11 @@ class LandmarkFitConfig:
     lam_shape: prior weight per unit^2 of a shape coefficient, per frame used (default 1e-3).
     robust_scale_mm: scale of the Cauchy loss on each landmark's error, mm on the face (3.0).
     iterations: Levenberg-Marquardt iterations per round at most (default 5).
-    shape_rounds: alternations of the per-frame fit and the clip-shape solve (default 2; 0 keeps
-        the shape at its prior mean).
-    shape_frames: frames, evenly spread over the fitted ones, that the shape solve uses (64).
+    refit_iterations: LM iterations of the re-fit under the smoothed camera (default 3; it starts
+        from the per-frame fit).
+    shape_rounds: rounds of (per-frame fit, clip-shape Gauss-Newton step) on ``shape_frames``
+        frames before every frame is fitted with the final shape (default 2; 0 keeps the prior mean).
+    shape_frames: frames, evenly spread over the fitted ones, that the shape solve uses (32).
     iris_weight: weight of the 10 iris landmarks, which drive the eye poses (default 1.0; the face
         oval keeps the camera fit's 0.5).
     response_s: response time (s) of the constant-velocity RTS smoother of the fitted expression and
@@ -127,8 +129,9 @@ class LandmarkFitConfig:
     lam_shape: float = 1e-3
     robust_scale_mm: float = 3.0
     iterations: int = 5
+    refit_iterations: int = 3
     shape_rounds: int = 2
-    shape_frames: int = 64
+    shape_frames: int = 32
     iris_weight: float = 1.0
     response_s: float = 0.03
     eye_response_s: float = 0.05

@@ -21,10 +21,10 @@ from hdtf3d.fitting.landmark_fit import (
     FrameState,
     Priors,
     Problem,
-    _jacobians,
     add_priors,
     apply_step,
     frame_cost,
+    image_jacobian,
     log_so3,
     make_problem,
     refine_frames,
@@ -68,16 +68,22 @@ def shape_step(
     ``(S,)``. The frames' unknowns are eliminated (Schur complement); the step is halved until the
     joint cost (with the frames' predicted updates) decreases, at most 4 times (else beta stays)."""
     s = bases.n_shape
-    dirs = (bases.lbar[..., 1 : 1 + s], bases.q[..., 1 : 1 + s])
-    jac, jac_s, wr, r = _jacobians(pb, st, dirs)
+    shape_t = (
+        np.ascontiguousarray(np.moveaxis(bases.lbar[..., 1 : 1 + s], 1, 0)),
+        [
+            np.ascontiguousarray(np.moveaxis(bases.q[i, idx, :, 1 : 1 + s], 1, 0))
+            for i, idx in enumerate(bases.rows)
+        ],
+    )
+    jac, wr, r, jac_s = image_jacobian(pb, st, shape_t)
     assert jac_s is not None
-    jw, jsw = jac * wr[..., None], jac_s * wr[..., None]
-    a = np.einsum("nki,nkj->nij", jw, jac, optimize=True)
-    gx = np.einsum("nki,nk->ni", jw, r)
+    jwt, jswt = np.swapaxes(jac * wr[..., None], 1, 2), np.swapaxes(jac_s * wr[..., None], 1, 2)
+    a = jwt @ jac
+    gx = (jwt @ r[..., None])[..., 0]
     add_priors(pb, st, a, gx)
-    b = np.einsum("nki,nkj->nij", jw, jac_s, optimize=True)
-    c = np.einsum("nki,nkj->ij", jsw, jac_s, optimize=True)
-    gb = np.einsum("nki,nk->i", jsw, r)
+    b = jwt @ jac_s
+    c = np.sum(jswt @ jac_s, axis=0)
+    gb = np.sum((jswt @ r[..., None])[..., 0], axis=0)
     m = st.psi.shape[0]
     ainv_b = np.linalg.solve(a, b)
     ainv_g = np.linalg.solve(a, gx[..., None])[..., 0]
@@ -146,7 +152,7 @@ def refit_local(
         st, cost = refine_frames(
             apply_shape(bases, fit.shape), np.where(usable[..., None], uv[idx], 0.0),
             np.where(usable, weights[None], 0.0), st, focal_px, np.asarray(principal_point, np.float64),
-            priors, config.robust_scale_mm, config.iterations, fixed_camera=True,
+            priors, config.robust_scale_mm, config.refit_iterations, fixed_camera=True,
         )  # fmt: skip
         theta = log_so3(st.rot)
         for key, value in (
@@ -236,28 +242,21 @@ def fit_expression(
     )
     beta = beta0.copy()
     pp = np.asarray(principal_point, np.float64)
-    for rnd in range(config.shape_rounds + 1):
+    sub = np.unique(np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int))
+    sub_priors = Priors(
+        priors.psi0[sub], priors.jaw0[sub], priors.lam_expression, priors.lam_jaw, priors.lam_eyes
+    )
+    sst = st.take(sub)
+    for _ in range(config.shape_rounds):  # clip shape on a subset of frames, then every frame
         fb = apply_shape(bases, beta)
-        st, cost = refine_frames(
-            fb, uvi, w, st, focal_px, pp, priors, config.robust_scale_mm, config.iterations
-        )
-        if rnd == config.shape_rounds:
-            break
-        sub = np.unique(np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int))
-        sst = st.take(sub)
-        pb = make_problem(
-            fb,
-            uvi[sub],
-            w[sub],
-            sst,
-            focal_px,
-            pp,
-            Priors(
-                priors.psi0[sub], priors.jaw0[sub], priors.lam_expression, priors.lam_jaw, priors.lam_eyes
-            ),
-            config.robust_scale_mm,
-        )
+        sst, _ = refine_frames(fb, uvi[sub], w[sub], sst, focal_px, pp, sub_priors, config.robust_scale_mm,
+                               config.iterations)  # fmt: skip
+        pb = make_problem(fb, uvi[sub], w[sub], sst, focal_px, pp, sub_priors, config.robust_scale_mm)
         beta = shape_step(bases, pb, sst, beta, beta0, config.lam_shape)
+    st.put(sub, sst)
+    st, cost = refine_frames(
+        apply_shape(bases, beta), uvi, w, st, focal_px, pp, priors, config.robust_scale_mm, config.iterations
+    )
 
     def put(values: np.ndarray, width: int) -> np.ndarray:
         out = np.full((n, width), np.nan)

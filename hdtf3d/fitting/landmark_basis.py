@@ -52,7 +52,8 @@ class LandmarkBases:
 class FrameBases:
     """``LandmarkBases`` with the clip shape beta applied: affine in psi only.
 
-    l0 (K, 3), le (K, 3, E); q0 (3, K, 3), qe (3, K, 3, E); pl, pm as in LandmarkBases.
+    l0 (K, 3), le (K, 3, E); q0 (3, K, 3), qe (3, K, 3, E); pl, pm as in LandmarkBases; le_t
+    (3, K, E) and qe_t (per joint (3, len(rows), E)) the same bases axis-major (for the Jacobians).
     """
 
     l0: np.ndarray
@@ -62,6 +63,8 @@ class FrameBases:
     pl: np.ndarray | None
     pm: np.ndarray | None
     rows: tuple[np.ndarray, ...]
+    le_t: np.ndarray
+    qe_t: list[np.ndarray]
 
 
 def landmark_bases(data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_expr: int) -> LandmarkBases:
@@ -100,7 +103,9 @@ def apply_shape(b: LandmarkBases, beta: np.ndarray) -> FrameBases:
     beta = np.asarray(beta, np.float64).reshape(s)
     l0 = b.lbar[..., 0] + b.lbar[..., 1 : 1 + s] @ beta
     q0 = b.q[..., 0] + b.q[..., 1 : 1 + s] @ beta
-    return FrameBases(l0, b.lbar[..., 1 + s :], q0, b.q[..., 1 + s :], b.pl, b.pm, b.rows)
+    le, qe = b.lbar[..., 1 + s :], b.q[..., 1 + s :]
+    qe_t = [np.ascontiguousarray(np.moveaxis(qe[i, idx], 1, 0)) for i, idx in enumerate(b.rows)]
+    return FrameBases(l0, le, q0, qe, b.pl, b.pm, b.rows, np.ascontiguousarray(np.moveaxis(le, 1, 0)), qe_t)
 
 
 def pose_features(rot: np.ndarray) -> np.ndarray:
@@ -111,13 +116,14 @@ def pose_features(rot: np.ndarray) -> np.ndarray:
 def landmarks(fb: FrameBases, psi: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """Posed model-space landmarks ``(N, K, 3)`` for ``psi (N, E)`` and joint rotations
     ``rot (N, 3, 3, 3)`` (jaw, eye_left, eye_right)."""
-    out = fb.l0 + np.einsum("kxe,ne->nkx", fb.le, psi)
+    k, e = fb.l0.shape[0], psi.shape[1]
+    out = fb.l0 + (psi @ fb.le.reshape(k * 3, e).T).reshape(psi.shape[0], k, 3)
     feat = pose_features(rot) if fb.pl is not None else None
     if feat is not None and fb.pl is not None:
         out = out + np.einsum("kxf,nf->nkx", fb.pl, feat)
     for i, idx in enumerate(fb.rows):
         u = rest_offsets(fb, i, idx, psi, feat)
-        out[:, idx] += np.einsum("nxy,nky->nkx", rot[:, i] - np.eye(3), u)
+        out[:, idx] += u @ np.swapaxes(rot[:, i] - np.eye(3), 1, 2)
     return out
 
 
@@ -125,7 +131,8 @@ def rest_offsets(
     fb: FrameBases, i: int, idx: np.ndarray, psi: np.ndarray, feat: np.ndarray | None
 ) -> np.ndarray:
     """``Q_jk + PM_jk f`` of rotated joint ``i`` on landmark rows ``idx``: ``(N, len(idx), 3)``."""
-    u = fb.q0[i, idx][None] + np.einsum("kxe,ne->nkx", fb.qe[i, idx], psi)
+    qe = fb.qe[i, idx]
+    u = fb.q0[i, idx][None] + (psi @ qe.reshape(-1, qe.shape[-1]).T).reshape(psi.shape[0], len(idx), 3)
     if feat is not None and fb.pm is not None:
         u = u + np.einsum("kxf,nf->nkx", fb.pm[i, idx], feat)
     return u

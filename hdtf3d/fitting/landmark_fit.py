@@ -116,7 +116,7 @@ class Problem:
 def _project(pb: Problem, st: FrameState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Model landmarks L, camera points P (N, K, 3) and residuals r (N, K, 2) px."""
     lm = landmarks(pb.fb, st.psi, st.rot)
-    p = np.einsum("nij,nkj->nki", st.rc, lm) + st.t[:, None, :]
+    p = lm @ np.swapaxes(st.rc, 1, 2) + st.t[:, None, :]
     z = np.where(p[..., 2:3] > 1e-6, p[..., 2:3], np.nan)
     return lm, p, pb.focal * p[..., :2] / z + pb.pp - pb.uv
 
@@ -222,6 +222,62 @@ def _jacobians(
     return jac, jac_shape, np.repeat(irls, 2, axis=1), r.reshape(n, -1)
 
 
+def _fma(a: np.ndarray, basis_t: np.ndarray) -> np.ndarray:
+    """``sum_x a[..., x] basis_t[x]``: ``a (N, R, 3)``, ``basis_t (3, R, C)`` -> ``(N, R, C)``."""
+    return a[..., 0:1] * basis_t[0] + a[..., 1:2] * basis_t[1] + a[..., 2:3] * basis_t[2]
+
+
+def model_rows(
+    pb: Problem, st: FrameState, au: np.ndarray, dirs_t: np.ndarray, q_t: list[np.ndarray]
+) -> np.ndarray:
+    """Image-row Jacobians ``(N, K, 2, C)`` of a linear basis: ``dirs_t (3, K, C)`` the rest-landmark
+    part, ``q_t[i] (3, len(rows_i), C)`` the part rotated by joint i (``(R_i - I)``); ``au (N, K, 2, 3)``
+    the image rows per model-space displacement."""
+    out = np.stack([_fma(au[:, :, 0], dirs_t), _fma(au[:, :, 1], dirs_t)], axis=2)
+    for i, idx in enumerate(pb.fb.rows):
+        rm = st.rot[:, i] - np.eye(3)
+        for c in range(2):
+            out[:, idx, c] += _fma(au[:, idx, c] @ rm, q_t[i])
+    return out
+
+
+def image_jacobian(
+    pb: Problem, st: FrameState, shape_t: tuple[np.ndarray, list[np.ndarray]] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Residual Jacobian ``(N, 2K, D)`` (D = 6 + E + 9, order of ``_jacobians``), per-residual IRLS
+    weights ``(N, 2K)`` (with the ``1 / (s^2 sum w)`` normalisation), residuals ``(N, 2K)`` px and,
+    for ``shape_t = (dirs_t (3, K, S), q_t)`` (see ``model_rows``), the shape Jacobian ``(N, 2K, S)``;
+    assembled per landmark from ``A_k = d proj / d P_k Rc`` (no (N, 3, K, D) temporaries)."""
+    fb = pb.fb
+    lm, p, r = _project(pb, st)
+    n, k = pb.w.shape
+    e = st.psi.shape[1]
+    s2 = pb.scale[:, None] ** 2
+    wk = pb.w / (1.0 + np.sum(r**2, -1) / (s2 * pb.c_mm**2)) / (s2 * np.sum(pb.w, 1, keepdims=True))
+    z = p[..., 2]
+    fz = pb.focal / z
+    zero = np.zeros_like(fz)
+    du = np.stack([fz, zero, -p[..., 0] * fz / z], -1)
+    dv = np.stack([zero, fz, -p[..., 1] * fz / z], -1)
+    puv = np.stack([du, dv], axis=2)  # d (u, v) / d P (N, K, 2, 3)
+    au = puv @ st.rc[:, None]  # image rows per model-space displacement (N, K, 2, 3)
+    y = p - st.t[:, None, :]
+    jac = np.zeros((n, k, 2, 15 + e))
+    jac[..., :3] = np.cross(y[:, :, None, :], puv)  # d/dw of exp(w) y
+    jac[..., 3:6] = puv
+    jac[..., 6 : 6 + e] = model_rows(pb, st, au, fb.le_t, fb.qe_t)
+    feat = pose_features(st.rot) if fb.pl is not None else None
+    for i, idx in enumerate(fb.rows):
+        ru = rest_offsets(fb, i, idx, st.psi, feat) @ np.swapaxes(st.rot[:, i], 1, 2)
+        jac[:, idx, :, 6 + e + 3 * i : 9 + e + 3 * i] = np.cross(ru[:, :, None, :], au[:, idx])
+    if feat is not None:
+        loc = _local_jacobian(pb, st)[..., e:]  # pose-corrective terms of the joint columns (rare)
+        corr = loc + np.moveaxis(_joint_skew(pb, st, feat), 2, 1)
+        jac[..., 6 + e :] += np.einsum("nkax,nxkc->nkac", au, corr)
+    jac_s = None if shape_t is None else model_rows(pb, st, au, *shape_t).reshape(n, 2 * k, -1)
+    return jac.reshape(n, 2 * k, -1), np.repeat(wk, 2, axis=1), r.reshape(n, -1), jac_s
+
+
 def _normal_equations(pb: Problem, st: FrameState) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton (IRLS) matrix ``H (N, D, D)`` and gradient ``g (N, D)`` of data + priors (order as
     in ``_jacobians``). With ``pb.fixed_camera`` the camera block is pinned (zero step).
@@ -231,52 +287,10 @@ def _normal_equations(pb: Problem, st: FrameState) -> tuple[np.ndarray, np.ndarr
     d P_k Rc`` (2 x 3); the expression block is accumulated in float32 (it steers the step only; the
     gradient, hence the converged fit, is float64).
     """
-    fb = pb.fb
-    lm, p, r = _project(pb, st)
-    n, k = pb.w.shape
-    e = st.psi.shape[1]
-    s2 = pb.scale[:, None] ** 2
-    wk = pb.w / (1.0 + np.sum(r**2, -1) / (s2 * pb.c_mm**2)) / (s2 * np.sum(pb.w, 1, keepdims=True))
-    z = p[..., 2]
-    fz = pb.focal / z
-    pu = np.stack([fz, np.zeros_like(fz), -p[..., 0] * fz / z], -1)  # d u / d P (N, K, 3)
-    pv = np.stack([np.zeros_like(fz), fz, -p[..., 1] * fz / z], -1)
-    au, av = pu @ st.rc, pv @ st.rc  # image rows per model-space displacement (N, K, 3)
-    y = p - st.t[:, None, :]
-    rest = np.zeros((n, k, 2, 15))  # [d_cam_rotation, d_t, d_jaw, d_eye_l, d_eye_r]
-    rest[:, :, 0, :3], rest[:, :, 1, :3] = np.cross(y, pu), np.cross(y, pv)  # d/dw of exp(w) y
-    rest[:, :, 0, 3:6], rest[:, :, 1, 3:6] = pu, pv
-    feat = pose_features(st.rot) if fb.pl is not None else None
-    for i, idx in enumerate(fb.rows):
-        ru = np.einsum("nxy,nky->nkx", st.rot[:, i], rest_offsets(fb, i, idx, st.psi, feat))
-        rest[:, idx, 0, 6 + 3 * i : 9 + 3 * i] = np.cross(ru, au[:, idx])
-        rest[:, idx, 1, 6 + 3 * i : 9 + 3 * i] = np.cross(ru, av[:, idx])
-    if feat is not None:
-        loc = _local_jacobian(pb, st)[..., e:]  # pose-corrective terms of the joint columns (rare)
-        corr = loc + np.moveaxis(_joint_skew(pb, st, feat), 2, 1)
-        rest[:, :, 0, 6:] += np.einsum("nkx,nxkc->nkc", au, corr)
-        rest[:, :, 1, 6:] += np.einsum("nkx,nxkc->nkc", av, corr)
-    wr = wk[..., None] * r  # (N, K, 2)
-    g = np.zeros((n, 15 + e))
-    h = np.zeros((n, 15 + e, 15 + e))
-    ri = np.r_[0:6, 6 + e : 15 + e]
-    g[:, ri] = np.einsum("nkac,nka->nc", rest, wr)
-    h[:, ri[:, None], ri[None, :]] = np.einsum("nkac,nkad->ncd", rest * wk[..., None, None], rest)
-    ju = np.einsum("nkx,kxE->nkE", au, fb.le)  # image-row Jacobians of the expression (N, K, E)
-    jv = np.einsum("nkx,kxE->nkE", av, fb.le)
-    for i, idx in enumerate(fb.rows):
-        rm = st.rot[:, i] - np.eye(3)
-        ju[:, idx] += np.einsum("nky,kyE->nkE", au[:, idx] @ rm, fb.qe[i, idx])
-        jv[:, idx] += np.einsum("nky,kyE->nkE", av[:, idx] @ rm, fb.qe[i, idx])
-    sw = np.sqrt(wk)[..., None]
-    jj = np.concatenate([ju * sw, jv * sw], axis=1).astype(np.float32)  # H steers the step only
-    h[:, 6 : 6 + e, 6 : 6 + e] = np.einsum("nki,nkj->nij", jj, jj, optimize=True)
-    g[:, 6 : 6 + e] = np.einsum("nkE,nk->nE", ju, wr[..., 0]) + np.einsum("nkE,nk->nE", jv, wr[..., 1])
-    cross = np.einsum("nkE,nkc->nEc", ju * wk[..., None], rest[:, :, 0]) + np.einsum(
-        "nkE,nkc->nEc", jv * wk[..., None], rest[:, :, 1]
-    )
-    h[:, 6 : 6 + e, ri] = cross
-    h[:, ri, 6 : 6 + e] = np.swapaxes(cross, 1, 2)
+    jac, wr, r, _ = image_jacobian(pb, st)
+    jw = (jac * np.sqrt(wr)[..., None]).astype(np.float32)  # H steers the step only
+    h = np.einsum("nki,nkj->nij", jw, jw, optimize=True).astype(np.float64)
+    g = np.matmul(np.swapaxes(jac, 1, 2), (wr * r)[..., None])[..., 0]
     add_priors(pb, st, h, g)
     if pb.fixed_camera:
         h[:, :6, :] = 0.0

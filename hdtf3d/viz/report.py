@@ -44,6 +44,8 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
         "low_confidence_frames": int(shard.array("low_confidence").sum()),
         "residual_median_px": _nanstat(np.median, res),
         "residual_p95_px": _nanstat(lambda a: np.percentile(a, 95), res),
+        "lip_residual_median_px": _nanstat(np.median, shard.array("lip_residual_px").astype(np.float64)),
+        "lip": stats.get("lip"),  # the landmark fit's lip figures (hdtf3d.fitting.lip_metrics), if any
         "demo_assets": bool(shard.metadata.get("demo_assets")),
         "jitter_before_after": {
             "raw": stats.get("jitter_raw"),

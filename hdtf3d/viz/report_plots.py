@@ -77,7 +77,8 @@ def plot_clip(shard: Shard, out_dir: Path) -> list[Path]:
         by_unit.setdefault(shard.schema.column(c).unit, []).append(c)
     rows = 2 + len(RAW_VS_SMOOTHED) + len(by_unit)
     fig, axes = plt.subplots(rows, 1, figsize=(9, 1.9 * rows), sharex=True)
-    axes[0].plot(t, shard.array("reprojection_px"), lw=0.8, color="k")
+    axes[0].plot(t, shard.array("reprojection_px"), lw=0.8, color="k", label="reprojection (RMS)")
+    axes[0].plot(t, shard.array("lip_residual_px"), lw=0.8, color="tab:red", label="inner lips (mean)")
     _shade(axes[0], shard, t)
     axes[0].set_ylabel("residual (px)", fontsize=8)
     if axes[0].get_legend_handles_labels()[1]:

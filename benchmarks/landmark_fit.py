@@ -34,13 +34,13 @@ def run(bench: Workbench) -> FamilyResult:
     stage_ms = per_frame_ms(t_on - t_off, n)
     res.rows.append(goal_row("landmark fit stage (fit+smooth on - off)", stage_ms, "ms/frame", "<=", 5.0))
     lip, lip_off = on.stats["lip"], off.stats["lip"]
-    res.rows.append(goal_row("inner-lip opening r, model vs detected", lip["lip_r"], "", ">=", 0.95))
+    res.rows.append(goal_row("inner-lip opening r, model vs detected", lip["lip_r"], "1", ">=", 0.95))
     res.rows.append(goal_row("inner-lip error / face width (mean)", 100 * lip["lip_err_rel"], "%", "<=", 0.6))
     res.rows.append(
         goal_row("all-landmark error / face width (median)", 100 * lip["all_err_rel"], "%", "<=", 0.8)
     )
     acc = lip["lip_acc_model_px"] / lip["lip_acc_detected_px"]
-    res.rows.append(goal_row("lip acceleration, model / detected", acc, "", "<=", 1.0))
+    res.rows.append(goal_row("lip acceleration, model / detected", acc, "1", "<=", 1.0))
     res.details = {"frames": n, "fit_smooth_on_s": t_on, "fit_smooth_off_s": t_off, "lip_on": lip,
                    "lip_off": lip_off, "expression_fit": on.fit_info}  # fmt: skip
     res.notes.append(

@@ -361,5 +361,7 @@ def _input_problems(truncated: str | None, stats: DecodeStats, audio: Audio | No
 DEMO_WARNING = (
     "DEMO ASSETS: the encoder weights are fixed-seed random (NOT meaningful) and the face model is "
     "MediaPipe's canonical mesh, NOT FLAME. Detection, landmarks, head pose and camera are real; "
-    "shape/expression/albedo/light are not. Install real assets with `hdtf3d assets`."
+    "albedo/light and the encoder columns are not. Expression/jaw/eyes/shape, when fitted to the "
+    "landmarks (metadata expression_fit), follow the real face but in the demo model's synthetic bases, "
+    "not FLAME's. Install real assets with `hdtf3d assets`."
 )

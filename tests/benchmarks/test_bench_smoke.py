@@ -12,7 +12,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 FAMILIES = (
-    "fitting", "stages", "encoder_ratio", "baseline", "dataset", "dataset_scale", "memory", "precision"
+    "fitting", "landmark_fit", "stages", "encoder_ratio", "baseline", "dataset", "dataset_scale", "memory",
+    "precision",
 )
 GOALS = {  # family -> goal strings its summary rows must carry
     "fitting": {"<= 1", "<= 0.1"},

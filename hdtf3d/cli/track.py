@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -52,6 +53,12 @@ def _summary_lines(r: TrackResult) -> list[str]:
     if r.truncated:
         lines.append(f"INCOMPLETE INPUT {r.truncated}")
     return lines
+
+
+def _on_off(flag: str, help_text: str) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """An ``on|off`` option, default on."""
+    choice = click.Choice(["on", "off"])
+    return click.option(flag, type=choice, default="on", show_default=True, help=help_text)
 
 
 @click.command(
@@ -125,20 +132,14 @@ def _summary_lines(r: TrackResult) -> list[str]:
     default=None,
     help="Split recorded for this clip in the manifest (default: keep the recorded one, else none).",
 )
-@click.option(
+@_on_off(
     "--expression-fit",
-    type=click.Choice(["on", "off"]),
-    default="on",
-    show_default=True,
-    help="Fit expression, jaw, eye poses and the clip shape to the landmarks (README 'Landmark fit'); "
+    "Fit expression, jaw, eye poses and the clip shape to the landmarks (README 'Landmark fit'); "
     "off reproduces the paper's pipeline exactly (expression and jaw from the encoders, eyes zero).",
 )
-@click.option(
+@_on_off(
     "--encoders",
-    type=click.Choice(["on", "off"]),
-    default="on",
-    show_default=True,
-    help="off: landmarks only. No encoder is loaded (no EMOCA weights needed, several times faster on a "
+    "off: landmarks only. No encoder is loaded (no EMOCA weights needed, several times faster on a "
     "CPU); expression, jaw, eyes and shape come from the landmark fit; the encoder columns are null.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")

@@ -92,7 +92,7 @@ def _column_rows(schema: FrameSchema) -> list[str]:
     for c in schema.columns:
         shape = "x".join(str(d) for d in c.shape) or "scalar"
         unit = c.unit or "-"
-        null = " May be null." if c.optional else ""
+        null = " May be null." if c.may_be_null else ""
         lines.append(f"| `{c.name}` | {c.dtype} | {shape} | {unit} | {_fmt(c.doc)}{null} |")
     return lines
 

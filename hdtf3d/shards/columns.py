@@ -86,7 +86,7 @@ def to_arrow(spec: ColumnSpec, value: Any, n: int, where: str = "") -> pa.Array:
     """One column of B rows as an Arrow array of the schema's type (``None``: nulls, optional only)."""
     field = spec.arrow_field()
     if value is None:
-        if not spec.optional:
+        if not spec.may_be_null:
             raise ShardError(where, f"column '{spec.name}' is required")
         return pa.nulls(n, field.type)
     if spec.dtype == "string":
@@ -122,7 +122,7 @@ def to_record_batch(columns: ColumnBatch, schema: FrameSchema, where: str = "") 
     unknown = sorted(set(columns) - set(schema.names))
     if unknown:
         raise ShardError(where, f"columns not in schema v{schema.version}: {unknown}")
-    missing = [c.name for c in schema.columns if not c.optional and columns.get(c.name) is None]
+    missing = [c.name for c in schema.columns if not c.may_be_null and columns.get(c.name) is None]
     if missing:
         raise ShardError(where, f"missing required columns: {missing}")
     n = _batch_length(columns, where)

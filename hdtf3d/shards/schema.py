@@ -8,7 +8,7 @@ flat Arrow ``fixed_size_list`` of ``prod(shape)`` values (``"vectors": "flat"``,
 version 2 on, ``description`` and ``unit``.
 
 Extending version 2: add a column object to ``schemas/frame.v2.json`` (``name``, ``type``, ``shape``,
-``unit``, ``doc``, ``optional``, ``finite_where``) or a documented key to ``file_metadata.keys``; nothing
+``unit``, ``doc``, ``optional``, ``nullable``, ``finite_where``) or a documented key to ``file_metadata.keys``; nothing
 here changes.
 """
 
@@ -52,6 +52,8 @@ class ColumnSpec:
         shape: per-row shape; ``()`` for scalar columns, e.g. ``(478, 2)`` for landmarks.
         symbols: the shape as written in the JSON (size names such as ``"rotation"`` or integers).
         optional: the column may be omitted by writers (stored as nulls).
+        nullable: the column may hold nulls although writers create it (``optional`` implies it;
+            e.g. the encoder outputs of a landmarks-only run).
         finite_where: boolean columns (OR-ed) under which the values must be finite (floats only).
         doc: one-line description from the schema file.
         unit: unit of the values (``"px"``, ``"rad"``, ``"1"`` dimensionless, ``""`` not a quantity;
@@ -64,6 +66,7 @@ class ColumnSpec:
     shape: tuple[int, ...]
     symbols: tuple[str | int, ...] = ()
     optional: bool = False
+    nullable: bool = False
     finite_where: tuple[str, ...] = ()
     doc: str = ""
     unit: str = ""
@@ -108,7 +111,12 @@ class ColumnSpec:
         if self.nested:
             metadata[DESCRIPTION_KEY] = self.doc.encode()
             metadata[UNIT_KEY] = self.unit.encode()
-        return pa.field(self.name, self.arrow_type, nullable=self.optional, metadata=metadata or None)
+        return pa.field(self.name, self.arrow_type, nullable=self.may_be_null, metadata=metadata or None)
+
+    @property
+    def may_be_null(self) -> bool:
+        """Nulls are valid in this column (optional or nullable)."""
+        return self.optional or self.nullable
 
 
 @dataclass(frozen=True)
@@ -246,6 +254,7 @@ def load_schema(version: int = CURRENT_VERSION) -> FrameSchema:
                     shape=_resolve_shape(raw, sizes, col["name"], source),
                     symbols=tuple(raw),
                     optional=bool(col.get("optional", False)),
+                    nullable=bool(col.get("nullable", False)),
                     finite_where=tuple(col.get("finite_where", ())),
                     doc=col.get("doc", ""),
                     unit=str(col.get("unit", "")),

@@ -185,7 +185,7 @@ def _read_columns(
         spec = schema.column(name)
         column = table.column(name)
         if column.null_count:
-            if not spec.optional:
+            if not spec.may_be_null:
                 out.add_mask(
                     name, column.is_null().to_numpy(zero_copy_only=False), "null in a required column"
                 )

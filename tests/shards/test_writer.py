@@ -154,7 +154,7 @@ def test_killed_writer_leaves_no_complete_file(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "match"),
     [
-        (lambda c, m: c.pop("albedo"), "missing required columns"),
+        (lambda c, m: c.pop("expression"), "missing required columns"),
         (lambda c, m: c.update(bogus=np.zeros(20)), "not in schema"),
         (lambda c, m: c.update(landmarks_px=np.zeros((20, 468, 2))), "shape"),
         (lambda c, m: c.update(frame_index=np.arange(20.0)), "cannot be stored as int32"),

@@ -298,7 +298,7 @@ def track_clip(
         "demo_assets": bool(assets.any_demo),
         "config_hash": chash,
         "config": json.loads(json.dumps(asdict(resolved_config(config, assets)), default=str)),
-        "encoder_runtime": models.encoders.plan.describe(),
+        "encoder_runtime": models.encoders.plan.describe() if models.encoders is not None else None,
         "identity": fitted.identity,
         "expression_fit": fitted.fit_info,
         "encoders": "on" if config.encoders else "off",
@@ -338,7 +338,7 @@ def track_clip(
         duration_s=frames_s,
         truncated="; ".join(problems) or None,
         warnings=[f"{video}: warning: {p}" for p in problems],
-        encoder_runtime=models.encoders.plan.label,
+        encoder_runtime=models.encoders.plan.label if models.encoders is not None else "off (landmarks only)",
         stage_seconds=dict(timer.seconds),
     )
 

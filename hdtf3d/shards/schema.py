@@ -8,7 +8,8 @@ flat Arrow ``fixed_size_list`` of ``prod(shape)`` values (``"vectors": "flat"``,
 version 2 on, ``description`` and ``unit``.
 
 Extending version 2: add a column object to ``schemas/frame.v2.json`` (``name``, ``type``, ``shape``,
-``unit``, ``doc``, ``optional``, ``nullable``, ``finite_where``) or a documented key to ``file_metadata.keys``; nothing
+``unit``, ``doc``, ``optional``, ``nullable``, ``finite_where``) or a documented key to
+``file_metadata.keys``; nothing
 here changes.
 """
 

@@ -15,15 +15,16 @@ Segments are separated by gaps longer than ``max_gap_frames``; each is filtered 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import chi2, norm
 
 from hdtf3d.fitting.config import KalmanGroupConfig
+from hdtf3d.fitting.kalman_steps import RiccatiSteps
 
 DEFAULT_FPS = 25.0  # frame spacing assumed when no timestamps are given (HDTF's frame rate)
-_VELOCITY_PRIOR_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -167,27 +168,12 @@ def rts_smooth(
             vel, gated[a:b] = _smooth_segment(z[a:b], valid[a:b], t[a:b], q, r2, thr, config, mean[a:b])
             if i == 0 and 0 < a <= gap:  # leading gap: constant-velocity extrapolation backwards
                 mean[:a] = mean[a] + (t[:a, None] - t[a]) * vel
-    filled = ~valid & np.all(np.isfinite(mean), axis=1)
+    filled = ~valid
+    filled[filled] = np.all(np.isfinite(mean[filled]), axis=1)
     return SmoothResult(mean, filled, gated)
 
 
 _BLOCK_MIN, _BLOCK_MAX = 16, 512  # frames per speculative forward block
-
-
-_Cov = list[tuple[float, float, float]]
-
-
-def _converged(a: _Cov, b: _Cov, rtol: float = 1e-13) -> bool:
-    """Two covariances agree to ``rtol`` (the Riccati recursion reached its fixed point in float64)."""
-    pairs = (xy for pa, pb in zip(a, b, strict=True) for xy in zip(pa, pb, strict=True))
-    return all(abs(x - y) <= rtol * abs(y) for x, y in pairs)
-
-
-def _predict_cov(cov: _Cov, qs: list[float], dt: float) -> _Cov:
-    """``A P A^T + Q(dt)`` per class, P as (P00, P01, P11)."""
-    dt2, dt3 = dt * dt, dt * dt * dt
-    return [(p00 + dt * (2.0 * p01 + dt * p11) + q * dt3 / 3.0, p01 + dt * p11 + q * dt2 / 2.0, p11 + q * dt)
-            for (p00, p01, p11), q in zip(cov, qs, strict=True)]
 
 
 def _forward(
@@ -199,6 +185,7 @@ def _forward(
     ``buf (n, 4, D)`` holds ``[x_k, v_k, z_{k+1}, -]`` per frame k on return (on entry rows 2 hold
     ``z_{k+1}`` and ``buf[0, 0]`` the first measurement), so each step is one ``(2, 3) @ (3, D)``
     product per noise class. Dimensions are sorted by class; class c is ``buf[..., slices[c]]``.
+    The covariances come from ``RiccatiSteps`` (one int state per frame).
 
     Gating is exact but speculative: a block of frames is filtered assuming every measurement is
     accepted (the covariances do not depend on the data), the block's innovations are then tested
@@ -208,60 +195,43 @@ def _forward(
     """
     n = buf.shape[0]
     nc = qc.size
-    qs, rs = [float(x) for x in qc], [float(x) for x in rc]
+    steps = RiccatiSteps([float(x) for x in qc], [float(x) for x in rc])
     pf = np.empty((n, nc, 3))
     pp = np.empty((n, nc, 3))
     gated = np.zeros(n, dtype=bool)
     buf[0, 1] = 0.0
-    cov = [(rs[c], 0.0, qs[c] * _VELOCITY_PRIOR_S) for c in range(nc)]
-    pf[0] = pp[0] = cov
-    valid_list, dt_list = valid.tolist(), dts.tolist()
-    gate = thr < math.inf
+    pf[0] = pp[0] = steps.cov[0]
+    valid_list, gate = valid.tolist(), thr < math.inf
+    if n > 1:  # frame spacings within float noise of the typical one share their memoised steps
+        ref = float(np.median(dts[1:]))
+        dt_list = np.where(np.abs(dts - ref) <= 1e-12 * ref, ref, dts).tolist()
+    else:
+        dt_list = dts.tolist()
     matmul = np.matmul
+    prod = _product(slices)
+    step, memo = steps.step, steps.memo
+    state = 0
     start, block, run = 1, _BLOCK_MIN, 0
     while start < n:
         stop = min(n, start + block)
-        mats: list[list[tuple[tuple[float, float, float], tuple[float, float, float]]]] = []
-        sinv: list[list[float]] = []
-        covs_p: list[_Cov] = []
-        covs_f: list[_Cov] = []
-        last: tuple[float, _Cov] | None = None  # (dt, input covariance) of the last valid step
-        for k in range(start, stop):
-            dt = dt_list[k]
-            same_dt = last is not None and abs(last[0] - dt) <= 1e-12 * dt
-            if valid_list[k] and last is not None and same_dt and _converged(last[1], cov):
-                # steady state: the Riccati recursion reached its fixed point; reuse the last step
-                covs_p.append(covs_p[-1])
-                mats.append(mats[-1])
-                sinv.append(sinv[-1])
-                covs_f.append(cov)
-                continue
-            pred = _predict_cov(cov, qs, dt)
-            covs_p.append(pred)
-            if valid_list[k]:
-                last = (dt, cov)
-                ss = [p[0] + r for p, r in zip(pred, rs, strict=True)]
-                gains = [(p[0] / s, p[1] / s) for p, s in zip(pred, ss, strict=True)]
-                mats.append([((1.0 - k0, dt * (1.0 - k0), k0), (-k1, 1.0 - k1 * dt, k1)) for k0, k1 in gains])
-                sinv.append([1.0 / s for s in ss])
-                cov = [((1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01)
-                       for (p00, p01, p11), (k0, k1) in zip(pred, gains, strict=True)]
-            else:
-                mats.append([((1.0, dt, 0.0), (0.0, 1.0, 0.0))] * nc)
-                sinv.append([0.0] * nc)
-                cov = pred
-                last = None
-            covs_f.append(cov)
-        m = np.asarray(mats)  # (L, C, 2, 3)
-        for k in range(start, stop):
-            mk = m[k - start]
-            for c, sl in enumerate(slices):
-                matmul(mk[c], buf[k - 1, :3, sl], out=buf[k, :2, sl])
+        ids: list[int] = []
+        s = state
+        for key in zip(dt_list[start:stop], valid_list[start:stop], strict=True):
+            t = memo.get((s, *key))
+            s = step(s, *key) if t is None else t
+            ids.append(s)
+        ids_arr = np.asarray(ids)
+        tab_pred, tab_cov, tab_mat, tab_sinv = steps.arrays()
+        m = tab_mat[ids_arr]  # (L, C, 2, 3)
+        for c, sl in enumerate(slices):  # views made in bulk: the loop body is one product
+            rows = zip(m[:, c], buf[start - 1:stop - 1, :3, sl], buf[start:stop, :2, sl], strict=True)
+            for mk, src, dst in rows:
+                prod(mk, src, out=dst)
         cut = None
         if gate:
             prev = buf[start - 1:stop - 1]
             nu = prev[:, 2] - prev[:, 0] - dts[start:stop, None] * prev[:, 1]
-            sv = np.asarray(sinv)
+            sv = tab_sinv[ids_arr]
             d2 = sum(np.einsum("ld,ld->l", nu[:, sl], nu[:, sl]) * sv[:, c] for c, sl in enumerate(slices))
             pos = start
             for v in (np.flatnonzero(valid[start:stop] & (d2 > thr)) + start).tolist():
@@ -277,14 +247,14 @@ def _forward(
             run = 0
         end = stop if cut is None else cut
         if end > start:
-            pp[start:end] = covs_p[: end - start]
-            pf[start:end] = covs_f[: end - start]
+            pp[start:end] = tab_pred[ids_arr[: end - start]]
+            pf[start:end] = tab_cov[ids_arr[: end - start]]
         if cut is None:
-            cov = covs_f[-1]
+            state = ids[-1]
             start, block = stop, min(2 * block, _BLOCK_MAX)
             continue
-        cov = covs_p[cut - start]  # gated: the measurement is skipped
-        pp[cut] = pf[cut] = cov
+        state = step(ids[cut - start - 1] if cut > start else state, dt_list[cut], False)  # gated: skipped
+        pp[cut] = pf[cut] = steps.cov[state]
         predict = np.array([[1.0, dt_list[cut], 0.0], [0.0, 1.0, 0.0]])
         matmul(predict, buf[cut - 1, :3], out=buf[cut, :2])
         gated[cut] = True
@@ -312,15 +282,22 @@ def _backward(
     a[:, 0, 1] = dts[1:]
     buf[n - 2, 2:] = buf[n - 1, :2]
     first = np.empty((2, buf.shape[2]))
+    prod = _product(slices)
     for c, sl in enumerate(slices):
         gain = _sym(pf[:-1, c]) @ np.swapaxes(a, -1, -2) @ np.linalg.inv(_sym(pp[1:, c]))
         h = np.concatenate([np.eye(2) - gain @ a, gain], axis=-1)  # (n-1, 2, 4)
-        for k in range(n - 2, 0, -1):
-            np.matmul(h[k], buf[k, :, sl], out=buf[k - 1, 2:, sl])
+        for hk, src, dst in zip(h[:0:-1], buf[n - 2:0:-1, :, sl], buf[:n - 2][::-1, 2:, sl], strict=True):
+            prod(hk, src, out=dst)
         first[:, sl] = h[0] @ buf[0, :, sl]
     pos[1:n - 1] = buf[: n - 2, 2]
     pos[0] = first[0]
     return first[1]
+
+
+def _product(slices: list[slice]) -> Callable[..., np.ndarray]:
+    """``np.dot`` (a third of ``np.matmul``'s call overhead) where the per-class output rows are
+    contiguous (one noise class), else ``np.matmul`` (accepts strided ``out``)."""
+    return np.dot if len(slices) == 1 else np.matmul
 
 
 def _sym(p: np.ndarray) -> np.ndarray:

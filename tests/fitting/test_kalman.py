@@ -18,6 +18,7 @@ from hdtf3d.fitting.kalman import (
     unwrap_axis_angle,
     wrap_axis_angle,
 )
+from hdtf3d.fitting.kalman_steps import RiccatiSteps
 
 
 def textbook_smoother(
@@ -81,6 +82,34 @@ def test_matches_textbook_on_long_steady_runs() -> None:
     assert np.max(np.abs(res.mean - ref)) <= 1e-9
     np.testing.assert_array_equal(res.gated, ref_gated)
     assert res.gated[250] and res.gated.sum() == 1
+
+
+@pytest.mark.parametrize("per_dim", [False, True])
+def test_memoised_covariances_match_textbook_over_many_gaps(per_dim: bool) -> None:
+    """Repeated single-frame drops and gated outliers on float-jittered 25 fps timestamps: the
+    memoised covariance states (replayed after every gap, fixed points merged) give the textbook
+    result to 1e-9, with a bounded number of distinct states."""
+    rng = np.random.default_rng(11)
+    n, d = 900, 3
+    t = np.arange(n) / 25.0  # np.diff(t) varies in the last bits, like real timestamps
+    z = np.cumsum(rng.normal(scale=0.01, size=(n, d)), axis=0) + rng.normal(scale=0.05, size=(n, d))
+    valid = np.ones(n, bool)
+    valid[45::45] = False  # 19 single-frame drops
+    valid[400:403] = False
+    z[[200, 610]] += 2.0
+    r_std = (0.05, 0.08, 0.05) if per_dim else 0.05
+    cfg = KalmanGroupConfig(process_std=cv_process_std(0.05, 0.08), measurement_std=r_std, max_gap_frames=5)
+    res = rts_smooth(z, valid, cfg, t)
+    q = np.full(d, cfg.process_std)
+    ref, ref_gated = textbook_smoother(z, valid, t, q, np.broadcast_to(r_std, (d,)), cfg)
+    assert np.max(np.abs(res.mean - ref)) <= 1e-9
+    np.testing.assert_array_equal(res.gated, ref_gated)
+    assert res.gated[[200, 610]].all()
+    steps = RiccatiSteps([cfg.process_std**2], [0.05**2])
+    s, dts = 0, [0.04] * n  # the spacing _forward snaps float-jittered dt to
+    for k in range(1, n):
+        s = steps.step(s, dts[k], bool(valid[k]))
+    assert len(steps.cov) < 100, len(steps.cov)  # one re-convergence path, replayed after every drop
 
 
 def _noisy_trajectory(

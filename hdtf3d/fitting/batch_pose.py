@@ -57,44 +57,51 @@ def _exp_so3(omega: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * k + b * (k @ k)
 
 
-def _residuals(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.ndarray, focal_px: float,
-               pp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rotated points Y (B,K,3), camera points P (B,K,3), residuals r (B,K,2) = proj - uv."""
-    y = model @ np.swapaxes(rot, 1, 2)
-    p = y + trans[:, None, :]
-    z = np.where(p[..., 2:3] > 1e-6, p[..., 2:3], np.nan)
-    return y, p, focal_px * p[..., :2] / z + pp - uv
+def _coordinate_major(model: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B, K, 3), (B, K, 2) -> contiguous (B, 3, K), (B, 2, K)."""
+    return np.ascontiguousarray(np.swapaxes(model, 1, 2)), np.ascontiguousarray(np.swapaxes(uv, 1, 2))
+
+
+def _residuals(rot: np.ndarray, trans: np.ndarray, model_t: np.ndarray, uv_t: np.ndarray, focal_px: float,
+                 pp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rotated points Y, camera points P (B, 3, K) and residuals r = proj - uv (B, 2, K), from
+    model_t (B, 3, K) and uv_t (B, 2, K): coordinate-major, so ``R @ X`` is one batched product."""
+    y = rot @ model_t
+    p = y + trans[:, :, None]
+    z = np.where(p[:, 2:3] > 1e-6, p[:, 2:3], np.nan)
+    return y, p, focal_px * p[:, :2] / z + pp[:, None] - uv_t
 
 
 def _jacobian(y: np.ndarray, p: np.ndarray, focal_px: float) -> np.ndarray:
-    """d(projection)/d(rotation increment, translation) ``(B, K, 2, 6)``.
+    """d(projection)/d(rotation increment, translation), parameter-major ``(B, 6, 2, K)``, from
+    Y, P ``(B, 3, K)``: every entry is a contiguous (B, K) slab and ``J W J^T`` is one batched
+    (6, 2K) @ (2K, 6) product.
 
     ``P = exp(w) Y + t``: ``dP/dw = -[Y]x`` and ``dP/dt = I``, so row a of the rotation block is
-    ``Y x (d proj_a / dP)``.
+    ``Y x (d proj_a / dP)``; d proj / dP = [[f/z, 0, -f x/z^2], [0, f/z, -f y/z^2]].
     """
-    fz = focal_px / p[..., 2]  # f / z
-    u = p[..., 0] * fz / p[..., 2]  # f x / z^2
-    v = p[..., 1] * fz / p[..., 2]  # f y / z^2
-    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
-    jac = np.empty(p.shape[:2] + (2, 6))
-    # translation block: d proj / dP = [[f/z, 0, -f x/z^2], [0, f/z, -f y/z^2]]
-    jac[..., 0, 3] = jac[..., 1, 4] = fz
-    jac[..., 0, 4] = jac[..., 1, 3] = 0.0
-    np.negative(u, out=jac[..., 0, 5])
-    np.negative(v, out=jac[..., 1, 5])
-    # rotation block, written out: Y x (d proj_a / dP) for a = 0, 1
-    np.multiply(jac[..., 0, 5], y1, out=jac[..., 0, 0])
-    jac[..., 0, 1] = fz * y2 + u * y0
-    np.multiply(fz, y1, out=jac[..., 0, 2])
-    np.negative(jac[..., 0, 2], out=jac[..., 0, 2])
-    jac[..., 1, 0] = -v * y1 - fz * y2
-    np.multiply(v, y0, out=jac[..., 1, 1])
-    np.multiply(fz, y0, out=jac[..., 1, 2])
+    fz = focal_px / p[:, 2]
+    u = p[:, 0] * fz / p[:, 2]
+    v = p[:, 1] * fz / p[:, 2]
+    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
+    jac = np.empty((p.shape[0], 6, 2, p.shape[2]))
+    jac[:, 3, 0] = jac[:, 4, 1] = fz
+    jac[:, 4, 0] = jac[:, 3, 1] = 0.0
+    np.negative(u, out=jac[:, 5, 0])
+    np.negative(v, out=jac[:, 5, 1])
+    np.multiply(jac[:, 5, 0], y1, out=jac[:, 0, 0])
+    jac[:, 1, 0] = fz * y2 + u * y0
+    np.multiply(fz, y1, out=jac[:, 2, 0])
+    np.negative(jac[:, 2, 0], out=jac[:, 2, 0])
+    jac[:, 0, 1] = -v * y1 - fz * y2
+    np.multiply(v, y0, out=jac[:, 1, 1])
+    np.multiply(fz, y0, out=jac[:, 2, 1])
     return jac
 
 
 def _robust_cost(r: np.ndarray, w: np.ndarray, c2: float) -> np.ndarray:
-    cost = np.sum(w * c2 * np.log1p(np.sum(r**2, axis=-1) / c2), axis=1)
+    """Per-frame weighted Cauchy cost ``(B,)`` of residuals ``r (B, 2, K)`` with weights ``w (B, K)``."""
+    cost = np.sum(w * c2 * np.log1p(np.sum(r**2, axis=1) / c2), axis=1)
     return np.where(np.isfinite(cost), cost, np.inf)
 
 
@@ -109,9 +116,10 @@ def refine_poses(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.n
     pp = np.asarray(principal_point, np.float64)
     c2 = float(loss_scale_px) ** 2
     rot, trans = rot.copy(), trans.copy()
+    model_t, uv_t = _coordinate_major(model, uv)
     nb = rot.shape[0]
     lam = np.full(nb, 1e-3)
-    y, p, r = _residuals(rot, trans, model, uv, focal_px, pp)
+    y, p, r = _residuals(rot, trans, model_t, uv_t, focal_px, pp)
     cost = _robust_cost(r, w, c2)
     active = np.isfinite(cost)
     for _ in range(iterations):
@@ -124,11 +132,11 @@ def refine_poses(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.n
             return a if every else a[idx]  # noqa: B023 - used within this iteration only
 
         ya, pa, ra, wa = take(y), take(p), take(r), take(w)
-        jac = _jacobian(ya, pa, focal_px)  # (b, K, 2, 6)
-        irls = wa / (1.0 + np.sum(ra**2, axis=-1) / c2)  # (b, K)
-        jw = (jac * irls[..., None, None]).reshape(idx.size, -1, 6)  # (b, 2K, 6)
-        hess = np.matmul(np.swapaxes(jw, 1, 2), jac.reshape(idx.size, -1, 6))
-        grad = np.einsum("bki,bk->bi", jw, ra.reshape(idx.size, -1))
+        jac = _jacobian(ya, pa, focal_px).reshape(idx.size, 6, -1)  # (b, 6, 2K)
+        irls = wa / (1.0 + np.sum(ra**2, axis=1) / c2)  # (b, K)
+        jw = (jac.reshape(idx.size, 12, -1) * irls[:, None]).reshape(idx.size, 6, -1)
+        hess = jw @ np.swapaxes(jac, 1, 2)
+        grad = (jw @ ra.reshape(idx.size, -1, 1))[..., 0]
         diag = np.diagonal(hess, axis1=1, axis2=2)
         damped = hess + (lam[idx, None] * np.maximum(diag, 1e-9))[..., None] * np.eye(6)
         step = -np.linalg.solve(damped, grad[..., None])[..., 0]
@@ -136,7 +144,7 @@ def refine_poses(rot: np.ndarray, trans: np.ndarray, model: np.ndarray, uv: np.n
         converged = predicted <= _TOL * cost[idx]  # the quadratic model promises no more progress
         new_rot = _exp_so3(step[:, :3]) @ take(rot)
         new_trans = take(trans) + step[:, 3:]
-        ny, np_, nr = _residuals(new_rot, new_trans, take(model), take(uv), focal_px, pp)
+        ny, np_, nr = _residuals(new_rot, new_trans, take(model_t), take(uv_t), focal_px, pp)
         new_cost = _robust_cost(nr, wa, c2)
         better = new_cost < cost[idx]
         good = idx[better]
@@ -170,16 +178,17 @@ def refine_focal_and_poses(
     c2 = float(loss_scale_px) ** 2
     nb = rot.shape[0]
     f = float(np.clip(focal_px, *bounds))
-    y, p, r = _residuals(rot, trans, model, uv, f, pp)
+    model_t, uv_t = _coordinate_major(model, uv)
+    y, p, r = _residuals(rot, trans, model_t, uv_t, f, pp)
     cost = float(np.sum(_robust_cost(r, w, c2)))
     lam = 1e-3
     for _ in range(iterations):
-        jac = _jacobian(y, p, f).reshape(nb, -1, 6)
-        jf = (p[..., :2] / p[..., 2:3]).reshape(nb, -1)  # d proj / d f
-        irls = np.repeat(w / (1.0 + np.sum(r**2, axis=-1) / c2), 2, axis=1)
+        jac = _jacobian(y, p, f).reshape(nb, 6, -1)  # (B, 6, 2K)
+        jf = (p[:, :2] / p[:, 2:3]).reshape(nb, -1)  # d proj / d f, (B, 2K)
+        irls = np.tile(w / (1.0 + np.sum(r**2, axis=1) / c2), (1, 2))
         rf = r.reshape(nb, -1)
-        jw_t = np.swapaxes(jac * irls[..., None], 1, 2)
-        hess = jw_t @ jac
+        jw_t = jac * irls[:, None, :]
+        hess = jw_t @ np.swapaxes(jac, 1, 2)
         h_pf = jw_t @ jf[..., None]  # (B, 6, 1)
         g_p = jw_t @ rf[..., None]
         h_ff = float(np.sum(irls * jf * jf))
@@ -193,7 +202,7 @@ def refine_focal_and_poses(
         step = -(sol[..., 1] + sol[..., 0] * (new_f - f))
         new_rot = _exp_so3(step[:, :3]) @ rot
         new_trans = trans + step[:, 3:]
-        ny, np_, nr = _residuals(new_rot, new_trans, model, uv, new_f, pp)
+        ny, np_, nr = _residuals(new_rot, new_trans, model_t, uv_t, new_f, pp)
         new_cost = float(np.sum(_robust_cost(nr, w, c2)))
         if new_cost < cost:
             rel = (cost - new_cost) / max(cost, 1e-12)

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# Every Ray cluster a test starts (tests/pipelines/test_dataset_ray.py) binds and talks on loopback only:
+# Ray reads this before import and then uses 127.0.0.1 as every node's address instead of the machine's
+# interface address. Worker processes inherit it.
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_MEDIA = REPO.parent / "shared" / "media"

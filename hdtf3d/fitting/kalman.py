@@ -153,7 +153,8 @@ def rts_smooth(
         raise ValueError("timestamps_s must be (N,) and strictly increasing")
     q = _per_dim(config.process_std, d, "process_std") ** 2
     r2 = _per_dim(config.measurement_std, d, "measurement_std") ** 2
-    mean = np.full((n, d), np.nan)
+    mean = np.empty((n, d))
+    covered = np.zeros(n, dtype=bool)  # rows the segments write; the rest is NaN
     gated = np.zeros(n, dtype=bool)
     idx = np.flatnonzero(valid)
     if idx.size:
@@ -166,8 +167,11 @@ def rts_smooth(
         thr = _gate_threshold(config.gate_sigma, d)
         for i, (a, b) in enumerate(zip(starts, stops, strict=True)):
             vel, gated[a:b] = _smooth_segment(z[a:b], valid[a:b], t[a:b], q, r2, thr, config, mean[a:b])
+            covered[a:b] = True
             if i == 0 and 0 < a <= gap:  # leading gap: constant-velocity extrapolation backwards
                 mean[:a] = mean[a] + (t[:a, None] - t[a]) * vel
+                covered[:a] = True
+    mean[~covered] = np.nan
     filled = ~valid
     filled[filled] = np.all(np.isfinite(mean[filled]), axis=1)
     return SmoothResult(mean, filled, gated)
@@ -202,11 +206,11 @@ def _forward(
     buf[0, 1] = 0.0
     pf[0] = pp[0] = steps.cov[0]
     valid_list, gate = valid.tolist(), thr < math.inf
-    if n > 1:  # frame spacings within float noise of the typical one share their memoised steps
-        ref = float(np.median(dts[1:]))
-        dt_list = np.where(np.abs(dts - ref) <= 1e-12 * ref, ref, dts).tolist()
-    else:
-        dt_list = dts.tolist()
+    ref = float(np.median(dts[1:])) if n > 1 else 0.0
+    snapped = np.abs(dts - ref) <= 1e-12 * ref  # float noise around the typical spacing: one key
+    dt_list = np.where(snapped, ref, dts).tolist()
+    plain = np.flatnonzero(~(snapped & valid))  # frames that can leave a fixed point
+    next_plain = np.append(plain, n)[np.searchsorted(plain, np.arange(n + 1))].tolist()
     matmul = np.matmul
     prod = _product(slices)
     step, memo = steps.step, steps.memo
@@ -215,11 +219,19 @@ def _forward(
     while start < n:
         stop = min(n, start + block)
         ids: list[int] = []
-        s = state
-        for key in zip(dt_list[start:stop], valid_list[start:stop], strict=True):
-            t = memo.get((s, *key))
-            s = step(s, *key) if t is None else t
-            ids.append(s)
+        s, k = state, start
+        while k < stop:
+            key = (s, dt_list[k], valid_list[k])
+            t = memo.get(key)
+            t = step(*key) if t is None else t
+            k += 1
+            if t == s and key[1] == ref:  # a fixed point for the typical spacing: stays until
+                j = min(next_plain[k], stop)  # the next missing frame or other spacing
+                ids.extend([t] * (j - k + 1))
+                k = j
+            else:
+                ids.append(t)
+            s = t
         ids_arr = np.asarray(ids)
         tab_pred, tab_cov, tab_mat, tab_sinv = steps.arrays()
         m = tab_mat[ids_arr]  # (L, C, 2, 3)
@@ -230,7 +242,8 @@ def _forward(
         cut = None
         if gate:
             prev = buf[start - 1:stop - 1]
-            nu = prev[:, 2] - prev[:, 0] - dts[start:stop, None] * prev[:, 1]
+            nu = np.subtract(prev[:, 2], prev[:, 0])
+            nu -= dts[start:stop, None] * prev[:, 1]
             sv = tab_sinv[ids_arr]
             d2 = sum(np.einsum("ld,ld->l", nu[:, sl], nu[:, sl]) * sv[:, c] for c, sl in enumerate(slices))
             pos = start

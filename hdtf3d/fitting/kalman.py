@@ -186,9 +186,10 @@ def _forward(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Forward pass of one segment that starts with a measurement, in place on ``buf``.
 
-    ``buf (n, 4, D)`` holds ``[x_k, v_k, z_{k+1}, -]`` per frame k on return (on entry rows 2 hold
-    ``z_{k+1}`` and ``buf[0, 0]`` the first measurement), so each step is one ``(2, 3) @ (3, D)``
-    product per noise class. Dimensions are sorted by class; class c is ``buf[..., slices[c]]``.
+    ``buf (n, 4, D)`` holds ``[nu_k, x_k, v_k, z_{k+1}]`` per frame k on return (nu: innovation;
+    on entry rows 3 hold ``z_{k+1}`` and ``buf[0, 1]`` the first measurement), so each step is one
+    ``(3, 3) @ (3, D)`` product per noise class that also yields the innovation for the gate.
+    Dimensions are sorted by class; class c is ``buf[..., slices[c]]``.
     The covariances come from ``RiccatiSteps`` (one int state per frame).
 
     Gating is exact but speculative: a block of frames is filtered assuming every measurement is
@@ -203,7 +204,7 @@ def _forward(
     pf = np.empty((n, nc, 3))
     pp = np.empty((n, nc, 3))
     gated = np.zeros(n, dtype=bool)
-    buf[0, 1] = 0.0
+    buf[0, 2] = 0.0
     pf[0] = pp[0] = steps.cov[0]
     valid_list, gate = valid.tolist(), thr < math.inf
     ref = float(np.median(dts[1:])) if n > 1 else 0.0
@@ -234,16 +235,14 @@ def _forward(
             s = t
         ids_arr = np.asarray(ids)
         tab_pred, tab_cov, tab_mat, tab_sinv = steps.arrays()
-        m = tab_mat[ids_arr]  # (L, C, 2, 3)
+        m = tab_mat[ids_arr]  # (L, C, 3, 3)
         for c, sl in enumerate(slices):  # views made in bulk: the loop body is one product
-            rows = zip(m[:, c], buf[start - 1:stop - 1, :3, sl], buf[start:stop, :2, sl], strict=True)
+            rows = zip(m[:, c], buf[start - 1:stop - 1, 1:, sl], buf[start:stop, :3, sl], strict=True)
             for mk, src, dst in rows:
                 prod(mk, src, out=dst)
         cut = None
         if gate:
-            prev = buf[start - 1:stop - 1]
-            nu = np.subtract(prev[:, 2], prev[:, 0])
-            nu -= dts[start:stop, None] * prev[:, 1]
+            nu = buf[start:stop, 0]
             sv = tab_sinv[ids_arr]
             d2 = sum(np.einsum("ld,ld->l", nu[:, sl], nu[:, sl]) * sv[:, c] for c, sl in enumerate(slices))
             pos = start
@@ -269,7 +268,7 @@ def _forward(
         state = step(ids[cut - start - 1] if cut > start else state, dt_list[cut], False)  # gated: skipped
         pp[cut] = pf[cut] = steps.cov[state]
         predict = np.array([[1.0, dt_list[cut], 0.0], [0.0, 1.0, 0.0]])
-        matmul(predict, buf[cut - 1, :3], out=buf[cut, :2])
+        matmul(predict, buf[cut - 1, 1:], out=buf[cut, 1:3])
         gated[cut] = True
         run += 1
         start, block = cut + 1, _BLOCK_MIN
@@ -283,26 +282,30 @@ def _backward(
     returns the smoothed velocity of the first frame ``(D,)``.
 
     ``x_s[k] = H_k @ [x_f[k]; x_s[k+1]]`` with ``H_k = [I - G_k A_{k+1}, G_k]`` and the RTS gain
-    ``G_k = P_f[k] A_{k+1}^T P_p[k+1]^-1``; ``x_s[k+1]`` is written into rows 2:4 of ``buf[k]``, so
-    each step is one ``(2, 4) @ (4, D)`` product per noise class.
+    ``G_k = P_f[k] A_{k+1}^T P_p[k+1]^-1``. ``x_s[k]`` overwrites the dead rows ``z_k`` (row 3 of
+    frame k-1) and ``nu_k`` (row 0 of frame k), adjacent in memory, so ``[x_f[k]; x_s[k+1]]`` are
+    four consecutive rows and each step is one ``(2, 4) @ (4, D)`` product per noise class.
     """
-    n = buf.shape[0]
-    pos[n - 1] = buf[n - 1, 0]
+    n, d = buf.shape[0], buf.shape[2]
     if n < 2:
-        return np.array(buf[0, 1])
+        pos[0] = buf[0, 1]
+        return np.array(buf[0, 2])
+    flat = buf.reshape(4 * n, d)
+    src = flat[1:4 * n - 3].reshape(n - 1, 4, d)  # src[k] = [x_f[k], v_f[k], x_s[k+1], v_s[k+1]]
+    dst = flat[3:4 * n - 1].reshape(n - 1, 4, d)[:, :2]  # dst[k - 1] <- x_s[k]
     a = np.zeros((n - 1, 2, 2))
     a[:, 0, 0] = a[:, 1, 1] = 1.0
     a[:, 0, 1] = dts[1:]
-    buf[n - 2, 2:] = buf[n - 1, :2]
-    first = np.empty((2, buf.shape[2]))
+    dst[n - 2] = buf[n - 1, 1:3]
+    first = np.empty((2, d))
     prod = _product(slices)
     for c, sl in enumerate(slices):
         gain = _sym(pf[:-1, c]) @ np.swapaxes(a, -1, -2) @ np.linalg.inv(_sym(pp[1:, c]))
         h = np.concatenate([np.eye(2) - gain @ a, gain], axis=-1)  # (n-1, 2, 4)
-        for hk, src, dst in zip(h[:0:-1], buf[n - 2:0:-1, :, sl], buf[:n - 2][::-1, 2:, sl], strict=True):
-            prod(hk, src, out=dst)
-        first[:, sl] = h[0] @ buf[0, :, sl]
-    pos[1:n - 1] = buf[: n - 2, 2]
+        for hk, s, o in zip(h[:0:-1], src[:0:-1, :, sl], dst[:n - 2][::-1, :, sl], strict=True):
+            prod(hk, s, out=o)
+        first[:, sl] = h[0] @ src[0, :, sl]
+    pos[1:] = buf[: n - 1, 3]
     pos[0] = first[0]
     return first[1]
 
@@ -334,9 +337,9 @@ def _smooth_segment(
         z = z[:, order]
     n, d = z.shape
     buf = np.empty((n, 4, d))
-    buf[0, 0] = z[0]
-    buf[:-1, 2] = z[1:]
-    buf[:-1, 2][~valid[1:]] = 0.0  # missing rows are never read; keep them finite
+    buf[0, 1] = z[0]
+    buf[:-1, 3] = z[1:]
+    buf[:-1, 3][~valid[1:]] = 0.0  # missing rows enter with a zero gain; keep them finite
     dts = np.diff(t, prepend=t[0])
     pf, pp, gated = _forward(buf, valid, dts, pairs[:, 0], pairs[:, 1], slices, thr, config)
     if not permuted:

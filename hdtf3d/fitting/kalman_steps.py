@@ -36,7 +36,8 @@ class RiccatiSteps:
     tolerance is a fixed point: it maps onto itself for any dt within 1e-12 relative (the Riccati
     recursion converged), and a fixed point reached again (after a gap) is merged with the first.
     Per state: predicted and filtered covariance (C, 3) as [P00, P01, P11], the step matrix
-    (C, 2, 3) ``[x_k, v_k] = M [x_{k-1}, v_{k-1}, z_k]`` and 1 / innovation variance (C,).
+    (C, 3, 3) ``[nu_k, x_k, v_k] = M [x_{k-1}, v_{k-1}, z_k]`` (nu: the innovation) and
+    1 / innovation variance (C,).
     """
 
     def __init__(self, qs: list[float], rs: list[float]) -> None:
@@ -45,8 +46,8 @@ class RiccatiSteps:
         init = [(rs[c], 0.0, qs[c] * VELOCITY_PRIOR_S) for c in range(nc)]
         self.pred: list[_Cov] = [init]
         self.cov: list[_Cov] = [init]
-        eye = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
-        self.mat: list[list[tuple[tuple[float, float, float], tuple[float, float, float]]]] = [[eye] * nc]
+        eye = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+        self.mat: list[list[tuple[tuple[float, float, float], ...]]] = [[eye] * nc]
         self.sinv: list[list[float]] = [[0.0] * nc]
         self.memo: dict[tuple[int, float, bool], int] = {}  # (state, dt, valid) -> next state
         self._fixed: dict[int, float] = {}
@@ -67,12 +68,13 @@ class RiccatiSteps:
         if valid:
             ss = [p[0] + r for p, r in zip(pred, self.rs, strict=True)]
             gains = [(p[0] / v, p[1] / v) for p, v in zip(pred, ss, strict=True)]
-            self.mat.append([((1.0 - k0, dt * (1.0 - k0), k0), (-k1, 1.0 - k1 * dt, k1)) for k0, k1 in gains])
+            self.mat.append([((-1.0, -dt, 1.0), (1.0 - k0, dt * (1.0 - k0), k0), (-k1, 1.0 - k1 * dt, k1))
+                             for k0, k1 in gains])
             self.sinv.append([1.0 / v for v in ss])
             new = [((1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01)
                    for (p00, p01, p11), (k0, k1) in zip(pred, gains, strict=True)]
         else:
-            self.mat.append([((1.0, dt, 0.0), (0.0, 1.0, 0.0))] * len(self.qs))
+            self.mat.append([((-1.0, -dt, 1.0), (1.0, dt, 0.0), (0.0, 1.0, 0.0))] * len(self.qs))
             self.sinv.append([0.0] * len(self.qs))
             new = pred
         fixed = valid and _converged(cov, new)
@@ -93,7 +95,7 @@ class RiccatiSteps:
         return t
 
     def arrays(self) -> tuple[np.ndarray, ...]:
-        """(pred (S, C, 3), cov (S, C, 3), mat (S, C, 2, 3), sinv (S, C)) of the states so far."""
+        """(pred (S, C, 3), cov (S, C, 3), mat (S, C, 3, 3), sinv (S, C)) of the states so far."""
         have = self._arrays[0].shape[0] if self._arrays else 0
         if have < len(self.cov):
             lists = (self.pred, self.cov, self.mat, self.sinv)

@@ -121,6 +121,21 @@ def json_ready(value: Any) -> Any:
     return value
 
 
+ENCODER_ASSETS = ("encoder_coarse", "encoder_expression")
+
+
+def used_assets(config: TrackConfig, assets: AssetSet) -> AssetSet:
+    """The assets a run of ``config`` uses: ``assets`` without the encoders when ``config.encoders`` is
+    False (landmarks only), so nothing looks up, opens, hashes or records encoder files (they may be
+    absent); the config hash and the shard's ``assets`` metadata then describe only what was used."""
+    if config.encoders:
+        return assets
+    return AssetSet(
+        {k: e for k, e in assets.entries.items() if k not in ENCODER_ASSETS},
+        {k: p for k, p in assets.problems.items() if k not in ENCODER_ASSETS},
+    )
+
+
 def encoder_plan(config: TrackConfig, assets: AssetSet) -> PrecisionPlan:
     """The encoders' resolved precision/runtime for ``config`` (auto measures parity once, cached)."""
     return plan_precision(config.encoder, assets.path("encoder_coarse"), assets.path("encoder_expression"))
@@ -128,7 +143,11 @@ def encoder_plan(config: TrackConfig, assets: AssetSet) -> PrecisionPlan:
 
 def resolved_config(config: TrackConfig, assets: AssetSet) -> TrackConfig:
     """``config`` with ``encoder.precision`` resolved (auto -> what this machine runs: fp32, bf16, ...);
-    what the shard's ``config`` and ``config_hash`` record (the request is in ``encoder_runtime``)."""
+    what the shard's ``config`` and ``config_hash`` record (the request is in ``encoder_runtime``).
+    With the encoders off the encoder settings are recorded as the defaults with precision "off" (no
+    encoder file is touched and encoder flags do not change the hash)."""
+    if not config.encoders:
+        return replace(config, encoder=EncoderConfig(precision="off"))
     precision = encoder_plan(config, assets).precision
     return replace(config, encoder=replace(config.encoder, precision=precision))
 
@@ -137,6 +156,7 @@ def config_hash(config: TrackConfig, assets: AssetSet) -> str:
     """sha256 over the config with the precision as resolved here (``resolved_config``), the asset
     checksums, the schema version and the hdtf3d version (:func:`hdtf3d.shards.config_hash.config_hash_of`,
     which ``hdtf3d migrate`` uses too, on the footer's ``config``: the resolved one)."""
+    assets = used_assets(config, assets)
     shas = {k: v["sha256"] for k, v in assets.describe().items()}
     hashed = asdict(resolved_config(config, assets))
     return config_hash_of(hashed, shas, load_schema().version, hdtf3d.__version__)
@@ -186,7 +206,7 @@ _MODEL_ASSETS = (
 def loaded_models(assets: AssetSet, config: TrackConfig) -> LoadedModels:
     """The models of ``assets``, cached per process by file paths, encoder config and thread budget
     (without the encoders when ``config.encoders`` is False: their files are not even looked up)."""
-    ids = tuple(k for k in _MODEL_ASSETS if config.encoders or not k.startswith("encoder_"))
+    ids = tuple(k for k in _MODEL_ASSETS if config.encoders or k not in ENCODER_ASSETS)
     paths = tuple((k, assets.path(k)) for k in ids)
     return _load_models(paths, config.encoder, thread_budget.current().intra_op)
 
@@ -210,6 +230,7 @@ def track_clip(
     t0 = time.perf_counter()
     if not config.encoders and not config.landmark_fit.enabled:
         raise ValueError("with the encoders off the landmark fit must be on (nothing else gives psi)")
+    assets = used_assets(config, assets)  # landmarks only: the encoder files are never looked up
     video = Path(spec.video)
     check_clip_id(spec.clip_id, video, "rename the video or give the clip another id")
     stage_hook.enter("probe")  # stages before the timed ones, for the dataset run's crash records

@@ -14,7 +14,7 @@ from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_err
 from hdtf3d.progress import Progress
 
 if TYPE_CHECKING:
-    from pipelines.track import TrackResult
+    from pipelines.track import TrackConfig, TrackResult
 
 
 class Seconds(click.ParamType):
@@ -59,6 +59,36 @@ def _on_off(flag: str, help_text: str) -> Callable[[Callable[..., None]], Callab
     """An ``on|off`` option, default on."""
     choice = click.Choice(["on", "off"])
     return click.option(flag, type=choice, default="on", show_default=True, help=help_text)
+
+
+def fit_mode_options(command: Callable[..., None]) -> Callable[..., None]:
+    """``--expression-fit on|off`` and ``--encoders on|off`` (``track`` and ``dataset``); turn them into
+    the TrackConfig with :func:`config_from_options`."""
+    command = _on_off(
+        "--encoders",
+        "off: landmarks only. No encoder is loaded (no EMOCA weights needed, several times faster on a "
+        "CPU); expression, jaw, eyes and shape come from the landmark fit; the encoder columns are null.",
+    )(command)
+    return _on_off(
+        "--expression-fit",
+        "Fit expression, jaw, eye poses and the clip shape to the landmarks (README 'Landmark fit'); "
+        "off reproduces the paper's pipeline exactly (expression and jaw from the encoders, eyes zero).",
+    )(command)
+
+
+def config_from_options(config: TrackConfig, expression_fit: str, encoders: str, device: str | None = None,
+                        precision: str | None = None) -> TrackConfig:
+    """``config`` with the :func:`fit_mode_options` (and encoder device/precision when given) applied;
+    UsageError (exit 2) for ``--encoders off --expression-fit off`` (nothing would give the expression)."""
+    if encoders == "off" and expression_fit == "off":
+        raise click.UsageError("--encoders off needs --expression-fit on (nothing else gives the expression)")
+    encoder = config.encoder
+    if device is not None:
+        encoder = dataclasses.replace(encoder, device=device)
+    if precision is not None:
+        encoder = dataclasses.replace(encoder, precision=precision)
+    fit = dataclasses.replace(config.landmark_fit, enabled=expression_fit == "on")
+    return dataclasses.replace(config, encoder=encoder, landmark_fit=fit, encoders=encoders == "on")
 
 
 @click.command(
@@ -132,16 +162,7 @@ def _on_off(flag: str, help_text: str) -> Callable[[Callable[..., None]], Callab
     default=None,
     help="Split recorded for this clip in the manifest (default: keep the recorded one, else none).",
 )
-@_on_off(
-    "--expression-fit",
-    "Fit expression, jaw, eye poses and the clip shape to the landmarks (README 'Landmark fit'); "
-    "off reproduces the paper's pipeline exactly (expression and jaw from the encoders, eyes zero).",
-)
-@_on_off(
-    "--encoders",
-    "off: landmarks only. No encoder is loaded (no EMOCA weights needed, several times faster on a "
-    "CPU); expression, jaw, eyes and shape come from the landmark fit; the encoder columns are null.",
-)
+@fit_mode_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--no-progress", is_flag=True,
               help="No progress (a bar on a terminal; in a log a plain line every 5 s and the stages).")
@@ -169,23 +190,19 @@ def track_command(
     from hdtf3d.media.decode import probe_video
     from hdtf3d.shards.card import write_card
     from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
-    from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip
+    from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip, used_assets
 
-    if encoders == "off" and expression_fit == "off":
-        raise click.UsageError("--encoders off needs --expression-fit on (nothing else gives the expression)")
+    config = TrackConfig(batch_size=batch_size)
+    config = config_from_options(config, expression_fit, encoders, device, precision)
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
     clip_id = check_clip_id(clip_id or video.stem, video, "pass --clip-id" if clip_id is None else "")
     info = probe_video(video)  # bad input fails here, before anything else is said or loaded
-    assets = resolve_assets(assets_dir)
+    assets = used_assets(config, resolve_assets(assets_dir))
     if assets.any_demo:
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
     for warning in assets.warnings:  # e.g. FLAME 2023 with EMOCA's FLAME 2020 codes
         click.secho(warning, err=True, fg="yellow")
-    config = TrackConfig(batch_size=batch_size, encoders=encoders == "on")
-    encoder = dataclasses.replace(config.encoder, device=device, precision=precision)
-    fit = dataclasses.replace(config.landmark_fit, enabled=expression_fit == "on")
-    config = dataclasses.replace(config, encoder=encoder, landmark_fit=fit)
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None

@@ -70,3 +70,42 @@ def test_both_off_is_a_usage_error(tmp_path: Path) -> None:
                                     "--expression-fit", "off"])  # fmt: skip
     assert res.exit_code != 0 and "--expression-fit on" in res.output
     assert json.dumps({}) == "{}" and not any(tmp_path.iterdir())
+
+
+def _demo_assets_without_encoder_files(root: Path) -> Path:
+    """The bundled demo asset folder as if the encoders were never built: same manifest (encoder entries
+    included), the other models linked, no ``encoders/`` folder at all."""
+    from hdtf3d.assets import registry
+
+    root.mkdir()
+    for name in ("face_model", "mediapipe"):
+        (root / name).symlink_to(registry.BUNDLED_DIR / name, target_is_directory=True)
+    (root / registry.MANIFEST_NAME).write_text((registry.BUNDLED_DIR / registry.MANIFEST_NAME).read_text())
+    return root
+
+
+@pytest.mark.slow
+def test_landmarks_only_needs_no_encoder_files(tmp_path: Path, monkeypatch) -> None:
+    import pipelines.track as track_mod
+    from hdtf3d.assets import registry
+    from tests.conftest import DEMO_CLIP
+
+    monkeypatch.setattr(registry, "BUNDLED_DIR", _demo_assets_without_encoder_files(tmp_path / "assets"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # no user-installed assets either
+    monkeypatch.delenv(registry.ENV_VAR, raising=False)
+
+    def refuse(*_a: object, **_k: object) -> None:
+        raise AssertionError("encoder files were looked at with --encoders off")
+
+    monkeypatch.setattr(track_mod, "plan_precision", refuse)
+    md = _track(tmp_path / "lm", "--encoders", "off")
+    assert md["encoders"] == "off" and md["encoder_runtime"] is None
+    assert md["config"]["encoders"] is False and md["config"]["encoder"]["precision"] == "off"
+    assert not any(k.startswith("encoder_") for k in md["assets"])  # only what was used is recorded
+    off_flags = _track(tmp_path / "lm2", "--encoders", "off", "--precision", "fp32")  # encoder flags: moot
+    assert off_flags["config_hash"] == md["config_hash"]
+
+    res = CliRunner().invoke(main, ["track", str(DEMO_CLIP), "-o", str(tmp_path / "enc"), "--end", "1"])
+    assert res.exit_code == 5, res.output
+    assert "encoder_coarse" in res.output and "missing" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "enc" / "frames").exists()

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
 import click
 
 from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
+from hdtf3d.cli.track import config_from_options, fit_mode_options
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 
 
@@ -56,6 +56,7 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "int8", "fp16"]), default="auto",
               show_default=True, help="Encoder precision, as in `hdtf3d track --precision` (resolved once, "
               "hashed into every shard's config).")  # fmt: skip
+@fit_mode_options
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @one_line_errors
@@ -72,12 +73,16 @@ def dataset(
     split_file: Path | None,
     seed: int,
     precision: str,
+    expression_fit: str,
+    encoders: str,
     assets_dir: Path | None,
     as_json: bool,
 ) -> None:
     from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset
     from pipelines.dataset_summary import format_summary
+    from pipelines.track import DEMO_WARNING, TrackConfig, used_assets
 
+    config = config_from_options(TrackConfig(), expression_fit, encoders, precision=precision)  # hashed
     if split_test is not None and split_file is not None:
         raise click.UsageError("--split-test and --split-file are mutually exclusive")
     if ray_address is not None and backend != "ray":
@@ -92,15 +97,12 @@ def dataset(
     split = choose_split(plan, split_test, split_file, seed, out_dir)
 
     from hdtf3d.assets.registry import resolve_assets
-    from pipelines.track import DEMO_WARNING, TrackConfig
 
-    assets = resolve_assets(assets_dir)
+    assets = used_assets(config, resolve_assets(assets_dir))
     if assets.any_demo:
         click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
     options = RunOptions(workers=workers, backend=backend, ray_address=ray_address, max_retries=max_retries,
                          gpus_per_worker=gpus_per_worker, progress=sys.stderr.isatty() or not as_json)
-    config = TrackConfig()
-    config = dataclasses.replace(config, encoder=dataclasses.replace(config.encoder, precision=precision))
     summary = run_dataset(plan, split, out_dir, config, assets, options)
     summary["demo_assets"] = bool(assets.any_demo)
     if as_json:

@@ -234,3 +234,49 @@ def test_changed_interval_or_replaced_video_is_recomputed(tmp_path: Path) -> Non
     assert shard_is_current(shard, chash, job)
     assert not shard_is_current(shard, chash, ClipJob("s1_000", videos / "s1_000.mp4", 1.0, 2.0))
     assert not shard_is_current(shard, chash, ClipJob("s1_000", videos / "other.mp4"))
+
+
+@pytest.mark.parametrize(("flags", "encoders", "fit"), [
+    ([], True, True),
+    (["--encoders", "off"], False, True),
+    (["--expression-fit", "off"], True, False),
+])
+def test_cli_fit_mode_options_reach_the_hashed_track_config(tmp_path: Path, monkeypatch, flags: list[str],
+                                                            encoders: bool, fit: bool) -> None:
+    from click.testing import CliRunner
+
+    import pipelines.dataset as dataset_mod
+    import pipelines.track as track_mod
+    from hdtf3d.assets.registry import resolve_assets
+    from hdtf3d.cli import main
+
+    seen: dict[str, object] = {}
+
+    def capture(plan, split, out_dir, config, assets, options):  # type: ignore[no-untyped-def]
+        seen["config"], seen["assets"] = config, assets
+        return {"clips": {"failed": 0}}
+
+    monkeypatch.setattr(dataset_mod, "run_dataset", capture)
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    res = CliRunner().invoke(main, ["dataset", str(videos), "-o", str(tmp_path / "o"), "--json",
+                                    "--precision", "fp32", *flags])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    config = seen["config"]
+    assert config.encoders is encoders and config.landmark_fit.enabled is fit  # type: ignore[attr-defined]
+    assert ("encoder_coarse" in seen["assets"].entries) is encoders  # type: ignore[attr-defined]
+    default = track_mod.TrackConfig(encoder=track_mod.EncoderConfig(precision="fp32"))
+    hashes_differ = track_mod.config_hash(config, seen["assets"]) != track_mod.config_hash(  # type: ignore[arg-type]
+        default, resolve_assets())
+    assert hashes_differ is bool(flags)  # resume re-tracks when a mode changes
+
+
+def test_cli_encoders_off_with_expression_fit_off_is_a_usage_error(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from hdtf3d.cli import main
+
+    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    res = CliRunner().invoke(main, ["dataset", str(videos), "-o", str(tmp_path / "o"),
+                                    "--encoders", "off", "--expression-fit", "off"])  # fmt: skip
+    assert res.exit_code == 2 and "--expression-fit on" in res.output
+    assert not (tmp_path / "o").exists()

@@ -238,7 +238,8 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
         "fps": float(config.fps), "width": int(track.image_size[0]), "height": int(track.image_size[1]),
         "num_frames": n, "assets": assets or {}, "demo_assets": bool(demo_assets),
         "config_hash": hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16],
-        "identity": {k: [float(v) for v in ident[k]] for k in ("shape", "albedo", "light_sh")},
+        "identity": {k: [float(v) for v in ident[k]] if np.isfinite(ident[k]).all() else None
+                     for k in ("shape", "albedo", "light_sh")},  # None: not measured (encoders off)
         "audio": {"present": True, "file": wav_path.name, "sample_rate": audio.sample_rate,
                   "num_samples": int(audio.samples.shape[0])},
     }

@@ -4,9 +4,12 @@ A window is T consecutive frames of one clip that all carry usable targets (``fa
 ``interpolated`` and finite expression and jaw). Per frame it holds the 16x80 log-mel window of the clip's
 audio centred on the frame's timestamp, the targets psi (50) and jaw (3), the camera and the ground-truth
 lip landmarks and face box (for the mouth-closure loss); per window the clip identity (beta from the shard
-metadata ``identity.shape`` when present, else the median of the ``shape`` column over face frames;
-albedo, light, neck and eye poses from a reference frame: the first face frame where they are all
-finite) and the one-hot style of the clip's speaker.
+metadata ``identity.shape`` when present — the clip beta the stored geometry uses, landmark-fitted or the
+encoders' median, and the only one in landmarks-only shards, whose per-frame ``shape`` column is null —
+else the median of the ``shape`` column over face frames; neck and eye poses from a reference frame, the
+first face frame where they are finite; albedo and light from the first face frame where those are
+finite, NaN (not measured) when no frame has them: ``--encoders off``) and the one-hot style of the
+clip's speaker.
 
 Speaker = the manifest entry's ``speaker`` (recorded by ``hdtf3d dataset``), else
 :func:`hdtf3d.shards.manifest.speaker_of` of the clip id (trailing ``_<digits>`` and WDA/WRA take
@@ -37,7 +40,9 @@ from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.geometry import all_lip_ids
 
-IDENTITY_COLUMNS = ("albedo", "light_sh", "pose_neck", "pose_eye_left", "pose_eye_right")
+POSE_IDENTITY = ("pose_neck", "pose_eye_left", "pose_eye_right")  #: from the tracker (always measured)
+APPEARANCE_IDENTITY = ("albedo", "light_sh")  #: from the encoders (null in landmarks-only shards)
+IDENTITY_COLUMNS = APPEARANCE_IDENTITY + POSE_IDENTITY
 CAMERA_COLUMNS = ("cam_rotation", "cam_translation", "focal_px", "principal_point_px")
 
 
@@ -106,15 +111,17 @@ def clip_identity(shard_metadata: dict, columns: dict[str, np.ndarray], face_fou
         if not len(rows):
             raise ShardError(where, "no face frame with a finite shape to take the identity from")
         shape = np.median(rows, axis=0).astype(np.float32)
-    ok = face_found.copy()
-    for name in IDENTITY_COLUMNS:
-        ok &= np.isfinite(columns[name].reshape(len(ok), -1)).all(1)
-    if not ok.any():
-        raise ShardError(where, "no face frame with finite albedo, light, neck and eye poses")
-    ref = int(np.argmax(ok))
-    # flat per column: light_sh (9, 3) -> (27,)
-    out = {name: columns[name][ref].astype(np.float32).reshape(-1) for name in IDENTITY_COLUMNS}
-    out["shape"] = shape
+    out = {"shape": shape}
+    for group in (POSE_IDENTITY, APPEARANCE_IDENTITY):
+        ok = face_found.copy()
+        for name in group:
+            ok &= np.isfinite(columns[name].reshape(len(ok), -1)).all(1)
+        if not ok.any() and group is POSE_IDENTITY:
+            raise ShardError(where, "no face frame with finite neck and eye poses")
+        ref = int(np.argmax(ok))
+        for name in group:  # flat per column: light_sh (9, 3) -> (27,)
+            value = columns[name][ref].astype(np.float32).reshape(-1)
+            out[name] = value if ok.any() else np.full_like(value, np.nan)  # encoders off: not measured
     return out
 
 

@@ -25,6 +25,7 @@ from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
 from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
 from hdtf3d.train.geometry import FaceGeometry, load_geometry, project
 from hdtf3d.train.trainer import train
+from pipelines.clip_fit import ENCODER_COLUMNS
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO_DIR = REPO / "hdtf3d" / "assets" / "demo" / "face_model"
@@ -38,6 +39,7 @@ CAMERA: dict[str, Any] = {"cam_rotation": [0.05, -0.1, 0.0], "cam_translation": 
 TINY = ModelConfig(conv_channels=(8, 16), res_blocks=1, first_stride=2, audio_dim=32, model_dim=32, heads=2,
                    layers=1, ff_dim=64, style_dim=8, head_hidden=64)  # a network that trains in seconds
 DATA = DataConfig(window=6, stride=2)
+LANDMARK_BETA = np.linspace(1.0, -1.0, 100).astype(np.float32) * (np.arange(100) < 10)  #: a clip beta
 CLIPS = {"spkA_000": "train", "spkA_001": "train", "spkB_000": None, "spkA_002": "test"}
 
 
@@ -84,8 +86,11 @@ def _targets(num_tones: int) -> tuple[np.ndarray, np.ndarray]:
 
 def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: int,
                geometry: FaceGeometry, nan_tail: int = 0, coarse: bool = True,
-               moving_camera: bool = False) -> None:
-    """One synthetic clip: audio/<clip_id>.wav + frames/<clip_id>.parquet + its manifest entry."""
+               moving_camera: bool = False, encoders: bool = True) -> None:
+    """One synthetic clip: audio/<clip_id>.wav + frames/<clip_id>.parquet + its manifest entry.
+
+    encoders False: a landmarks-only (``--encoders off``) shard: the encoder columns null, the clip beta
+    (non-zero, ``LANDMARK_BETA``) only in the metadata ``identity.shape``, the landmarks made with it."""
     rng = np.random.default_rng(seed)
     tones = rng.integers(0, len(TONES_HZ), size=(n + SEGMENT - 1) // SEGMENT).repeat(SEGMENT)[:n]
     t_audio = np.arange(int(round(n / FPS * SR))) / SR
@@ -115,6 +120,11 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     cols["cam_weak_full"][:] = [600.0 / 0.6, 128.0, 128.0]
     cols["image_size"][:] = IMAGE
     cols["det_score"][:], cols["landmark_confidence"][:], cols["reprojection_px"][:] = 1.0, 1.0, 0.0
+    beta = np.zeros(100, np.float32) if encoders else LANDMARK_BETA
+    if not encoders:
+        for name in ENCODER_COLUMNS:
+            if name in cols:
+                cols[name][:] = np.nan
     z = torch.zeros(n, 3)
 
     def rep(x: Any) -> torch.Tensor:
@@ -122,7 +132,7 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
         return t.expand(n, *t.shape)
 
     with torch.no_grad():
-        verts = geometry.vertices(torch.zeros(n, 100), torch.from_numpy(cols["expression"]),
+        verts = geometry.vertices(rep(beta), torch.from_numpy(cols["expression"]),
                                   torch.from_numpy(cols["pose_jaw"]), z, z, z)
         px = project(geometry.landmarks(verts), torch.from_numpy(cols["cam_rotation"]),
                      torch.from_numpy(cols["cam_translation"]), rep(CAMERA["focal_px"]),
@@ -141,7 +151,8 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     atomic_write_bytes(wav, wav_bytes(samples, SR))
     meta = {"clip_id": clip_id, "hdtf3d_version": "test", "source": {"kind": "synthetic"}, "fps": FPS,
             "width": IMAGE[0], "height": IMAGE[1], "num_frames": n, "assets": {}, "demo_assets": True,
-            "config_hash": "test", "identity": {"shape": [0.0] * 100},
+            "config_hash": "test", "encoders": "on" if encoders else "off",
+            "identity": {"shape": [float(b) for b in beta], **({} if encoders else {"albedo": None})},
             "audio": {"present": True, "file": wav.name, "sample_rate": SR, "num_samples": len(samples)}}
     shard = layout.shard(clip_id)
     with ShardWriter(shard, meta) as writer:

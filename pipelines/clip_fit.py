@@ -145,6 +145,11 @@ def _model_landmarks(
     return out
 
 
+#: what ``stats.jitter_raw`` measures (``stats.jitter_source``): the same quantity before smoothing
+JITTER_FIT = "landmark fit (per frame, before smoothing)"
+JITTER_ENCODER = "encoder (E_e, before smoothing)"
+
+
 def _frame_jitter(values: np.ndarray, valid: np.ndarray) -> float:
     """Mean L2 norm of frame-to-frame change over consecutive valid frames (values (N, D))."""
     pair = valid[1:] & valid[:-1]
@@ -287,6 +292,7 @@ def fit_and_smooth(
         "jitter_raw": _frame_jitter(np.nan_to_num(motion), found),
         "jitter_smoothed": _frame_jitter(np.nan_to_num(motion_s), found),
         "jitter_units": "mean L2 norm of frame-to-frame change of [expression, jaw]",
+        "jitter_source": JITTER_FIT if stage is not None else JITTER_ENCODER,
         "focal_px": float(cam.focal_px),
         "focal_source": cam.focal_source,
         "max_faces_seen": int(arrays["num_faces"].max(initial=0)),

@@ -98,6 +98,7 @@ class TrackResult:
     truncated: str | None = None  #: why the clip is incomplete (source cut short, packets skipped) or None
     warnings: list[str] = field(default_factory=list)  #: what the CLI prints on stderr (partial input...)
     encoder_runtime: str = ""  #: precision, runtime and version the encoders ran with
+    jitter_source: str = ""  #: what jitter_raw measures (stats.jitter_source): fit or encoder, unsmoothed
     #: wall time per stage; decode/perception/crop run in a second thread while encode runs, so the
     #: stages' sum can exceed wall_s
     stage_seconds: dict[str, float] = field(default_factory=dict)
@@ -352,6 +353,7 @@ def track_clip(
         residual_p95_px=fitted.stats["residual_p95_px"],
         jitter_raw=fitted.stats["jitter_raw"],
         jitter_smoothed=fitted.stats["jitter_smoothed"],
+        jitter_source=fitted.stats["jitter_source"],
         wall_s=wall,
         fps=meas.num_frames / wall if wall > 0 else float("nan"),
         demo_assets=bool(assets.any_demo),

@@ -45,8 +45,8 @@ def _summary_lines(r: TrackResult) -> list[str]:
         f"frames          {r.num_frames} ({r.duration_s:.2f} s)",
         f"face found      {100 * r.face_ratio:.1f} %",
         f"residual px     median {_num(r.residual_median_px)}, p95 {_num(r.residual_p95_px)}",
-        f"jitter          raw {_num(r.jitter_raw, 4)} -> smoothed {_num(r.jitter_smoothed, 4)} "
-        "(|d[psi,jaw]|/frame)",
+        f"jitter          {r.jitter_source or 'raw'} {_num(r.jitter_raw, 4)} -> smoothed "
+        f"{_num(r.jitter_smoothed, 4)} (|d[psi,jaw]|/frame)",
         f"wall time       {r.wall_s:.1f} s ({r.fps:.1f} fps)",
         f"encoders        {r.encoder_runtime}",
     ]

@@ -13,7 +13,7 @@ from hdtf3d.cli import main
 from hdtf3d.shards.layout import shard_paths
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_dir
-from pipelines.clip_fit import ENCODER_COLUMNS
+from pipelines.clip_fit import ENCODER_COLUMNS, JITTER_ENCODER, JITTER_FIT
 
 
 def _track(out: Path, *extra: str) -> dict:
@@ -23,6 +23,24 @@ def _track(out: Path, *extra: str) -> dict:
     assert res.exit_code == 0, res.output
     assert validate_dir(out).ok
     return read_shard(shard_paths(out, DEMO_CLIP.stem)[0]).metadata
+
+
+def _assert_jitter_of(stats: dict, source: str) -> None:
+    """jitter_raw measures ``source`` before smoothing, the same quantity as jitter_smoothed."""
+    assert stats["jitter_source"] == source
+    assert 0 < stats["jitter_smoothed"] <= stats["jitter_raw"], stats  # smoothing damps, same units
+
+
+def test_track_summary_names_the_jitter_source() -> None:
+    from hdtf3d.cli.track import _summary_lines
+    from pipelines.track import TrackResult
+
+    r = TrackResult(clip_id="c", shard_path=Path("c.parquet"), wav_path=None, num_frames=2, face_ratio=1.0,
+                    residual_median_px=1.0, residual_p95_px=2.0, jitter_raw=0.31, jitter_smoothed=0.12,
+                    wall_s=1.0, fps=2.0, demo_assets=True, config_hash="h", duration_s=0.08,
+                    jitter_source=JITTER_FIT)  # fmt: skip
+    (line,) = [x for x in _summary_lines(r) if x.startswith("jitter")]
+    assert f"{JITTER_FIT} 0.3100 -> smoothed 0.1200" in line
 
 
 @pytest.mark.slow
@@ -47,6 +65,7 @@ def test_landmarks_only_loads_no_encoder_and_nulls_their_columns(tmp_path: Path,
     assert np.isfinite(shard.array("expression")[found]).all()
     assert np.isfinite(shard.array("lip_residual_px")[found]).all()
     assert md["stats"]["lip"]["lip_r"] > 0.8  # 25 frames of the demo clip, mouth moving
+    _assert_jitter_of(md["stats"], JITTER_FIT)
 
 
 @pytest.mark.slow
@@ -56,6 +75,7 @@ def test_expression_fit_off_is_the_encoder_pipeline(tmp_path: Path) -> None:
     md = _track(tmp_path / "enc", "--expression-fit", "off")
     assert md["expression_fit"]["expression_source"] == "encoder" and md["encoders"] == "on"
     assert md["config"]["landmark_fit"]["enabled"] is False
+    _assert_jitter_of(md["stats"], JITTER_ENCODER)
     shard = read_shard(shard_paths(tmp_path / "enc", DEMO_CLIP.stem)[0])
     found = shard.array("face_found")
     assert np.all(shard.array("pose_eye_left")[found] == 0)  # EMOCA predicts no eye pose

@@ -131,7 +131,7 @@ def landmark_stage(
             start_pts, image_pts, found, mediapipe_landmark_weights()[emb.landmark_ids], image_size,
             config.camera, seed_translation=seed_translation, seed_focal_px=seed_focal,
         )  # fmt: skip
-        weights = fit_landmark_weights(emb.landmark_ids, lf.iris_weight)
+        weights = fit_landmark_weights(emb.landmark_ids, lf.iris_weight, lf.inner_lip_weight)
         fit = fit_expression(
             bases, image_pts, found & cam0.ok, weights,
             cam0.rotation, cam0.translation, cam0.focal_px, cam0.principal_point, psi0, jaw0, beta0, lf,

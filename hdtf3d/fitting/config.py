@@ -116,6 +116,11 @@ class LandmarkFitConfig:
     shape_frames: frames, evenly spread over the fitted ones, that the shape solve uses (32).
     iris_weight: weight of the 10 iris landmarks, which drive the eye poses (default 1.0; the face
         oval keeps the camera fit's 0.5).
+    inner_lip_weight: weight of the 20 inner-lip landmarks (default 2.0, twice a mesh landmark: the
+        same 2:1 step as mesh vs face oval). The face model's lips cannot match both lip contours of
+        every face (lip thickness is outside the shape basis: even with priors ~0 the model's 13-14
+        opening stays ~4 px above the detected one on the demo clip), so the weights decide where that
+        error goes; the inner contour is the mouth opening the dataset is for.
     response_s: response time (s) of the constant-velocity RTS smoother of the fitted expression and
         jaw (default 0.03: lip motion at 25-30 fps survives, frame-to-frame jitter is damped). No
         outlier gate: the robust fit already discounts bad landmarks.
@@ -134,5 +139,6 @@ class LandmarkFitConfig:
     shape_rounds: int = 2
     shape_frames: int = 32
     iris_weight: float = 1.0
+    inner_lip_weight: float = 2.0
     response_s: float = 0.03
     eye_response_s: float = 0.05

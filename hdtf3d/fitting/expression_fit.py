@@ -29,15 +29,20 @@ from hdtf3d.fitting.landmark_fit import (
     make_problem,
     refine_frames,
 )
+from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import FLIP
 from hdtf3d.fitting.weights import IRIS_IDS, mediapipe_landmark_weights
 
 
-def fit_landmark_weights(landmark_ids: np.ndarray, iris_weight: float) -> np.ndarray:
+def fit_landmark_weights(
+    landmark_ids: np.ndarray, iris_weight: float, inner_lip_weight: float = 1.0
+) -> np.ndarray:
     """Weights ``(K,)`` of the embedding's landmarks for the fit: the camera fit's rule
-    (``mediapipe_landmark_weights``) with the iris landmarks at ``iris_weight``."""
+    (``mediapipe_landmark_weights``) with the iris landmarks at ``iris_weight`` and the 20 inner-lip
+    landmarks (``lip_metrics.INNER_LIP``) at ``inner_lip_weight``."""
     w = mediapipe_landmark_weights()
     w[list(IRIS_IDS)] = iris_weight
+    w[list(INNER_LIP)] = inner_lip_weight
     return w[np.asarray(landmark_ids)]
 
 

@@ -18,9 +18,8 @@ from hdtf3d.face_model.flame import FaceModel
 from hdtf3d.face_model.landmarks import vertices_to_landmarks
 from hdtf3d.face_model.loaded import FaceAssets
 from hdtf3d.fitting.camera import fit_camera
-from hdtf3d.fitting.config import KalmanGroupConfig
 from hdtf3d.fitting.identity import clip_identity
-from hdtf3d.fitting.kalman import rts_smooth, unwrap_axis_angle, wrap_axis_angle
+from hdtf3d.fitting.kalman import unwrap_axis_angle, wrap_axis_angle
 from hdtf3d.fitting.lip_metrics import lip_residual_px, lip_signal
 from hdtf3d.fitting.projection import (
     focal_from_fov,
@@ -31,7 +30,13 @@ from hdtf3d.fitting.projection import (
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
 from hdtf3d.types import EncoderCrops, FaceTrack, FlameCodes, FrameBatch
 from pipelines import stage_hook
-from pipelines.clip_landmark_fit import LandmarkStage, landmark_stage, model_points, stored_camera
+from pipelines.clip_landmark_fit import (
+    LandmarkStage,
+    landmark_stage,
+    model_points,
+    smooth_group,
+    stored_camera,
+)
 
 if TYPE_CHECKING:
     from pipelines.track import TrackConfig
@@ -159,14 +164,6 @@ def _frame_jitter(values: np.ndarray, valid: np.ndarray) -> float:
     return float(d.mean())
 
 
-def _smooth(
-    values: np.ndarray, valid: np.ndarray, cfg: KalmanGroupConfig, ts: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """RTS-smooth one group (N, D); returns (smoothed (N, D) NaN where undefined, gated (N,))."""
-    res = rts_smooth(np.asarray(values, np.float64), valid, cfg, timestamps_s=ts)
-    return res.mean, res.gated
-
-
 def _defined(values: np.ndarray) -> np.ndarray:
     return np.isfinite(values).all(axis=1)
 
@@ -189,9 +186,9 @@ def fit_and_smooth(
     ts = arrays["timestamps_s"]
     sm = config.smoothing
     with timer("smooth"):
-        expression, gated_e = _smooth(arrays["expression"], found, sm["expression"], ts)
-        expression_c, _ = _smooth(arrays["expression_coarse"], found, sm["expression"], ts)
-        jaw, gated_j = _smooth(arrays["pose_jaw"], found, sm["jaw"], ts)
+        expression, gated_e = smooth_group(arrays["expression"], found, sm["expression"], ts)
+        expression_c, _ = smooth_group(arrays["expression_coarse"], found, sm["expression"], ts)
+        jaw, gated_j = smooth_group(arrays["pose_jaw"], found, sm["jaw"], ts)
 
     data, emb = face.data, face.embedding
     image_pts = arrays["landmarks"][:, emb.landmark_ids].astype(np.float64)
@@ -232,9 +229,9 @@ def fit_and_smooth(
     else:
         with timer("smooth"):
             rot_meas = unwrap_axis_angle(np.where(fit_ok[:, None], cam.rotation, np.nan))
-            rotation, gated_r = _smooth(rot_meas, fit_ok, sm["cam_rotation"], ts)
+            rotation, gated_r = smooth_group(rot_meas, fit_ok, sm["cam_rotation"], ts)
             rotation = wrap_axis_angle(rotation)
-            translation, gated_t = _smooth(cam.translation, fit_ok, sm["cam_translation"], ts)
+            translation, gated_t = smooth_group(cam.translation, fit_ok, sm["cam_translation"], ts)
 
     camera_defined = _defined(rotation) & _defined(translation)
     # a frame without a face is usable (interpolated) only when every smoothed group bridged it

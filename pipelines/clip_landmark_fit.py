@@ -88,9 +88,10 @@ def model_points(
     return landmarks(apply_shape(bases, shape), np.nan_to_num(expression), rot)
 
 
-def _smooth(
+def smooth_group(
     values: np.ndarray, valid: np.ndarray, cfg: KalmanGroupConfig, ts: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
+    """RTS-smooth one group (N, D); returns (smoothed (N, D), NaN where undefined; gated (N,))."""
     res = rts_smooth(np.asarray(values, np.float64), valid, cfg, timestamps_s=ts)
     return res.mean, res.gated
 
@@ -139,18 +140,18 @@ def landmark_stage(
     sm = config.smoothing
     with timer("smooth"):
         rot_meas = unwrap_axis_angle(np.where(fit.ok[:, None], fit.cam_rotation, np.nan))
-        rotation, g_r = _smooth(rot_meas, fit.ok, sm["cam_rotation"], ts)
+        rotation, g_r = smooth_group(rot_meas, fit.ok, sm["cam_rotation"], ts)
         rotation = wrap_axis_angle(rotation)
-        translation, g_t = _smooth(fit.cam_translation, fit.ok, sm["cam_translation"], ts)
+        translation, g_t = smooth_group(fit.cam_translation, fit.ok, sm["cam_translation"], ts)
     with timer("fit"):  # the stored geometry is fitted under the stored (smoothed) camera
         local = refit_local(bases, fit, image_pts, weights, rotation, translation, cam0.focal_px,
                             cam0.principal_point, psi0, jaw0, lf)  # fmt: skip
     with timer("smooth"):
         fast, eyes = _fit_group(lf.response_s), _fit_group(lf.eye_response_s)
-        expression, _ = _smooth(local.expression, local.ok, fast, ts)
-        jaw, _ = _smooth(local.pose_jaw, local.ok, fast, ts)
-        eye_l, _ = _smooth(local.pose_eye_left, local.ok, eyes, ts)
-        eye_r, _ = _smooth(local.pose_eye_right, local.ok, eyes, ts)
+        expression, _ = smooth_group(local.expression, local.ok, fast, ts)
+        jaw, _ = smooth_group(local.pose_jaw, local.ok, fast, ts)
+        eye_l, _ = smooth_group(local.pose_eye_left, local.ok, eyes, ts)
+        eye_r, _ = smooth_group(local.pose_eye_right, local.ok, eyes, ts)
     # a tracked frame the fit could not reach and the smoother did not bridge keeps the prior mean
     for value, prior in ((expression, psi0), (jaw, jaw0), (eye_l, zeros), (eye_r, zeros)):
         hole = found & ~np.isfinite(value).all(1)

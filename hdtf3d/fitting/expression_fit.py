@@ -16,18 +16,18 @@ from scipy.spatial.transform import Rotation
 
 from hdtf3d.face_model import lbs
 from hdtf3d.fitting.config import LandmarkFitConfig
-from hdtf3d.fitting.landmark_basis import LandmarkBases, apply_shape
-from hdtf3d.fitting.landmark_fit import (
+from hdtf3d.fitting.landmark_basis import LandmarkBases, apply_shape, group_order, grouped_basis, permuted
+from hdtf3d.fitting.landmark_fit import refine_frames
+from hdtf3d.fitting.landmark_jacobian import linearise, system
+from hdtf3d.fitting.landmark_problem import (
     FrameState,
     Priors,
     Problem,
     add_priors,
     apply_step,
     frame_cost,
-    image_jacobian,
     log_so3,
     make_problem,
-    refine_frames,
 )
 from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import FLIP
@@ -44,6 +44,15 @@ def fit_landmark_weights(
     w[list(IRIS_IDS)] = iris_weight
     w[list(INNER_LIP)] = inner_lip_weight
     return w[np.asarray(landmark_ids)]
+
+
+def _fit_order(
+    bases: LandmarkBases, uv: np.ndarray, weights: np.ndarray
+) -> tuple[LandmarkBases, np.ndarray, np.ndarray]:
+    """Bases, landmarks ``uv (N, K, 2)`` and ``weights (K,)`` in ``group_order`` (the fit's results do
+    not depend on the landmark order; contiguous groups save copies)."""
+    order = group_order(bases.rows, bases.lbar.shape[0])
+    return permuted(bases, order), uv[:, order], np.asarray(weights)[order]
 
 
 @dataclass(frozen=True)
@@ -73,22 +82,12 @@ def shape_step(
     ``(S,)``. The frames' unknowns are eliminated (Schur complement); the step is halved until the
     joint cost (with the frames' predicted updates) decreases, at most 4 times (else beta stays)."""
     s = bases.n_shape
-    shape_t = (
-        np.ascontiguousarray(np.moveaxis(bases.lbar[..., 1 : 1 + s], 1, 0)),
-        [
-            np.ascontiguousarray(np.moveaxis(bases.q[i, idx, :, 1 : 1 + s], 1, 0))
-            for i, idx in enumerate(bases.rows)
-        ],
-    )
-    jac, wr, r, jac_s = image_jacobian(pb, st, shape_t)
-    assert jac_s is not None
-    jwt, jswt = np.swapaxes(jac * wr[..., None], 1, 2), np.swapaxes(jac_s * wr[..., None], 1, 2)
-    a = jwt @ jac
-    gx = (jwt @ r[..., None])[..., 0]
+    shape = grouped_basis(bases.lbar[..., 1 : 1 + s], bases.q[..., 1 : 1 + s], bases.rows)
+    h, g = system(pb, st, linearise(pb, st), extra=shape)
+    d = h.shape[1] - s
+    a, b, gx = h[:, :d, :d].copy(), h[:, :d, d:], g[:, :d].copy()
     add_priors(pb, st, a, gx)
-    b = jwt @ jac_s
-    c = np.sum(jswt @ jac_s, axis=0)
-    gb = np.sum((jswt @ r[..., None])[..., 0], axis=0)
+    c, gb = np.sum(h[:, d:, d:], axis=0), np.sum(g[:, d:], axis=0)
     m = st.psi.shape[0]
     ainv_b = np.linalg.solve(a, b)
     ainv_g = np.linalg.solve(a, gx[..., None])[..., 0]
@@ -125,6 +124,7 @@ def refit_local(
     """Re-fit expression, jaw and eyes of the frames of ``fit.ok`` with the camera held at
     ``rotation`` / ``translation`` (N, 3) (e.g. the smoothed camera), from ``fit``'s values, shape
     ``fit.shape``; frames where that camera is undefined are dropped (ok False)."""
+    bases, uv, weights = _fit_order(bases, uv, weights)
     n = uv.shape[0]
     ok = fit.ok & np.isfinite(rotation).all(1) & np.isfinite(translation).all(1)
     idx = np.flatnonzero(ok)
@@ -203,6 +203,7 @@ def fit_expression(
     start is needed: finite ``rotation``/``translation`` (N, 3), schema convention); weights (K,);
     psi0 (N, E) / jaw0 (N, 3) prior means (also the start); beta0 (S,) shape prior mean.
     """
+    bases, uv, weights = _fit_order(bases, uv, weights)
     n = uv.shape[0]
     e, s = bases.n_expr, bases.n_shape
     usable = np.isfinite(uv).all(-1) & (weights > 0)[None]

@@ -52,8 +52,8 @@ class LandmarkBases:
 class FrameBases:
     """``LandmarkBases`` with the clip shape beta applied: affine in psi only.
 
-    l0 (K, 3), le (K, 3, E); q0 (3, K, 3), qe (3, K, 3, E); pl, pm as in LandmarkBases; le_t
-    (3, K, E) and qe_t (per joint (3, len(rows), E)) the same bases axis-major (for the Jacobians).
+    l0 (K, 3), le (K, 3, E); q0 (3, K, 3), qe (3, K, 3, E); pl, pm as in LandmarkBases; e_groups
+    the expression bases grouped for the Jacobians (``grouped_basis``).
     """
 
     l0: np.ndarray
@@ -63,8 +63,7 @@ class FrameBases:
     pl: np.ndarray | None
     pm: np.ndarray | None
     rows: tuple[np.ndarray, ...]
-    le_t: np.ndarray
-    qe_t: list[np.ndarray]
+    e_groups: tuple[BasisGroup, ...]
 
 
 def landmark_bases(data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_expr: int) -> LandmarkBases:
@@ -97,6 +96,25 @@ def landmark_bases(data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_
     return LandmarkBases(lbar, np.stack(qs), pl, pm, tuple(rows), n_shape, n_expr)
 
 
+def group_order(rows: tuple[np.ndarray, ...], k: int) -> np.ndarray:
+    """The permutation ``(K,)`` that makes the landmarks of each ``grouped_basis`` group contiguous."""
+    key = np.zeros(k, np.int64)
+    for j, idx in enumerate(rows):
+        key[idx] |= 1 << j
+    return np.argsort(key, kind="stable")
+
+
+def permuted(b: LandmarkBases, order: np.ndarray) -> LandmarkBases:
+    """``b`` with its landmarks in ``order`` (``(K,)`` permutation): landmark i of the result is
+    landmark ``order[i]`` of ``b``."""
+    inv = np.empty_like(order)
+    inv[order] = np.arange(order.size)
+    return LandmarkBases(
+        b.lbar[order], b.q[:, order], None if b.pl is None else b.pl[order],
+        None if b.pm is None else b.pm[:, order], tuple(np.sort(inv[r]) for r in b.rows), b.n_shape, b.n_expr,
+    )  # fmt: skip
+
+
 def apply_shape(b: LandmarkBases, beta: np.ndarray) -> FrameBases:
     """Fix the clip shape ``beta (S,)``: the bases become affine in psi only."""
     s = b.n_shape
@@ -104,8 +122,35 @@ def apply_shape(b: LandmarkBases, beta: np.ndarray) -> FrameBases:
     l0 = b.lbar[..., 0] + b.lbar[..., 1 : 1 + s] @ beta
     q0 = b.q[..., 0] + b.q[..., 1 : 1 + s] @ beta
     le, qe = b.lbar[..., 1 + s :], b.q[..., 1 + s :]
-    qe_t = [np.ascontiguousarray(np.moveaxis(qe[i, idx], 1, 0)) for i, idx in enumerate(b.rows)]
-    return FrameBases(l0, le, q0, qe, b.pl, b.pm, b.rows, np.ascontiguousarray(np.moveaxis(le, 1, 0)), qe_t)
+    return FrameBases(l0, le, q0, qe, b.pl, b.pm, b.rows, grouped_basis(le, qe, b.rows))
+
+
+@dataclass(frozen=True)
+class BasisGroup:
+    """Landmarks ``ids (Kg,)`` moved by the same rotated joints ``joints`` (indices into ROT_JOINTS) and
+    their linear basis stacked ``stack (Kg, 3 + 3 len(joints), C)``: the rest part ``lbar_k``, then
+    ``q_jk`` per joint. The rows ``[A_k, A_k (R_j - I) ...]`` of a landmark times its stack are the
+    basis' image Jacobian (``hdtf3d.fitting.landmark_jacobian``)."""
+
+    ids: np.ndarray
+    joints: tuple[int, ...]
+    stack: np.ndarray
+
+
+def grouped_basis(lbar: np.ndarray, q: np.ndarray, rows: tuple[np.ndarray, ...]) -> tuple[BasisGroup, ...]:
+    """``lbar (K, 3, C)`` rest part and ``q (3, K, 3, C)`` per-joint part (``rows[j]``: the landmarks
+    joint j moves) -> one ``BasisGroup`` per set of moving joints, in increasing order of that set."""
+    k = lbar.shape[0]
+    key = np.zeros(k, np.int64)
+    for j, idx in enumerate(rows):
+        key[idx] |= 1 << j
+    groups = []
+    for value in np.unique(key):
+        ids = np.flatnonzero(key == value)  # a contiguous range in ``group_order``
+        joints = tuple(j for j in range(len(rows)) if value >> j & 1)
+        parts = [lbar[ids]] + [q[j, ids] for j in joints]
+        groups.append(BasisGroup(ids, joints, np.ascontiguousarray(np.concatenate(parts, axis=1))))
+    return tuple(groups)
 
 
 def pose_features(rot: np.ndarray) -> np.ndarray:

@@ -14,9 +14,18 @@ from hdtf3d.face_model import lbs
 from hdtf3d.face_model.flame import FaceModel
 from hdtf3d.face_model.landmarks import LandmarkEmbedding, vertices_to_landmarks
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
-from hdtf3d.fitting import landmark_fit as lf
+from hdtf3d.fitting import landmark_jacobian as lj
+from hdtf3d.fitting import landmark_problem as lp
 from hdtf3d.fitting.config import CameraConfig
-from hdtf3d.fitting.landmark_basis import apply_shape, joint_rotations, landmark_bases, landmarks
+from hdtf3d.fitting.landmark_basis import (
+    apply_shape,
+    grouped_basis,
+    joint_rotations,
+    landmark_bases,
+    landmarks,
+    pose_features,
+    rest_offsets,
+)
 from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import project_points
 from pipelines.clip_fit import StageTimer, fit_and_smooth
@@ -53,38 +62,104 @@ def test_landmark_bases_equal_the_face_model(face: FaceAssets, kind: str) -> Non
     assert np.abs(got - ref).max() < 1e-12
 
 
+def _reference_jacobians(
+    pb: lp.Problem, st: lp.FrameState, shape_dirs: tuple[np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Oracle, written the slow obvious way: the model-space derivatives of every landmark (N, 3, K, C)
+    chained through the projection. Returns jac (N, 2K, D) (step order), jac_shape (N, 2K, S), IRLS
+    weights (N, 2K), residuals (N, 2K)."""
+    fb = pb.fb
+    _, p, r = lp.project(pb, st)
+    n, k = pb.w.shape
+    e = st.psi.shape[1]
+    feat = pose_features(st.rot)
+
+    def image_rows(full: np.ndarray) -> np.ndarray:
+        z = p[..., 2]
+        zc = full[:, 2]
+        row_u = (pb.focal / z)[..., None] * (full[:, 0] - (p[..., 0] / z)[..., None] * zc)
+        row_v = (pb.focal / z)[..., None] * (full[:, 1] - (p[..., 1] / z)[..., None] * zc)
+        return np.stack([row_u, row_v], axis=2).reshape(n, 2 * k, -1)
+
+    def linear_basis(rest: np.ndarray, per_joint: np.ndarray) -> np.ndarray:  # (K, 3, C), (3, K, 3, C)
+        out = np.broadcast_to(np.moveaxis(rest, 1, 0), (n, 3, k, rest.shape[-1])).copy()
+        for i, idx in enumerate(fb.rows):
+            out[:, :, idx] += np.einsum("nxy,kyc->nxkc", st.rot[:, i] - np.eye(3), per_joint[i, idx])
+        return out
+
+    loc = np.zeros((n, 3, k, e + 9))
+    loc[..., :e] = linear_basis(fb.le, fb.qe)
+    for i, idx in enumerate(fb.rows):  # left increment of joint i: d (R_i u) = -skew(R_i u) d
+        ru = np.einsum("nxy,nky->nkx", st.rot[:, i], rest_offsets(fb, i, idx, st.psi, feat))
+        loc[:, :, idx, e + 3 * i : e + 3 * i + 3] = -np.moveaxis(lbs.skew(ru), 2, 1)
+    if fb.pl is not None and fb.pm is not None:  # pose correctives: f_i = vec(R_i - I)
+        for i in range(3):
+            for a in range(3):
+                d_feat = np.zeros((n, 27))
+                d_feat[:, 9 * i : 9 * i + 9] = (lbs.skew(np.eye(3)[a]) @ st.rot[:, i]).reshape(n, 9)
+                col = np.einsum("kxf,nf->nkx", fb.pl, d_feat)
+                for i2, idx in enumerate(fb.rows):
+                    m = np.einsum("kxf,nf->nkx", fb.pm[i2, idx], d_feat)
+                    col[:, idx] += np.einsum("nxy,nky->nkx", st.rot[:, i2] - np.eye(3), m)
+                loc[..., e + 3 * i + a] += np.moveaxis(col, 2, 1)
+    y = p - st.t[:, None, :]
+    full = np.empty((n, 3, k, 15 + e))
+    full[..., :3] = -np.moveaxis(lbs.skew(y), 2, 1)
+    full[..., 3:6] = np.eye(3)[None, :, None, :]
+    full[..., 6:] = np.einsum("nxy,nykc->nxkc", st.rc, loc)
+    shape_full = np.einsum("nxy,nykc->nxkc", st.rc, linear_basis(*shape_dirs))
+    s2 = pb.scale[:, None] ** 2
+    irls = pb.w / (1.0 + np.sum(r**2, -1) / (s2 * pb.c_mm**2)) / (s2 * np.sum(pb.w, 1, keepdims=True))
+    cols = np.r_[0:6, 6 + e : 15 + e, 6 : 6 + e]  # the step order: camera, joints, expression
+    return image_rows(full)[..., cols], image_rows(shape_full), np.repeat(irls, 2, axis=1), r.reshape(n, -1)
+
+
 @pytest.mark.parametrize("kind", ["demo", "flame_like"])
 def test_normal_equations_equal_the_jacobian_products(face: FaceAssets, kind: str) -> None:
     data, emb = (face.data, face.embedding) if kind == "demo" else _flame_like(face)
     rng = np.random.default_rng(2)
-    fb = apply_shape(landmark_bases(data, emb, 100, 50), rng.normal(0, 1, 100))
+    bases = landmark_bases(data, emb, 100, 50)
+    fb = apply_shape(bases, rng.normal(0, 1, 100))
     n, k = 3, len(emb.landmark_ids)
-    st = lf.FrameState(
+    st = lp.FrameState(
         lbs.rodrigues(rng.normal(0, 0.2, (n, 3))) @ np.diag([1.0, -1.0, -1.0]),
         np.array([0, 0, 0.6]) + rng.normal(0, 0.01, (n, 3)), rng.normal(0, 1, (n, 50)),
         lbs.rodrigues(rng.normal(0, 0.2, (n, 3, 3))),
     )  # fmt: skip
-    pri = lf.Priors(rng.normal(0, 1, (n, 50)), rng.normal(0, 0.1, (n, 3)), 0.1, 5.0, 1.0)
+    pri = lp.Priors(rng.normal(0, 1, (n, 50)), rng.normal(0, 0.1, (n, 3)), 0.1, 5.0, 1.0)
     uv, pp = rng.normal(256, 50, (n, k, 2)), np.array([256.0, 256.0])
-    pb = lf.make_problem(fb, uv, np.ones((n, k)), st, 800.0, pp, pri, 3.0)
-    h, g = lf._normal_equations(pb, st)
-    jac, _, wr, r = lf._jacobians(pb, st)
+    pb = lp.make_problem(fb, uv, rng.uniform(0.5, 2.0, (n, k)), st, 800.0, pp, pri, 3.0)
+    h, g = lj.normal_equations(pb, st)
+    jac, jac_s, wr, r = _reference_jacobians(pb, st, (bases.lbar[..., 1:101], bases.q[..., 1:101]))
     h_ref = np.einsum("nki,nkj->nij", jac * wr[..., None], jac)
     g_ref = np.einsum("nki,nk->ni", jac, wr * r)
-    lf.add_priors(pb, st, h_ref, g_ref)
+    lp.add_priors(pb, st, h_ref, g_ref)
     assert np.abs(g - g_ref).max() <= 1e-12 * np.abs(g_ref).max()
-    assert np.abs(h - h_ref).max() <= 1e-5 * np.abs(h_ref).max()  # expression block in float32
+    assert np.abs(h - h_ref).max() <= 1e-5 * np.abs(h_ref).max()  # products taken in float32
+    # the shape columns of the clip-shape step (products in float64 here): all of [J, J_s]^T W [J, J_s]
+    shape = grouped_basis(bases.lbar[..., 1:101], bases.q[..., 1:101], bases.rows)
+    h2, g2 = lj.system(pb, st, lj.linearise(pb, st), extra=shape, dtype=np.float64)
+    both = np.concatenate([jac, jac_s], axis=2)
+    h2_ref = np.einsum("nki,nkj->nij", both * wr[..., None], both)
+    assert np.abs(h2 - h2_ref).max() <= 1e-11 * np.abs(h2_ref).max()
+    assert np.abs(g2 - np.einsum("nki,nk->ni", both, wr * r)).max() <= 1e-12 * np.abs(g_ref).max()
     # the gradient is that of the cost (finite differences, quadratic loss)
     pb = dataclasses.replace(pb, c_mm=1e9)
-    _, g = lf._normal_equations(pb, st)
+    _, g = lj.normal_equations(pb, st)
     step = 1e-6
     for i in (0, 4, 10, 60, 63):
         d = np.zeros((n, g.shape[1]))
         d[:, i] = step
-        num = (lf.frame_cost(pb, lf.apply_step(st, d)) - lf.frame_cost(pb, lf.apply_step(st, -d))) / (
+        num = (lp.frame_cost(pb, lp.apply_step(st, d)) - lp.frame_cost(pb, lp.apply_step(st, -d))) / (
             4 * step
         )
         assert np.allclose(num, g[:, i], rtol=1e-5, atol=1e-6 * np.abs(g).max())
+    # with a fixed camera the camera block is pinned and the rest unchanged
+    h, g = lj.normal_equations(pb, st)
+    h3, g3 = lj.normal_equations(dataclasses.replace(pb, fixed_camera=True), st)
+    assert np.array_equal(h3[:, :6, :6], np.broadcast_to(np.eye(6), (n, 6, 6))) and not g3[:, :6].any()
+    assert not h3[:, :6, 6:].any() and np.array_equal(g3[:, 6:], g[:, 6:])
+    assert np.allclose(h3[:, 6:, 6:], h[:, 6:, 6:], rtol=0, atol=1e-5 * np.abs(h).max())
 
 
 N, SIZE, FOCAL = 90, 512, 1100.0

@@ -10,11 +10,14 @@ import os
 import queue
 import sys
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TypeVar
 
 T = TypeVar("T")
+R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,29 @@ def split_for_overlap(budget: ThreadBudget, producer_share: float = 0.25) -> Ove
     producer = max(1, round(producer_share * n))
     consumer = n - producer if n - producer >= 2 else n
     return OverlapBudget(producer=producer, consumer=consumer)
+
+
+def map_ordered(fn: Callable[[T], R], items: Sequence[T], workers: int | None = None) -> list[R]:
+    """``[fn(x) for x in items]`` on up to ``workers`` threads (default ``current().intra_op``), in
+    order; the first exception is re-raised. For numpy work that releases the GIL (batched linear
+    algebra): each item's result must not depend on which thread ran it. Run it inside
+    ``single_thread_blas`` when ``fn`` calls BLAS."""
+    n = min(len(items), workers or current().intra_op)
+    if n <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="hdtf3d-map") as pool:
+        return list(pool.map(fn, items))
+
+
+@contextmanager
+def single_thread_blas() -> Iterator[None]:
+    """BLAS (numpy's OpenBLAS / MKL) at one thread inside the block, process-wide (threadpoolctl):
+    for code that runs its own ``map_ordered`` threads, so that n threads do not each start n BLAS
+    threads."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 _DONE = object()

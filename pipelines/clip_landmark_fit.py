@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hdtf3d import threads
 from hdtf3d.face_model.loaded import FaceAssets
 from hdtf3d.fitting.camera import CameraTrack, fit_camera
 from hdtf3d.fitting.config import KalmanGroupConfig
@@ -118,7 +119,7 @@ def landmark_stage(
     emb = face.embedding
     n_shape, n_expr = arrays["shape"].shape[1], arrays["expression"].shape[1]
     mode = prior_mode(config, encoders_informative)
-    with timer("fit"):
+    with timer("fit"), threads.single_thread_blas():  # the fit runs frame batches on the budget's threads
         bases = landmark_bases(face.data, emb, n_shape, n_expr)
         if mode == "encoder":
             psi0, jaw0 = np.nan_to_num(smoothed_expression), np.nan_to_num(smoothed_jaw)
@@ -143,7 +144,7 @@ def landmark_stage(
         rotation, g_r = smooth_group(rot_meas, fit.ok, sm["cam_rotation"], ts)
         rotation = wrap_axis_angle(rotation)
         translation, g_t = smooth_group(fit.cam_translation, fit.ok, sm["cam_translation"], ts)
-    with timer("fit"):  # the stored geometry is fitted under the stored (smoothed) camera
+    with timer("fit"), threads.single_thread_blas():  # the stored geometry, under the stored camera
         local = refit_local(bases, fit, image_pts, weights, rotation, translation, cam0.focal_px,
                             cam0.principal_point, psi0, jaw0, lf)  # fmt: skip
     with timer("smooth"):

@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hdtf3d import threads
 from hdtf3d.face_model import lbs
 from hdtf3d.fitting.config import LandmarkFitConfig
 from hdtf3d.fitting.landmark_basis import LandmarkBases, apply_shape, group_order, grouped_basis, permuted
-from hdtf3d.fitting.landmark_fit import refine_frames
+from hdtf3d.fitting.landmark_fit import frame_chunks, refine_frames
 from hdtf3d.fitting.landmark_jacobian import linearise, system
 from hdtf3d.fitting.landmark_problem import (
     FrameState,
@@ -83,7 +84,13 @@ def shape_step(
     joint cost (with the frames' predicted updates) decreases, at most 4 times (else beta stays)."""
     s = bases.n_shape
     shape = grouped_basis(bases.lbar[..., 1 : 1 + s], bases.q[..., 1 : 1 + s], bases.rows)
-    h, g = system(pb, st, linearise(pb, st), extra=shape)
+
+    def part(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        sub, sst = pb.take(idx), st.take(idx)
+        return system(sub, sst, linearise(sub, sst), extra=shape)
+
+    parts = threads.map_ordered(part, frame_chunks(st.psi.shape[0]))
+    h, g = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     d = h.shape[1] - s
     a, b, gx = h[:, :d, :d].copy(), h[:, :d, d:], g[:, :d].copy()
     add_priors(pb, st, a, gx)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hdtf3d import threads
 from hdtf3d.fitting.landmark_basis import FrameBases
 from hdtf3d.fitting.landmark_jacobian import normal_equations
 from hdtf3d.fitting.landmark_problem import FrameState, Priors, Problem, apply_step, frame_cost, make_problem
@@ -38,12 +39,22 @@ def refine_frames(
     st = FrameState(state.rc.copy(), state.t.copy(), state.psi.copy(), state.rot.copy())
     pb = make_problem(fb, uv, w, st, focal, pp, priors, robust_scale_mm, fixed_camera)
     cost = np.empty(uv.shape[0])
-    for start in range(0, uv.shape[0], CHUNK):
-        idx = np.arange(start, min(start + CHUNK, uv.shape[0]))
-        sub = pb.take(idx)
-        res, cost[idx] = _refine(sub, st.take(idx), iterations)
+    chunks = frame_chunks(uv.shape[0])
+
+    def one(idx: np.ndarray) -> tuple[FrameState, np.ndarray]:
+        return _refine(pb.take(idx), st.take(idx), iterations)
+
+    for idx, (res, c) in zip(chunks, threads.map_ordered(one, chunks), strict=True):
         st.put(idx, res)
+        cost[idx] = c
     return st, cost
+
+
+def frame_chunks(n: int) -> list[np.ndarray]:
+    """Frame indices ``0..n-1`` split into batches: at most ``CHUNK`` frames, at least one batch per
+    thread of ``hdtf3d.threads.current()`` (sizes within one frame of each other)."""
+    parts = max(-(-n // CHUNK), min(threads.current().intra_op, n), 1)
+    return [a for a in np.array_split(np.arange(n), parts) if a.size]
 
 
 def _refine(pb: Problem, st: FrameState, iterations: int) -> tuple[FrameState, np.ndarray]:

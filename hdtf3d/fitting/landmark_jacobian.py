@@ -27,11 +27,13 @@ from hdtf3d.fitting.landmark_problem import RIGID, FrameState, Problem, add_prio
 
 @dataclass(frozen=True)
 class Linearisation:
-    """The data term of N frames linearised at a state (K landmarks).
+    """The data term of N frames linearised at a state (K landmarks), image rows coordinate-major
+    (axis 1: u, v), so that one frame's 2K rows are contiguous and a landmark group's rows of all
+    frames form one strided matrix.
 
-    wr (N, K, 2) IRLS weight x residual (px); sw (N, K) square roots of the IRLS weights (the
-    ``1 / (s^2 sum w)`` normalisation included); au (N, K, 2, 3) ``A_k``, the image rows per
-    model-space displacement; rigid (N, K, 2, 15) the camera (6) and joint (9) columns of the
+    wr (N, 2, K) IRLS weight x residual (px); sw (N, K) square roots of the IRLS weights (the
+    ``1 / (s^2 sum w)`` normalisation included); au (N, 2, K, 3) ``A_k``, the image rows per
+    model-space displacement; rigid (N, 2, K, 15) the camera (6) and joint (9) columns of the
     Jacobian, unweighted; rot_minus_i (N, 3, 3, 3) ``R_j - I`` of the rotated joints.
     """
 
@@ -42,9 +44,9 @@ class Linearisation:
     rot_minus_i: np.ndarray
 
 
-def _cross_rows(y: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """``cross(y, a)`` for ``y (N, K, 3)`` and the two rows ``a (N, K, 2, 3)``: ``(N, K, 2, 3)``."""
-    y0, y1, y2 = (y[..., None, i] for i in range(3))
+def _cross(y: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``cross(y, a)`` row by row: ``y (N, K, 3)``, ``a (N, 2, K, 3)`` -> ``(N, 2, K, 3)``."""
+    y0, y1, y2 = (y[:, None, :, i] for i in range(3))
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     return np.stack([y1 * a2 - y2 * a1, y2 * a0 - y0 * a2, y0 * a1 - y1 * a0], axis=-1)
 
@@ -57,27 +59,27 @@ def linearise(pb: Problem, st: FrameState) -> Linearisation:
     s2 = pb.scale[:, None] ** 2
     wk = pb.w / (1.0 + np.sum(r**2, -1) / (s2 * pb.c_mm**2)) / (s2 * np.sum(pb.w, 1, keepdims=True))
     z = p[..., 2]
-    fz = (pb.focal / z)[..., None]
-    xz, yz = (p[..., 0] / z)[..., None], (p[..., 1] / z)[..., None]
+    fz = pb.focal / z
+    xz, yz = p[..., 0] / z, p[..., 1] / z
     rc = st.rc[:, None]  # (N, 1, 3, 3)
-    au = np.empty((n, k, 2, 3))  # d (u, v) / d P @ Rc, with d u / d P = fz (1, 0, -x/z)
-    au[:, :, 0] = fz * (rc[..., 0, :] - xz * rc[..., 2, :])
-    au[:, :, 1] = fz * (rc[..., 1, :] - yz * rc[..., 2, :])
-    rigid = np.zeros((n, k, 2, RIGID))
+    au = np.empty((n, 2, k, 3))  # d (u, v) / d P @ Rc, with d u / d P = fz (1, 0, -x/z)
+    au[:, 0] = fz[..., None] * (rc[..., 0, :] - xz[..., None] * rc[..., 2, :])
+    au[:, 1] = fz[..., None] * (rc[..., 1, :] - yz[..., None] * rc[..., 2, :])
+    rigid = np.zeros((n, 2, k, RIGID))
     if not pb.fixed_camera:
-        puv = np.zeros((n, k, 2, 3))
-        puv[:, :, 0, 0] = puv[:, :, 1, 1] = fz[..., 0]
-        puv[:, :, 0, 2] = -(xz * fz)[..., 0]
-        puv[:, :, 1, 2] = -(yz * fz)[..., 0]
-        rigid[..., :3] = _cross_rows(p - st.t[:, None, :], puv)  # d/dw of exp(w) y
-        rigid[..., 3:6] = puv
+        y0, y1, y2 = (p[..., i] - st.t[:, None, i] for i in range(3))
+        # d/dw of exp(w) y: cross(y, d (u, v) / d P); d/dt: d (u, v) / d P
+        rigid[:, 0, :, 0], rigid[:, 0, :, 1], rigid[:, 0, :, 2] = -fz * y1 * xz, fz * (y2 + y0 * xz), -fz * y1
+        rigid[:, 1, :, 0], rigid[:, 1, :, 1], rigid[:, 1, :, 2] = -fz * (y1 * yz + y2), fz * y0 * yz, fz * y0
+        rigid[:, 0, :, 3], rigid[:, 0, :, 5] = fz, -fz * xz
+        rigid[:, 1, :, 4], rigid[:, 1, :, 5] = fz, -fz * yz
     feat = pose_features(st.rot) if fb.pl is not None else None
     for i, idx in enumerate(fb.rows):
         ru = rest_offsets(fb, i, idx, st.psi, feat) @ np.swapaxes(st.rot[:, i], 1, 2)
-        rigid[:, idx, :, 6 + 3 * i : 9 + 3 * i] = _cross_rows(ru, au[:, idx])
+        rigid[:, :, idx, 6 + 3 * i : 9 + 3 * i] = _cross(ru, au[:, :, idx])
     if feat is not None:
-        rigid[..., 6:] += np.einsum("nkax,nxkc->nkac", au, _local_joint_columns(pb, st))
-    return Linearisation(wk[..., None] * r, np.sqrt(wk), au, rigid, st.rot - np.eye(3))
+        rigid[..., 6:] += np.einsum("nckx,nxkd->nckd", au, _local_joint_columns(pb, st))
+    return Linearisation(np.moveaxis(wk[..., None] * r, 2, 1), np.sqrt(wk), au, rigid, st.rot - np.eye(3))
 
 
 def _select(ids: np.ndarray) -> slice | np.ndarray:
@@ -88,29 +90,33 @@ def _select(ids: np.ndarray) -> slice | np.ndarray:
 
 
 def _group_rows(lin: Linearisation, group: BasisGroup) -> np.ndarray:
-    """``[A_k, A_k (R_j - I) ...]`` of the group's landmarks, ``(N, Kg, 2, m)``."""
-    au = lin.au[:, _select(group.ids)]
+    """``[A_k, A_k (R_j - I) ...]`` of the group's landmarks, ``(N, 2, Kg, m)``."""
+    au = lin.au[:, :, _select(group.ids)]
     if not group.joints:
         return au
-    n, kg = au.shape[:2]
-    flat = au.reshape(n, 2 * kg, 3)
-    parts = [au] + [np.matmul(flat, lin.rot_minus_i[:, j]).reshape(n, kg, 2, 3) for j in group.joints]
+    n, _, kg, _ = au.shape
+    flat = np.ascontiguousarray(au).reshape(n, 2 * kg, 3)
+    parts = [au] + [np.matmul(flat, lin.rot_minus_i[:, j]).reshape(n, 2, kg, 3) for j in group.joints]
     return np.concatenate(parts, axis=-1)
 
 
-def _group_block(
-    lin: Linearisation, group: BasisGroup, stack: np.ndarray, dtype: type
-) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted image rows ``sqrt(w) J (N, Kg, 2, C)`` (``dtype``) and the gradient ``J^T W r (N, C)``
-    (float64) of the group's basis ``stack (Kg, m, C)``."""
+def _group_block(lin: Linearisation, group: BasisGroup, stack: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """The gradient ``J^T W r (N, C)`` (float64) of the group's basis ``stack (Kg, m, C)``; its
+    weighted image rows ``sqrt(w) J`` are written to ``out`` (a ``(N, 2, Kg, C)`` view) by one matmul
+    batched over the group's landmarks."""
     rows = _group_rows(lin, group)
-    n, kg = rows.shape[:2]
+    n, _, kg, m = rows.shape
     sel = _select(group.ids)
-    v = np.einsum("nkcj,nkc->nkj", rows, lin.wr[:, sel])
+    wr = lin.wr[:, :, sel, None]
+    v = rows[:, 0] * wr[:, 0] + rows[:, 1] * wr[:, 1]  # (N, Kg, m)
     grad = v.reshape(n, -1) @ stack.reshape(-1, stack.shape[-1])
-    cw = (rows * lin.sw[:, sel, None, None]).transpose(1, 0, 2, 3).reshape(kg, 2 * n, -1)
-    jw = np.matmul(cw.astype(dtype), stack.astype(dtype, copy=False))  # (Kg, 2N, C)
-    return jw.reshape(kg, n, 2, -1).transpose(1, 0, 2, 3), grad
+    cw = (rows * lin.sw[:, None, sel, None]).transpose(2, 0, 1, 3).reshape(kg, 2 * n, m)
+    target = out.transpose(2, 0, 1, 3)  # (Kg, N, 2, C): N and 2 merge (strides 2KD and KD)
+    target = np.lib.stride_tricks.as_strided(
+        target, (kg, 2 * n, out.shape[-1]), (target.strides[0], target.strides[2], target.strides[3])
+    )
+    np.matmul(cw.astype(out.dtype), stack.astype(out.dtype, copy=False), out=target)
+    return grad
 
 
 def system(
@@ -121,32 +127,26 @@ def system(
     dtype: type = np.float32,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Data-term ``H (N, C, C)`` and ``g (N, C)`` (float64; ``H``'s products taken in ``dtype``) over
-    the columns [camera 6, joints 9, expression E] (+ ``extra``'s S columns: the groups of another
-    basis, e.g. the shape, same landmark groups as the expression's)."""
+    the columns [camera 6, joints 9, expression E] (+ ``extra``'s S columns: the
+    groups of another basis, e.g. the shape, same landmark groups as the expression's)."""
     fb = pb.fb
     n, k = pb.w.shape
     groups = fb.e_groups
     e = groups[0].stack.shape[-1]
-    c = e + (0 if extra is None else extra[0].stack.shape[-1])
-    basis = np.empty((n, k, 2, c), dtype)  # rows in group order
-    grad = np.zeros((n, c))
+    c = RIGID + e + (0 if extra is None else extra[0].stack.shape[-1])
+    jw = np.empty((n, 2, k, c), dtype)  # sqrt(w) J, rows in group order
+    grad = [np.einsum("nckd,nck->nd", lin.rigid, lin.wr), np.zeros((n, c - RIGID))]
     start = 0
     for i, grp in enumerate(groups):
         stack = grp.stack if extra is None else np.concatenate([grp.stack, extra[i].stack], axis=-1)
         stop = start + grp.ids.size
-        basis[:, start:stop], g_i = _group_block(lin, grp, stack, dtype)
-        grad += g_i
+        grad[1] += _group_block(lin, grp, stack, jw[:, :, start:stop, RIGID:])
         start = stop
+    g = np.concatenate(grad, axis=1)
     order = _select(np.concatenate([grp.ids for grp in groups]))
-    rig = (lin.rigid[:, order] * lin.sw[:, order, None, None]).astype(dtype).reshape(n, 2 * k, RIGID)
-    flat = basis.reshape(n, 2 * k, c)
-    rig_t = np.swapaxes(rig, 1, 2)
-    h = np.empty((n, RIGID + c, RIGID + c))
-    h[:, :RIGID, :RIGID] = np.matmul(rig_t, rig)
-    h[:, :RIGID, RIGID:] = np.matmul(rig_t, flat)
-    h[:, RIGID:, :RIGID] = np.swapaxes(h[:, :RIGID, RIGID:], 1, 2)
-    h[:, RIGID:, RIGID:] = np.matmul(np.swapaxes(flat, 1, 2), flat)
-    return h, np.concatenate([np.einsum("nkcd,nkc->nd", lin.rigid, lin.wr), grad], axis=1)
+    jw[..., :RIGID] = lin.rigid[:, :, order] * lin.sw[:, None, order, None]
+    flat = jw.reshape(n, 2 * k, c)
+    return np.matmul(np.swapaxes(flat, 1, 2), flat).astype(np.float64), g
 
 
 def normal_equations(pb: Problem, st: FrameState) -> tuple[np.ndarray, np.ndarray]:

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from hdtf3d import threads
 from hdtf3d.assets.registry import resolve_assets
 from hdtf3d.face_model import lbs
 from hdtf3d.face_model.flame import FaceModel
@@ -19,13 +20,16 @@ from hdtf3d.fitting import landmark_problem as lp
 from hdtf3d.fitting.config import CameraConfig
 from hdtf3d.fitting.landmark_basis import (
     apply_shape,
+    group_order,
     grouped_basis,
     joint_rotations,
     landmark_bases,
     landmarks,
+    permuted,
     pose_features,
     rest_offsets,
 )
+from hdtf3d.fitting.landmark_fit import frame_chunks, refine_frames
 from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import project_points
 from pipelines.clip_fit import StageTimer, fit_and_smooth
@@ -160,6 +164,44 @@ def test_normal_equations_equal_the_jacobian_products(face: FaceAssets, kind: st
     assert np.array_equal(h3[:, :6, :6], np.broadcast_to(np.eye(6), (n, 6, 6))) and not g3[:, :6].any()
     assert not h3[:, :6, 6:].any() and np.array_equal(g3[:, 6:], g[:, 6:])
     assert np.allclose(h3[:, 6:, 6:], h[:, 6:, 6:], rtol=0, atol=1e-5 * np.abs(h).max())
+
+
+def test_fit_does_not_depend_on_landmark_order_or_threads(
+    face: FaceAssets, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The fit runs on the landmarks in ``group_order`` and on frame batches in threads: same normal
+    equations in any landmark order (to float32 rounding), bit-identical results on 1 or 2 threads."""
+    rng = np.random.default_rng(3)
+    bases = landmark_bases(face.data, face.embedding, 100, 50)
+    n, k = 40, len(face.embedding.landmark_ids)
+    st = lp.FrameState(
+        lbs.rodrigues(rng.normal(0, 0.1, (n, 3))) @ np.diag([1.0, -1.0, -1.0]),
+        np.array([0, 0, 0.6]) + rng.normal(0, 0.01, (n, 3)), rng.normal(0, 0.5, (n, 50)),
+        lbs.rodrigues(rng.normal(0, 0.05, (n, 3, 3))),
+    )  # fmt: skip
+    pri = lp.Priors(np.zeros((n, 50)), np.zeros((n, 3)), 1e-3, 1.0, 0.02)
+    uv, w, pp = rng.normal(256, 40, (n, k, 2)), rng.uniform(0.5, 2.0, (n, k)), np.array([256.0, 256.0])
+    order = group_order(bases.rows, k)
+    assert not np.array_equal(order, np.arange(k))
+    h, g = lj.normal_equations(
+        lp.make_problem(apply_shape(bases, np.zeros(100)), uv, w, st, 800.0, pp, pri, 3.0), st
+    )
+    fb_p = apply_shape(permuted(bases, order), np.zeros(100))
+    h_p, g_p = lj.normal_equations(
+        lp.make_problem(fb_p, uv[:, order], w[:, order], st, 800.0, pp, pri, 3.0), st
+    )
+    assert np.abs(g_p - g).max() <= 1e-12 * np.abs(g).max()
+    assert np.abs(h_p - h).max() <= 1e-5 * np.abs(h).max()
+    results = []
+    for count in (1, 2):
+        monkeypatch.setattr(threads, "_current", threads.ThreadBudget(intra_op=count))
+        assert len(frame_chunks(n)) == count
+        with threads.single_thread_blas():
+            results.append(refine_frames(fb_p, uv[:, order], w[:, order], st, 800.0, pp, pri, 3.0, 2))
+    (one, cost1), (two, cost2) = results
+    assert (
+        np.array_equal(cost1, cost2) and np.array_equal(one.psi, two.psi) and np.array_equal(one.rc, two.rc)
+    )
 
 
 N, SIZE, FOCAL = 90, 512, 1100.0

@@ -114,7 +114,9 @@ class LandmarkFitConfig:
         from the per-frame fit).
     shape_rounds: rounds of (per-frame fit, clip-shape Gauss-Newton step) on ``shape_frames``
         frames before every frame is fitted with the final shape (default 2; 0 keeps the prior mean).
-    shape_frames: frames, evenly spread over the fitted ones, that the shape solve uses (32).
+    shape_frames: frames, evenly spread over the fitted ones, that the shape solve uses (16: on the three
+        shared clips the lip and all-landmark figures are those of 24 or 32 frames to 0.01 % of the
+        face width, at half the fixed per-clip cost).
     iris_weight: weight of the 10 iris landmarks, which drive the eye poses (default 1.0; the face
         oval keeps the camera fit's 0.5).
     inner_lip_weight: weight of the 20 inner-lip landmarks (default 2.0, twice a mesh landmark: the
@@ -138,7 +140,7 @@ class LandmarkFitConfig:
     iterations: int = 2
     refit_iterations: int = 2
     shape_rounds: int = 2
-    shape_frames: int = 32
+    shape_frames: int = 16
     iris_weight: float = 1.0
     inner_lip_weight: float = 2.0
     response_s: float = 0.03

@@ -98,8 +98,8 @@ def shape_step(
     m = st.psi.shape[0]
     ainv_b = np.linalg.solve(a, b)
     ainv_g = np.linalg.solve(a, gx[..., None])[..., 0]
-    h_red = c - np.einsum("nis,nit->st", b, ainv_b) + lam_shape * m * np.eye(s)
-    g_red = gb - np.einsum("nis,ni->s", b, ainv_g) + lam_shape * m * (beta - beta0)
+    h_red = c - b.reshape(-1, s).T @ ainv_b.reshape(-1, s) + lam_shape * m * np.eye(s)
+    g_red = gb - b.reshape(-1, s).T @ ainv_g.reshape(-1) + lam_shape * m * (beta - beta0)
     d_beta = -np.linalg.solve(h_red, g_red)
 
     def total(bt: np.ndarray, frames: FrameState) -> float:

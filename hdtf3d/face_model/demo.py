@@ -18,10 +18,14 @@ Deterministic: the same ``canonical_face_model.obj`` gives byte-identical files.
   shared; elsewhere a smoothstep of the angle below the hinge (a narrow band between the inner
   lips at the midline, widening towards the cheeks); the rest -> neck. A jaw-open is therefore a
   real rotation of the jaw joint. Pose correctives (posedirs) are zero.
-* Shape basis (300): 3-D cosine fields cos(pi i u) cos(pi j v) cos(pi k w) over the template's
-  bounding box (u, v, w in [0, 1]) per displacement axis, ordered by frequency i+j+k (constant
-  translations left out), Gram-Schmidt orthonormalised in that order, scaled to an RMS vertex
-  displacement of 4 mm / sqrt(1 + n / 10) for component n.
+* Shape basis (300): first 60 mouth fields (lip thickness, mouth width, height and protrusion: the
+  lips' contours are fitted landmarks, and a face model whose lips are thinner or thicker than the
+  subject's cannot match the inner and the outer contour at once): cosine fields of orders 0..3 over
+  the lips' bounding box windowed by a 15 mm Gaussian at the mouth, peak displacement 2 mm; then 3-D
+  cosine fields cos(pi i u) cos(pi j v) cos(pi k w) over the template's bounding box (u, v, w in
+  [0, 1]) per displacement axis, ordered by frequency i+j+k (constant translations left out), scaled
+  to an RMS vertex displacement of 4 mm / sqrt(1 + n / 10) for the n-th of them. All Gram-Schmidt
+  orthonormalised in that order.
 * Expression basis (100): 12 named mouth/face motions first (see ``_NAMED_EXPRESSIONS``), then
   cosine fields windowed to the lower face, orthonormalised in order and scaled to a peak
   displacement of 6 mm (named) and 3 mm / sqrt(1 + n / 10) (others).
@@ -48,6 +52,8 @@ LIP_LOWER = (146, 91, 181, 84, 17, 314, 405, 321, 375, 95, 88, 178, 87, 14, 317,
 MOUTH_CORNERS = (61, 291, 78, 308)
 EAR_LOW = (93, 323)
 CHIN, UPPER_INNER_LIP, LOWER_INNER_LIP = 152, 13, 14
+MOUTH_SHAPE_ORDER = 3  # mouth identity fields: orders 0..3 -> 60 shape components first
+MOUTH_SHAPE_PEAK_M = 0.002
 BROWS = (70, 63, 105, 66, 107, 336, 296, 334, 293, 300)
 UPPER_LIDS = (159, 386)
 CHEEKS = (50, 280)
@@ -136,12 +142,15 @@ def skinning_weights(v: np.ndarray, joints: np.ndarray) -> np.ndarray:
     return w
 
 
-def _cosine_fields(v: np.ndarray, max_order: int) -> list[np.ndarray]:
-    """Displacement fields ``(V, 3)`` e_axis * cos(pi i u) cos(pi j v) cos(pi k w), ordered by i+j+k."""
-    lo, hi = v.min(0), v.max(0)
+def _cosine_fields(
+    v: np.ndarray, max_order: int, box: tuple[np.ndarray, np.ndarray] | None = None, min_order: int = 1
+) -> list[np.ndarray]:
+    """Displacement fields ``(V, 3)`` e_axis * cos(pi i u) cos(pi j v) cos(pi k w), ordered by i+j+k
+    (``min_order`` .. ``max_order``), with (u, v, w) the position in ``box`` (default: ``v``'s bounds)."""
+    lo, hi = box if box is not None else (v.min(0), v.max(0))
     u = (v - lo) / (hi - lo)
     fields = []
-    for order in range(1, max_order + 1):
+    for order in range(min_order, max_order + 1):
         for i in range(order + 1):
             for j in range(order + 1 - i):
                 k = order - i - j
@@ -166,6 +175,18 @@ def _orthonormal(fields: list[np.ndarray], count: int) -> list[np.ndarray]:
         if len(kept) == count:
             return [q.reshape(f.shape) for q in kept]
     raise ValueError(f"only {len(kept)} independent fields, need {count}")
+
+
+def _mouth_fields(v: np.ndarray, max_order: int) -> list[np.ndarray]:
+    """Identity fields of the mouth (lip thickness, mouth width and position, lip protrusion): cosine
+    fields of orders 0..max_order over the lips' bounding box (grown 30 %), windowed by a Gaussian of
+    15 mm around the mouth centre, so they move the lip contours against each other."""
+    lips = v[list(LIP_UPPER + LIP_LOWER + MOUTH_CORNERS)]
+    lo, hi = lips.min(0), lips.max(0)
+    pad = 0.15 * (hi - lo)
+    window = _gauss(v, 0.5 * (v[UPPER_INNER_LIP] + v[LOWER_INNER_LIP]), 0.015)[:, None]
+    window[468:] = 0.0  # the irises are not part of the mouth
+    return [f * window for f in _cosine_fields(v, max_order, (lo - pad, hi + pad), min_order=0)]
 
 
 def _gauss(v: np.ndarray, centre: np.ndarray, sigma: float) -> np.ndarray:
@@ -222,8 +243,13 @@ def build_demo_data(canonical_obj: Path) -> tuple[FaceModelData, LandmarkEmbeddi
     faces = np.vstack([faces, iris_triangles()])
     joints = joint_positions(v)
     weights = skinning_weights(v, joints)
-    shape = _orthonormal(_cosine_fields(v, 9), NUM_SHAPE_BASIS)
-    shapedirs = _scale(shape, lambda n: 0.004 / np.sqrt(1.0 + n / 10.0), "rms")
+    mouth = _mouth_fields(v, MOUTH_SHAPE_ORDER)
+    shape = _orthonormal(mouth + _cosine_fields(v, 9), NUM_SHAPE_BASIS)
+    n_mouth = len(mouth)
+    shapedirs = np.concatenate(
+        [_scale(shape[:n_mouth], lambda n: MOUTH_SHAPE_PEAK_M, "peak"),
+         _scale(shape[n_mouth:], lambda n: 0.004 / np.sqrt(1.0 + n / 10.0), "rms")], axis=-1,
+    )  # fmt: skip
     window = np.maximum(weights[:, 2], _gauss(v, v[CHIN], 0.05))[:, None]
     local = [f * window for f in _cosine_fields(v, 9)]
     named = _named_expressions(v, weights[:, 2])

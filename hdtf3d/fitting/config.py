@@ -120,10 +120,11 @@ class LandmarkFitConfig:
     iris_weight: weight of the 10 iris landmarks, which drive the eye poses (default 1.0; the face
         oval keeps the camera fit's 0.5).
     inner_lip_weight: weight of the 20 inner-lip landmarks (default 2.0, twice a mesh landmark: the
-        same 2:1 step as mesh vs face oval). The face model's lips cannot match both lip contours of
-        every face (lip thickness is outside the shape basis: even with priors ~0 the model's 13-14
-        opening stays ~4 px above the detected one on the demo clip), so the weights decide where that
-        error goes; the inner contour is the mouth opening the dataset is for.
+        same 2:1 step as mesh vs face oval). Where the face model's lips cannot match both lip contours
+        (a lip shape outside its shape basis), the weights decide where that error goes; the inner
+        contour is the mouth opening the dataset is for. (With the demo model's mouth shape fields,
+        1.0 raises the inner-lip error by ~0.05 % of the face width on the shared clips and leaves the
+        all-landmark error unchanged.)
     response_s: response time (s) of the constant-velocity RTS smoother of the fitted expression and
         jaw (default 0.03: lip motion at 25-30 fps survives, frame-to-frame jitter is damped). No
         outlier gate: the robust fit already discounts bad landmarks.

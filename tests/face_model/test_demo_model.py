@@ -94,8 +94,14 @@ def test_eye_rotation_moves_only_iris(demo: FaceModelData) -> None:
 
 
 def test_bases_are_smooth_and_sized(demo: FaceModelData) -> None:
-    rms = np.sqrt((np.linalg.norm(demo.shapedirs, axis=1) ** 2).mean(0))
-    np.testing.assert_allclose(rms[0], 0.004, rtol=1e-5)
+    mag = np.linalg.norm(demo.shapedirs, axis=1)  # (V, 300)
+    n_mouth = 60
+    np.testing.assert_allclose(mag[:, :n_mouth].max(0), 0.002, rtol=1e-5)  # mouth fields: peak 2 mm
+    rms = np.sqrt((mag**2).mean(0))
+    np.testing.assert_allclose(rms[n_mouth], 0.004, rtol=1e-5)
+    # the mouth fields move the lips, not the forehead or the irises
+    lips = [0, 13, 14, 17, 61, 291]
+    assert (mag[lips, :n_mouth].max(0) > 10 * mag[[10, 151, *range(468, 478)], :n_mouth].max(0)).all()
     peak = np.linalg.norm(demo.exprdirs, axis=1).max(0)
     np.testing.assert_allclose(peak[:12], 0.006, rtol=1e-5)
     # the first expression component moves the lips apart: lower lip down, upper lip up

@@ -27,11 +27,16 @@ def _fit(bench: Workbench, name: str, enabled: bool) -> tuple[Any, float, int]:
 
 
 def run(bench: Workbench) -> FamilyResult:
-    """Landmark fit stage cost (fit + smooth with the stage on minus off) and the lip figures."""
+    """Landmark fit stage cost (fit + smooth with the stage on minus off, fastest of ``repeats``
+    alternating runs each) and the lip figures."""
     res = FamilyResult("landmark_fit", "6. landmark fit (expression, jaw, eyes, shape)")
-    on, t_on, n = _fit(bench, "512", True)
-    off, t_off, _ = _fit(bench, "512", False)
-    stage_ms = per_frame_ms(t_on - t_off, n)
+    t_on, t_off = [], []
+    for _ in range(max(1, bench.settings.repeats)):  # alternating, fastest of each kept
+        on, seconds, n = _fit(bench, "512", True)
+        t_on.append(seconds)
+        off, seconds, _ = _fit(bench, "512", False)
+        t_off.append(seconds)
+    stage_ms = per_frame_ms(min(t_on) - min(t_off), n)
     res.rows.append(goal_row("landmark fit stage (fit+smooth on - off)", stage_ms, "ms/frame", "<=", 5.0))
     lip, lip_off = on.stats["lip"], off.stats["lip"]
     res.rows.append(goal_row("inner-lip opening r, model vs detected", lip["lip_r"], "1", ">=", 0.95))

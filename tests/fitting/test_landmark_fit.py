@@ -26,8 +26,6 @@ from hdtf3d.fitting.landmark_basis import (
     landmark_bases,
     landmarks,
     permuted,
-    pose_features,
-    rest_offsets,
 )
 from hdtf3d.fitting.landmark_fit import frame_chunks, refine_frames
 from hdtf3d.fitting.lip_metrics import INNER_LIP
@@ -70,13 +68,12 @@ def _reference_jacobians(
     pb: lp.Problem, st: lp.FrameState, shape_dirs: tuple[np.ndarray, np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Oracle, written the slow obvious way: the model-space derivatives of every landmark (N, 3, K, C)
-    chained through the projection. Returns jac (N, 2K, D) (step order), jac_shape (N, 2K, S), IRLS
-    weights (N, 2K), residuals (N, 2K)."""
+    (the joints' by central differences) chained through the projection. Returns jac (N, 2K, D)
+    (step order), jac_shape (N, 2K, S), IRLS weights (N, 2K), residuals (N, 2K)."""
     fb = pb.fb
     _, p, r = lp.project(pb, st)
     n, k = pb.w.shape
     e = st.psi.shape[1]
-    feat = pose_features(st.rot)
 
     def image_rows(full: np.ndarray) -> np.ndarray:
         z = p[..., 2]
@@ -93,19 +90,15 @@ def _reference_jacobians(
 
     loc = np.zeros((n, 3, k, e + 9))
     loc[..., :e] = linear_basis(fb.le, fb.qe)
-    for i, idx in enumerate(fb.rows):  # left increment of joint i: d (R_i u) = -skew(R_i u) d
-        ru = np.einsum("nxy,nky->nkx", st.rot[:, i], rest_offsets(fb, i, idx, st.psi, feat))
-        loc[:, :, idx, e + 3 * i : e + 3 * i + 3] = -np.moveaxis(lbs.skew(ru), 2, 1)
-    if fb.pl is not None and fb.pm is not None:  # pose correctives: f_i = vec(R_i - I)
-        for i in range(3):
-            for a in range(3):
-                d_feat = np.zeros((n, 27))
-                d_feat[:, 9 * i : 9 * i + 9] = (lbs.skew(np.eye(3)[a]) @ st.rot[:, i]).reshape(n, 9)
-                col = np.einsum("kxf,nf->nkx", fb.pl, d_feat)
-                for i2, idx in enumerate(fb.rows):
-                    m = np.einsum("kxf,nf->nkx", fb.pm[i2, idx], d_feat)
-                    col[:, idx] += np.einsum("nxy,nky->nkx", st.rot[:, i2] - np.eye(3), m)
-                loc[..., e + 3 * i + a] += np.moveaxis(col, 2, 1)
+    step = 1e-5  # joints (pose correctives included): central differences of the posed landmarks
+    for i in range(3):
+        for a in range(3):
+            moved = []
+            for sign in (1.0, -1.0):
+                rot = st.rot.copy()
+                rot[:, i] = lbs.rodrigues(np.tile(sign * step * np.eye(3)[a], (n, 1))) @ st.rot[:, i]
+                moved.append(landmarks(fb, st.psi, rot))
+            loc[..., e + 3 * i + a] = np.moveaxis((moved[0] - moved[1]) / (2 * step), 2, 1)
     y = p - st.t[:, None, :]
     full = np.empty((n, 3, k, 15 + e))
     full[..., :3] = -np.moveaxis(lbs.skew(y), 2, 1)
@@ -138,15 +131,15 @@ def test_normal_equations_equal_the_jacobian_products(face: FaceAssets, kind: st
     h_ref = np.einsum("nki,nkj->nij", jac * wr[..., None], jac)
     g_ref = np.einsum("nki,nk->ni", jac, wr * r)
     lp.add_priors(pb, st, h_ref, g_ref)
-    assert np.abs(g - g_ref).max() <= 1e-12 * np.abs(g_ref).max()
+    assert np.abs(g - g_ref).max() <= 1e-8 * np.abs(g_ref).max()  # the oracle's differences
     assert np.abs(h - h_ref).max() <= 1e-5 * np.abs(h_ref).max()  # products taken in float32
     # the shape columns of the clip-shape step (products in float64 here): all of [J, J_s]^T W [J, J_s]
     shape = grouped_basis(bases.lbar[..., 1:101], bases.q[..., 1:101], bases.rows)
     h2, g2 = lj.system(pb, st, lj.linearise(pb, st), extra=shape, dtype=np.float64)
     both = np.concatenate([jac, jac_s], axis=2)
     h2_ref = np.einsum("nki,nkj->nij", both * wr[..., None], both)
-    assert np.abs(h2 - h2_ref).max() <= 1e-11 * np.abs(h2_ref).max()
-    assert np.abs(g2 - np.einsum("nki,nk->ni", both, wr * r)).max() <= 1e-12 * np.abs(g_ref).max()
+    assert np.abs(h2 - h2_ref).max() <= 1e-8 * np.abs(h2_ref).max()
+    assert np.abs(g2 - np.einsum("nki,nk->ni", both, wr * r)).max() <= 1e-8 * np.abs(g_ref).max()
     # the gradient is that of the cost (finite differences, quadratic loss)
     pb = dataclasses.replace(pb, c_mm=1e9)
     _, g = lj.normal_equations(pb, st)

@@ -202,7 +202,7 @@ N, SIZE, FOCAL = 90, 512, 1100.0
 
 def test_synthetic_clip_is_recovered(face: FaceAssets) -> None:
     """Known shape, expression, jaw, eyes, camera (focal given); 0.3 px landmark noise; 4 dropped
-    frames. Tolerances: inner-lip vertices 1.5 mm median / 3 mm p95 in 3-D (after a per-frame
+    frames. Tolerances: inner-lip vertices 0.8 mm median / 1.5 mm p95 in 3-D (after a per-frame
     similarity on the whole face), projected lips 0.5 px median, lip opening r > 0.95, eyes 2 deg."""
     rng = np.random.default_rng(5)
     t = np.arange(N) / 25.0
@@ -252,8 +252,9 @@ def test_synthetic_clip_is_recovered(face: FaceAssets) -> None:
     # after one similarity transform per frame, estimated on the whole face
     aligned = _similarity_align(got[:, :468], verts[:, :468])
     err_mm = 1000 * np.linalg.norm(aligned[:, lips] - verts[:, lips], axis=-1)
-    # measured 1.3 mm median (x 0.3, y 0.7, z 1.0): depth along the view axis is the weakest direction
-    assert np.median(err_mm) < 1.5 and np.percentile(err_mm, 95) < 3.0
+    # measured 0.50 mm median, 1.09 mm p95 (x 0.10, y 0.09, z 0.46): depth along the view axis is the
+    # weakest direction
+    assert np.median(err_mm) < 0.8 and np.percentile(err_mm, 95) < 1.5
     opening = lambda v: np.linalg.norm(v[:, 13] - v[:, 14], axis=-1)  # noqa: E731
     assert np.corrcoef(opening(got), opening(verts))[0, 1] > 0.95
     proj = project_points(got, c["cam_rotation"], c["cam_translation"], float(c["focal_px"][0]),

@@ -204,11 +204,11 @@ def fit_and_smooth(
     if config.landmark_fit.enabled:
         stage = landmark_stage(arrays, image_size, face, config, encoders_informative, expression, jaw,
                                seed, seed_focal, timer)  # fmt: skip
-        identity_shape = stage.shape
-        expression, jaw = stage.expression, stage.pose_jaw
+        identity_shape = stage.stored.shape
+        expression, jaw = stage.stored.expression, stage.stored.pose_jaw
         gated_e, gated_j = np.zeros(n, bool), np.zeros(n, bool)
-        model_pts = model_points(stage.bases, identity_shape, expression, jaw, stage.pose_eye_left,
-                                 stage.pose_eye_right)  # fmt: skip
+        model_pts = model_points(stage.bases, identity_shape, expression, jaw, stage.stored.pose_eye_left,
+                                 stage.stored.pose_eye_right)  # fmt: skip
         cam = stored_camera(stage, model_pts, image_pts, weights, config)
     else:
         with timer("fit"):
@@ -224,7 +224,7 @@ def fit_and_smooth(
     fit_ok = found & cam.ok
 
     if stage is not None:
-        rotation, translation = stage.cam_rotation, stage.cam_translation
+        rotation, translation = stage.stored.cam_rotation, stage.stored.cam_translation
         gated_r, gated_t = stage.gated_rotation, stage.gated_translation
     else:
         with timer("smooth"):
@@ -240,8 +240,8 @@ def fit_and_smooth(
     low_conf = found & (gated | ~cam.ok | (arrays["confidence"] < config.perception.min_presence))
     posed = found | interpolated
     zeros3 = np.where(posed[:, None], np.zeros((n, 3)), np.nan)  # EMOCA predicts no neck/eye pose
-    eye_l = zeros3 if stage is None else np.where(posed[:, None], stage.pose_eye_left, np.nan)
-    eye_r = zeros3 if stage is None else np.where(posed[:, None], stage.pose_eye_right, np.nan)
+    eye_l = zeros3 if stage is None else np.where(posed[:, None], stage.stored.pose_eye_left, np.nan)
+    eye_r = zeros3 if stage is None else np.where(posed[:, None], stage.stored.pose_eye_right, np.nan)
     cam_rows = camera_defined & posed
     cam_weak_full = np.full((n, 3), np.nan)
     if cam_rows.any():
@@ -271,9 +271,9 @@ def fit_and_smooth(
         "low_confidence": low_conf,
     }
     ok_res = cam.residual_px[fit_ok]
-    raw = (
-        (arrays["expression"], arrays["pose_jaw"]) if stage is None else (stage.raw_expression, stage.raw_jaw)
-    )
+    raw = (arrays["expression"], arrays["pose_jaw"])
+    if stage is not None:
+        raw = (stage.raw.expression, stage.raw.pose_jaw)
     motion = np.concatenate(raw, axis=1)
     motion_s = np.concatenate([expression, jaw], axis=1)
     stats = {

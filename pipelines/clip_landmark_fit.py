@@ -10,7 +10,7 @@ eyes under the smoothed camera) -> light RTS smoothing of those (``response_s``,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -19,7 +19,13 @@ from hdtf3d import threads
 from hdtf3d.face_model.loaded import FaceAssets
 from hdtf3d.fitting.camera import CameraTrack, fit_camera
 from hdtf3d.fitting.config import KalmanGroupConfig
-from hdtf3d.fitting.expression_fit import ExpressionFit, fit_expression, fit_landmark_weights, refit_local
+from hdtf3d.fitting.expression_fit import (
+    ExpressionFit,
+    FitData,
+    fit_expression,
+    fit_landmark_weights,
+    refit_local,
+)
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import cv_process_std, rts_smooth, unwrap_axis_angle, wrap_axis_angle
 from hdtf3d.fitting.landmark_basis import (
@@ -41,27 +47,20 @@ if TYPE_CHECKING:
 class LandmarkStage:
     """Smoothed fitted geometry of a clip (N frames) and what the metadata records.
 
-    shape (S,) clip beta; expression (N, E), pose_jaw / pose_eye_left / pose_eye_right (N, 3),
-    cam_rotation / cam_translation (N, 3) the smoothed camera they were fitted under; all NaN where
-    the smoother has no value; raw_expression / raw_jaw the per-frame values before that last
-    smoothing; gated_rotation / gated_translation (N,) the camera smoother gated the
-    frame; fit the raw per-frame fit; start_camera the rigid start (its focal is the clip's); info:
-    metadata ``expression_fit`` (source, prior mode, cost).
+    bases: the clip's landmark bases; stored: the stored values (clip shape, smoothed expression,
+    jaw and eye poses, NaN where the smoother has no value; the smoothed camera they were fitted
+    under; ``ok`` / ``cost`` of the re-fit); raw: that re-fit before its light smoothing; fit: the
+    per-frame fit (camera free); gated_rotation / gated_translation (N,) the camera smoother gated
+    the frame; start_camera the rigid start (its focal is the clip's); info: metadata
+    ``expression_fit`` (source, prior mode, cost).
     """
 
     bases: LandmarkBases
-    shape: np.ndarray
-    expression: np.ndarray
-    pose_jaw: np.ndarray
-    pose_eye_left: np.ndarray
-    pose_eye_right: np.ndarray
-    cam_rotation: np.ndarray
-    cam_translation: np.ndarray
+    stored: ExpressionFit
+    raw: ExpressionFit
+    fit: ExpressionFit
     gated_rotation: np.ndarray
     gated_translation: np.ndarray
-    raw_expression: np.ndarray
-    raw_jaw: np.ndarray
-    fit: ExpressionFit
     start_camera: CameraTrack
     info: dict[str, Any]
 
@@ -134,10 +133,8 @@ def landmark_stage(
             config.camera, seed_translation=seed_translation, seed_focal_px=seed_focal,
         )  # fmt: skip
         weights = fit_landmark_weights(emb.landmark_ids, lf.iris_weight, lf.inner_lip_weight)
-        fit = fit_expression(
-            bases, image_pts, found & cam0.ok, weights,
-            cam0.rotation, cam0.translation, cam0.focal_px, cam0.principal_point, psi0, jaw0, beta0, lf,
-        )  # fmt: skip
+        data = FitData(image_pts, weights, cam0.focal_px, cam0.principal_point, psi0, jaw0, beta0)
+        fit = fit_expression(bases, data, found & cam0.ok, cam0.rotation, cam0.translation, lf)
     sm = config.smoothing
     with timer("smooth"):
         rot_meas = unwrap_axis_angle(np.where(fit.ok[:, None], fit.cam_rotation, np.nan))
@@ -145,8 +142,7 @@ def landmark_stage(
         rotation = wrap_axis_angle(rotation)
         translation, g_t = smooth_group(fit.cam_translation, fit.ok, sm["cam_translation"], ts)
     with timer("fit"), threads.single_thread_blas():  # the stored geometry, under the stored camera
-        local = refit_local(bases, fit, image_pts, weights, rotation, translation, cam0.focal_px,
-                            cam0.principal_point, psi0, jaw0, lf)  # fmt: skip
+        local = refit_local(bases, fit, data, rotation, translation, lf)
     with timer("smooth"):
         fast, eyes = _fit_group(lf.response_s), _fit_group(lf.eye_response_s)
         expression, _ = smooth_group(local.expression, local.ok, fast, ts)
@@ -169,10 +165,9 @@ def landmark_stage(
         "cost_median_mm2": float(np.median(cost)) if cost.size else float("nan"),
         "landmarks": int(len(emb.landmark_ids)),
     }
-    return LandmarkStage(
-        bases, fit.shape, expression, jaw, eye_l, eye_r, rotation, translation, g_r, g_t,
-        local.expression, local.pose_jaw, fit, cam0, info,
-    )  # fmt: skip
+    stored = replace(local, expression=expression, pose_jaw=jaw, pose_eye_left=eye_l, pose_eye_right=eye_r,
+                     cam_rotation=rotation, cam_translation=translation)  # fmt: skip
+    return LandmarkStage(bases, stored, local, fit, g_r, g_t, cam0, info)
 
 
 def _fit_group(response_s: float) -> KalmanGroupConfig:
@@ -191,15 +186,13 @@ def stored_camera(
     """The ``CameraTrack`` of the stored camera: the smoothed camera, its residual against the stored
     geometry (RMS over the landmarks of non-zero camera weight, px) and ``ok`` where the per-frame fit
     ran and that residual is within the camera fit's gate (``CameraConfig.residual_gate``)."""
-    cam0 = stage.start_camera
+    cam0, rot, trans = stage.start_camera, stage.stored.cam_rotation, stage.stored.cam_translation
     n = model_pts.shape[0]
-    defined = (
-        stage.fit.ok & np.isfinite(stage.cam_rotation).all(1) & np.isfinite(stage.cam_translation).all(1)
-    )
+    defined = stage.fit.ok & np.isfinite(rot).all(1) & np.isfinite(trans).all(1)
     residual = np.full(n, np.nan)
     if defined.any():
-        px = project_points(model_pts[defined], stage.cam_rotation[defined], stage.cam_translation[defined],
-                            cam0.focal_px, cam0.principal_point)  # fmt: skip
+        px = project_points(model_pts[defined], rot[defined], trans[defined], cam0.focal_px,
+                            cam0.principal_point)  # fmt: skip
         used = (weights > 0)[None] & np.isfinite(image_pts[defined]).all(-1)
         err = np.where(used, np.sum((px - np.nan_to_num(image_pts[defined])) ** 2, -1), 0.0)
         residual[defined] = np.sqrt(err.sum(1) / np.maximum(used.sum(1), 1))
@@ -210,8 +203,8 @@ def stored_camera(
         diag = np.linalg.norm(hi - lo, axis=1)
     ok = defined & (np.nan_to_num(residual, nan=np.inf) <= config.camera.residual_gate * diag)
     return CameraTrack(
-        stage.cam_rotation,
-        stage.cam_translation,
+        rot,
+        trans,
         cam0.focal_px,
         cam0.principal_point,
         residual,

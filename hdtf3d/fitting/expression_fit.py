@@ -47,13 +47,34 @@ def fit_landmark_weights(
     return w[np.asarray(landmark_ids)]
 
 
-def _fit_order(
-    bases: LandmarkBases, uv: np.ndarray, weights: np.ndarray
-) -> tuple[LandmarkBases, np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class FitData:
+    """What a clip is fitted to (N frames, K landmarks of the embedding), and the priors' means.
+
+    uv (N, K, 2) detected landmarks px (NaN where missing); weights (K,) landmark weights
+    (``fit_landmark_weights``); focal_px, principal_point (2,) the clip's intrinsics; psi0 (N, E) /
+    jaw0 (N, 3) prior means (and the start) of expression and jaw; beta0 (S,) the shape prior mean.
+    """
+
+    uv: np.ndarray
+    weights: np.ndarray
+    focal_px: float
+    principal_point: np.ndarray
+    psi0: np.ndarray
+    jaw0: np.ndarray
+    beta0: np.ndarray
+
+    def priors(self, idx: np.ndarray, config: LandmarkFitConfig) -> Priors:
+        """The per-frame fit's priors of frames ``idx``."""
+        return Priors(np.asarray(self.psi0[idx], np.float64), np.asarray(self.jaw0[idx], np.float64),
+                      config.lam_expression, config.lam_jaw, config.lam_eyes)  # fmt: skip
+
+
+def _fit_order(bases: LandmarkBases, data: FitData) -> tuple[LandmarkBases, np.ndarray, np.ndarray]:
     """Bases, landmarks ``uv (N, K, 2)`` and ``weights (K,)`` in ``group_order`` (the fit's results do
     not depend on the landmark order; contiguous groups save copies)."""
     order = group_order(bases.rows, bases.lbar.shape[0])
-    return permuted(bases, order), uv[:, order], np.asarray(weights)[order]
+    return permuted(bases, order), data.uv[:, order], np.asarray(data.weights)[order]
 
 
 @dataclass(frozen=True)
@@ -118,20 +139,15 @@ def shape_step(
 def refit_local(
     bases: LandmarkBases,
     fit: ExpressionFit,
-    uv: np.ndarray,
-    weights: np.ndarray,
+    data: FitData,
     rotation: np.ndarray,
     translation: np.ndarray,
-    focal_px: float,
-    principal_point: np.ndarray,
-    psi0: np.ndarray,
-    jaw0: np.ndarray,
     config: LandmarkFitConfig,
 ) -> ExpressionFit:
     """Re-fit expression, jaw and eyes of the frames of ``fit.ok`` with the camera held at
     ``rotation`` / ``translation`` (N, 3) (e.g. the smoothed camera), from ``fit``'s values, shape
     ``fit.shape``; frames where that camera is undefined are dropped (ok False)."""
-    bases, uv, weights = _fit_order(bases, uv, weights)
+    bases, uv, weights = _fit_order(bases, data)
     n = uv.shape[0]
     ok = fit.ok & np.isfinite(rotation).all(1) & np.isfinite(translation).all(1)
     idx = np.flatnonzero(ok)
@@ -154,17 +170,11 @@ def refit_local(
             fit.expression[idx].copy(),
             np.stack([lbs.rodrigues(x[idx]) for x in joints], 1),
         )
-        priors = Priors(
-            np.asarray(psi0[idx], np.float64),
-            np.asarray(jaw0[idx], np.float64),
-            config.lam_expression,
-            config.lam_jaw,
-            config.lam_eyes,
-        )
         st, cost = refine_frames(
             apply_shape(bases, fit.shape), np.where(usable[..., None], uv[idx], 0.0),
-            np.where(usable, weights[None], 0.0), st, focal_px, np.asarray(principal_point, np.float64),
-            priors, config.robust_scale_mm, config.refit_iterations, fixed_camera=True,
+            np.where(usable, weights[None], 0.0), st, data.focal_px,
+            np.asarray(data.principal_point, np.float64), data.priors(idx, config), config.robust_scale_mm,
+            config.refit_iterations, fixed_camera=True,
         )  # fmt: skip
         theta = log_so3(st.rot)
         for key, value in (
@@ -192,25 +202,17 @@ def refit_local(
 
 def fit_expression(
     bases: LandmarkBases,
-    uv: np.ndarray,
+    data: FitData,
     valid: np.ndarray,
-    weights: np.ndarray,
     rotation: np.ndarray,
     translation: np.ndarray,
-    focal_px: float,
-    principal_point: np.ndarray,
-    psi0: np.ndarray,
-    jaw0: np.ndarray,
-    beta0: np.ndarray,
     config: LandmarkFitConfig,
 ) -> ExpressionFit:
-    """Fit the clip.
-
-    uv (N, K, 2) detected landmarks of the embedding (px); valid (N,) frames to fit (a camera
-    start is needed: finite ``rotation``/``translation`` (N, 3), schema convention); weights (K,);
-    psi0 (N, E) / jaw0 (N, 3) prior means (also the start); beta0 (S,) shape prior mean.
-    """
-    bases, uv, weights = _fit_order(bases, uv, weights)
+    """Fit the clip to ``data``: valid (N,) frames to fit (a camera start is needed: finite
+    ``rotation``/``translation`` (N, 3), schema convention)."""
+    bases, uv, weights = _fit_order(bases, data)
+    psi0, jaw0 = data.psi0, data.jaw0
+    focal_px, principal_point = data.focal_px, data.principal_point
     n = uv.shape[0]
     e, s = bases.n_expr, bases.n_shape
     usable = np.isfinite(uv).all(-1) & (weights > 0)[None]
@@ -224,7 +226,7 @@ def fit_expression(
     )
     idx = np.flatnonzero(ok)
     nan3 = np.full((n, 3), np.nan)
-    beta0 = np.asarray(beta0, np.float64).reshape(s)
+    beta0 = np.asarray(data.beta0, np.float64).reshape(s)
     if idx.size == 0:
         return ExpressionFit(
             beta0.copy(),
@@ -246,13 +248,7 @@ def fit_expression(
         np.asarray(psi0[idx], np.float64).copy(),
         np.stack([lbs.rodrigues(jaw0[idx]), eye, eye.copy()], 1),
     )
-    priors = Priors(
-        np.asarray(psi0[idx], np.float64),
-        np.asarray(jaw0[idx], np.float64),
-        config.lam_expression,
-        config.lam_jaw,
-        config.lam_eyes,
-    )
+    priors = data.priors(idx, config)
     beta = beta0.copy()
     pp = np.asarray(principal_point, np.float64)
     sub = np.unique(np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int))

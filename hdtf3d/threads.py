@@ -93,23 +93,31 @@ def split_for_overlap(budget: ThreadBudget, producer_share: float = 0.25) -> Ove
 def map_ordered(fn: Callable[[T], R], items: Sequence[T], workers: int | None = None) -> list[R]:
     """``[fn(x) for x in items]`` on up to ``workers`` threads (default ``current().intra_op``), in
     order; the first exception is re-raised. For numpy work that releases the GIL (batched linear
-    algebra): each item's result must not depend on which thread ran it. Run it inside
-    ``single_thread_blas`` when ``fn`` calls BLAS."""
+    algebra): each item's result must not depend on which thread ran it. BLAS runs at one thread
+    meanwhile (``single_thread_blas``), however many threads map: n threads do not each start n BLAS
+    threads, and a multi-threaded BLAS call (whose rounding depends on its thread count) never runs,
+    so the results do not depend on the thread budget."""
     n = min(len(items), workers or current().intra_op)
-    if n <= 1:
-        return [fn(x) for x in items]
-    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="hdtf3d-map") as pool:
-        return list(pool.map(fn, items))
+    with single_thread_blas():
+        if n <= 1:
+            return [fn(x) for x in items]
+        with ThreadPoolExecutor(max_workers=n, thread_name_prefix="hdtf3d-map") as pool:
+            return list(pool.map(fn, items))
+
+
+_blas: list[object] = []  # the threadpoolctl controller, made once (it scans the loaded libraries)
 
 
 @contextmanager
 def single_thread_blas() -> Iterator[None]:
-    """BLAS (numpy's OpenBLAS / MKL) at one thread inside the block, process-wide (threadpoolctl):
-    for code that runs its own ``map_ordered`` threads, so that n threads do not each start n BLAS
-    threads."""
-    from threadpoolctl import threadpool_limits
+    """BLAS (numpy's OpenBLAS / MKL) at one thread inside the block, process-wide (threadpoolctl)."""
+    from threadpoolctl import ThreadpoolController
 
-    with threadpool_limits(limits=1, user_api="blas"):
+    if not _blas:
+        _blas.append(ThreadpoolController())
+    controller = _blas[0]
+    assert isinstance(controller, ThreadpoolController)
+    with controller.limit(limits=1, user_api="blas"):
         yield
 
 

@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hdtf3d import threads
 from hdtf3d.face_model.loaded import FaceAssets
 from hdtf3d.fitting.camera import CameraTrack, fit_camera
 from hdtf3d.fitting.config import KalmanGroupConfig
@@ -118,7 +117,7 @@ def landmark_stage(
     emb = face.embedding
     n_shape, n_expr = arrays["shape"].shape[1], arrays["expression"].shape[1]
     mode = prior_mode(config, encoders_informative)
-    with timer("fit"), threads.single_thread_blas():  # the fit runs frame batches on the budget's threads
+    with timer("fit"):
         bases = landmark_bases(face.data, emb, n_shape, n_expr)
         if mode == "encoder":
             psi0, jaw0 = np.nan_to_num(smoothed_expression), np.nan_to_num(smoothed_jaw)
@@ -141,7 +140,7 @@ def landmark_stage(
         rotation, g_r = smooth_group(rot_meas, fit.ok, sm["cam_rotation"], ts)
         rotation = wrap_axis_angle(rotation)
         translation, g_t = smooth_group(fit.cam_translation, fit.ok, sm["cam_translation"], ts)
-    with timer("fit"), threads.single_thread_blas():  # the stored geometry, under the stored camera
+    with timer("fit"):  # the stored geometry is fitted under the stored (smoothed) camera
         local = refit_local(bases, fit, data, rotation, translation, lf)
     with timer("smooth"):
         fast, eyes = _fit_group(lf.response_s), _fit_group(lf.eye_response_s)

@@ -1,7 +1,8 @@
 """Per-frame fit of expression, jaw, eyes and camera to the 2D landmarks: batched robust Levenberg-Marquardt.
 
-The problem (unknowns, cost, priors) is ``hdtf3d.fitting.landmark_problem``; its exact Gauss-Newton
-normal equations are ``hdtf3d.fitting.landmark_jacobian``. All frames of a batch share every numpy
+The problem (unknowns, cost, priors) is ``hdtf3d.fitting.landmark_problem``; its Gauss-Newton normal
+equations (exact Jacobians; ``H`` accumulated in float32) are ``hdtf3d.fitting.landmark_jacobian``.
+All frames of a batch share every numpy
 operation; each frame has its own LM damping and keeps a step only when its cost decreases.
 """
 
@@ -15,7 +16,8 @@ from hdtf3d.fitting.landmark_jacobian import normal_equations
 from hdtf3d.fitting.landmark_problem import FrameState, Priors, Problem, apply_step, frame_cost, make_problem
 
 _TOL = 1e-4  # relative cost decrease below which a frame counts as converged
-CHUNK = 64  # frames per numpy batch (bounds memory: ~CHUNK * K * (E + 15) * 16 bytes)
+CHUNK = 32  # frames per numpy batch at most
+MIN_BATCH = 8  # frames per batch at least when a short input is split (see frame_chunks)
 
 
 def refine_frames(
@@ -30,8 +32,9 @@ def refine_frames(
     iterations: int,
     fixed_camera: bool = False,
 ) -> tuple[FrameState, np.ndarray]:
-    """Levenberg-Marquardt on all frames from ``state``, ``CHUNK`` frames per numpy batch
-    (``fixed_camera``: the camera of ``state`` is kept, only expression, jaw and eyes move).
+    """Levenberg-Marquardt on all frames from ``state``, in batches of ``frame_chunks`` spread over the
+    threads of ``hdtf3d.threads.current()`` (``fixed_camera``: the camera of ``state`` is kept, only
+    expression, jaw and eyes move).
 
     uv (N, K, 2) detected landmarks (px), w (N, K) weights (0 = unused; every frame needs some),
     focal px, pp (2,). Returns the refined state and the per-frame cost ``(N,)``.
@@ -51,9 +54,12 @@ def refine_frames(
 
 
 def frame_chunks(n: int) -> list[np.ndarray]:
-    """Frame indices ``0..n-1`` split into batches: at most ``CHUNK`` frames, at least one batch per
-    thread of ``hdtf3d.threads.current()`` (sizes within one frame of each other)."""
-    parts = max(-(-n // CHUNK), min(threads.current().intra_op, n), 1)
+    """Frame indices ``0..n-1`` split into batches of sizes within one of each other: at most
+    ``CHUNK`` frames, and short inputs into up to 4 batches of at least ``MIN_BATCH`` frames so that
+    they too spread over several threads. The split depends on ``n`` only, never on the thread
+    count: a frame's float rounding depends on the batch it is in (BLAS kernels differ by row
+    count), so results stay bit-identical however many threads run the batches."""
+    parts = max(-(-n // CHUNK), min(4, n // MIN_BATCH), 1)
     return [a for a in np.array_split(np.arange(n), parts) if a.size]
 
 

@@ -111,6 +111,8 @@ def _group_block(lin: Linearisation, group: BasisGroup, stack: np.ndarray, out: 
     v = rows[:, 0] * wr[:, 0] + rows[:, 1] * wr[:, 1]  # (N, Kg, m)
     grad = v.reshape(n, -1) @ stack.reshape(-1, stack.shape[-1])
     cw = (rows * lin.sw[:, None, sel, None]).transpose(2, 0, 1, 3).reshape(kg, 2 * n, m)
+    if out.shape[:3] != (n, 2, kg) or out.strides[0] != 2 * out.strides[1] or out.strides[3] != out.itemsize:
+        raise ValueError("_group_block: out must be a (N, 2, Kg, C) slice of a C-contiguous (N, 2, K, D)")
     target = out.transpose(2, 0, 1, 3)  # (Kg, N, 2, C): N and 2 merge (strides 2KD and KD)
     target = np.lib.stride_tricks.as_strided(
         target, (kg, 2 * n, out.shape[-1]), (target.strides[0], target.strides[2], target.strides[3])

@@ -27,7 +27,7 @@ from hdtf3d.fitting.landmark_basis import (
     landmarks,
     permuted,
 )
-from hdtf3d.fitting.landmark_fit import frame_chunks, refine_frames
+from hdtf3d.fitting.landmark_fit import refine_frames
 from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import project_points
 from pipelines.clip_fit import StageTimer, fit_and_smooth
@@ -41,9 +41,17 @@ def face() -> FaceAssets:
 
 
 def _flame_like(face: FaceAssets) -> tuple[object, LandmarkEmbedding]:
-    """The demo model with random pose correctives and a 105-point barycentric embedding (FLAME-like)."""
+    """The demo model with random pose correctives, a 105-point barycentric embedding (FLAME-like) and
+    skinning weights spread over several joints around the mouth (landmark groups moved by the jaw
+    and an eye, or by all three)."""
     rng = np.random.default_rng(1)
-    data = dataclasses.replace(face.data, posedirs=rng.normal(0, 1e-2, face.data.posedirs.shape))
+    weights = face.data.lbs_weights.copy()
+    mouth = [0, 13, 14, 17, 37, 39, 40, 61, 78, 80, 81, 82, 84, 87, 88, 91, 95, 146, 178, 181, 185, 191]
+    weights[mouth, 3] += 0.2
+    weights[mouth[::2], 4] += 0.1
+    weights /= weights.sum(1, keepdims=True)
+    data = dataclasses.replace(face.data, posedirs=rng.normal(0, 1e-2, face.data.posedirs.shape),
+                               lbs_weights=weights)  # fmt: skip
     ids = np.sort(rng.choice(468, 105, replace=False))
     emb = LandmarkEmbedding(face.embedding.face_idx[ids], rng.dirichlet([1, 1, 1], 105), ids)
     return data, emb
@@ -163,7 +171,8 @@ def test_fit_does_not_depend_on_landmark_order_or_threads(
     face: FaceAssets, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The fit runs on the landmarks in ``group_order`` and on frame batches in threads: same normal
-    equations in any landmark order (to float32 rounding), bit-identical results on 1 or 2 threads."""
+    equations in any landmark order (to float32 rounding), bit-identical results on 1, 2 or 8 threads
+    (the batches depend on the frame count only)."""
     rng = np.random.default_rng(3)
     bases = landmark_bases(face.data, face.embedding, 100, 50)
     n, k = 40, len(face.embedding.landmark_ids)
@@ -174,6 +183,10 @@ def test_fit_does_not_depend_on_landmark_order_or_threads(
     )  # fmt: skip
     pri = lp.Priors(np.zeros((n, 50)), np.zeros((n, 3)), 1e-3, 1.0, 0.02)
     uv, w, pp = rng.normal(256, 40, (n, k, 2)), rng.uniform(0.5, 2.0, (n, k)), np.array([256.0, 256.0])
+
+    def pri_for(sub: np.ndarray) -> lp.Priors:
+        return lp.Priors(pri.psi0[sub], pri.jaw0[sub], 1e-3, 1.0, 0.02)
+
     order = group_order(bases.rows, k)
     assert not np.array_equal(order, np.arange(k))
     h, g = lj.normal_equations(
@@ -185,16 +198,16 @@ def test_fit_does_not_depend_on_landmark_order_or_threads(
     )
     assert np.abs(g_p - g).max() <= 1e-12 * np.abs(g).max()
     assert np.abs(h_p - h).max() <= 1e-5 * np.abs(h).max()
-    results = []
-    for count in (1, 2):
-        monkeypatch.setattr(threads, "_current", threads.ThreadBudget(intra_op=count))
-        assert len(frame_chunks(n)) == count
-        with threads.single_thread_blas():
-            results.append(refine_frames(fb_p, uv[:, order], w[:, order], st, 800.0, pp, pri, 3.0, 2))
-    (one, cost1), (two, cost2) = results
-    assert (
-        np.array_equal(cost1, cost2) and np.array_equal(one.psi, two.psi) and np.array_equal(one.rc, two.rc)
-    )
+    for frames in (40, 10, 17):  # 4 batches of 10; one of 10; 2 batches of 9 + 8 (odd row counts)
+        results = []
+        for count in (1, 2, 8):  # 8 threads: more than batches
+            monkeypatch.setattr(threads, "_current", threads.ThreadBudget(intra_op=count))
+            sub = np.arange(frames)
+            results.append(refine_frames(fb_p, uv[sub][:, order], w[sub][:, order], st.take(sub), 800.0, pp,
+                                         pri_for(sub), 3.0, 2))  # fmt: skip
+        for res, cost in results[1:]:
+            assert np.array_equal(cost, results[0][1]) and np.array_equal(res.psi, results[0][0].psi)
+            assert np.array_equal(res.rc, results[0][0].rc) and np.array_equal(res.rot, results[0][0].rot)
 
 
 N, SIZE, FOCAL = 90, 512, 1100.0

@@ -13,11 +13,20 @@ import numpy as np
 from hdtf3d import threads
 from hdtf3d.fitting.landmark_basis import FrameBases
 from hdtf3d.fitting.landmark_jacobian import normal_equations
-from hdtf3d.fitting.landmark_problem import FrameState, Priors, Problem, apply_step, frame_cost, make_problem
+from hdtf3d.fitting.landmark_problem import (
+    FrameState,
+    Priors,
+    Problem,
+    apply_step,
+    frame_cost,
+    make_problem,
+    project,
+)
 
 _TOL = 1e-4  # relative cost decrease below which a frame counts as converged
 CHUNK = 32  # frames per numpy batch at most
 MIN_BATCH = 8  # frames per batch at least when a short input is split (see frame_chunks)
+MAX_SPLIT = 4  # batches a short input is split into at most
 
 
 def refine_frames(
@@ -59,13 +68,14 @@ def frame_chunks(n: int) -> list[np.ndarray]:
     they too spread over several threads. The split depends on ``n`` only, never on the thread
     count: a frame's float rounding depends on the batch it is in (BLAS kernels differ by row
     count), so results stay bit-identical however many threads run the batches."""
-    parts = max(-(-n // CHUNK), min(4, n // MIN_BATCH), 1)
+    parts = max(-(-n // CHUNK), min(MAX_SPLIT, n // MIN_BATCH), 1)
     return [a for a in np.array_split(np.arange(n), parts) if a.size]
 
 
 def _refine(pb: Problem, st: FrameState, iterations: int) -> tuple[FrameState, np.ndarray]:
     """LM of one batch of frames (in place on ``st``); returns it and the per-frame cost."""
-    cost = frame_cost(pb, st)
+    _, p_cur, r_cur = project(pb, st)  # kept for the current state: the next linearisation point
+    cost = frame_cost(pb, st, r_cur)
     lam = np.full(cost.shape[0], 1e-3)
     active = np.isfinite(cost)
     for _ in range(iterations):
@@ -73,16 +83,18 @@ def _refine(pb: Problem, st: FrameState, iterations: int) -> tuple[FrameState, n
         if idx.size == 0:
             break
         sub, sst = pb.take(idx), st.take(idx)
-        h, g = normal_equations(sub, sst)
+        h, g = normal_equations(sub, sst, (p_cur[idx], r_cur[idx]))
         diag = np.maximum(np.diagonal(h, axis1=1, axis2=2), 1e-12)
         damped = h + (lam[idx, None] * diag)[..., None] * np.eye(h.shape[1])
         step = -np.linalg.solve(damped, g[..., None])[..., 0]
         predicted = -np.einsum("ni,ni->n", g, step) - 0.5 * np.einsum("ni,nij,nj->n", step, h, step)
         cand = apply_step(sst, step)
-        new_cost = frame_cost(sub, cand)
+        _, p_new, r_new = project(sub, cand)
+        new_cost = frame_cost(sub, cand, r_new)
         better = new_cost < cost[idx]
         good = idx[better]
         st.put(good, cand.take(np.flatnonzero(better)))
+        p_cur[good], r_cur[good] = p_new[better], r_new[better]
         rel = (cost[good] - new_cost[better]) / np.maximum(cost[good], 1e-12)
         cost[good] = new_cost[better]
         lam[good] = np.maximum(lam[good] / 3.0, 1e-7)

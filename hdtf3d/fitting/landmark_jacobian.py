@@ -51,10 +51,13 @@ def _cross(y: np.ndarray, a: np.ndarray) -> np.ndarray:
     return np.stack([y1 * a2 - y2 * a1, y2 * a0 - y0 * a2, y0 * a1 - y1 * a0], axis=-1)
 
 
-def linearise(pb: Problem, st: FrameState) -> Linearisation:
-    """Residuals, IRLS weights and the Jacobian's factors at ``st`` (see ``Linearisation``)."""
+def linearise(
+    pb: Problem, st: FrameState, projected: tuple[np.ndarray, np.ndarray] | None = None
+) -> Linearisation:
+    """Residuals, IRLS weights and the Jacobian's factors at ``st`` (see ``Linearisation``);
+    ``projected``: ``project(pb, st)``'s camera points and residuals when already known."""
     fb = pb.fb
-    _, p, r = project(pb, st)
+    p, r = projected if projected is not None else project(pb, st)[1:]
     n, k = pb.w.shape
     s2 = pb.scale[:, None] ** 2
     wk = pb.w / (1.0 + np.sum(r**2, -1) / (s2 * pb.c_mm**2)) / (s2 * np.sum(pb.w, 1, keepdims=True))
@@ -151,10 +154,13 @@ def system(
     return np.matmul(np.swapaxes(flat, 1, 2), flat).astype(np.float64), g
 
 
-def normal_equations(pb: Problem, st: FrameState) -> tuple[np.ndarray, np.ndarray]:
+def normal_equations(
+    pb: Problem, st: FrameState, projected: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton (IRLS) matrix ``H (N, D, D)`` and gradient ``g (N, D)`` of data + priors, D = 15 +
-    E (order of ``landmark_problem``). With ``pb.fixed_camera`` the camera block is pinned (zero step)."""
-    h, g = system(pb, st, linearise(pb, st))
+    E (order of ``landmark_problem``; ``projected`` as in ``linearise``). With ``pb.fixed_camera`` the
+    camera block is pinned (zero step)."""
+    h, g = system(pb, st, linearise(pb, st, projected))
     add_priors(pb, st, h, g)
     if pb.fixed_camera:
         h[:, :6, :] = 0.0

@@ -107,9 +107,13 @@ class LandmarkFitConfig:
         of the data term, so a stronger prior would shrink the gaze).
     lam_shape: prior weight per unit^2 of a shape coefficient, per frame used (default 1e-3).
     robust_scale_mm: scale of the Cauchy loss on each landmark's error, mm on the face (3.0).
-    iterations: Levenberg-Marquardt iterations per round at most (default 2: on the three shared clips
-        the lip figures are those of 3, 5 or 10 iterations to 0.01 %, since the re-fit under the
-        smoothed camera continues from there; frames stop earlier once the cost stops decreasing).
+    iterations: Levenberg-Marquardt iterations per shape round at most (default 2: on the three shared
+        clips the lip figures are those of 3, 5 or 10 iterations to 0.01 %; frames stop earlier once
+        the cost stops decreasing).
+    frame_iterations: LM iterations of the fit of every frame after the shape solve (default 1: its
+        camera is smoothed and its expression, jaw and eyes re-fitted under the smoothed camera
+        (``refit_iterations``); a second iteration lowered the final cost by 1.4-2.5 % on the shared
+        clips and moved no lip or all-landmark figure by more than 0.005 % of the face width).
     refit_iterations: LM iterations of the re-fit under the smoothed camera (default 2; it starts
         from the per-frame fit).
     shape_rounds: rounds of (per-frame fit, clip-shape Gauss-Newton step) on ``shape_frames``
@@ -139,6 +143,7 @@ class LandmarkFitConfig:
     lam_shape: float = 1e-3
     robust_scale_mm: float = 3.0
     iterations: int = 2
+    frame_iterations: int = 1
     refit_iterations: int = 2
     shape_rounds: int = 2
     shape_frames: int = 16

@@ -264,7 +264,8 @@ def fit_expression(
         beta = shape_step(bases, pb, sst, beta, beta0, config.lam_shape)
     st.put(sub, sst)
     st, cost = refine_frames(
-        apply_shape(bases, beta), uvi, w, st, focal_px, pp, priors, config.robust_scale_mm, config.iterations
+        apply_shape(bases, beta), uvi, w, st, focal_px, pp, priors, config.robust_scale_mm,
+        config.frame_iterations,
     )
 
     def put(values: np.ndarray, width: int) -> np.ndarray:

@@ -24,9 +24,9 @@ from hdtf3d.fitting.landmark_problem import (
 )
 
 _TOL = 1e-4  # relative cost decrease below which a frame counts as converged
-CHUNK = 32  # frames per numpy batch at most
+CHUNK = 64  # frames per numpy batch at most
 MIN_BATCH = 8  # frames per batch at least when a short input is split (see frame_chunks)
-MAX_SPLIT = 4  # batches a short input is split into at most
+MAX_SPLIT = 2  # batches a short input (<= CHUNK frames) is split into at most
 
 
 def refine_frames(
@@ -64,10 +64,11 @@ def refine_frames(
 
 def frame_chunks(n: int) -> list[np.ndarray]:
     """Frame indices ``0..n-1`` split into batches of sizes within one of each other: at most
-    ``CHUNK`` frames, and short inputs into up to 4 batches of at least ``MIN_BATCH`` frames so that
-    they too spread over several threads. The split depends on ``n`` only, never on the thread
-    count: a frame's float rounding depends on the batch it is in (BLAS kernels differ by row
-    count), so results stay bit-identical however many threads run the batches."""
+    ``CHUNK`` frames, and short inputs into up to ``MAX_SPLIT`` batches of at least ``MIN_BATCH``
+    frames so that they too spread over two threads (fewer, larger batches: the per-landmark matmul
+    dispatch and numpy's per-call costs are paid per batch). The split depends on ``n`` only, never
+    on the thread count: a frame's float rounding depends on the batch it is in (BLAS kernels differ
+    by row count), so results stay bit-identical however many threads run the batches."""
     parts = max(-(-n // CHUNK), min(MAX_SPLIT, n // MIN_BATCH), 1)
     return [a for a in np.array_split(np.arange(n), parts) if a.size]
 

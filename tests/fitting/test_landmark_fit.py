@@ -198,7 +198,7 @@ def test_fit_does_not_depend_on_landmark_order_or_threads(
     )
     assert np.abs(g_p - g).max() <= 1e-12 * np.abs(g).max()
     assert np.abs(h_p - h).max() <= 1e-5 * np.abs(h).max()
-    for frames in (40, 10, 17):  # 4 batches of 10; one of 10; 2 batches of 9 + 8 (odd row counts)
+    for frames in (40, 10, 17):  # 2 batches of 20; one of 10; 2 batches of 9 + 8 (odd row counts)
         results = []
         for count in (1, 2, 8):  # 8 threads: more than batches
             monkeypatch.setattr(threads, "_current", threads.ThreadBudget(intra_op=count))

@@ -135,6 +135,7 @@ class BasisGroup:
     ids: np.ndarray
     joints: tuple[int, ...]
     stack: np.ndarray
+    stack32: np.ndarray  #: ``stack`` in float32, for the float32 products of ``H``
 
 
 def grouped_basis(lbar: np.ndarray, q: np.ndarray, rows: tuple[np.ndarray, ...]) -> tuple[BasisGroup, ...]:
@@ -148,8 +149,8 @@ def grouped_basis(lbar: np.ndarray, q: np.ndarray, rows: tuple[np.ndarray, ...])
     for value in np.unique(key):
         ids = np.flatnonzero(key == value)  # a contiguous range in ``group_order``
         joints = tuple(j for j in range(len(rows)) if value >> j & 1)
-        parts = [lbar[ids]] + [q[j, ids] for j in joints]
-        groups.append(BasisGroup(ids, joints, np.ascontiguousarray(np.concatenate(parts, axis=1))))
+        stack = np.ascontiguousarray(np.concatenate([lbar[ids]] + [q[j, ids] for j in joints], axis=1))
+        groups.append(BasisGroup(ids, joints, stack, stack.astype(np.float32)))
     return tuple(groups)
 
 

@@ -103,10 +103,12 @@ def _group_rows(lin: Linearisation, group: BasisGroup) -> np.ndarray:
     return np.concatenate(parts, axis=-1)
 
 
-def _group_block(lin: Linearisation, group: BasisGroup, stack: np.ndarray, out: np.ndarray) -> np.ndarray:
+def _group_block(
+    lin: Linearisation, group: BasisGroup, stack: np.ndarray, stack_out: np.ndarray, out: np.ndarray
+) -> np.ndarray:
     """The gradient ``J^T W r (N, C)`` (float64) of the group's basis ``stack (Kg, m, C)``; its
     weighted image rows ``sqrt(w) J`` are written to ``out`` (a ``(N, 2, Kg, C)`` view) by one matmul
-    batched over the group's landmarks."""
+    batched over the group's landmarks, with ``stack_out`` (``stack`` in ``out``'s dtype)."""
     rows = _group_rows(lin, group)
     n, _, kg, m = rows.shape
     sel = _select(group.ids)
@@ -120,7 +122,7 @@ def _group_block(lin: Linearisation, group: BasisGroup, stack: np.ndarray, out: 
     target = np.lib.stride_tricks.as_strided(
         target, (kg, 2 * n, out.shape[-1]), (target.strides[0], target.strides[2], target.strides[3])
     )
-    np.matmul(cw.astype(out.dtype), stack.astype(out.dtype, copy=False), out=target)
+    np.matmul(cw.astype(out.dtype), stack_out, out=target)
     return grad
 
 
@@ -144,8 +146,12 @@ def system(
     start = 0
     for i, grp in enumerate(groups):
         stack = grp.stack if extra is None else np.concatenate([grp.stack, extra[i].stack], axis=-1)
+        if extra is None and dtype == np.float32:
+            stack_out = grp.stack32
+        else:
+            stack_out = stack.astype(dtype, copy=False)
         stop = start + grp.ids.size
-        grad[1] += _group_block(lin, grp, stack, jw[:, :, start:stop, RIGID:])
+        grad[1] += _group_block(lin, grp, stack, stack_out, jw[:, :, start:stop, RIGID:])
         start = stop
     g = np.concatenate(grad, axis=1)
     order = _select(np.concatenate([grp.ids for grp in groups]))

@@ -98,10 +98,15 @@ def landmark_bases(data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_
 
 def group_order(rows: tuple[np.ndarray, ...], k: int) -> np.ndarray:
     """The permutation ``(K,)`` that makes the landmarks of each ``grouped_basis`` group contiguous."""
+    return np.argsort(_joint_sets(rows, k), kind="stable")
+
+
+def _joint_sets(rows: tuple[np.ndarray, ...], k: int) -> np.ndarray:
+    """Per landmark ``(K,)`` the set of rotated joints that move it, as a bit mask (bit j: ``rows[j]``)."""
     key = np.zeros(k, np.int64)
     for j, idx in enumerate(rows):
         key[idx] |= 1 << j
-    return np.argsort(key, kind="stable")
+    return key
 
 
 def permuted(b: LandmarkBases, order: np.ndarray) -> LandmarkBases:
@@ -141,10 +146,7 @@ class BasisGroup:
 def grouped_basis(lbar: np.ndarray, q: np.ndarray, rows: tuple[np.ndarray, ...]) -> tuple[BasisGroup, ...]:
     """``lbar (K, 3, C)`` rest part and ``q (3, K, 3, C)`` per-joint part (``rows[j]``: the landmarks
     joint j moves) -> one ``BasisGroup`` per set of moving joints, in increasing order of that set."""
-    k = lbar.shape[0]
-    key = np.zeros(k, np.int64)
-    for j, idx in enumerate(rows):
-        key[idx] |= 1 << j
+    key = _joint_sets(rows, lbar.shape[0])
     groups = []
     for value in np.unique(key):
         ids = np.flatnonzero(key == value)  # a contiguous range in ``group_order``

@@ -2,8 +2,8 @@
 
 The problem (unknowns, cost, priors) is ``hdtf3d.fitting.landmark_problem``; its Gauss-Newton normal
 equations (exact Jacobians; ``H`` accumulated in float32) are ``hdtf3d.fitting.landmark_jacobian``.
-All frames of a batch share every numpy
-operation; each frame has its own LM damping and keeps a step only when its cost decreases.
+All frames of a batch share every numpy operation; each frame has its own LM damping and keeps a step
+only when its cost decreases.
 """
 
 from __future__ import annotations

@@ -76,10 +76,6 @@ def inv_left_jacobian(theta: np.ndarray) -> np.ndarray:
     return np.eye(3) - 0.5 * k + c * (k @ k)
 
 
-def exp_so3(w: np.ndarray) -> np.ndarray:
-    return lbs.rodrigues(w)
-
-
 @dataclass(frozen=True)
 class Problem:
     """One batch of frames to fit: bases, detected landmarks uv (N, K, 2) px, weights w (N, K),
@@ -162,8 +158,8 @@ def add_priors(pb: Problem, st: FrameState, h: np.ndarray, g: np.ndarray) -> Non
 
 def apply_step(st: FrameState, step: np.ndarray) -> FrameState:
     """``st`` moved by ``step (N, D)`` (order as in the module docstring)."""
-    rot = np.stack([exp_so3(step[:, 6 + 3 * i : 9 + 3 * i]) @ st.rot[:, i] for i in range(3)], 1)
-    return FrameState(exp_so3(step[:, :3]) @ st.rc, st.t + step[:, 3:6], st.psi + step[:, RIGID:], rot)
+    rot = np.stack([lbs.rodrigues(step[:, 6 + 3 * i : 9 + 3 * i]) @ st.rot[:, i] for i in range(3)], 1)
+    return FrameState(lbs.rodrigues(step[:, :3]) @ st.rc, st.t + step[:, 3:6], st.psi + step[:, RIGID:], rot)
 
 
 def make_problem(

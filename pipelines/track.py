@@ -26,6 +26,7 @@ from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
 from hdtf3d.clip_ids import check_clip_id
+from hdtf3d.encoders.choice import ENCODER_ASSETS, demo_warning
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig, PrecisionPlan, plan_precision
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
@@ -120,9 +121,6 @@ def json_ready(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [json_ready(v) for v in value]
     return value
-
-
-ENCODER_ASSETS = ("encoder_coarse", "encoder_expression")
 
 
 def used_assets(config: TrackConfig, assets: AssetSet) -> AssetSet:
@@ -334,7 +332,7 @@ def track_clip(
         "stats": json_ready(fitted.stats),
     }
     if assets.any_demo:
-        metadata["demo_warning"] = DEMO_WARNING
+        metadata["demo_warning"] = demo_warning(config.encoders)
     shard_path = layout.shard(spec.clip_id)
     with timer("write"):
         wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
@@ -379,12 +377,3 @@ def _input_problems(truncated: str | None, stats: DecodeStats, audio: Audio | No
         gap = padded / audio.sample_rate
         problems.append(f"audio ends {gap:.2f} s before the frames; padded with silence")
     return problems
-
-
-DEMO_WARNING = (
-    "DEMO ASSETS: the encoder weights are fixed-seed random (NOT meaningful) and the face model is "
-    "MediaPipe's canonical mesh, NOT FLAME. Detection, landmarks, head pose and camera are real; "
-    "albedo/light and the encoder columns are not. Expression/jaw/eyes/shape, when fitted to the "
-    "landmarks (metadata expression_fit), follow the real face but in the demo model's synthetic bases, "
-    "not FLAME's. Install real assets with `hdtf3d assets`."
-)

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
-from hdtf3d.cli.track import config_from_options, fit_mode_options
+from hdtf3d.cli.track import fit_mode_options, run_config
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 
 
@@ -78,11 +78,13 @@ def dataset(
     assets_dir: Path | None,
     as_json: bool,
 ) -> None:
+    from hdtf3d.encoders.choice import demo_closing_line
     from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset
     from pipelines.dataset_summary import format_summary
-    from pipelines.track import DEMO_WARNING, TrackConfig, used_assets
+    from pipelines.track import TrackConfig
 
-    config = config_from_options(TrackConfig(), expression_fit, encoders, precision=precision)  # hashed
+    if encoders == "off" and expression_fit == "off":  # before anything is read or said
+        raise click.UsageError("--encoders off needs --expression-fit on (nothing else gives the expression)")
     if split_test is not None and split_file is not None:
         raise click.UsageError("--split-test and --split-file are mutually exclusive")
     if ray_address is not None and backend != "ray":
@@ -96,11 +98,8 @@ def dataset(
     plan = plan_dataset(inputs, hdtf_annotations)
     split = choose_split(plan, split_test, split_file, seed, out_dir)
 
-    from hdtf3d.assets.registry import resolve_assets
-
-    assets = used_assets(config, resolve_assets(assets_dir))
-    if assets.any_demo:
-        click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
+    run = run_config(TrackConfig(), expression_fit, encoders, assets_dir, precision=precision)  # hashed
+    config, assets = run.config, run.assets
     options = RunOptions(workers=workers, backend=backend, ray_address=ray_address, max_retries=max_retries,
                          gpus_per_worker=gpus_per_worker, progress=sys.stderr.isatty() or not as_json)
     summary = run_dataset(plan, split, out_dir, config, assets, options)
@@ -110,8 +109,8 @@ def dataset(
     else:
         click.echo(format_summary(summary))
         if assets.any_demo:
-            click.secho("DEMO ASSETS WERE USED: shape/expression/albedo/light are NOT meaningful.",
-                        fg="yellow", bold=True)  # fmt: skip
+            closing = demo_closing_line(config.encoders, config.landmark_fit.enabled)
+            click.secho(closing, fg="yellow", bold=True)
     sys.exit(EXIT_PROBLEMS if summary["clips"]["failed"] else EXIT_OK)
 
 

@@ -14,6 +14,8 @@ from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_err
 from hdtf3d.progress import Progress
 
 if TYPE_CHECKING:
+    from hdtf3d.assets.registry import AssetSet
+    from hdtf3d.encoders.choice import EncoderChoice
     from pipelines.track import TrackConfig, TrackResult
 
 
@@ -55,40 +57,66 @@ def _summary_lines(r: TrackResult) -> list[str]:
     return lines
 
 
-def _on_off(flag: str, help_text: str) -> Callable[[Callable[..., None]], Callable[..., None]]:
-    """An ``on|off`` option, default on."""
-    choice = click.Choice(["on", "off"])
-    return click.option(flag, type=choice, default="on", show_default=True, help=help_text)
-
-
 def fit_mode_options(command: Callable[..., None]) -> Callable[..., None]:
-    """``--expression-fit on|off`` and ``--encoders on|off`` (``track`` and ``dataset``); turn them into
-    the TrackConfig with :func:`config_from_options`."""
-    command = _on_off(
+    """``--expression-fit on|off`` and ``--encoders auto|on|off`` (``track`` and ``dataset``); turn them
+    into the TrackConfig with :func:`run_config`."""
+    command = click.option(
         "--encoders",
-        "off: landmarks only. No encoder is loaded (no EMOCA weights needed, several times faster on a "
-        "CPU); expression, jaw, eyes and shape come from the landmark fit; the encoder columns are null.",
+        type=click.Choice(["auto", "on", "off"]),
+        default="auto",
+        show_default=True,
+        help="auto: run the EMOCA encoders only when real encoder weights are installed (the bundled demo "
+        "weights are random and measure nothing), saying which once. off: landmarks only; no encoder is "
+        "loaded (several times faster on a CPU); expression, jaw, eyes and shape come from the landmark "
+        "fit; the encoder columns are null. on: always run them, demo weights included.",
     )(command)
-    return _on_off(
+    return click.option(
         "--expression-fit",
-        "Fit expression, jaw, eye poses and the clip shape to the landmarks (README 'Landmark fit'); "
+        type=click.Choice(["on", "off"]),
+        default="on",
+        show_default=True,
+        help="Fit expression, jaw, eye poses and the clip shape to the landmarks (docs 'Landmark fit'); "
         "off reproduces the paper's pipeline exactly (expression and jaw from the encoders, eyes zero).",
     )(command)
 
 
-def config_from_options(config: TrackConfig, expression_fit: str, encoders: str, device: str | None = None,
-                        precision: str | None = None) -> TrackConfig:
-    """``config`` with the :func:`fit_mode_options` (and encoder device/precision when given) applied;
-    UsageError (exit 2) for ``--encoders off --expression-fit off`` (nothing would give the expression)."""
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """What ``track``/``dataset`` options resolve to, decided once per command."""
+
+    config: TrackConfig  #: hashed into every shard
+    assets: AssetSet  #: the assets this run uses (no encoder entries when the encoders are off)
+    choice: EncoderChoice  #: what ``--encoders`` resolved to, and why
+
+
+def run_config(config: TrackConfig, expression_fit: str, encoders: str, assets_dir: Path | None,
+               device: str | None = None, precision: str | None = None) -> RunConfig:
+    """``config`` with the :func:`fit_mode_options` (and encoder device/precision when given) applied,
+    against the assets resolved from ``assets_dir``; prints the demo warning (and the ``auto`` decision)
+    once on stderr. UsageError (exit 2) for ``--encoders off --expression-fit off``."""
+    from hdtf3d.assets.registry import resolve_assets
+    from hdtf3d.encoders.choice import choose_encoders, demo_warning
+    from pipelines.track import used_assets
+
     if encoders == "off" and expression_fit == "off":
         raise click.UsageError("--encoders off needs --expression-fit on (nothing else gives the expression)")
+    resolved = resolve_assets(assets_dir)
+    choice = choose_encoders(encoders, resolved, expression_fit == "on")
     encoder = config.encoder
     if device is not None:
         encoder = dataclasses.replace(encoder, device=device)
     if precision is not None:
         encoder = dataclasses.replace(encoder, precision=precision)
     fit = dataclasses.replace(config.landmark_fit, enabled=expression_fit == "on")
-    return dataclasses.replace(config, encoder=encoder, landmark_fit=fit, encoders=encoders == "on")
+    config = dataclasses.replace(config, encoder=encoder, landmark_fit=fit, encoders=choice.run)
+    assets = used_assets(config, resolved)
+    if assets.any_demo:
+        click.secho(f"WARNING: {demo_warning(choice.run)}", err=True, fg="yellow", bold=True)
+    if encoders == "auto":
+        click.echo(choice.reason, err=True)
+    for warning in assets.warnings:  # e.g. FLAME 2023 with EMOCA's FLAME 2020 codes
+        click.secho(warning, err=True, fg="yellow")
+    return RunConfig(config, assets, choice)
 
 
 @click.command(
@@ -185,24 +213,20 @@ def track_command(
     no_progress: bool,
 ) -> None:
     from hdtf3d import threads as thread_budget
-    from hdtf3d.assets.registry import resolve_assets
     from hdtf3d.clip_ids import check_clip_id
+    from hdtf3d.encoders.choice import demo_closing_line
     from hdtf3d.media.decode import probe_video
     from hdtf3d.shards.card import write_card
     from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
-    from pipelines.track import DEMO_WARNING, ClipSpec, TrackConfig, track_clip, used_assets
+    from pipelines.track import ClipSpec, TrackConfig, track_clip
 
-    config = TrackConfig(batch_size=batch_size)
-    config = config_from_options(config, expression_fit, encoders, device, precision)
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
     clip_id = check_clip_id(clip_id or video.stem, video, "pass --clip-id" if clip_id is None else "")
     info = probe_video(video)  # bad input fails here, before anything else is said or loaded
-    assets = used_assets(config, resolve_assets(assets_dir))
-    if assets.any_demo:
-        click.secho(f"WARNING: {DEMO_WARNING}", err=True, fg="yellow", bold=True)
-    for warning in assets.warnings:  # e.g. FLAME 2023 with EMOCA's FLAME 2020 codes
-        click.secho(warning, err=True, fg="yellow")
+    run = run_config(TrackConfig(batch_size=batch_size), expression_fit, encoders, assets_dir, device,
+                     precision)
+    config, assets = run.config, run.assets
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None
@@ -220,11 +244,8 @@ def track_command(
         for line in _summary_lines(result):
             click.echo(line)
         if assets.any_demo:
-            click.secho(
-                "DEMO ASSETS WERE USED: shape/expression/albedo/light are NOT meaningful.",
-                fg="yellow",
-                bold=True,
-            )
+            closing = demo_closing_line(config.encoders, config.landmark_fit.enabled)
+            click.secho(closing, fg="yellow", bold=True)
 
 
 COMMANDS: list[click.Command] = [track_command]

@@ -237,7 +237,8 @@ def test_changed_interval_or_replaced_video_is_recomputed(tmp_path: Path) -> Non
 
 
 @pytest.mark.parametrize(("flags", "encoders", "fit"), [
-    ([], True, True),
+    ([], False, True),  # --encoders auto with the bundled demo weights: landmarks only
+    (["--encoders", "on"], True, True),
     (["--encoders", "off"], False, True),
     (["--expression-fit", "off"], True, False),
 ])
@@ -267,7 +268,7 @@ def test_cli_fit_mode_options_reach_the_hashed_track_config(tmp_path: Path, monk
     default = track_mod.TrackConfig(encoder=track_mod.EncoderConfig(precision="fp32"))
     hashes_differ = track_mod.config_hash(config, seen["assets"]) != track_mod.config_hash(  # type: ignore[arg-type]
         default, resolve_assets())
-    assert hashes_differ is bool(flags)  # resume re-tracks when a mode changes
+    assert hashes_differ is not (encoders and fit)  # resume re-tracks when a mode changes
 
 
 def test_cli_encoders_off_with_expression_fit_off_is_a_usage_error(tmp_path: Path) -> None:

@@ -125,7 +125,10 @@ def test_landmarks_only_needs_no_encoder_files(tmp_path: Path, monkeypatch) -> N
     off_flags = _track(tmp_path / "lm2", "--encoders", "off", "--precision", "fp32")  # encoder flags: moot
     assert off_flags["config_hash"] == md["config_hash"]
 
-    res = CliRunner().invoke(main, ["track", str(DEMO_CLIP), "-o", str(tmp_path / "enc"), "--end", "1"])
+    auto = CliRunner().invoke(main, ["track", str(DEMO_CLIP), "-o", str(tmp_path / "auto"), "--end", "1"])
+    assert auto.exit_code == 0 and "encoders: auto -> off" in auto.output, auto.output
+    res = CliRunner().invoke(main, ["track", str(DEMO_CLIP), "-o", str(tmp_path / "enc"), "--end", "1",
+                                    "--encoders", "on"])  # fmt: skip
     assert res.exit_code == 5, res.output
     assert "encoder_coarse" in res.output and "missing" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "enc" / "frames").exists()

@@ -65,7 +65,7 @@ def test_installed_flame_format_assets_track_without_code_change(tmp_path: Path)
     assert not installed.describe()["face_model"]["demo"]
     out = tmp_path / "shards"
     res = runner.invoke(main, ["track", str(DEMO_CLIP), "-o", str(out), "--end", "1", "--assets",
-                               str(assets_dir), "--json"])  # fmt: skip
+                               str(assets_dir), "--encoders", "on", "--json"])  # fmt: skip
     assert res.exit_code == 0, res.output
     payload = json.loads(res.stdout[res.stdout.index("{") :])
     assert validate_dir(out).ok

@@ -46,8 +46,10 @@ def test_demo_shard_contents(tracked: tuple[Path, dict]) -> None:
     out, _ = tracked
     shard = read_shard(out / "frames" / "hdtf_RD_Radio34_000.parquet")
     md = shard.metadata
-    assert md["demo_assets"] is True and "NOT meaningful" in md["demo_warning"]
-    assert md["assets"]["encoder_coarse"]["demo"] is True
+    # --encoders auto with the demo weights: landmarks only, and the shard says so (issue 25)
+    assert md["demo_assets"] is True and "encoders did not run" in md["demo_warning"]
+    assert md["encoders"] == "off" and "encoder_coarse" not in md["assets"]
+    assert md["expression_fit"]["expression_source"].startswith("landmark")
     ts = shard.array("timestamp_s")
     np.testing.assert_allclose(np.diff(ts), 0.04, atol=1e-6)  # 25 fps presentation times
     lm = shard.array("landmarks_px")

@@ -8,7 +8,10 @@ must be one plain file-name component that ``hdtf3d validate`` does not treat as
   adds 30 bytes and must stay under the usual 255-byte file-name limit);
 * no path separator (``/``, ``\\``), no control character, no leading/trailing space;
 * not starting with ``_`` or ``.`` (``validate`` skips such names as auxiliary files), and not
-  containing the temp-file marker ``.tmp-``.
+  containing the temp-file marker ``.tmp-``;
+* a plain name by the rule for every name read from a file (:func:`hdtf3d.safe_paths.name_problem`: no
+  invisible or format characters, no dots-only name, nothing that Unicode normalisation turns into a
+  separator or ``..``).
 """
 
 from __future__ import annotations
@@ -16,9 +19,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from hdtf3d.errors import EXIT_USAGE, HDTF3DError
+from hdtf3d.safe_paths import name_problem
 
 MAX_CLIP_ID_BYTES = 200  #: longest clip id (UTF-8 bytes)
-_TEMP_MARKER = ".tmp-"  # hdtf3d.shards.writer.TEMP_MARKER (not imported: this module has no dependencies)
+_TEMP_MARKER = ".tmp-"  # hdtf3d.shards.writer.TEMP_MARKER (not imported: no dependency on shards)
 
 
 class ClipIdError(HDTF3DError):
@@ -27,8 +31,10 @@ class ClipIdError(HDTF3DError):
     exit_code = EXIT_USAGE
 
 
-def clip_id_problem(clip_id: str) -> str | None:
-    """Why ``clip_id`` is not a valid clip id, or None when it is."""
+def clip_id_problem(clip_id: object) -> str | None:
+    """Why ``clip_id`` (typed, or any value read from a file) is not a valid clip id, or None when it is."""
+    if not isinstance(clip_id, str):
+        return f"is not a string (a {type(clip_id).__name__})"
     if not clip_id:
         return "is empty"
     if clip_id != clip_id.strip():
@@ -47,7 +53,7 @@ def clip_id_problem(clip_id: str) -> str | None:
         return "is not valid UTF-8 (undecodable bytes in the file name)"
     if size > MAX_CLIP_ID_BYTES:
         return f"is {size} bytes long (at most {MAX_CLIP_ID_BYTES})"
-    return None
+    return name_problem(clip_id, single=True)  # the rule for every name read from a file
 
 
 def check_clip_id(clip_id: str, source: str | Path | None = None, hint: str = "pass --clip-id") -> str:

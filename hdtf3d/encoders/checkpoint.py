@@ -15,13 +15,8 @@ from typing import Any
 
 import torch
 
-from hdtf3d.encoders.emoca import (
-    N_COARSE,
-    EmocaModules,
-    ExpressionPose,
-    ResnetRegressor,
-    infer_expression_pose,
-)
+from hdtf3d.encoders.code_layout import N_COARSE, ExpressionPose, infer_expression_pose
+from hdtf3d.encoders.emoca import EmocaModules, ResnetRegressor
 from hdtf3d.errors import AssetError
 
 COARSE_KEY = "E_flame"

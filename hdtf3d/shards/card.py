@@ -13,6 +13,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from hdtf3d.errors import ShardError
+from hdtf3d.safe_paths import read_regular
 from hdtf3d.shards.layout import CARD_NAME, ShardLayout
 from hdtf3d.shards.schema import FrameSchema, load_schema
 from hdtf3d.shards.writer import atomic_write_bytes
@@ -148,25 +150,64 @@ def render_card(manifest: dict[str, Any], schema: FrameSchema | None = None) -> 
     return "\n".join(lines)
 
 
+def unusable_entry(manifest: dict[str, Any]) -> str | None:
+    """Why the manifest's entries cannot make a card (``<clip>.<key>: <reason>``), or None.
+
+    Every entry must be safe (:func:`hdtf3d.shards.manifest.entry_problems`: its key a clip id, its
+    ``parquet``/``wav`` the clip's own files, so ``data_files`` never names a path outside the folder),
+    have every version-2 key, an integer ``rows``, a known ``split`` and object (or null) ``track`` and
+    ``source``."""
+    from hdtf3d.shards.manifest import SPLITS, entry_keys, entry_problems
+
+    for clip_id, entry in sorted(manifest["clips"].items()):
+        problems = entry_problems(clip_id, entry)
+        if problems:
+            return f"{problems[0][0]}: {problems[0][1]}"
+        missing = [k for k in entry_keys(2) if k not in entry]
+        if missing:
+            return f"{clip_id}: entry lacks {missing}"
+        rows = entry["rows"]
+        if not isinstance(rows, int) or isinstance(rows, bool) or rows < 0:
+            return f"{clip_id}.rows: {str(rows)[:40]!r} is not a row count"
+        if entry["split"] not in SPLITS:
+            return f"{clip_id}.split: {str(entry['split'])[:40]!r} is not train, test or null"
+        for key in ("track", "source"):
+            if entry[key] is not None and not isinstance(entry[key], dict):
+                return f"{clip_id}.{key}: not an object"
+    return None
+
+
 def write_card(directory: Path) -> Path:
-    """Write ``DIR/README.md`` from the folder's manifest (atomically); returns its path."""
+    """Write ``DIR/README.md`` from the folder's manifest (atomically); returns its path. ShardError when
+    an entry cannot make a card (:func:`unusable_entry`)."""
     from hdtf3d.shards.manifest import load_manifest
 
     layout = ShardLayout.of(directory)
-    text = render_card(load_manifest(directory))
+    manifest = load_manifest(directory)
+    problem = unusable_entry(manifest)
+    if problem is not None:
+        raise ShardError(layout.manifest, f"cannot write the dataset card: {problem}")
+    text = render_card(manifest)
     atomic_write_bytes(layout.card, text.encode())
     return layout.card
 
 
 def card_problem(directory: Path, manifest: dict[str, Any]) -> str | None:
     """Why the folder's card does not match its manifest (None when it does)."""
+    from hdtf3d.bounded_json import MAX_MANIFEST_BYTES
+
     path = Path(directory) / CARD_NAME
-    if not path.is_file():
+    try:  # a regular file of bounded size: never a link, FIFO or device
+        text = read_regular(path, 2 * MAX_MANIFEST_BYTES).decode("utf-8")
+    except FileNotFoundError:
         return "missing dataset card (hdtf3d card DIR writes it)"
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        return f"unreadable dataset card: {exc}"
+    except UnicodeDecodeError as exc:
+        return f"unreadable dataset card: not UTF-8 text ({exc.reason} at byte {exc.start})"
+    except ShardError as exc:
+        return f"unreadable dataset card: {exc.reason}"
+    problem = unusable_entry(manifest)
+    if problem is not None:
+        return f"dataset card not checked: the manifest cannot make one ({problem})"
     if text != render_card(manifest):
         return "dataset card is out of date with _manifest.json (hdtf3d card DIR rewrites it)"
     return None

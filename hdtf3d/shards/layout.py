@@ -14,11 +14,10 @@ shard and wav paths through :class:`ShardLayout`, never by joining ``<dir>/<clip
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from hdtf3d.errors import ShardError
+from hdtf3d.errors import HDTF3DError, ShardError
 
 FRAMES_DIR = "frames"
 AUDIO_DIR = "audio"
@@ -59,9 +58,12 @@ class ShardLayout:
         root = Path(root)
         manifest = root / MANIFEST_NAME
         if manifest.is_file():
-            try:
-                version = json.loads(manifest.read_text(encoding="utf-8")).get("schema_version")
-            except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+            from hdtf3d.bounded_json import read_json
+
+            try:  # untrusted: bounded, no link/FIFO/device (load_manifest reports why it is unusable)
+                doc = read_json(manifest, what="manifest")
+                version = doc.get("schema_version") if isinstance(doc, dict) else None
+            except (OSError, HDTF3DError):
                 version = None
             if version == 1:
                 return cls(root, 1)
@@ -80,6 +82,9 @@ class ShardLayout:
             raise ShardError(
                 root, f"a version-1 (flat) dataset folder: convert it with `hdtf3d migrate {root} -o NEW_DIR`"
             )
+        for folder in (layout.frames_dir, layout.audio_dir):  # never write through a link out of root
+            if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
+                raise ShardError(folder, "is a symbolic link or not a directory: not writing through it")
         if create:
             layout.frames_dir.mkdir(parents=True, exist_ok=True)
             layout.audio_dir.mkdir(parents=True, exist_ok=True)

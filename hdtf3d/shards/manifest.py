@@ -60,39 +60,79 @@ def frames_duration(last_timestamp_s: float, fps: float) -> float:
     return float(last_timestamp_s) + 1.0 / float(fps)
 
 
-def _check_manifest(doc: Any, path: Path) -> dict[str, Any]:
+def entry_problems(clip_id: str, entry: Any) -> list[tuple[str, str]]:
+    """``(where, reason)`` for every way the entry ``clip_id`` of a manifest is unsafe to use: the key
+    is not a valid clip id (:func:`hdtf3d.clip_ids.clip_id_problem`: one plain name, never ``../x`` or
+    ``/x``), the entry is not an object, or its ``parquet``/``wav`` is not a plain relative name
+    (:func:`hdtf3d.safe_paths.name_problem`). ``where`` is ``clips`` or ``<clip_id>.<key>``. Missing keys
+    and paths that are safe but not the clip's own files are not unsafe (``hdtf3d validate`` reports
+    them; readers find files through :class:`ShardLayout`, never through these values)."""
+    from hdtf3d.clip_ids import clip_id_problem
+    from hdtf3d.safe_paths import name_problem
+
+    problem = clip_id_problem(clip_id)
+    if problem is not None:
+        return [("clips", f"clip id {clip_id[:80]!r} {problem}")]
+    if not isinstance(entry, dict):
+        return [(clip_id, f"manifest entry is not an object (a JSON {type(entry).__name__})")]
+    out = []
+    for key in ("parquet", "wav"):
+        if entry.get(key) is None:  # absent or null: names no file (validate reports what is missing)
+            continue
+        problem = name_problem(entry[key])
+        if problem is not None:
+            out.append((f"{clip_id}.{key}", f"path {str(entry[key])[:80]!r} {problem}"))
+    return out
+
+
+def parse_manifest(path: Path) -> dict[str, Any]:
+    """The structure of the manifest file ``path``, read as untrusted input: a regular file (no symbolic
+    link, FIFO or device) of at most :data:`hdtf3d.bounded_json.MAX_MANIFEST_BYTES`, bounded strict JSON,
+    an object with a ``clips`` object and a known ``schema_version``. Entries are not checked (see
+    :func:`entry_problems`); FileNotFoundError passes through."""
+    from hdtf3d.bounded_json import read_json
+
+    doc = read_json(path, what="manifest")
     if not isinstance(doc, dict) or not isinstance(doc.get("clips"), dict):
         raise ShardError(path, "manifest must be a JSON object with a 'clips' object")
     if doc.get("schema_version") not in (1, MANIFEST_VERSION):
-        raise ShardError(path, f"unknown manifest schema_version {doc.get('schema_version')!r}")
+        version = repr(doc.get("schema_version"))[:40]
+        raise ShardError(path, f"unknown manifest schema_version {version}")
     return doc
 
 
 def load_manifest(directory: Path, missing_ok: bool = False) -> dict[str, Any]:
-    """Parse ``directory/_manifest.json``.
+    """Parse ``directory/_manifest.json`` and refuse it when any entry is unsafe to use.
 
     Args:
         directory: the shard directory.
         missing_ok: return an empty manifest instead of raising when the file does not exist.
 
     Raises:
-        ShardError: missing (unless ``missing_ok``), not JSON, or not a version-1/2 manifest.
+        ShardError: missing (unless ``missing_ok``), not a regular file, too large or too deep, not JSON,
+            not a version-1/2 manifest, or an entry :func:`entry_problems` finds unsafe
+            (``<manifest>: <clip>.<key>: <reason>``).
     """
     path = Path(directory) / MANIFEST_NAME
-    if not path.exists():
+    try:
+        doc = parse_manifest(path)
+    except FileNotFoundError:
         if missing_ok:
             return {"schema_version": MANIFEST_VERSION, "clips": {}}
-        raise ShardError(path, "no manifest")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise ShardError(path, f"unreadable manifest: {exc}") from exc
-    return _check_manifest(doc, path)
+        raise ShardError(path, "no manifest") from None
+    for clip_id, entry in doc["clips"].items():
+        problems = entry_problems(clip_id, entry)
+        if problems:
+            where, reason = problems[0]
+            raise ShardError(path, f"{where}: {reason}")
+    return doc
 
 
 @contextlib.contextmanager
 def _locked(directory: Path) -> Iterator[None]:
-    fd = os.open(Path(directory) / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    from hdtf3d.safe_paths import open_nofollow
+
+    fd = open_nofollow(Path(directory) / LOCK_NAME, os.O_RDWR | os.O_CREAT)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
@@ -125,6 +165,9 @@ def update_manifest(
         raise ShardError(Path(directory) / MANIFEST_NAME, f"top-level keys {sorted(reserved)} are reserved")
     directory = Path(directory)
     for clip_id, entry in entries.items():
+        unsafe = entry_problems(clip_id, entry) if entry is not None else []
+        if unsafe:
+            raise ShardError(directory / MANIFEST_NAME, f"{unsafe[0][0]}: {unsafe[0][1]}")
         if entry is not None:
             missing = [k for k in entry_keys(MANIFEST_VERSION) if k not in entry]
             if missing:
@@ -278,9 +321,11 @@ __all__ = [
     "MANIFEST_NAME",
     "ShardLayout",
     "clip_entry",
+    "entry_problems",
     "footer_facts",
     "load_manifest",
     "manifest_entry",
+    "parse_manifest",
     "sha256_file",
     "speaker_of",
     "update_manifest",

@@ -13,12 +13,15 @@ writes; any other file is unexpected. Problems name files relative to the folder
 from __future__ import annotations
 
 import math
+import os
 import wave
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hdtf3d.clip_ids import clip_id_problem
 from hdtf3d.errors import ShardError
+from hdtf3d.safe_paths import inside_problem
 from hdtf3d.shards.card import card_problem
 from hdtf3d.shards.layout import AUDIO_DIR, CARD_NAME, FRAMES_DIR, ShardLayout, is_temp_name
 from hdtf3d.shards.manifest import (
@@ -28,7 +31,7 @@ from hdtf3d.shards.manifest import (
     entry_keys,
     footer_facts,
     frames_duration,
-    load_manifest,
+    parse_manifest,
     sha256_file,
 )
 from hdtf3d.shards.problems import MAX_FRAMES_PER_CHECK, Problem, Problems
@@ -181,22 +184,54 @@ def _compare(clip_id: str, entry: dict[str, Any], info: ShardInfo, out: Problems
             out.add(None, f"manifest {key} {entry.get(key)!r} disagrees with the shard footer {facts[key]!r}")
 
 
-def _scan(folder: Path, suffix: str, prefix: str, out: Problems) -> dict[str, Path]:
-    """Files ``*<suffix>`` of ``folder`` by stem; temp leftovers and other entries are reported."""
+def _disp(name: str) -> str:
+    """A listed file name as one printable line (``a\\nb`` for a name holding a newline)."""
+    return name if name.isprintable() else ascii(name)[1:-1]
+
+
+def _kind(p: Path) -> str:
+    if p.is_dir():
+        return "directory"
+    return "file" if p.is_file() else "special file (FIFO, device or socket)"
+
+
+def _leaves(root: Path, p: Path, name: str, out: Problems) -> bool:
+    """True (and reported) when ``p`` is a symbolic link that resolves outside the dataset folder: such a
+    file or folder is never read (:func:`hdtf3d.safe_paths.inside_problem`)."""
+    if not p.is_symlink() or inside_problem(root, p) is None:
+        return False
+    out.items.append(Problem(name, None, None, f"symbolic link to {os.path.realpath(p)}, outside the "
+                                               "dataset folder: not read"))  # fmt: skip
+    return True
+
+
+def _named(p: Path, out: Problems, prefix: str = "") -> bool:
+    """True when the file's stem is a valid clip id; else reported (``frames/a<newline>b.parquet``...)."""
+    problem = clip_id_problem(p.stem)
+    if problem is not None:
+        out.items.append(Problem(prefix + _disp(p.name), None, None, f"file name: clip id {problem}"))
+    return problem is None
+
+
+def _scan(root: Path, folder: Path, suffix: str, prefix: str, out: Problems) -> dict[str, Path]:
+    """Files ``*<suffix>`` of ``folder`` by stem; temp leftovers, links out of ``root`` and other entries
+    are reported."""
     found: dict[str, Path] = {}
     try:
         entries = sorted(folder.iterdir())
     except OSError as exc:
         raise ShardError(folder, f"cannot list directory: {exc.strerror or exc}") from exc
     for p in entries:
-        name = prefix + p.name
+        name = prefix + _disp(p.name)
         if is_temp_name(p.name):
             out.items.append(Problem(name, None, None, "leftover temp file of an interrupted write"))
+        elif _leaves(root, p, name, out):
+            continue
         elif p.is_file() and p.suffix == suffix:
-            found[p.stem] = p
+            if _named(p, out, prefix):
+                found[p.stem] = p
         else:
-            kind = "directory" if p.is_dir() else "file"
-            out.items.append(Problem(name, None, None, f"unexpected {kind}"))
+            out.items.append(Problem(name, None, None, f"unexpected {_kind(p)}"))
     return found
 
 
@@ -212,7 +247,10 @@ def _classify(layout: ShardLayout, dir_out: Problems) -> tuple[dict[str, Path], 
         raise ShardError(directory, f"cannot list directory: {exc.strerror or exc}") from exc
     for p in entries:
         if is_temp_name(p.name):
-            dir_out.items.append(Problem(p.name, None, None, "leftover temp file of an interrupted write"))
+            leftover = "leftover temp file of an interrupted write"
+            dir_out.items.append(Problem(_disp(p.name), None, None, leftover))
+        elif not p.name.startswith(("_", ".")) and _leaves(directory, p, _disp(p.name), dir_out):
+            continue
         elif p.name == MANIFEST_NAME:
             has_manifest = True
         elif p.name.startswith(("_", ".")):
@@ -220,17 +258,27 @@ def _classify(layout: ShardLayout, dir_out: Problems) -> tuple[dict[str, Path], 
         elif layout.version == 2 and p.name == CARD_NAME and p.is_file():
             continue  # checked against the manifest
         elif layout.version == 2 and p.name == FRAMES_DIR and p.is_dir():
-            shards = _scan(p, ".parquet", f"{FRAMES_DIR}/", dir_out)
+            shards = _scan(directory, p, ".parquet", f"{FRAMES_DIR}/", dir_out)
         elif layout.version == 2 and p.name == AUDIO_DIR and p.is_dir():
-            wavs = _scan(p, ".wav", f"{AUDIO_DIR}/", dir_out)
-        elif layout.version == 1 and p.is_file() and p.suffix == ".parquet":
-            shards[p.stem] = p
-        elif layout.version == 1 and p.is_file() and p.suffix == ".wav":
-            wavs[p.stem] = p
+            wavs = _scan(directory, p, ".wav", f"{AUDIO_DIR}/", dir_out)
+        elif layout.version == 1 and p.is_file() and p.suffix in (".parquet", ".wav") and _named(p, dir_out):
+            (shards if p.suffix == ".parquet" else wavs)[p.stem] = p
         else:
-            kind = "directory" if p.is_dir() else "file"
-            dir_out.items.append(Problem(p.name, None, None, f"unexpected {kind}"))
+            dir_out.items.append(Problem(_disp(p.name), None, None, f"unexpected {_kind(p)}"))
     return shards, wavs, has_manifest
+
+
+def _usable_entries(clips: dict[str, Any], out: Problems) -> dict[str, Any]:
+    """The manifest's entries whose key is a valid clip id; the others are reported and left out (their
+    key names no file of this folder: ``../x``, ``/x``, ...)."""
+    usable = {}
+    for clip_id, entry in clips.items():
+        problem = clip_id_problem(clip_id)
+        if problem is None:
+            usable[clip_id] = entry
+        else:
+            out.add("clips", f"clip id {clip_id[:80]!r} {problem}: entry not used")
+    return usable
 
 
 def validate_dir(directory: Path, max_frames: int = MAX_FRAMES_PER_CHECK) -> ValidationReport:
@@ -260,8 +308,8 @@ def validate_dir(directory: Path, max_frames: int = MAX_FRAMES_PER_CHECK) -> Val
         man_out.add(None, "missing manifest (the directory has shards)")
     else:
         try:
-            doc = load_manifest(directory)
-            clips = doc["clips"]
+            doc = parse_manifest(layout.manifest)
+            clips = _usable_entries(doc["clips"], man_out)
             if layout.version == 2:
                 problem = card_problem(directory, doc)
                 if problem is not None:

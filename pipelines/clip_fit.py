@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hdtf3d.encoders.emoca import COARSE_SPLITS, N_EXPRESSION
+from hdtf3d.encoders.code_layout import COARSE_SPLITS, N_EXPRESSION
 from hdtf3d.face_model.flame import FaceModel
 from hdtf3d.face_model.landmarks import vertices_to_landmarks
 from hdtf3d.face_model.loaded import FaceAssets

@@ -10,7 +10,6 @@ import click
 
 from hdtf3d.assets.registry import ENV_VAR, AssetSet, resolve_assets, user_assets_dir
 from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
-from hdtf3d.encoders.parity import DEFAULT_TOLERANCE
 from hdtf3d.errors import EXIT_ASSET, EXIT_OK
 
 ORDER_HELP = (
@@ -92,7 +91,7 @@ def _precision_status(found: AssetSet, bad: dict[str, str]) -> dict[str, Any]:
     if "encoder_coarse" in bad or "encoder_expression" in bad:
         return {"int8": None, "parity": [], "lines": []}
     from hdtf3d.encoders.int8 import int8_problem, read_sidecar
-    from hdtf3d.encoders.parity import cached_records, line, summarise
+    from hdtf3d.encoders.parity import DEFAULT_TOLERANCE, cached_records, line, summarise
 
     files = [found.path("encoder_coarse"), found.path("encoder_expression")]
     int8 = next((p for p in map(int8_problem, files) if p), None)

@@ -9,7 +9,6 @@ import click
 
 from hdtf3d.cli.common import emit_json, fail, one_line_errors
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE, HDTF3DError
-from hdtf3d.shards.validate import validate_dir
 
 
 @click.command(
@@ -40,6 +39,8 @@ from hdtf3d.shards.validate import validate_dir
 @one_line_errors
 def validate(directory: Path, as_json: bool, max_frames: int) -> None:
     try:
+        from hdtf3d.shards.validate import validate_dir
+
         report = validate_dir(directory, max_frames=max_frames)
     except HDTF3DError as err:
         fail(err.path, err.reason, EXIT_USAGE, as_json, type(err).__name__)

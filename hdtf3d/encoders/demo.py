@@ -26,7 +26,8 @@ import torch
 from torch import nn
 
 from hdtf3d.assets.registry import write_manifest
-from hdtf3d.encoders.emoca import COARSE_SPLITS, ResnetRegressor, build_emoca, expression_splits
+from hdtf3d.encoders.code_layout import COARSE_SPLITS, expression_splits
+from hdtf3d.encoders.emoca import ResnetRegressor, build_emoca
 from hdtf3d.encoders.export import export_pair
 from hdtf3d.encoders.preprocess import calibration_batch, to_model_input
 

@@ -16,49 +16,17 @@ defaults to the jaw, which is the EMOCA-v2 configuration.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import torch
 from torch import nn
 
-from hdtf3d.encoders.resnet import ResNet50
-
-#: EMOCA's coarse code layout in output order: (our name, EMOCA name, size)
-COARSE_SPLITS: tuple[tuple[str, int], ...] = (
-    ("shape", 100),  # EMOCA 'shape'
-    ("albedo", 50),  # EMOCA 'tex'
-    ("expression", 50),  # EMOCA 'exp'
-    ("pose_global", 3),  # EMOCA 'pose'[:, :3]
-    ("pose_jaw", 3),  # EMOCA 'pose'[:, 3:]
-    ("cam_weak", 3),  # EMOCA 'cam' = (scale, tx, ty), orthographic in the crop's [-1, 1] square
-    ("light_sh", 27),  # EMOCA 'light' = 9 SH bands x RGB
+from hdtf3d.encoders.code_layout import (  # the torch-free layout of the codes
+    COARSE_SPLITS,
+    N_COARSE,
+    ExpressionPose,
+    expression_splits,
 )
-N_COARSE = sum(size for _, size in COARSE_SPLITS)  # 236
-N_EXPRESSION = 50
-
-ExpressionPose = Literal["none", "jaw", "global", "global_jaw"]
-
-
-def expression_splits(pose: ExpressionPose) -> tuple[tuple[str, int], ...]:
-    """Named output layout of E_e for a pose variant (expression first, as in EMOCA's decompose_code)."""
-    extra: dict[str, tuple[tuple[str, int], ...]] = {
-        "none": (),
-        "jaw": (("pose_jaw", 3),),
-        "global": (("pose_global", 3),),
-        "global_jaw": (("pose_global", 3), ("pose_jaw", 3)),
-    }
-    return (("expression", N_EXPRESSION), *extra[pose])
-
-
-def infer_expression_pose(outsize: int, prefer: ExpressionPose | None = None) -> ExpressionPose:
-    """E_e's pose variant from its output size (50 / 53 / 56); ``prefer`` resolves the 53 ambiguity."""
-    if outsize == N_EXPRESSION:
-        return "none"
-    if outsize == N_EXPRESSION + 6:
-        return "global_jaw"
-    if outsize == N_EXPRESSION + 3:
-        return prefer if prefer in ("jaw", "global") else "jaw"
-    raise ValueError(f"expression encoder has {outsize} outputs; EMOCA uses 50, 53 or 56")
+from hdtf3d.encoders.resnet import ResNet50
 
 
 class ResnetRegressor(nn.Module):

@@ -21,7 +21,8 @@ import torch
 
 from hdtf3d.assets.registry import sha256_file, write_manifest
 from hdtf3d.encoders.checkpoint import load_emoca
-from hdtf3d.encoders.emoca import EmocaModules, ExpressionPose, NamedOutputs
+from hdtf3d.encoders.code_layout import ExpressionPose
+from hdtf3d.encoders.emoca import EmocaModules, NamedOutputs
 from hdtf3d.encoders.preprocess import CROP_SIZE, INPUT_NAME
 from hdtf3d.errors import AssetError, require
 

@@ -20,7 +20,7 @@ import numpy as np
 from hdtf3d import threads
 from hdtf3d.encoders import parity as parity_mod
 from hdtf3d.encoders.backends import EncoderSession, open_onnxruntime, open_openvino
-from hdtf3d.encoders.emoca import COARSE_SPLITS, N_EXPRESSION
+from hdtf3d.encoders.code_layout import COARSE_SPLITS, N_EXPRESSION
 from hdtf3d.encoders.int8 import file_sha256, int8_path, int8_problem
 from hdtf3d.encoders.precision import PRECISIONS, Machine, auto_candidates, runtime_for, unusable_reason
 from hdtf3d.encoders.preprocess import to_model_input

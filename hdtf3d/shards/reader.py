@@ -5,17 +5,19 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.columns import to_numpy
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.schema import FrameSchema, load_schema
+
+if TYPE_CHECKING:
+    import pyarrow.dataset as ds
 
 
 def open_parquet(path: Path) -> pq.ParquetFile:
@@ -122,4 +124,6 @@ def open_shard_dataset(directory: Path, schema: FrameSchema | None = None) -> ds
     if not paths:
         raise ShardError(directory, "no .parquet shards")
     schema = schema or load_schema(layout.version)
+    import pyarrow.dataset as ds  # here, not at import: it pulls in pandas (~0.3 s for every command)
+
     return ds.dataset([str(p) for p in paths], schema=schema.arrow_schema, format="parquet")

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import torch
 
+from hdtf3d.encoders.code_layout import ExpressionPose
 from hdtf3d.encoders.demo import calibrate_batchnorm
-from hdtf3d.encoders.emoca import ExpressionPose, build_emoca
+from hdtf3d.encoders.emoca import build_emoca
 from hdtf3d.encoders.preprocess import calibration_batch, to_model_input
 
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from hdtf3d.encoders.checkpoint import load_emoca
-from hdtf3d.encoders.emoca import N_COARSE, ResnetRegressor, build_emoca, infer_expression_pose
+from hdtf3d.encoders.code_layout import N_COARSE, infer_expression_pose
+from hdtf3d.encoders.emoca import ResnetRegressor, build_emoca
 from hdtf3d.encoders.resnet import ResNet50
 from hdtf3d.errors import AssetError
 

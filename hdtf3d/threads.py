@@ -14,7 +14,10 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
+
+if TYPE_CHECKING:
+    from threadpoolctl import ThreadpoolController
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -54,6 +57,8 @@ def apply(budget: ThreadBudget) -> ThreadBudget:
     global _current
     for var in _ENV_VARS:
         os.environ[var] = str(budget.intra_op)
+    if "numpy" in sys.modules:  # a BLAS already loaded read its env var at load time: set it directly
+        _controller().limit(limits=budget.intra_op, user_api="blas")
     try:
         import cv2
 
@@ -105,19 +110,29 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], workers: int | None = 
             return list(pool.map(fn, items))
 
 
-_blas: list[object] = []  # the threadpoolctl controller, made once (it scans the loaded libraries)
+_blas: dict[int, object] = {}  # threadpoolctl controller by len(sys.modules) (a scan costs ~2.5 ms)
+
+
+def _controller() -> ThreadpoolController:
+    """A threadpoolctl controller of the BLAS libraries loaded now; rescanned when modules were imported
+    since (numpy, scipy and OpenCV each bring their own OpenBLAS: one made before scipy was imported
+    would not limit scipy's)."""
+    from threadpoolctl import ThreadpoolController
+
+    key = len(sys.modules)
+    if key not in _blas:
+        _blas.clear()
+        _blas[key] = ThreadpoolController()
+    controller = _blas[key]
+    assert isinstance(controller, ThreadpoolController)
+    return controller
 
 
 @contextmanager
 def single_thread_blas() -> Iterator[None]:
-    """BLAS (numpy's OpenBLAS / MKL) at one thread inside the block, process-wide (threadpoolctl)."""
-    from threadpoolctl import ThreadpoolController
-
-    if not _blas:
-        _blas.append(ThreadpoolController())
-    controller = _blas[0]
-    assert isinstance(controller, ThreadpoolController)
-    with controller.limit(limits=1, user_api="blas"):
+    """Every loaded BLAS (numpy's, scipy's, OpenCV's OpenBLAS / MKL) at one thread inside the block,
+    process-wide (threadpoolctl); the previous thread counts are restored after it."""
+    with _controller().limit(limits=1, user_api="blas"):
         yield
 
 

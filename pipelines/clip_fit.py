@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hdtf3d import threads
 from hdtf3d.encoders.code_layout import COARSE_SPLITS, N_EXPRESSION
 from hdtf3d.face_model.flame import FaceModel
 from hdtf3d.face_model.landmarks import vertices_to_landmarks
@@ -169,6 +170,23 @@ def _defined(values: np.ndarray) -> np.ndarray:
 
 
 def fit_and_smooth(
+    arrays: dict[str, np.ndarray],
+    image_size: tuple[int, int],
+    face: FaceAssets,
+    config: TrackConfig,
+    timer: StageTimer,
+    encoders_informative: bool = False,
+) -> FittedClip:
+    """The whole-clip stage (``_fit_and_smooth``) with BLAS held at one thread throughout
+    (``hdtf3d.threads.single_thread_blas``): a multi-threaded BLAS call rounds differently with another
+    thread count (OpenBLAS splits a matmul's blocks, and a 300 x 300 LAPACK solve, by threads), and
+    the clip shape, the stored float64 metadata (``identity.shape``, ``stats``, ``expression_fit``)
+    and the fitted columns must not depend on the thread budget (cores // workers)."""
+    with threads.single_thread_blas():
+        return _fit_and_smooth(arrays, image_size, face, config, timer, encoders_informative)
+
+
+def _fit_and_smooth(
     arrays: dict[str, np.ndarray],
     image_size: tuple[int, int],
     face: FaceAssets,

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2, norm
+from scipy import special  # not scipy.stats: the same two functions, without ~1 s of import
 
 from hdtf3d.fitting.config import KalmanGroupConfig
 from hdtf3d.fitting.kalman_steps import RiccatiSteps
@@ -131,7 +131,8 @@ def _per_dim(value: float | tuple[float, ...], d: int, name: str) -> np.ndarray:
 def _gate_threshold(gate_sigma: float, d: int) -> float:
     if gate_sigma <= 0:
         return math.inf
-    return float(chi2.isf(2.0 * norm.sf(gate_sigma), d))
+    # chi2.isf(2 norm.sf(g), d), through the special functions scipy.stats itself calls (bit-identical)
+    return float(special.chdtri(d, 2.0 * special.ndtr(-gate_sigma)))
 
 
 def rts_smooth(

@@ -214,7 +214,9 @@ class _DirLock:
         self.fd = -1
 
     def __enter__(self) -> _DirLock:
-        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        from hdtf3d.safe_paths import open_nofollow
+
+        self.fd = open_nofollow(self.path, os.O_RDWR | os.O_CREAT)  # a link: refused, nothing created
         try:
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:

@@ -9,7 +9,9 @@ While a run goes, the parent appends one line per finished clip to ``DIR/_journa
 size of the dataset). :func:`consolidate` folds the journal into ``_manifest.json`` and
 ``_failures.jsonl`` (one rewrite of each) and then deletes it; a run calls it at its start (a killed run's
 journal is replayed; replaying twice gives the same result) and at its end. A line cut by ``kill -9`` is
-ignored: its clip is then checked like any other at the next start.
+ignored: its clip is then checked like any other at the next start. The journal is read as untrusted
+input (a dataset folder may come from elsewhere): never through a symbolic link, bounded in size and
+depth, and a record naming an unsafe clip id or path stops the run (ShardError, exit 6).
 """
 
 from __future__ import annotations
@@ -19,7 +21,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-from hdtf3d.shards.manifest import load_manifest, update_manifest
+from hdtf3d.bounded_json import read_json_lines
+from hdtf3d.clip_ids import clip_id_problem
+from hdtf3d.errors import HDTF3DError, ShardError
+from hdtf3d.safe_paths import open_nofollow
+from hdtf3d.shards.manifest import entry_problems, load_manifest, update_manifest
 from pipelines.split import SplitResult
 
 JOURNAL_NAME = "_journal.jsonl"
@@ -31,7 +37,7 @@ class Journal:
 
     def __init__(self, out_dir: Path) -> None:
         self.path = Path(out_dir) / JOURNAL_NAME
-        self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        self.fd = open_nofollow(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND)  # a link: refused
 
     def _append(self, record: dict[str, Any]) -> None:
         line = (json.dumps(record, sort_keys=True, allow_nan=False) + "\n").encode()
@@ -57,37 +63,53 @@ class Journal:
         self.close()
 
 
-def read_journal(out_dir: Path) -> list[dict[str, Any]]:
-    """The journal's complete records in order (missing file: none; unparsable lines are dropped)."""
-    path = Path(out_dir) / JOURNAL_NAME
-    if not path.is_file():
+def _lines(path: Path) -> list[tuple[int, Any]]:
+    """``(line number, value)`` of the JSON lines of ``path`` (bounded; no link, FIFO or device: those
+    raise ShardError); lines that are not bounded JSON (a line cut by ``kill -9``) are dropped."""
+    try:
+        return [(n, v) for n, v in read_json_lines(path) if not isinstance(v, HDTF3DError)]
+    except FileNotFoundError:
         return []
+
+
+def _check_record(path: Path, number: int, rec: dict[str, Any]) -> None:
+    """ShardError ``<journal>:<line>: <reason>`` when a record's clip id or entry is unsafe to use."""
+    problem = clip_id_problem(rec["clip"])
+    if problem is not None:
+        raise ShardError(f"{path}:{number}", f"clip id {rec['clip'][:80]!r} {problem}")
+    if rec["ok"]:
+        unsafe = entry_problems(rec["clip"], rec["entry"])
+        if unsafe:
+            raise ShardError(f"{path}:{number}", f"{unsafe[0][0]}: {unsafe[0][1]}")
+
+
+def read_journal(out_dir: Path) -> list[dict[str, Any]]:
+    """The journal's complete records in order (missing file: none; lines that are not JSON or not
+    records are dropped). ShardError when it is a symbolic link (never replayed), not a regular file, too
+    large, or a record names an unsafe clip id or path."""
+    path = Path(out_dir) / JOURNAL_NAME
     records = []
-    for line in path.read_bytes().decode("utf-8", errors="replace").splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
+    for number, rec in _lines(path):
+        if not isinstance(rec, dict) or not isinstance(rec.get("clip"), str):
             continue
         ok_entry = rec.get("ok") is True and isinstance(rec.get("entry"), dict)
-        if isinstance(rec, dict) and isinstance(rec.get("clip"), str) and (
-            ok_entry or (rec.get("ok") is False and isinstance(rec.get("row"), dict))
-        ):
+        if ok_entry or (rec.get("ok") is False and isinstance(rec.get("row"), dict)):
+            _check_record(path, number, rec)
             records.append(rec)
     return records
 
 
 def load_failures(out_dir: Path) -> dict[str, dict[str, Any]]:
-    """Rows of ``_failures.jsonl`` by clip (missing file: empty; unparsable lines are dropped)."""
+    """Rows of ``_failures.jsonl`` by clip (missing file: empty; unparsable lines are dropped); read like
+    the journal (ShardError for a link, a special file, an unsafe clip id)."""
     path = Path(out_dir) / FAILURES_NAME
     rows: dict[str, dict[str, Any]] = {}
-    if path.is_file():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(row, dict) and isinstance(row.get("clip"), str):
-                rows[row["clip"]] = row
+    for number, row in _lines(path):
+        if isinstance(row, dict) and isinstance(row.get("clip"), str):
+            problem = clip_id_problem(row["clip"])
+            if problem is not None:
+                raise ShardError(f"{path}:{number}", f"clip id {row['clip'][:80]!r} {problem}")
+            rows[row["clip"]] = row
     return rows
 
 

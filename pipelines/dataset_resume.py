@@ -60,6 +60,13 @@ def _footer_matches(meta: dict[str, Any] | None, chash: str, job: ClipJob) -> bo
     )
 
 
+def _inside(root: Path, *paths: Path) -> bool:
+    """Every path resolves inside the dataset folder (no symbolic link out of it)."""
+    from hdtf3d.safe_paths import inside_problem
+
+    return all(inside_problem(root, p) is None for p in paths)
+
+
 def _size(path: Path) -> int | None:
     try:
         return path.stat().st_size
@@ -73,6 +80,8 @@ def entry_is_current(layout: ShardLayout, entry: dict[str, Any], job: ClipJob, c
     if not isinstance(entry.get("parquet_bytes"), int):
         return None
     shard, wav = layout.shard(job.clip_id), layout.wav(job.clip_id)
+    if not _inside(layout.root, shard, wav):
+        return False  # a link out of the folder: never read; the clip is tracked again (replaces it)
     if _size(shard) != entry["parquet_bytes"]:
         return False
     if entry.get("wav_sha256") is not None and _size(wav) != entry.get("wav_bytes"):
@@ -83,11 +92,11 @@ def entry_is_current(layout: ShardLayout, entry: dict[str, Any], job: ClipJob, c
 def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> bool:
     """Full check: a shard that validates, was made with config hash ``chash`` (and has its wav) and,
     given ``job``, from the job's source video and interval."""
-    from hdtf3d.shards.layout import wav_for_shard
+    from hdtf3d.shards.layout import layout_of_shard, wav_for_shard
     from hdtf3d.shards.reader import read_shard
     from hdtf3d.shards.validate import validate_shard
 
-    if not shard.is_file():
+    if not shard.is_file() or not _inside(layout_of_shard(shard).root, shard, wav_for_shard(shard)):
         return False
     try:
         if validate_shard(shard):
@@ -105,22 +114,28 @@ def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> boo
 
 def remove_temp_leftovers(layout: ShardLayout) -> list[str]:
     """Delete temp files of interrupted atomic writes and clips left half-staged in ``.incoming-<clip>/``
-    by a killed run (only the run holding the directory lock writes there)."""
+    by a killed run (only the run holding the directory lock writes there). Only what hdtf3d writes is
+    deleted, and only inside real directories of the folder: a ``frames/`` or staging folder that is a
+    symbolic link, or a staging folder holding foreign files, is left alone (publishing that clip then
+    refuses it: :func:`hdtf3d.shards.publish.clear_staging`)."""
+    from hdtf3d.safe_paths import real_dir_inside
     from hdtf3d.shards.layout import is_temp_name
-    from hdtf3d.shards.publish import STAGING_PREFIX
+    from hdtf3d.shards.publish import STAGING_PREFIX, clear_staging
 
+    root = layout.root
     removed = []
-    for folder in dict.fromkeys((layout.root, layout.frames_dir, layout.audio_dir)):
+    for folder in dict.fromkeys((root, layout.frames_dir, layout.audio_dir)):
+        if folder != root and not real_dir_inside(root, folder):
+            continue
         if not folder.is_dir():
             continue
         for path in sorted(folder.iterdir()):
-            if path.is_file() and is_temp_name(path.name):
-                path.unlink(missing_ok=True)
+            if is_temp_name(path.name) and (path.is_symlink() or not path.is_dir()):
+                path.unlink(missing_ok=True)  # a link itself, never its target
                 removed.append(layout.relative(path))
-    for staging in sorted(layout.root.glob(f"{STAGING_PREFIX}*")):
-        if staging.is_dir():
-            for path in sorted(staging.iterdir()):
-                path.unlink(missing_ok=True)
-                removed.append(layout.relative(path))
-            staging.rmdir()
+    for staging in sorted(root.glob(f"{STAGING_PREFIX}*")):
+        try:
+            removed += [layout.relative(p) for p in clear_staging(root, staging)]
+        except HDTF3DError:
+            continue  # not ours to empty; validate ignores hidden names, publishing the clip refuses it
     return removed

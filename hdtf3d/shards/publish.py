@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 from hdtf3d.errors import ShardError
+from hdtf3d.safe_paths import real_dir_inside
 from hdtf3d.shards.card import write_card
-from hdtf3d.shards.layout import ShardLayout
+from hdtf3d.shards.layout import AUDIO_DIR, CARD_NAME, FRAMES_DIR, MANIFEST_NAME, ShardLayout, is_temp_name
 from hdtf3d.shards.manifest import LOCK_NAME, manifest_entry, update_manifest
 from hdtf3d.shards.validate import validate_dir
 from hdtf3d.shards.writer import atomic_write_bytes, fsync_path
@@ -30,11 +30,58 @@ def staging_dir(out_dir: Path, clip_id: str) -> Path:
     return out_dir / f"{STAGING_PREFIX}{clip_id}"
 
 
+def _staged_files(root: Path, staging: Path) -> list[Path] | None:
+    """What :func:`publish_clip` may have left in ``staging`` (files first, then its folders), or None
+    when ``staging`` is not a real directory inside ``root`` (a symbolic link, a file) or holds anything
+    else (a foreign file, a link where a folder should be): such a folder is never emptied."""
+    if not real_dir_inside(root, staging):
+        return None
+    clip = staging.name[len(STAGING_PREFIX) :]
+    own = {"": {MANIFEST_NAME, LOCK_NAME, CARD_NAME}, FRAMES_DIR: {f"{clip}.parquet"},
+           AUDIO_DIR: {f"{clip}.wav"}}  # fmt: skip
+    files: list[Path] = []
+    folders: list[Path] = []
+    for sub, names in own.items():
+        folder = staging / sub if sub else staging
+        if sub and not os.path.lexists(folder):
+            continue
+        if sub and not real_dir_inside(root, folder):
+            return None
+        for path in folder.iterdir():
+            if not sub and path.name in (FRAMES_DIR, AUDIO_DIR):
+                continue  # checked as a folder of its own
+            if path.is_dir() and not path.is_symlink():
+                return None
+            if path.name not in names and not is_temp_name(path.name):
+                return None
+            files.append(path)  # unlink removes a link itself, never its target
+        folders.append(folder)
+    return files + folders[1:] + folders[:1]
+
+
+def clear_staging(root: Path, staging: Path) -> list[Path]:
+    """Delete what a killed earlier run left in the staging folder ``staging`` of the dataset folder
+    ``root`` (only the files :func:`publish_clip` writes there, after checking that it is a real
+    directory inside ``root``); returns what was removed. ShardError, with nothing removed, when it is a
+    symbolic link, not a directory, or holds anything hdtf3d did not put there."""
+    if not os.path.lexists(staging):
+        return []
+    plan = _staged_files(root, staging)
+    if plan is None:
+        raise ShardError(staging, "staging folder is a symbolic link, not a directory, or holds files "
+                                  "hdtf3d did not write: nothing removed (remove it by hand)")  # fmt: skip
+    for path in plan:
+        if path.is_dir() and not path.is_symlink():
+            path.rmdir()
+        else:
+            path.unlink(missing_ok=True)
+    return plan
+
+
 def _fresh_staging(out_dir: Path, clip_id: str) -> ShardLayout:
     """Create the clip's staging folder (a v2 layout), emptied of what a killed earlier run left there."""
     staging = staging_dir(out_dir, clip_id)
-    if staging.is_dir():
-        shutil.rmtree(staging)
+    clear_staging(out_dir, staging)
     stage = ShardLayout(staging, 2)
     for folder in (stage.frames_dir, stage.audio_dir):
         folder.mkdir(parents=True)

@@ -9,7 +9,7 @@ from typing import Any
 import click
 
 from hdtf3d import __version__
-from hdtf3d.cli import assets, dataset, hdtf, track, train, validate, viz
+from hdtf3d.cli import assets, dataset, export, hdtf, track, train, validate, viz
 from hdtf3d.cli.common import emit_json
 from hdtf3d.errors import EXIT_CODES_HELP
 
@@ -57,6 +57,6 @@ def main() -> None:
     pass
 
 
-for _module in (track, dataset, validate, assets, train, viz, hdtf):
+for _module in (track, dataset, validate, assets, train, viz, hdtf, export):
     for _command in _module.COMMANDS:
         main.add_command(_command)

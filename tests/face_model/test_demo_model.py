@@ -1,7 +1,8 @@
-"""The committed demo face model: loads, validates, rebuilds byte-identically, behaves anatomically."""
+"""The committed demo face model: loads, validates, rebuilds to the committed arrays, behaves anatomically."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from hdtf3d.face_model import demo as demo_build
 from hdtf3d.face_model.demo import build_demo_face_model
 from hdtf3d.face_model.flame import FaceModel, FaceModelData, load_face_model
 from hdtf3d.face_model.landmarks import LandmarkEmbedding, load_mediapipe_embedding, vertices_to_landmarks
@@ -28,10 +30,76 @@ def demo_emb() -> LandmarkEmbedding:
     return load_mediapipe_embedding(DEMO_DIR / "demo_mediapipe_embedding.npz")
 
 
-def test_committed_files_rebuild_identically(tmp_path: Path) -> None:
-    paths = build_demo_face_model(OBJ, tmp_path)
-    for p in paths:
-        assert p.read_bytes() == (DEMO_DIR / p.name).read_bytes(), p.name
+#: float arrays of a rebuild agree with the committed ones to this fraction of each array's peak |value|
+#: (1e-6: ~16 float32 ulps at the peak, 2 nm on the 2 mm mouth fields)
+REBUILD_RTOL_OF_PEAK = 1e-6
+
+
+def _assert_same_arrays(built: Path, committed: Path) -> None:
+    """Same keys, dtypes and shapes; integer and string arrays (faces, kinematic tree, landmark ids,
+    ``meta``) equal; float arrays within ``REBUILD_RTOL_OF_PEAK`` of the committed array's peak."""
+    with np.load(built) as a, np.load(committed) as b:
+        assert sorted(a.files) == sorted(b.files), committed.name
+        for key in b.files:
+            x, y = a[key], b[key]
+            assert (x.dtype, x.shape) == (y.dtype, y.shape), f"{committed.name}:{key}"
+            if np.issubdtype(y.dtype, np.floating):
+                atol = REBUILD_RTOL_OF_PEAK * float(np.abs(y).max(initial=0.0))
+                np.testing.assert_allclose(x, y, rtol=0, atol=atol, err_msg=f"{committed.name}:{key}")
+            else:
+                np.testing.assert_array_equal(x, y, err_msg=f"{committed.name}:{key}")
+
+
+def test_committed_files_are_the_shipped_ones() -> None:
+    """The checksum of each file as shipped is the one the bundled asset manifest records (and the
+    registry verifies): the committed bytes themselves never change silently."""
+    manifest = json.loads((DEMO_DIR.parent / "manifest.json").read_text())["assets"]
+    for asset_id in ("face_model", "mediapipe_embedding"):
+        entry = manifest[asset_id]
+        digest = hashlib.sha256((DEMO_DIR.parent / entry["file"]).read_bytes()).hexdigest()
+        assert digest == entry["sha256"], asset_id
+
+
+def test_committed_files_rebuild_to_the_same_arrays(tmp_path: Path) -> None:
+    """The build is compared as arrays with a stated tolerance, not byte for byte, because it cannot be
+    bit-stable across CPUs: numpy (SIMD exp/cos per instruction set) and OpenBLAS (kernels chosen per
+    CPU: Haswell, SkylakeX, Sapphire Rapids ...) round float64 sums differently, and storing in float32
+    (or any rounding to a fixed precision) flips a last bit wherever a value lies that close to a
+    rounding boundary: the AVX2-built file differed from an AVX-512 rebuild at one byte. What does hold
+    on every CPU: the same fields are kept (``test_rebuild_is_insensitive_to_rounding``), every float
+    within ``REBUILD_RTOL_OF_PEAK`` of its array's peak, every integer, string and shape exactly."""
+    for p in build_demo_face_model(OBJ, tmp_path):
+        _assert_same_arrays(p, DEMO_DIR / p.name)
+
+
+def test_rebuild_is_insensitive_to_rounding(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Another CPU's rounding, emulated: every field the build derives with transcendental functions
+    (cosine fields, Gaussian windows: numpy's SIMD cos/exp differ by instruction set) and the joint
+    regressor (a BLAS solve) moved by relative 1e-15 (a few float64 ulps, more than a reordered sum's
+    error). The rebuild stays within the tolerance and Gram-Schmidt keeps the same fields: its kept /
+    dropped residual ratios are >= 1.5e-2 / <= 1e-16 around the 1e-6 threshold. (The skinning weights
+    need no such check: their one discontinuity, the hinge angle of the ear vertices 93/323, sits at
+    an exact 0 - 0 that every CPU computes exactly.)"""
+    rng = np.random.default_rng(0)
+
+    def jitter(fn):  # type: ignore[no-untyped-def]
+        def wrapped(*args, **kwargs):  # type: ignore[no-untyped-def]
+            out = fn(*args, **kwargs)
+            if isinstance(out, list):
+                return [f * (1.0 + 1e-15 * rng.standard_normal(f.shape)) for f in out]
+            return out * (1.0 + 1e-15 * rng.standard_normal(out.shape))
+
+        return wrapped
+
+    for name in ("_cosine_fields", "_gauss", "joint_regressor"):
+        monkeypatch.setattr(demo_build, name, jitter(getattr(demo_build, name)))
+    for p in demo_build.build_demo_face_model(OBJ, tmp_path):
+        built = np.load(p)
+        with np.load(DEMO_DIR / p.name) as committed:
+            if p.name == "demo_face_model.npz":  # the jitter reached the stored values
+                assert not np.array_equal(built["shapedirs"], committed["shapedirs"])
+        built.close()
+        _assert_same_arrays(p, DEMO_DIR / p.name)
 
 
 def test_demo_metadata_and_sizes(demo: FaceModelData) -> None:

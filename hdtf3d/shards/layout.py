@@ -122,17 +122,20 @@ class ShardLayout:
         """``path`` relative to the root, with ``/`` (as written in the manifest, card and problems)."""
         return Path(path).relative_to(self.root).as_posix()
 
+    def _files(self, folder: Path, suffix: str) -> list[Path]:
+        from hdtf3d.safe_paths import check_inside
+
+        found = sorted(p for p in folder.glob(f"*{suffix}") if p.is_file() and not is_temp_name(p.name))
+        return [check_inside(self.root, p) for p in found]  # never read through a link out of the folder
+
     def shards(self) -> list[Path]:
-        """The clips' shard files, sorted (temp files of interrupted writes excluded)."""
-        return sorted(
-            p for p in self.frames_dir.glob(f"*{SHARD_SUFFIX}") if p.is_file() and not is_temp_name(p.name)
-        )
+        """The clips' shard files, sorted (temp files of interrupted writes excluded); ShardError for one
+        that resolves outside the folder (a symbolic link out of it, or through a linked ``frames/``)."""
+        return self._files(self.frames_dir, SHARD_SUFFIX)
 
     def wavs(self) -> list[Path]:
-        """The clips' wav files, sorted (temp files excluded)."""
-        return sorted(
-            p for p in self.audio_dir.glob(f"*{WAV_SUFFIX}") if p.is_file() and not is_temp_name(p.name)
-        )
+        """The clips' wav files, sorted (temp files excluded); ShardError as for :meth:`shards`."""
+        return self._files(self.audio_dir, WAV_SUFFIX)
 
     def clip_ids(self) -> list[str]:
         """Stems of the shard files."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,13 +29,14 @@ def open_parquet(path: Path) -> pq.ParquetFile:
 
 def file_metadata(pf: pq.ParquetFile, path: Path, key: str = "hdtf3d") -> dict[str, Any]:
     """The file-level JSON stored under ``key`` in the Parquet key-value metadata."""
+    from hdtf3d.bounded_json import MAX_FOOTER_BYTES, loads
+
     raw = (pf.metadata.metadata or {}).get(key.encode())
     if raw is None:
         raise ShardError(path, f"no '{key}' file metadata")
-    try:
-        meta = json.loads(raw)
-    except ValueError as exc:
-        raise ShardError(path, f"'{key}' file metadata is not valid JSON: {exc}") from exc
+    if len(raw) > MAX_FOOTER_BYTES:
+        raise ShardError(path, f"'{key}' file metadata is {len(raw)} bytes (at most {MAX_FOOTER_BYTES})")
+    meta = loads(raw, path, what=f"'{key}' file metadata")  # bounded depth, strict JSON
     if not isinstance(meta, dict):
         raise ShardError(path, f"'{key}' file metadata is not a JSON object")
     return meta

@@ -15,9 +15,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hdtf3d.errors import ShardError
+from hdtf3d.clip_ids import clip_id_problem
+from hdtf3d.errors import HDTF3DError, ShardError
 from hdtf3d.shards.layout import ShardLayout
-from hdtf3d.shards.reader import Shard, read_shard
+from hdtf3d.shards.reader import Shard, file_metadata, open_parquet, read_shard
 from hdtf3d.viz.report_plots import JITTER_COLUMNS, plot_clip, plot_overview, velocity
 
 if TYPE_CHECKING:
@@ -35,7 +36,8 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
     """QA numbers for one clip (JSON-serialisable; a value not measured is null)."""
     found = shard.array("face_found").astype(bool)
     res = shard.array("reprojection_px").astype(np.float64)
-    stats = shard.metadata.get("stats", {})
+    stats = shard.metadata.get("stats")
+    stats = stats if isinstance(stats, dict) else {}
     return {
         "clip_id": shard.metadata["clip_id"],
         "frames": shard.num_frames,
@@ -60,18 +62,41 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
 
 
 def load_failures(layout: ShardLayout) -> list[dict[str, Any]]:
-    """The rows of the folder's ``_failures.jsonl`` (empty when there is none); ShardError for a bad line."""
-    if not layout.failures.is_file():
-        return []
+    """The rows of the folder's ``_failures.jsonl`` (empty when there is none); ShardError for a bad line,
+    a link (never followed), a FIFO or device, a file or line beyond the bounds of untrusted JSON."""
+    from hdtf3d.bounded_json import read_json_lines
+
     rows = []
-    for number, line in enumerate(layout.failures.read_text(encoding="utf-8").splitlines(), 1):
-        if line.strip():
-            try:
-                row = json.loads(line)
-            except ValueError as exc:
-                raise ShardError(f"{layout.failures}:{number}", f"not a JSON line: {exc}") from exc
+    try:
+        for _number, row in read_json_lines(layout.failures):
+            if isinstance(row, HDTF3DError):
+                raise row
             rows.append(row if isinstance(row, dict) else {"row": row})
+    except FileNotFoundError:
+        return []
     return rows
+
+
+def report_clip_id(path: Path, meta: dict[str, Any]) -> str:
+    """The footer's ``clip_id`` (``meta``: the footer of the shard ``path``), which names the report's
+    files: it must be a valid clip id (one plain name: never ``../x`` or ``/x``) and the file's own
+    stem, else ShardError."""
+    clip_id = meta.get("clip_id")
+    problem = clip_id_problem(clip_id)
+    if problem is None and clip_id != path.stem:
+        problem = f"is not the file's own name {path.stem!r}"
+    if problem is not None:
+        raise ShardError(path, f"footer clip_id {str(clip_id)[:80]!r} {problem}: not reported on")
+    return str(clip_id)
+
+
+def _clear_links(out_dir: Path, names: list[str]) -> None:
+    """Remove symbolic links where the report writes ``names`` (writes go into ``out_dir``, never through
+    a link out of it)."""
+    for name in names:
+        path = out_dir / name
+        if path.is_symlink():
+            path.unlink()
 
 
 def _overall(clips: list[dict[str, Any]], failures: list[dict[str, Any]]) -> dict[str, Any]:
@@ -104,10 +129,14 @@ def write_report(
     failures = load_failures(layout)
     if not paths and not failures:
         raise ShardError(shard_dir, "no shards (frames/*.parquet) and no failures to report on")
-    out_dir.mkdir(parents=True, exist_ok=True)
     clips, residuals = [], {}
+    ids = [report_clip_id(p, file_metadata(open_parquet(p), p)) for p in paths]  # before any write
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _clear_links(out_dir, ["overview.png", "report.json", "index.html",
+                           *(f"{c}_{kind}.png" for c in ids for kind in ("timeline", "worst"))])  # fmt: skip
     for path in paths:
         shard = read_shard(path)
+        report_clip_id(path, shard.metadata)
         numbers = clip_numbers(shard)
         numbers["plots"] = [p.name for p in plot_clip(shard, out_dir)]
         sheet, caption = worst_frames_sheet(shard, out_dir, face, face_sha256)

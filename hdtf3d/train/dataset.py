@@ -34,6 +34,7 @@ from torch.utils.data import Dataset
 
 from hdtf3d.errors import ShardError
 from hdtf3d.media.audio import load_audio, log_mel, mel_windows
+from hdtf3d.safe_paths import check_inside
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import load_manifest, speaker_of
 from hdtf3d.shards.reader import read_shard
@@ -80,9 +81,11 @@ def manifest_clips(
 
     A null split is train; the speaker is the entry's (recorded by `hdtf3d dataset`), else
     ``speaker_of(clip_id)``. With ``need_audio`` clips without audio (null ``wav_sha256``) are skipped
-    and returned in the second list (every training window needs its audio features).
+    and returned in the second list (every training window needs its audio features). ShardError for an
+    unsafe manifest (:func:`hdtf3d.shards.manifest.load_manifest`) or a clip file that resolves outside
+    the folder.
     """
-    entries = load_manifest(shard_dir)["clips"]
+    entries = load_manifest(shard_dir)["clips"]  # refuses keys and paths that are not plain names
     layout = ShardLayout.of(shard_dir)
     out, skipped = [], []
     for clip_id in sorted(entries):
@@ -91,6 +94,8 @@ def manifest_clips(
             skipped.append(clip_id)
             continue
         shard, wav = layout.shard(clip_id), layout.wav(clip_id)
+        for path in (shard, wav):  # never read through a symbolic link out of the folder
+            check_inside(layout.root, path)
         speaker = entry.get("speaker") or speaker_of(clip_id)
         out.append((clip_id, shard, wav, entry.get("split") or "train", speaker))
     return out, skipped

@@ -19,6 +19,11 @@ at build time, in that generated manifest (the demo encoders: ~100 MB each, rebu
 rather than committed). Grouped assets (FLAME model + its landmark embedding; the two encoders) always
 resolve from one directory, so a real model is never mixed with a demo embedding.
 Verified checksums are cached by (size, mtime) in ``<cache>/hdtf3d/verified.json``.
+
+A manifest is untrusted input (an asset folder may be downloaded): it is read bounded
+(:mod:`hdtf3d.bounded_json`), and every ``file``/``sha256_in`` must be a plain relative name
+(:func:`hdtf3d.safe_paths.name_problem`: never ``../x``, ``/x`` or ``C:\\x``); a linked asset file is
+followed (its sha256 is what is trusted).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from typing import Any
 
 from hdtf3d.checksums import sha256_file  # re-exported
 from hdtf3d.errors import AssetError
+from hdtf3d.safe_paths import check_name
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "hdtf3d-assets/1"
@@ -83,10 +89,16 @@ def search_path(assets_dir: Path | None = None) -> list[tuple[str, Path]]:
 
 
 def _read_json(path: Path) -> dict[str, Any]:
+    """An asset manifest, read as untrusted input: a regular file (links followed: asset folders may be
+    linked in; never a FIFO or device) of bounded size and nesting, strict JSON."""
+    from hdtf3d.bounded_json import MAX_ASSET_MANIFEST_BYTES, read_json
+
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise AssetError(path, f"unreadable asset manifest ({exc})") from exc
+        data = read_json(path, MAX_ASSET_MANIFEST_BYTES, AssetError, follow_symlinks=True, what="JSON")
+    except FileNotFoundError as exc:
+        raise AssetError(path, f"unreadable asset manifest ({exc.strerror})") from exc
+    except AssetError as exc:
+        raise AssetError(path, f"unreadable asset manifest ({exc.reason})") from exc
     if not isinstance(data, dict) or data.get("format") != MANIFEST_FORMAT:
         raise AssetError(path, f"not an hdtf3d asset manifest (expected format '{MANIFEST_FORMAT}')")
     return data
@@ -100,10 +112,12 @@ def read_manifest(directory: Path) -> dict[str, dict[str, Any]]:
     assets = _assets_of(_read_json(path), path)
     for asset_id, entry in assets.items():
         if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
-            raise AssetError(path, f"entry '{asset_id}' has no 'file'")
+            raise AssetError(path, f"entry '{asset_id[:80]}' has no 'file'")
+        check_name(entry["file"], path, f"entry '{asset_id[:80]}': file", error=AssetError)  # inside DIR
         if "sha256_in" in entry:
             if not isinstance(entry["sha256_in"], str):
-                raise AssetError(path, f"entry '{asset_id}': 'sha256_in' must be a file name")
+                raise AssetError(path, f"entry '{asset_id[:80]}': 'sha256_in' must be a file name")
+            check_name(entry["sha256_in"], path, f"entry '{asset_id[:80]}': sha256_in", error=AssetError)
             generated = Path(directory) / entry["sha256_in"]
             sub = _assets_of(_read_json(generated), generated) if generated.is_file() else {}
             recorded = sub.get(asset_id)

@@ -1,20 +1,32 @@
 """Read an EMOCA(-v2) PyTorch-Lightning checkpoint into :class:`~hdtf3d.encoders.emoca.EmocaModules`.
 
-Loading never runs code from the file: ``torch.load(weights_only=True)`` first; Lightning checkpoints
-usually also pickle their OmegaConf hyper-parameters, which that refuses, so the fallback is an
-unpickler that rebuilds tensors and plain containers and turns every other global into an inert
-placeholder (never imported, never called; it takes the items of pickled dict/list subclasses such as
-``defaultdict`` or Lightning's ``AttributeDict``). Only ``state_dict`` is used.
+Loading never runs code from the file, and nothing unpickles it with the standard unpickler:
+
+* every file first goes through ``torch.load(weights_only=True)``, torch's allow-list unpickler
+  (tensors and plain containers; any other global is refused before anything runs);
+* Lightning checkpoints usually also pickle their OmegaConf hyper-parameters, which that refuses. Only
+  for a zip checkpoint (what ``torch.save`` has written since PyTorch 1.6) the fallback is an unpickler
+  that rebuilds tensors and plain containers and turns every other global into an inert placeholder
+  (never imported, never called; it takes the items of pickled dict/list subclasses such as
+  ``defaultdict`` or Lightning's ``AttributeDict``). A legacy (non-zip) checkpoint must pass the
+  allow-list: torch's legacy reader runs more machinery on the file's pickles, so it is refused instead;
+* a zip checkpoint's declared member sizes are checked against the file and a limit
+  (:func:`hdtf3d.array_files.check_zip_sizes`) before torch allocates or inflates anything, and
+  TorchScript archives (which ``torch.load`` would hand to ``torch.jit.load``) are refused.
+
+Only ``state_dict`` is used.
 """
 
 from __future__ import annotations
 
 import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from hdtf3d.array_files import MAX_CHECKPOINT_BYTES, check_zip_sizes
 from hdtf3d.encoders.code_layout import N_COARSE, ExpressionPose, infer_expression_pose
 from hdtf3d.encoders.emoca import EmocaModules, ResnetRegressor
 from hdtf3d.errors import AssetError
@@ -68,12 +80,30 @@ class _InertUnpickler(pickle.Unpickler):
         return type(name, (_Inert,), {"__module__": f"inert.{module}"})
 
 
+def _inert_load(file: Any, **kwargs: Any) -> Any:
+    return _InertUnpickler(file, **kwargs).load()
+
+
 class _InertPickleModule:
-    """The ``pickle_module`` torch.load accepts: our Unpickler, the stdlib for the rest."""
+    """The ``pickle_module`` torch.load accepts: every pickle it reads goes through our Unpickler."""
 
     Unpickler = _InertUnpickler
-    load = staticmethod(pickle.load)
+    load = staticmethod(_inert_load)
     __name__ = "hdtf3d_inert_pickle"
+
+
+_TORCHSCRIPT_MEMBERS = ("constants.pkl", "code/")
+
+
+def _zip_checkpoint(path: Path) -> bool:
+    """True for a zip checkpoint (sizes checked, TorchScript refused); False for a legacy file."""
+    if not zipfile.is_zipfile(path):
+        return False
+    check_zip_sizes(path, MAX_CHECKPOINT_BYTES)
+    with zipfile.ZipFile(path) as zf:
+        if any(f"/{m}" in f"/{n}" for n in zf.namelist() for m in _TORCHSCRIPT_MEMBERS):
+            raise AssetError(path, "a TorchScript archive, not a checkpoint (it would run its code); refused")
+    return True
 
 
 def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
@@ -81,13 +111,24 @@ def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     if not path.is_file():
         raise AssetError(path, "checkpoint not found")
     try:
+        is_zip = _zip_checkpoint(path)
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise AssetError(path, f"not a readable PyTorch checkpoint ({type(exc).__name__}: {exc})") from exc
+    try:
         try:
             obj = torch.load(path, map_location="cpu", weights_only=True)
-        except pickle.UnpicklingError:  # a global outside torch's allow-list (OmegaConf hparams, ...)
+        except pickle.UnpicklingError as exc:  # a global outside torch's allow-list (OmegaConf hparams, ...)
+            if not is_zip:
+                raise AssetError(path, "legacy (non-zip) checkpoint refers to globals outside torch's "
+                                       "weights-only allow-list; refused (its pickles are never run: re-save "
+                                       "it with torch.save from a trusted copy)") from exc  # fmt: skip
             inert: Any = _InertPickleModule
             obj = torch.load(path, map_location="cpu", weights_only=False, pickle_module=inert)
+    except AssetError:
+        raise
     except Exception as exc:  # noqa: BLE001 - any failure means "not a readable checkpoint"
-        raise AssetError(path, f"not a readable PyTorch checkpoint ({type(exc).__name__}: {exc})") from exc
+        first = (str(exc).strip().splitlines() or [""])[0][:300]
+        raise AssetError(path, f"not a readable PyTorch checkpoint ({type(exc).__name__}: {first})") from exc
     state = obj.get("state_dict", obj) if isinstance(obj, dict) else None
     if not isinstance(state, dict):
         raise AssetError(path, "checkpoint holds no state_dict")

@@ -20,6 +20,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
+from hdtf3d.array_files import read_npz
 from hdtf3d.errors import AssetError
 from hdtf3d.face_model import lbs
 from hdtf3d.face_model.pickle_io import as_array, restricted_load
@@ -70,11 +71,7 @@ def _read_raw(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
             raise AssetError(path, f"expected a pickled dict, got {type(raw).__name__}")
         return raw, {}
     if path.suffix == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                raw = {k: npz[k] for k in npz.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-            raise AssetError(path, f"corrupt .npz: {exc}") from exc
+        raw = read_npz(path)  # declared sizes checked against the file and a limit before reading
         meta: dict[str, Any] = {}
         if "meta" in raw:
             try:
@@ -88,8 +85,8 @@ def _read_raw(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
 def _array(path: Path, raw: dict[str, Any], key: str) -> np.ndarray:
     try:
         return as_array(raw[key])
-    except (ValueError, KeyError, TypeError) as exc:
-        raise AssetError(path, f"key '{key}' cannot be read as an array: {exc}") from exc
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, MemoryError, RecursionError) as exc:
+        raise AssetError(path, f"key '{key}' is not an array: {type(exc).__name__}: {exc}") from exc
 
 
 def _check(path: Path, cond: bool, reason: str) -> None:

@@ -9,13 +9,13 @@
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hdtf3d.array_files import read_npz
 from hdtf3d.errors import AssetError
 from hdtf3d.face_model import lbs
 from hdtf3d.face_model.flame import write_npz
@@ -59,18 +59,18 @@ def load_mediapipe_embedding(path: Path | str) -> LandmarkEmbedding:
     path = Path(path)
     if not path.is_file():
         raise AssetError(path, "landmark embedding file not found")
+    npz = read_npz(path)  # declared sizes checked against the file and a limit before reading
+    missing = [k for k in ("lmk_face_idx", "lmk_b_coords", "landmark_indices") if k not in npz]
+    if missing:
+        raise AssetError(path, f"missing keys {missing}")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            missing = [k for k in ("lmk_face_idx", "lmk_b_coords", "landmark_indices") if k not in npz.files]
-            if missing:
-                raise AssetError(path, f"missing keys {missing}")
-            emb = LandmarkEmbedding(
-                face_idx=npz["lmk_face_idx"].astype(np.int64).reshape(-1),
-                bary=npz["lmk_b_coords"].astype(np.float64),
-                landmark_ids=npz["landmark_indices"].astype(np.int64).reshape(-1),
-            )
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise AssetError(path, f"corrupt .npz: {exc}") from exc
+        emb = LandmarkEmbedding(
+            face_idx=npz["lmk_face_idx"].astype(np.int64).reshape(-1),
+            bary=npz["lmk_b_coords"].astype(np.float64),
+            landmark_ids=npz["landmark_indices"].astype(np.int64).reshape(-1),
+        )
+    except (ValueError, TypeError) as exc:
+        raise AssetError(path, f"embedding arrays cannot be read: {exc}") from exc
     return _check_embedding(path, emb)
 
 

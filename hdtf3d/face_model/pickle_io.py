@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import _codecs
 import io
+import math
 import pickle
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hdtf3d.array_files import MAX_ARRAY_BYTES, read_npy
 from hdtf3d.errors import AssetError
 
 
@@ -47,6 +49,8 @@ class SparseHolder:
         shape = tuple(int(n) for n in (s.get("_shape") or s.get("shape") or ()))
         if len(shape) != 2:
             raise ValueError("sparse matrix without a 2-d shape")
+        if min(shape) < 0 or shape[0] * shape[1] * 8 > MAX_ARRAY_BYTES:
+            raise ValueError(f"sparse matrix of shape {shape} is larger than the limit when dense")
         fmt = str(s.get("format", self.format_name))
         if fmt in ("csc", "csr"):
             cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
@@ -71,7 +75,7 @@ class ChumpyHolder:
         """Evaluate the object: a leaf ``Ch`` (``'x'``), or a ``reshape``/``transpose`` of one."""
         s = self.state
         if "x" in s and not isinstance(s["x"], ChumpyHolder):
-            return np.asarray(s["x"])
+            return _bounded_asarray(s["x"])
         name = self.chumpy_class.rsplit(".", 1)[-1]
         if name == "reshape" and "a" in s:
             return as_array(s["a"]).reshape(s["newshape"])
@@ -80,13 +84,43 @@ class ChumpyHolder:
         raise ValueError(f"unsupported chumpy expression {self.chumpy_class}")
 
 
+MAX_LIST_ITEMS = 10_000_000  #: items of nested lists turned into one array (a pickle can repeat a list)
+
+
+def _expanded_items(value: Any, memo: dict[int, int], open_ids: set[int], depth: int = 0) -> int:
+    """How many leaves ``np.asarray(value)`` would see; each distinct list is walked once (the pickle
+    memo lets a few bytes reference one list millions of times)."""
+    if not isinstance(value, list | tuple):
+        return 1
+    key = id(value)
+    if key in memo:
+        return memo[key]
+    if key in open_ids or depth > 64:
+        raise ValueError("nested lists that contain themselves or are nested more than 64 deep")
+    open_ids.add(key)
+    total = 0
+    for item in value:
+        total += _expanded_items(item, memo, open_ids, depth + 1)
+        if total > MAX_LIST_ITEMS:
+            raise ValueError(f"nested lists with more than {MAX_LIST_ITEMS} items")
+    open_ids.discard(key)
+    memo[key] = total
+    return total
+
+
+def _bounded_asarray(value: Any) -> np.ndarray:
+    """``np.asarray`` of a pickled value, nested lists/tuples counted first (see :func:`_expanded_items`)."""
+    _expanded_items(value, {}, set())
+    return np.asarray(value)
+
+
 def as_array(value: Any) -> np.ndarray:
     """Turn an unpickled value (ndarray, holder, list, number) into a numpy array."""
     if isinstance(value, ChumpyHolder):
         return value.to_array()
     if isinstance(value, SparseHolder):
         return value.to_dense()
-    return np.asarray(value)
+    return _bounded_asarray(value)
 
 
 def _safe_reconstructor(cls: type, base: type, state: Any) -> object:
@@ -120,6 +154,20 @@ def _frombuffer(buffer: Any, dtype: np.dtype, shape: tuple[int, ...], order: str
         raise pickle.UnpicklingError(f"refused array order {order!r}")
     flat = np.frombuffer(memoryview(buffer), dtype=dtype)
     return flat.reshape(shape, order="F" if order == "F" else "C").copy()
+_RECONSTRUCT: Any = np.ndarray.__reduce__(np.zeros(1))[0]
+
+
+def _bounded_reconstruct(subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
+    """numpy's ``_reconstruct`` (an empty array that ``__setstate__`` then fills), for plain ndarrays of
+    at most the size limit (numpy itself always pickles shape ``(0,)`` here)."""
+    if subtype is not np.ndarray:
+        raise pickle.UnpicklingError(f"refused to reconstruct an array of type {subtype!r}")
+    dims = (shape,) if isinstance(shape, int) else tuple(shape)
+    if any(not isinstance(n, int) or n < 0 for n in dims) or math.prod(dims) * 16 > MAX_ARRAY_BYTES:
+        raise pickle.UnpicklingError(f"refused to reconstruct an array of shape {shape!r}")
+    return _RECONSTRUCT(subtype, shape, dtype)  # type: ignore[no-any-return]
+
+
 _NUMPY_MODULES = ("numpy", "numpy.core.multiarray", "numpy._core.multiarray", "numpy.core", "numpy._core")
 
 
@@ -131,7 +179,7 @@ def _allowed(module: str, name: str) -> object | None:
         return _SPARSE[name[:3]]
     if module in _NUMPY_MODULES:
         table = {
-            "_reconstruct": np.ndarray.__reduce__(np.zeros(1))[0],
+            "_reconstruct": _bounded_reconstruct,
             "ndarray": np.ndarray,
             "dtype": np.dtype,
             "scalar": np.float64(0).__reduce__()[0],
@@ -178,6 +226,8 @@ def restricted_loads(data: bytes, source: Path) -> Any:
 def restricted_load(path: Path) -> Any:
     """Read and restricted-unpickle the file at ``path``."""
     try:
+        if Path(path).stat().st_size > MAX_ARRAY_BYTES:
+            raise AssetError(path, f"larger than the limit of {MAX_ARRAY_BYTES >> 20} MiB for a pickle")
         data = Path(path).read_bytes()
     except OSError as exc:
         raise AssetError(path, f"cannot read: {exc.strerror or exc}") from exc
@@ -197,8 +247,9 @@ def load_pickled_npy(path: Path) -> Any:
             read_header = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
             shape, _fortran, dtype = read_header(fh)
             if not dtype.hasobject:
-                fh.seek(0)
-                return np.load(fh, allow_pickle=False)
+                return read_npy(path)  # declared size checked against the file and a limit
+            if Path(path).stat().st_size > MAX_ARRAY_BYTES:
+                raise AssetError(path, f"larger than the limit of {MAX_ARRAY_BYTES >> 20} MiB")
             payload = fh.read()
     except OSError as exc:
         raise AssetError(path, f"cannot read: {exc.strerror or exc}") from exc

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hdtf3d.array_files import read_npz
 from hdtf3d.errors import HDTF3DError, ShardError
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.dataset import manifest_clips
@@ -131,10 +132,10 @@ def save_templates(templates: EmotionTemplates) -> bytes:
 
 def load_templates(path: Path) -> EmotionTemplates:
     """Read a templates .npz written by ``hdtf3d emotion-template``."""
+    z = read_npz(path, error=HDTF3DError)  # declared sizes checked against the file and a limit first
     try:
-        with np.load(path, allow_pickle=False) as z:
-            source = str(z["source"]) if "source" in z.files else "expression"  # older files: E_e's psi
-            return EmotionTemplates([str(n) for n in z["names"]], z["templates"].astype(np.float32),
-                                    z["counts"].astype(np.int64), source)
-    except (OSError, KeyError, ValueError) as exc:
+        source = str(z["source"]) if "source" in z else "expression"  # older files: E_e's psi
+        return EmotionTemplates([str(n) for n in z["names"]], z["templates"].astype(np.float32),
+                                z["counts"].astype(np.int64), source)
+    except (KeyError, ValueError, TypeError) as exc:
         raise HDTF3DError(path, f"not an emotion-template file: {exc}") from exc

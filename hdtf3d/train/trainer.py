@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ import torch
 from torch.utils.data import default_collate
 from tqdm import tqdm
 
+from hdtf3d.array_files import MAX_CHECKPOINT_BYTES, check_zip_sizes
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.writer import atomic_write_bytes
 from hdtf3d.train.config import ModelConfig, TrainConfig
@@ -68,10 +70,12 @@ def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Opti
 
 def load_checkpoint(path: Path) -> Checkpoint:
     """Read a checkpoint written by :func:`save_checkpoint` (ShardError when unreadable or foreign)."""
-    try:
+    if zipfile.is_zipfile(path):  # declared sizes checked before torch allocates or inflates anything
+        check_zip_sizes(path, MAX_CHECKPOINT_BYTES, ShardError)
+    try:  # torch's allow-list unpickler: a file naming any other global is refused, nothing runs
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError) as exc:
-        reason = str(exc) or "empty or truncated file"
+    except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, EOFError, ...: unreadable
+        reason = (str(exc).strip().splitlines() or ["empty or truncated file"])[0][:300]
         raise ShardError(path, f"cannot read checkpoint: {type(exc).__name__}: {reason}") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ShardError(path, f"not an hdtf3d training checkpoint (expected format {CHECKPOINT_FORMAT})")

@@ -144,21 +144,11 @@ def resolved_config(config: TrackConfig, assets: AssetSet) -> TrackConfig:
     """``config`` with ``encoder.precision`` resolved (auto -> what this machine runs: fp32, bf16, ...);
     what the shard's ``config`` and ``config_hash`` record (the request is in ``encoder_runtime``).
     With the encoders off the encoder settings are recorded as the defaults with precision "off" (no
-    encoder file is touched and encoder flags do not change the hash).
-
-    The one thread-count exception (README "Determinism"): OpenVINO (bf16, int8) runs oneDNN, which
-    promises identical bits for a fixed thread count only, so there ``encoder.threads`` is recorded as
-    the count its sessions run with (cores // workers, less the decode thread): a shard made with
-    another thread budget has another config hash, and resume never mixes the two. onnxruntime's CPU
-    kernels give the same bits on 1, 2 and 8 threads (tests/pipelines/test_determinism.py)."""
+    encoder file is touched and encoder flags do not change the hash)."""
     if not config.encoders:
         return replace(config, encoder=EncoderConfig(precision="off"))
-    plan = encoder_plan(config, assets)
-    encoder = replace(config.encoder, precision=plan.precision)
-    if plan.runtime == "openvino" and encoder.threads is None:
-        split = thread_budget.split_for_overlap(thread_budget.current())
-        encoder = replace(encoder, threads=split.consumer)
-    return replace(config, encoder=encoder)
+    precision = encoder_plan(config, assets).precision
+    return replace(config, encoder=replace(config.encoder, precision=precision))
 
 
 def config_hash(config: TrackConfig, assets: AssetSet) -> str:

@@ -21,7 +21,10 @@ output, e.g. ``RD_Radio11_000.mp4``) or ``<xx>_<name>_<k>`` — the whole pre-cu
 Videos named in the annotations but found nowhere are listed in :attr:`HdtfMatch.missing` (not fatal).
 
 Real files have quirks (byte-order marks, blank lines, trailing spaces, Windows line ends, tabs); they are
-tolerated. Malformed lines are reported as ``file:line: reason`` in ``problems`` and skipped.
+tolerated. Malformed lines are reported as ``file:line: reason`` in ``problems`` and skipped, and so are
+video names that could not name a clip's files (``../x``, ``/x``, control characters: the rule of
+:func:`hdtf3d.clip_ids.clip_id_problem`). Annotation files are read bounded, never as a FIFO or device
+or through a link out of the folder.
 """
 
 from __future__ import annotations
@@ -32,10 +35,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hdtf3d.clip_ids import clip_id_problem
 from hdtf3d.errors import HDTF3DError
+from hdtf3d.safe_paths import check_inside, read_regular
 from hdtf3d.shards.manifest import speaker_of
 
 SUBSETS = ("RD", "WDA", "WRA")
+MAX_ANNOTATION_BYTES = 16 << 20  #: largest annotation file read (HDTF's own are a few KB)
 _TIME = re.compile(r"^(?:(\d+):)?(\d{1,2}):(\d{1,2}(?:\.\d+)?)$")
 
 
@@ -121,10 +127,12 @@ def parse_interval(text: str) -> tuple[float, float]:
 
 def _records(path: Path) -> list[tuple[int, list[str]]]:
     """Non-blank lines of an annotation file as (line number, fields); BOM/CRLF/spaces tolerated."""
+    check_inside(path.parent, path, HDTF3DError)  # never a link out of the annotation folder
+    raw = read_regular(path, MAX_ANNOTATION_BYTES, HDTF3DError, follow_symlinks=True)  # no FIFO/device
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
-        text = path.read_text(encoding="latin-1")
+        text = raw.decode("latin-1")
     out = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         fields = line.replace("\ufeff", "").split()
@@ -155,6 +163,10 @@ def _parse_subset(folder: Path, subset: str, videos: dict[str, HdtfVideo], probl
         name = _video_name(fields[0])
         if len(fields) < 2:
             problems.append(f"{where}: no interval for {fields[0]}")
+            continue
+        bad_name = clip_id_problem(name) or clip_id_problem(f"{subset}_{name}_{len(fields) - 2}")
+        if bad_name is not None:  # it names the clips' files: a plain name only (never ../x)
+            problems.append(f"{where}: video name {fields[0][:80]!r} {bad_name}")
             continue
         try:
             intervals = [parse_interval(tok) for tok in fields[1:]]

@@ -23,7 +23,8 @@ from hdtf3d.errors import AssetError, MediaError, ShardError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.media.audio import load_audio
 from hdtf3d.media.decode import iter_frame_batches
-from hdtf3d.shards.layout import wav_for_shard
+from hdtf3d.safe_paths import check_inside
+from hdtf3d.shards.layout import layout_of_shard, wav_for_shard
 from hdtf3d.shards.reader import Shard, read_shard
 from hdtf3d.viz.draw import DEFAULT_STYLE, OverlayStyle, contact_sheet, draw_overlay, mesh_edges
 from hdtf3d.viz.geometry import FrameParams, posed_pixels
@@ -105,11 +106,15 @@ def _overlays(
 
 
 def shard_wav(shard_path: Path, metadata: dict) -> Path | None:
-    """The shard's audio file through the folder layout (None when it has none or the file is missing)."""
-    if not metadata.get("audio", {}).get("present", True):
+    """The shard's audio file through the folder layout (None when it has none or the file is missing);
+    ShardError when it is a symbolic link out of the shard's folder (never read)."""
+    audio = metadata.get("audio")
+    if isinstance(audio, dict) and not audio.get("present", True):
         return None
     wav = wav_for_shard(shard_path)
-    return wav if wav.exists() else None
+    if not wav.exists():
+        return None
+    return check_inside(layout_of_shard(shard_path).root, wav)
 
 
 def _side_by_side(left: np.ndarray, right: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@
 Per clip: the shard's parameters (identity shape from the metadata, as ``render`` poses them) and its
 wav. Unusable frames — rows without finite expression, jaw and camera (a gap longer than the tracker's
 smoother fills; see the schema's ``conventions.missing``) — have no place in the target layouts, which
-know no missing frame: the clip is **split** there into parts ``<clip_id>_00``, ``_01``, ... and a
+know no missing frame: the clip is **split** there into parts ``<clip_id>_01``, ``_02``, ... and a
 part shorter than ``min_seconds`` is left out (listed in ``export.json``). Frames the smoother filled
 (``interpolated`` in the shard) are finite and kept; they stay **marked**: the ``interpolated`` mask
 of ``flame-npz`` and the per-sequence count in ``export.json``.
@@ -101,7 +101,7 @@ def clip_parts(shard: Shard, params: FrameParams, config: ExportConfig) -> tuple
             continue
         out_times = times[a] + np.arange(frame_count(duration, config.fps)) / config.fps
         p, f = _resampled(params, flags, slice(a, b), times, out_times)
-        parts.append(Part(f"{shard.clip_id}_{len(parts):02d}", a, b, out_times, p, f))
+        parts.append(Part(f"{shard.clip_id}_{len(parts) + 1:02d}", a, b, out_times, p, f))
     return parts, dropped
 
 

@@ -22,7 +22,7 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
         "OUT/subjects_<split>.txt. A sequence is <clip_id>_<part>, its subject the clip.\n\n"
         "--format flame-npz: OUT/flame/<seq>.npz with shape, expression, jaw/global/neck/eye pose, camera, "
         "fps, times and the masks face_found / fit_ok / interpolated / low_confidence, + OUT/wav/.\n\n"
-        "Frames with no usable fit split a clip into parts (<clip_id>_00, _01, ...; parts shorter than "
+        "Frames with no usable fit split a clip into parts (<clip_id>_01, _02, ...; parts shorter than "
         "--min-seconds are left out); frames the tracker's smoother filled are kept and marked "
         "(interpolated). OUT/export.json lists every sequence. See docs/export.md.\n\n"
         "Example: hdtf3d export shards/ --format vertices --fps 30 -o vocaset_hdtf/\n\n"

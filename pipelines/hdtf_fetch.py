@@ -12,6 +12,10 @@ ffmpeg. :func:`find_ffmpeg` takes ``ffmpeg`` from PATH, else the static build of
 the annotated height first (``xx_resolution.txt``), then the best below it, then the best there is; the
 height obtained is measured afterwards, not trusted from yt-dlp.
 
+YouTube's player needs a JavaScript runtime since yt-dlp 2025.11: :func:`find_deno` takes ``deno``
+from PATH or next to the Python executable (the ``deno`` package of the extra installs it there); the
+scripts it runs come with ``yt-dlp[default]`` (``yt-dlp-ejs``).
+
 Failures are sorted into :data:`REASONS` from yt-dlp's message; ``network``, ``rate_limit`` and
 ``incomplete`` are retried after ``backoff_s * 2**k`` seconds, the others (the video is gone) are not.
 """
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -61,7 +66,8 @@ class FetchConfig:
     rate_limit: bytes/s per download (None: unlimited); cookies: a Netscape cookies.txt (for
     age-restricted videos or the "not a bot" check); retries: extra attempts after a retried failure;
     backoff_s: first wait (doubles each attempt); socket_timeout_s: per connection; ffmpeg: the
-    ffmpeg binary for merging (None: progressive formats only).
+    ffmpeg binary for merging (None: progressive formats only); deno: the JavaScript runtime for
+    YouTube's player (None: yt-dlp's own default search).
     """
 
     rate_limit: int | None = None
@@ -70,6 +76,7 @@ class FetchConfig:
     backoff_s: float = 5.0
     socket_timeout_s: float = 30.0
     ffmpeg: str | None = None
+    deno: str | None = None
 
 
 @dataclass
@@ -94,6 +101,15 @@ def find_ffmpeg() -> str | None:
         return str(imageio_ffmpeg.get_ffmpeg_exe())
     except (ImportError, RuntimeError):
         return None
+
+
+def find_deno() -> str | None:
+    """deno from PATH, else next to the running Python (a venv's bin/), else None."""
+    found = shutil.which("deno")
+    if found:
+        return found
+    sibling = Path(sys.executable).parent / ("deno.exe" if sys.platform == "win32" else "deno")
+    return str(sibling) if sibling.is_file() else None
 
 
 def format_selector(height: int | None, merge: bool) -> str:
@@ -148,6 +164,8 @@ def ydl_options(outtmpl: str, height: int | None, config: FetchConfig, log: _Log
         opts["cookiefile"] = str(config.cookies)
     if config.ffmpeg is not None:
         opts["ffmpeg_location"] = config.ffmpeg
+    if config.deno is not None:
+        opts["js_runtimes"] = {"deno": {"path": config.deno}}
     return opts
 
 

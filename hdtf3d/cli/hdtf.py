@@ -58,19 +58,23 @@ def download(annotations_dir: Path, raw_dir: Path | None, jobs: int, rate_limit:
              cookies: Path | None, retries: int, retry_wait: float, dry_run: bool, as_json: bool) -> None:
     from hdtf3d.errors import require
     from pipelines.hdtf_download import VideoOutcome, format_summary, run_download
-    from pipelines.hdtf_fetch import FetchConfig, find_ffmpeg, parse_rate
+    from pipelines.hdtf_fetch import FetchConfig, find_deno, find_ffmpeg, parse_rate
 
     if raw_dir is None and not dry_run:
         raise click.UsageError("-o/--out RAW_DIR is required (or use --dry-run)")
-    ffmpeg = None
+    ffmpeg = deno = None
     if not dry_run:
         require("yt_dlp", extra="download")
         ffmpeg = find_ffmpeg()
         if ffmpeg is None:
             click.secho("WARNING: no ffmpeg (PATH or pip install imageio-ffmpeg): only single-file formats "
                         "(YouTube: at most 360p) can be fetched", err=True, fg="yellow")  # fmt: skip
+        deno = find_deno()
+        if deno is None:
+            click.secho("WARNING: no deno (pip install deno): YouTube's player needs a JavaScript runtime, "
+                        "without it yt-dlp may find few or no formats", err=True, fg="yellow")  # fmt: skip
     config = FetchConfig(rate_limit=parse_rate(rate_limit), cookies=cookies, retries=retries,
-                         backoff_s=retry_wait, ffmpeg=ffmpeg)
+                         backoff_s=retry_wait, ffmpeg=ffmpeg, deno=deno)
 
     def progress(i: int, n: int, o: VideoOutcome) -> None:
         what = o.status if o.status != "failed" else f"FAILED ({o.reason}: {o.message})"

@@ -206,3 +206,14 @@ def test_reasons_formats_and_rates() -> None:
 
     with pytest.raises(HDTF3DError):
         parse_rate("fast")
+
+
+def test_missing_yt_dlp_names_the_extra(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from hdtf3d.cli import main
+
+    monkeypatch.setitem(sys.modules, "yt_dlp", None)  # `import yt_dlp` now raises ImportError
+    (tmp_path / "RD_annotion_time.txt").write_text("Radio1.mp4 00:00-00:01\n")
+    res = CliRunner().invoke(main, ["hdtf", "download", str(tmp_path), "-o", str(tmp_path / "raw")])
+    assert res.exit_code == 2 and "pip install 'hdtf3d[download]'" in res.output

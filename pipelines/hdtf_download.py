@@ -210,6 +210,7 @@ def run_download(
     if dry_run:
         summary = summarize([VideoOutcome(v, "planned") for v in plan], dry_run=True)
         summary["problems"] = annotations.problems
+        summary["videos"] = [asdict(v) for v in plan]  # the plan itself: key, url, height, clips, ...
         return summary
     try:
         raw_dir.mkdir(parents=True, exist_ok=True)

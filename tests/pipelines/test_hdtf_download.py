@@ -183,6 +183,8 @@ def test_dry_run_on_the_real_lists() -> None:
     assert got == counted
     assert summary["total"]["videos"] == sum(v for v, _ in counted.values())
     assert summary["total"]["clips"] == sum(c for _, c in counted.values())
+    assert len(summary["videos"]) == summary["total"]["videos"]
+    assert sum(v["clips"] for v in summary["videos"]) == summary["total"]["clips"]
     if LISTS == Path(__file__).parent / "hdtf_dataset":  # the committed copy (commit bbde889)
         assert counted == {"RD": (56, 66), "WDA": (183, 195), "WRA": (130, 175)}
     text = CliRunner().invoke(main, ["hdtf", "download", str(LISTS), "--dry-run"]).output

@@ -27,7 +27,7 @@ import importlib
 import os
 import pickle
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,14 @@ from hdtf3d.shards.manifest import speaker_of
 from pipelines import stage_hook
 from pipelines.hdtf import match_videos, parse_annotations
 from pipelines.inputs import expand_inputs
-from pipelines.split import SplitResult, no_split, split_by_speaker, split_from_file
+from pipelines.split import (
+    SplitResult,
+    no_split,
+    speakers_from_file,
+    split_by_speaker,
+    split_by_speaker_count,
+    split_from_file,
+)
 
 LOCK_NAME = ".dataset.lock"
 BACKENDS = ("loky", "ray")
@@ -115,19 +122,32 @@ def plan_dataset(inputs: Sequence[str | Path], hdtf_annotations: Path | None = N
     )
 
 
+def with_speakers(plan: DatasetPlan, speakers_file: Path | None) -> DatasetPlan:
+    """The plan with each job's speaker taken from ``speakers_file`` (CSV ``clip,speaker``, every clip
+    listed); unchanged without a file (speakers then follow the clip-id rule, ``speaker_of``)."""
+    if speakers_file is None:
+        return plan
+    table = speakers_from_file(speakers_file, [j.clip_id for j in plan.jobs])
+    jobs = [replace(j, speaker=table[j.clip_id]) for j in plan.jobs]
+    return replace(plan, jobs=jobs)
+
+
 def choose_split(
     plan: DatasetPlan,
     split_test: int | None,
     split_file: Path | None,
     seed: int,
     out_dir: Path | None = None,
+    split_test_speakers: int | None = None,
 ) -> SplitResult:
     """The split of the run: from ``split_file``, seeded by speaker (``split_test``), else the split
     already recorded in ``out_dir``'s manifest (clips it does not list go to train; a rerun never
     silently moves test clips into training), else all train."""
-    if split_test is not None and split_file is not None:
-        raise HDTF3DError(None, "--split-test and --split-file are mutually exclusive")
+    if sum(x is not None for x in (split_test, split_file, split_test_speakers)) > 1:
+        raise HDTF3DError(None, "--split-test, --split-test-speakers and --split-file are mutually exclusive")
     ids = [j.clip_id for j in plan.jobs]
+    if split_test_speakers is not None:
+        return split_by_speaker_count({j.clip_id: j.speaker for j in plan.jobs}, split_test_speakers, seed)
     if split_file is not None:
         return split_from_file(split_file, ids)
     if split_test is not None:

@@ -1,6 +1,6 @@
 """Deterministic train/test split of the clips of a dataset run, recorded in ``_manifest.json``.
 
-Three methods:
+Four methods:
 
 - ``none`` (default): every clip is ``train``.
 - ``speaker`` (``--split-test K --seed S``): speakers are shuffled with ``random.Random(S)`` (from their
@@ -8,9 +8,15 @@ Three methods:
   short of K (or empty), the one remaining speaker that brings it closest to K is added. All clips of a
   speaker land on the same side, so the test count is K only approximately. Same clips + K + S -> same
   split.
+- ``speaker_count`` (``--split-test-speakers K --seed S``): the sorted speakers shuffled with
+  ``random.Random(S)``, the first K (with all their clips) in test: exactly K test speakers.
 - ``file`` (``--split-file F``): lines ``<clip_id> train|test`` (``#`` comments, blank lines, BOM and CRLF
   tolerated) or a JSON document, either ``{"<clip_id>": "train"|"test", ...}`` or
   ``{"train": [ids...], "test": [ids...]}``. Every clip of the run must be listed; extra ids are ignored.
+
+Speakers (the grouping key of both speaker splits and the trainer's style codes) come from
+:func:`hdtf3d.shards.manifest.speaker_of` (HDTF naming) unless ``--speakers FILE`` gives them
+(:func:`speakers_from_file`, CSV ``clip,speaker``).
 """
 
 from __future__ import annotations
@@ -140,3 +146,53 @@ def split_from_file(path: Path, clip_ids: Iterable[str]) -> SplitResult:
         **_counts(assignment),
     }
     return SplitResult(assignment, info)
+
+
+def split_by_speaker_count(speakers: Mapping[str, str], test_speakers: int, seed: int) -> SplitResult:
+    """Seeded speaker-disjoint split with exactly ``test_speakers`` speakers (all their clips) in test.
+
+    ``speakers`` maps clip id -> speaker key; the sorted speaker list is shuffled with
+    ``random.Random(seed)`` and the first K go to test. Raises HDTF3DError (exit 2) when K < 1 or when
+    K would leave no training speaker.
+    """
+    groups = sorted(set(speakers.values()))
+    if test_speakers < 1:
+        raise HDTF3DError(None, f"--split-test-speakers must be >= 1, got {test_speakers}")
+    if test_speakers >= len(groups):
+        raise HDTF3DError(None, f"--split-test-speakers {test_speakers} leaves no training speaker "
+                                f"({len(groups)} speakers)")
+    order = list(groups)
+    random.Random(seed).shuffle(order)
+    test = set(order[:test_speakers])
+    assignment = {c: ("test" if speakers[c] in test else "train") for c in sorted(speakers)}
+    info = {"method": "speaker_count", "seed": seed, "test_speakers": sorted(test),
+            "speakers": len(groups), **_counts(assignment)}
+    return SplitResult(assignment, info)
+
+
+def speakers_from_file(path: Path, clip_ids: Iterable[str]) -> dict[str, str]:
+    """Clip id -> speaker from a CSV file of ``clip,speaker`` lines (an optional header line
+    ``clip,speaker`` or ``clip_id,speaker``; ``#`` comments, blank lines, BOM and CRLF tolerated).
+
+    Every clip of ``clip_ids`` must be listed (HDTF3DError, exit 2, names the first missing ones);
+    extra rows are ignored, so one file can serve several runs.
+    """
+    try:
+        text = path.read_bytes().decode("utf-8-sig", errors="replace")
+    except OSError as exc:
+        raise HDTF3DError(path, f"cannot read speakers file: {exc.strerror}") from exc
+    table: dict[str, str] = {}
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        fields = [f.strip() for f in line.split("#", 1)[0].split(",")]
+        if fields == [""]:
+            continue
+        if len(fields) != 2 or not all(fields):
+            raise HDTF3DError(f"{path}:{lineno}", "want 'clip,speaker'")
+        if fields[0] in ("clip", "clip_id") and fields[1] == "speaker" and not table:
+            continue
+        table[fields[0]] = fields[1]
+    absent = [c for c in sorted(clip_ids) if c not in table]
+    if absent:
+        shown = ", ".join(absent[:5]) + (" ..." if len(absent) > 5 else "")
+        raise HDTF3DError(path, f"speakers file does not list {len(absent)} clip(s): {shown}")
+    return {c: table[c] for c in clip_ids}

@@ -50,9 +50,16 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
               help="Folder with HDTF's <RD|WDA|WRA>_annotion_time.txt (+ crop/resolution/url files).")
 @click.option("--split-test", type=int, default=None, metavar="K",
               help="Seeded speaker-disjoint split with about K test clips.")
+@click.option("--split-test-speakers", type=click.IntRange(min=1), default=None, metavar="K",
+              help="Seeded speaker-disjoint split with exactly K test speakers (all their clips).")
 @click.option("--split-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Split file: lines '<clip_id> train|test', or JSON.")
-@click.option("--seed", default=0, show_default=True, type=int, help="Seed of --split-test.")
+@click.option("--speakers", "speakers_file", type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              default=None, help="CSV 'clip,speaker' (every clip listed; optional header): the speaker of "
+              "each clip, stored in the manifest and used by the speaker splits and the trainer's style "
+              "codes. Default: the clip id without a trailing '_<k>' (HDTF naming).")  # fmt: skip
+@click.option("--seed", default=0, show_default=True, type=int,
+              help="Seed of --split-test / --split-test-speakers.")
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "int8", "fp16"]), default="auto",
               show_default=True, help="Encoder precision, as in `hdtf3d track --precision` (resolved once, "
               "hashed into every shard's config).")  # fmt: skip
@@ -70,7 +77,9 @@ def dataset(
     gpus_per_worker: float,
     hdtf_annotations: Path | None,
     split_test: int | None,
+    split_test_speakers: int | None,
     split_file: Path | None,
+    speakers_file: Path | None,
     seed: int,
     precision: str,
     expression_fit: str,
@@ -79,14 +88,14 @@ def dataset(
     as_json: bool,
 ) -> None:
     from hdtf3d.encoders.choice import demo_closing_line
-    from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset
+    from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset, with_speakers
     from pipelines.dataset_summary import format_summary
     from pipelines.track import TrackConfig
 
     if encoders == "off" and expression_fit == "off":  # before anything is read or said
         raise click.UsageError("--encoders off needs --expression-fit on (nothing else gives the expression)")
-    if split_test is not None and split_file is not None:
-        raise click.UsageError("--split-test and --split-file are mutually exclusive")
+    if sum(x is not None for x in (split_test, split_test_speakers, split_file)) > 1:
+        raise click.UsageError("--split-test, --split-test-speakers and --split-file are mutually exclusive")
     if ray_address is not None and backend != "ray":
         raise click.UsageError("--ray-address needs --backend ray")
     if gpus_per_worker > 0 and backend != "ray":
@@ -95,8 +104,8 @@ def dataset(
         from hdtf3d.errors import require
 
         require("ray", extra="ray")
-    plan = plan_dataset(inputs, hdtf_annotations)
-    split = choose_split(plan, split_test, split_file, seed, out_dir)
+    plan = with_speakers(plan_dataset(inputs, hdtf_annotations), speakers_file)
+    split = choose_split(plan, split_test, split_file, seed, out_dir, split_test_speakers)
 
     run = run_config(TrackConfig(), expression_fit, encoders, assets_dir, precision=precision)  # hashed
     config, assets = run.config, run.assets

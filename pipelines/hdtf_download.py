@@ -13,7 +13,9 @@ truncated copy from another tool) is moved to the staging folder and fetched aga
 
 Ledger ``RAW/_download_ledger.jsonl``: one JSON row per video that could not be had in the last run
 (key, subset, name, url, reason, message, attempts); rewritten atomically after each run, so a video
-obtained later drops out. ``RAW/_download_summary.json``: the summary (also printed).
+obtained later drops out. An interrupted run (Ctrl-C: transfers stop at their next progress report,
+their ``.part`` files stay resumable) leaves ledger and summary as the last finished run wrote them.
+``RAW/_download_summary.json``: the summary (also printed).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
@@ -111,7 +114,8 @@ def _final_path(raw_dir: Path, video: PlannedVideo) -> Path:
     return raw_dir / f"{video.key}.mp4"
 
 
-def fetch_one(video: PlannedVideo, raw_dir: Path, config: FetchConfig) -> VideoOutcome:
+def fetch_one(video: PlannedVideo, raw_dir: Path, config: FetchConfig,
+              stop: threading.Event | None = None) -> VideoOutcome:
     """Skip a complete file, else fetch, probe and move into place (the module docstring's rules)."""
     final, staging = _final_path(raw_dir, video), raw_dir / STAGING_DIR
     replaced = False
@@ -132,7 +136,7 @@ def fetch_one(video: PlannedVideo, raw_dir: Path, config: FetchConfig) -> VideoO
         problem, measured["height"], measured["duration"] = probe_complete(path, video.last_end_s)
         return problem
 
-    res = fetch_video(video.url, staging / video.key, video.key, video.height, config, verify)
+    res = fetch_video(video.url, staging / video.key, video.key, video.height, config, verify, stop)
     if res.path is None:
         return VideoOutcome(video, "failed", res.reason, res.message, res.attempts,
                             replaced_incomplete=replaced)
@@ -217,14 +221,19 @@ def run_download(
     except OSError as exc:
         raise HDTF3DError(raw_dir, f"cannot create the output folder: {exc.strerror}") from exc
     outcomes: list[VideoOutcome | None] = [None] * len(plan)
-    done = 0
+    done, stop = 0, threading.Event()
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = {pool.submit(fetch_one, v, raw_dir, config): i for i, v in enumerate(plan)}
-        for fut in as_completed(futures):
-            outcomes[futures[fut]] = fut.result()
-            done += 1
-            if on_done is not None:
-                on_done(done, len(plan), fut.result())
+        futures = {pool.submit(fetch_one, v, raw_dir, config, stop): i for i, v in enumerate(plan)}
+        try:
+            for fut in as_completed(futures):
+                outcomes[futures[fut]] = fut.result()
+                done += 1
+                if on_done is not None:
+                    on_done(done, len(plan), fut.result())
+        except BaseException:  # Ctrl-C: running transfers stop at their next progress report
+            stop.set()
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
     final = [o for o in outcomes if o is not None]
     rows = ledger_rows(final)
     _write_atomic(raw_dir / LEDGER_NAME, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))

@@ -25,7 +25,7 @@ from __future__ import annotations
 import re
 import shutil
 import sys
-import time
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +48,11 @@ REASONS: dict[str, tuple[str, ...]] = {
                 r"http error 5\d\d", r"unable to download", r"errno"),
 }
 RETRIED = ("network", "rate_limit", "incomplete")
+INTERRUPTED = "interrupted"  #: the reason of a download stopped by the caller's ``stop`` event (Ctrl-C)
+
+
+class _Stopped(Exception):
+    """Raised from yt-dlp's progress hook when the caller asked to stop."""
 
 
 def classify(message: str) -> str:
@@ -143,8 +148,10 @@ class _Log:
         self.errors.append(msg)
 
 
-def ydl_options(outtmpl: str, height: int | None, config: FetchConfig, log: _Log) -> dict[str, Any]:
-    """The YoutubeDL options of one download into ``outtmpl`` (``<staging>/<key>.%(ext)s``)."""
+def ydl_options(outtmpl: str, height: int | None, config: FetchConfig, log: _Log,
+                stop: threading.Event | None = None) -> dict[str, Any]:
+    """The YoutubeDL options of one download into ``outtmpl`` (``<staging>/<key>.%(ext)s``); ``stop``:
+    when set, the transfer is abandoned at its next progress report (its ``.part`` stays resumable)."""
     opts: dict[str, Any] = {
         "format": format_selector(height, config.ffmpeg is not None),
         "outtmpl": {"default": outtmpl},
@@ -166,15 +173,22 @@ def ydl_options(outtmpl: str, height: int | None, config: FetchConfig, log: _Log
         opts["ffmpeg_location"] = config.ffmpeg
     if config.deno is not None:
         opts["js_runtimes"] = {"deno": {"path": config.deno}}
+    if stop is not None:
+        def hook(_progress: dict[str, Any]) -> None:
+            if stop.is_set():
+                raise _Stopped()
+
+        opts["progress_hooks"] = [hook]
     return opts
 
 
-def _one_attempt(url: str, outtmpl: str, height: int | None, config: FetchConfig) -> tuple[Path | None, str]:
+def _one_attempt(url: str, outtmpl: str, height: int | None, config: FetchConfig,
+                 stop: threading.Event) -> tuple[Path | None, str]:
     """(file, "") on success, (None, message) on failure."""
     yt_dlp = require("yt_dlp", extra="download")
     log = _Log()
     try:
-        with yt_dlp.YoutubeDL(ydl_options(outtmpl, height, config, log)) as ydl:
+        with yt_dlp.YoutubeDL(ydl_options(outtmpl, height, config, log, stop)) as ydl:
             info = ydl.extract_info(url, download=True)
             if info is None:
                 return None, log.errors[-1] if log.errors else "yt-dlp returned no information"
@@ -183,7 +197,11 @@ def _one_attempt(url: str, outtmpl: str, height: int | None, config: FetchConfig
                 if candidate.is_file():
                     return candidate, ""
             return None, f"yt-dlp reported success but {path.name} is not there"
+    except _Stopped:
+        return None, INTERRUPTED
     except yt_dlp.utils.DownloadError as exc:
+        if stop.is_set():  # yt-dlp may wrap the hook's exception
+            return None, INTERRUPTED
         return None, _one_line(log.errors[-1] if log.errors else str(exc))
     except (OSError, yt_dlp.utils.YoutubeDLError) as exc:
         return None, _one_line(str(exc))
@@ -200,19 +218,25 @@ def fetch_video(
     height: int | None,
     config: FetchConfig,
     verify: Callable[[Path], str | None],
-    sleep: Callable[[float], None] = time.sleep,
+    stop: threading.Event | None = None,
 ) -> FetchResult:
     """Download ``url`` to ``staging/<key>.<ext>`` with retries; ``verify(path)`` returns None when the
     file is complete, else why not (then the file is deleted and the attempt counts as "incomplete").
+    Setting ``stop`` (another thread: Ctrl-C) ends the transfer and the backoff wait soon, with reason
+    :data:`INTERRUPTED`.
 
     Raises MissingDependencyError (exit 2) without yt-dlp; every download failure is a FetchResult.
     """
     staging.mkdir(parents=True, exist_ok=True)
     outtmpl = str(staging / f"{key}.%(ext)s")
     result = FetchResult(path=None)
+    stop = stop if stop is not None else threading.Event()
     for attempt in range(config.retries + 1):
+        if stop.is_set():
+            result.reason, result.message = INTERRUPTED, INTERRUPTED
+            break
         result.attempts = attempt + 1
-        path, message = _one_attempt(url, outtmpl, height, config)
+        path, message = _one_attempt(url, outtmpl, height, config, stop)
         if path is not None:
             problem = verify(path)
             if problem is None:
@@ -221,12 +245,12 @@ def fetch_video(
             path.unlink(missing_ok=True)
             reason, message = "incomplete", problem
         else:
-            reason = classify(message)
+            reason = INTERRUPTED if message == INTERRUPTED else classify(message)
         result.reason, result.message = reason, message
         result.messages.append(message)
         if reason not in RETRIED or attempt == config.retries:
             break
-        sleep(config.backoff_s * 2**attempt)
+        stop.wait(config.backoff_s * 2**attempt)
     return result
 
 

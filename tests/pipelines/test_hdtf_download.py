@@ -8,6 +8,7 @@ import collections
 import json
 import os
 import threading
+import time
 from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -16,7 +17,7 @@ import av
 import pytest
 from click.testing import CliRunner
 
-from pipelines.hdtf_fetch import classify, format_selector, parse_rate
+from pipelines.hdtf_fetch import INTERRUPTED, FetchConfig, classify, fetch_video, format_selector, parse_rate
 
 pytest.importorskip("yt_dlp")
 
@@ -39,10 +40,11 @@ def _cut(src: Path, dst: Path, seconds: float, faststart: bool = False) -> bytes
 
 class _Server:
     """Serves ``files`` (URL path -> bytes) with Range support; paths in ``broken`` announce the full
-    Content-Length but never send past the first half of the file, then close the connection."""
+    Content-Length but never send past the first half of the file, then close the connection; paths in
+    ``slow`` are sent in 8 kB chunks 50 ms apart."""
 
     def __init__(self, files: dict[str, bytes]) -> None:
-        self.files, self.broken = files, set()
+        self.files, self.broken, self.slow = files, set(), set()
         self.hits: collections.Counter[str] = collections.Counter()
         self.ranges: list[tuple[str, int]] = []
         server = self
@@ -68,7 +70,14 @@ class _Server:
                     self.send_header("Content-Range", f"bytes {start}-{len(data) - 1}/{len(data)}")
                 self.end_headers()
                 stop = max(start, len(data) // 2) if self.path in server.broken else len(data)
-                self.wfile.write(data[start:stop])
+                step = 8192 if self.path in server.slow else len(data) + 1
+                try:
+                    for pos in range(start, stop, step):
+                        self.wfile.write(data[pos:min(stop, pos + step)])
+                        if self.path in server.slow:
+                            time.sleep(0.05)
+                except (BrokenPipeError, ConnectionResetError):  # the client gave up (stop test)
+                    pass
                 self.close_connection = True
 
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
@@ -219,3 +228,18 @@ def test_missing_yt_dlp_names_the_extra(tmp_path: Path, monkeypatch: pytest.Monk
     (tmp_path / "RD_annotion_time.txt").write_text("Radio1.mp4 00:00-00:01\n")
     res = CliRunner().invoke(main, ["hdtf", "download", str(tmp_path), "-o", str(tmp_path / "raw")])
     assert res.exit_code == 2 and "pip install 'hdtf3d[download]'" in res.output
+
+
+def test_stop_event_ends_a_transfer_and_keeps_it_resumable(tmp_path: Path, demo_clip: Path,
+                                                           server: _Server) -> None:
+    server.files["/v/slow.mp4"] = _cut(demo_clip, tmp_path / "slow.mp4", 1.2)  # ~2.7 s to send
+    server.slow.add("/v/slow.mp4")
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()  # what Ctrl-C does in run_download
+    t0 = time.monotonic()
+    res = fetch_video(f"{server.url}/v/slow.mp4", tmp_path / "stage", "RD_slow", None,
+                      FetchConfig(retries=3, backoff_s=0.01), lambda p: None, stop)  # fmt: skip
+    assert res.path is None and res.reason == INTERRUPTED and res.attempts == 1
+    assert time.monotonic() - t0 < 2.0
+    (part,) = (tmp_path / "stage").glob("RD_slow.*.part")
+    assert 0 < part.stat().st_size < len(server.files["/v/slow.mp4"])

@@ -269,15 +269,17 @@ def _classify(layout: ShardLayout, dir_out: Problems) -> tuple[dict[str, Path], 
 
 
 def _usable_entries(clips: dict[str, Any], out: Problems) -> dict[str, Any]:
-    """The manifest's entries whose key is a valid clip id; the others are reported and left out (their
-    key names no file of this folder: ``../x``, ``/x``, ...)."""
+    """The manifest's entries whose key is a valid clip id and whose value is not null; the others are
+    reported and left out (such a key names no file of this folder: ``../x``, ``/x``, ...)."""
     usable = {}
     for clip_id, entry in clips.items():
         problem = clip_id_problem(clip_id)
-        if problem is None:
-            usable[clip_id] = entry
-        else:
+        if problem is not None:
             out.add("clips", f"clip id {clip_id[:80]!r} {problem}: entry not used")
+        elif entry is None:
+            out.add(clip_id, "manifest entry is not an object (a JSON null)")
+        else:
+            usable[clip_id] = entry
     return usable
 
 

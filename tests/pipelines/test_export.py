@@ -66,27 +66,33 @@ def _wav_samples(path: Path) -> int:
         return w.getnframes()
 
 
-def test_vertices_round_trip_and_counts(tracked: Path, tmp_path: Path) -> None:
-    posed = _posed_from_shard(tracked / "frames" / "RD_Radio34.parquet")
-    n = posed.shape[0]
-    assert n == 50
-    duration = n / 25.0
+def _check_vertices(tracked: Path, clip: str, src_fps: int, frames: int, out_root: Path) -> None:
+    """Export at 25/30/60 fps: frame and wav counts, and the output frames that fall on a source frame
+    (every fps/gcd-th, from source frame src_fps/gcd-th) equal the face model posed from the shard."""
+    posed = _posed_from_shard(tracked / "frames" / f"{clip}.parquet")
+    assert posed.shape[0] == frames
+    duration = frames / src_fps
     for fps in (25, 30, 60):
-        out = tmp_path / f"v{fps}"
+        out = out_root / f"v{fps}"
         code, summary = _cli(["export", str(tracked), "--format", "vertices", "--fps", str(fps),
                               "-o", str(out)])  # fmt: skip
         assert code == 0, summary
         (seq,) = summary["sequences"]
-        assert seq["sequence"] == "RD_Radio34_01" and seq["rows"] == [0, 50] and seq["split"] == "train"
-        verts = np.load(out / "vertices_npy" / "RD_Radio34_01.npy")
+        assert seq["sequence"] == f"{clip}_01" and seq["rows"] == [0, frames] and seq["split"] == "train"
+        verts = np.load(out / "vertices_npy" / f"{clip}_01.npy")
         assert verts.dtype == np.float32 and verts.shape[1] == posed.shape[1] * 3
         assert abs(len(verts) - duration * fps) <= 1
-        assert _wav_samples(out / "wav" / "RD_Radio34_01.wav") == round(len(verts) / fps * 16000)
-        # the output frames that fall on a source frame (every 25/gcd(25, fps)-th) are the posed shard
-        step_out, step_src = fps // np.gcd(25, fps), 25 // np.gcd(25, fps)
+        assert _wav_samples(out / "wav" / f"{clip}_01.wav") == round(len(verts) / fps * 16000)
+        step_out, step_src = fps // np.gcd(src_fps, fps), src_fps // np.gcd(src_fps, fps)
         got = verts[::step_out].reshape(-1, posed.shape[1], 3)
         want = posed[::step_src][: len(got)]
+        assert len(got) >= 2
         np.testing.assert_allclose(got, want, atol=1e-6)  # 1 µm: float32 storage of metre coordinates
+
+
+def test_vertices_round_trip_and_counts(tracked: Path, tmp_path: Path) -> None:
+    _check_vertices(tracked, "RD_Radio34", 25, 50, tmp_path)
+    posed = _posed_from_shard(tracked / "frames" / "RD_Radio34.parquet")
     with open(tmp_path / "v25" / "templates.pkl", "rb") as fh:
         import pickle
 
@@ -167,3 +173,15 @@ def test_docs_snippets_load_the_layouts(tracked: Path, tmp_path: Path, layout: s
         assert scope["verts"].shape == (120, scope["template"].size) and scope["motion"].ndim == 3
     else:
         assert scope["coef"]["exp"].shape[0] == 120 and scope["measured"].dtype == bool
+
+
+def test_real_30fps_clip(tmp_path: Path) -> None:
+    """A 30 fps h264 + 44.1 kHz AAC real clip (shared test media): 30 -> 25 / 60 fps."""
+    src = Path(__file__).resolve().parents[3] / "shared" / "media" / "vrt_face4.mp4"
+    if not src.is_file():
+        pytest.skip(f"{src} absent (shared test media)")
+    (tmp_path / "raw").mkdir()
+    _cut(src, tmp_path / "raw" / "vrt.mp4", 1.0)
+    code, summary = _cli(["dataset", str(tmp_path / "raw"), "-o", str(tmp_path / "shards")])
+    assert code == 0, summary
+    _check_vertices(tmp_path / "shards", "vrt", 30, 30, tmp_path)

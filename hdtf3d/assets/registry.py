@@ -107,6 +107,8 @@ def _read_json(path: Path) -> dict[str, Any]:
 def read_manifest(directory: Path) -> dict[str, dict[str, Any]]:
     """Asset id -> entry of ``<directory>/manifest.json`` (``sha256_in`` resolved; None when unbuilt)."""
     path = Path(directory) / MANIFEST_NAME
+    if not path.is_file() and os.path.lexists(path):
+        raise AssetError(path, "is not a regular file (a FIFO, device, directory or dangling link)")
     if not path.is_file():
         raise AssetError(path, f"no asset manifest here; fix: point --assets/${ENV_VAR} at a folder with one")
     assets = _assets_of(_read_json(path), path)

@@ -15,10 +15,12 @@ EXIT_NO_FACE = 4  # no usable face in the clip
 EXIT_ASSET = 5  # a model file is missing, corrupt or of the wrong format
 EXIT_SHARD = 6  # a shard cannot be written or read
 EXIT_INTERRUPTED = 130  # Ctrl-C (SIGINT), as shells report 128 + 2
+EXIT_TERMINATED = 143  # SIGTERM (kill, a scheduler's stop), 128 + 15: handled like Ctrl-C
 
 EXIT_CODES_HELP = (
     "Exit codes: 0 ok; 1 problems found (validate) or some clips failed (dataset); "
-    "2 usage or I/O error; 3 media error; 4 no face; 5 asset error; 6 shard error; 130 interrupted."
+    "2 usage or I/O error; 3 media error; 4 no face; 5 asset error; 6 shard error; 130 interrupted "
+    "(Ctrl-C); 143 terminated (SIGTERM). Interrupted runs leave no staging or temp files."
 )
 
 

@@ -217,6 +217,7 @@ def track_clip(
     assets: AssetSet,
     progress: ProgressFn | None = None,
     on_stage: Callable[[str], None] | None = None,
+    on_published: Callable[[], None] | None = None,
 ) -> TrackResult:
     """Track one clip and write ``frames/<clip_id>.parquet`` (+ ``audio/<clip_id>.wav``) atomically into the
     dataset folder ``out_dir`` (paths from :class:`hdtf3d.shards.layout.ShardLayout`).
@@ -224,7 +225,9 @@ def track_clip(
     ``progress(n)`` is called with the number of frames finished after every batch, ``on_stage(name)``
     when a stage after the frame loop starts (fit, smooth, write). Raises MediaError for
     undecodable input and NoFaceError when no face is tracked; in both cases nothing is written.
-    The manifest is not touched: the caller (CLI or dataset orchestrator) updates it.
+    The manifest is not touched: the caller (CLI or dataset orchestrator) updates it, e.g. in
+    ``on_published``, which runs right after the files are moved into place, in the same block a
+    SIGINT/SIGTERM cannot cut short (:func:`hdtf3d.shards.publish.publish_clip`).
     """
     t0 = time.perf_counter()
     if not config.encoders and not config.landmark_fit.enabled:
@@ -338,7 +341,7 @@ def track_clip(
         wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
         publish_clip(out_dir, spec.clip_id, wav, lambda path: write_clip_shard(
             path, spec.clip_id, arrays, fitted, (info.width, info.height), metadata
-        ))  # fmt: skip
+        ), after=on_published)  # fmt: skip
 
     wall = time.perf_counter() - t0
     return TrackResult(

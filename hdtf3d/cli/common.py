@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 
 import click
 
+from hdtf3d import interrupts
 from hdtf3d.errors import (
     EXIT_ASSET,
     EXIT_INTERRUPTED,
@@ -26,6 +27,7 @@ from hdtf3d.errors import (
     EXIT_OK,
     EXIT_PROBLEMS,
     EXIT_SHARD,
+    EXIT_TERMINATED,
     EXIT_USAGE,
     HDTF3DError,
 )
@@ -42,13 +44,15 @@ EXIT_MEANINGS = {
     EXIT_ASSET: "asset error (missing, corrupt or wrong model file)",
     EXIT_SHARD: "shard error (cannot be written or read)",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C)",
+    EXIT_TERMINATED: "terminated (SIGTERM)",
 }
 
 
 def exit_codes(*codes: int, **meanings: str) -> str:
     """The ``Exit codes: ...`` paragraph of a command's help: ``codes`` with their standard meaning,
     overridden per command by ``meanings`` keyed ``c<code>`` (e.g. ``c1="some clips failed"``)."""
-    parts = [f"{c} {meanings.get(f'c{c}', EXIT_MEANINGS[c])}" for c in sorted({*codes, EXIT_INTERRUPTED})]
+    every = sorted({*codes, EXIT_INTERRUPTED, EXIT_TERMINATED})
+    parts = [f"{c} {meanings.get(f'c{c}', EXIT_MEANINGS[c])}" for c in every]
     return "Exit codes: " + "; ".join(parts) + "."
 
 
@@ -61,26 +65,38 @@ def fail(file: str | None, reason: str, code: int, as_json: bool, kind: str = "e
     sys.exit(code)
 
 
+def _interrupted(err: BaseException | None, as_json: bool) -> None:
+    code = interrupts.exit_code(err)
+    what = "terminated (SIGTERM)" if code == EXIT_TERMINATED else "interrupted"
+    click.echo(f"hdtf3d: {what}", err=True)
+    if as_json:
+        emit_json({"ok": False, "error": what, "file": None, "kind": "interrupted", "exit_code": code})
+    sys.exit(code)
+
+
 def one_line_errors(func: F) -> F:
     """Decorator: an HDTF3DError becomes ``hdtf3d: error: <file>: <reason>`` on stderr + its exit code
-    (with the command's ``--json``: also a JSON error object on stdout); Ctrl-C exits 130."""
+    (with the command's ``--json``: also a JSON error object on stdout); Ctrl-C (SIGINT) exits 130 and
+    SIGTERM 143, after the command's cleanup ran (:mod:`hdtf3d.interrupts`), with no traceback."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         as_json = bool(kwargs.get("as_json"))
+        interrupts.install()
         try:
-            return func(*args, **kwargs)
+            result = func(*args, **kwargs)
+            if interrupts.received() is not None:  # its exception was lost somewhere: still not a success
+                _interrupted(None, as_json)
+            return result
         except HDTF3DError as err:
             fail(err.path, err.reason, err.exit_code, as_json, type(err).__name__)
         except OSError as err:  # disk full, read-only folder, permissions: still one line, exit 2
             path = str(err.filename) if err.filename else None
             fail(path, str(err.strerror or err), EXIT_USAGE, as_json, "OSError")
-        except KeyboardInterrupt:  # click would turn it into "Aborted!" and exit 1 ("problems found")
-            click.echo("hdtf3d: interrupted", err=True)
-            if as_json:
-                emit_json({"ok": False, "error": "interrupted", "file": None, "kind": "interrupted",
-                           "exit_code": EXIT_INTERRUPTED})  # fmt: skip
-            sys.exit(EXIT_INTERRUPTED)
+        except KeyboardInterrupt as err:  # click would turn it into "Aborted!" and exit 1 ("problems found")
+            _interrupted(err, as_json)
+        finally:
+            interrupts.uninstall()
 
     return wrapper  # type: ignore[return-value]
 

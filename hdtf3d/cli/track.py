@@ -217,12 +217,16 @@ def track_command(
     from hdtf3d.encoders.choice import demo_closing_line
     from hdtf3d.media.decode import probe_video
     from hdtf3d.shards.card import write_card
+    from hdtf3d.shards.layout import ShardLayout
     from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
     from pipelines.track import ClipSpec, TrackConfig, track_clip
 
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
-    clip_id = check_clip_id(clip_id or video.stem, video, "pass --clip-id" if clip_id is None else "")
+    if clip_id is not None:  # --clip-id '' is an empty clip id (exit 2), not "use the file stem"
+        clip_id = check_clip_id(clip_id, video, "")
+    else:
+        clip_id = check_clip_id(video.stem, video, "pass --clip-id")
     info = probe_video(video)  # bad input fails here, before anything else is said or loaded
     run = run_config(TrackConfig(batch_size=batch_size), expression_fit, encoders, assets_dir, device,
                      precision)
@@ -230,12 +234,19 @@ def track_command(
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None
+
+    def record() -> None:  # right after the files are in place, in the block no signal cuts short
+        kept = load_manifest(out_dir, missing_ok=True)["clips"].get(spec.clip_id, {}).get("split")
+        layout = ShardLayout.for_writing(out_dir, create=False)
+        wav = layout.wav(spec.clip_id)
+        entry = manifest_entry(layout.shard(spec.clip_id), wav if wav.is_file() else None,
+                               split if split is not None else kept)  # fmt: skip
+        update_manifest(out_dir, {spec.clip_id: entry})
+        write_card(out_dir)
+
     with Progress(total, spec.clip_id, enabled=not (no_progress or as_json)) as bar:
-        result = track_clip(spec, out_dir, config, assets, progress=bar.update, on_stage=bar.stage)
-    if split is None:  # keep the split the manifest already records for this clip
-        split = load_manifest(out_dir, missing_ok=True)["clips"].get(spec.clip_id, {}).get("split")
-    update_manifest(out_dir, {spec.clip_id: manifest_entry(result.shard_path, result.wav_path, split)})
-    write_card(out_dir)
+        result = track_clip(spec, out_dir, config, assets, progress=bar.update, on_stage=bar.stage,
+                            on_published=record)  # fmt: skip
     for warning in result.warnings:  # partial input: said on stderr, recorded in the metadata
         click.secho(warning, err=True, fg="yellow")
     if as_json:

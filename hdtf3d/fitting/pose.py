@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pycolmap
 
+from hdtf3d import interrupts
 from hdtf3d.fitting.config import CameraConfig
+
+interrupts.reassert()  # pycolmap (glog) installs a SIGTERM handler that dumps a native stack trace
 
 
 class PoseSolver:

@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+from hdtf3d import interrupts
 from hdtf3d.errors import ShardError
 from hdtf3d.safe_paths import real_dir_inside
 from hdtf3d.shards.card import write_card
@@ -100,6 +101,7 @@ def publish_clip(
     wav: bytes | None,
     write_shard: Callable[[Path], None],
     layout: ShardLayout | None = None,
+    after: Callable[[], None] | None = None,
 ) -> None:
     """Write a clip's wav + shard into its staging folder, validate that folder as a dataset folder
     (the checks of ``hdtf3d validate``), then move them into the dataset folder ``out_dir`` (``audio/``
@@ -108,7 +110,10 @@ def publish_clip(
     An invalid result raises ShardError naming the first problem and leaves nothing in ``out_dir``
     (``out_dir`` and its ``frames/``/``audio/`` are removed again when this call created them). ``layout``
     overrides where the files go (default: the v2 layout of ``out_dir``; ``hdtf3d animate`` writes a lone
-    shard and its wav side by side with ``ShardLayout(dir, 1)``).
+    shard and its wav side by side with ``ShardLayout(dir, 1)``). ``after`` runs right after the
+    renames, in the same block a signal cannot cut short (the ``track`` command updates the manifest
+    and card there). A SIGINT/SIGTERM before the renames (:mod:`hdtf3d.interrupts`) publishes nothing;
+    the staging folder and every temp file are removed whatever happens.
     """
     target = layout or ShardLayout.for_writing(out_dir, create=False)
     final_shard, final_wav = target.shard(clip_id), target.wav(clip_id)
@@ -129,23 +134,24 @@ def publish_clip(
         report = validate_dir(stage.root)
         if not report.ok:
             raise ShardError(final_shard, f"refusing to publish an invalid shard: {report.problems[0]}")
-        for folder in (target.frames_dir, target.audio_dir):
-            folder.mkdir(parents=True, exist_ok=True)
-        if wav is not None:
-            os.replace(wav_path, final_wav)
-            fsync_path(final_wav.parent)
-        else:  # a re-tracked clip that has no audio now must not keep an older wav
-            final_wav.unlink(missing_ok=True)
-        os.replace(shard, final_shard)
-        fsync_path(final_shard.parent)
-        published = True
+        interrupts.check()  # nothing is published after Ctrl-C / SIGTERM
+        with interrupts.deferred():  # the renames are not cut in half; a signal is raised after them
+            for folder in (target.frames_dir, target.audio_dir):
+                folder.mkdir(parents=True, exist_ok=True)
+            if wav is not None:
+                os.replace(wav_path, final_wav)
+                fsync_path(final_wav.parent)
+            else:  # a re-tracked clip that has no audio now must not keep an older wav
+                final_wav.unlink(missing_ok=True)
+            os.replace(shard, final_shard)
+            fsync_path(final_shard.parent)
+            published = True
+            if after is not None:  # e.g. the caller's manifest entry and card, in the same block
+                after()
     except OSError as exc:
         raise ShardError(final_shard, f"cannot publish the clip: {exc.strerror or exc}") from exc
     finally:
-        for leftover in (shard, wav_path, stage.manifest, stage.root / LOCK_NAME, stage.card):
-            with contextlib.suppress(OSError):
-                leftover.unlink(missing_ok=True)
-        # not empty (a crashed temp write): the next run cleans it
-        _remove_empty(stage.frames_dir, stage.audio_dir, stage.root)
+        with contextlib.suppress(ShardError, OSError):  # also temp files of writes cut short (signal,
+            clear_staging(out_dir, stage.root)  # full disk); a folder holding foreign files is kept
         if not published:
             _remove_empty(*reversed(created))

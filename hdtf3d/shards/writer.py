@@ -67,6 +67,9 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise ShardError(path, f"cannot write: {exc.strerror or exc}") from exc
+    except BaseException:  # Ctrl-C / SIGTERM (hdtf3d.interrupts): no temp file left behind
+        tmp.unlink(missing_ok=True)
+        raise
     fsync_path(path.parent)
 
 

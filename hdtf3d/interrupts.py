@@ -1,0 +1,140 @@
+"""SIGINT (Ctrl-C) and SIGTERM, handled the same way by every command and every clip process.
+
+:func:`install` (done by the CLI's error wrapper, and by each ``dataset`` clip process) makes both
+signals raise :class:`Interrupted` in the main thread, once: the first signal is recorded and raised,
+later ones while the program cleans up are recorded and ignored, so cleanup (``finally`` blocks that
+remove staging and temp files, stopping child processes) runs to its end. The command then exits
+``128 + signal``: 130 for SIGINT, 143 for SIGTERM, with one line on stderr and no traceback.
+
+The exception can be lost where Python cannot raise it (inside a ``__del__`` or a callback, which only
+print "Exception ignored"), so the signal is also recorded: code about to make results visible calls
+:func:`check` first (nothing is published after a signal), and the few steps that must not be cut in
+half (the renames that publish a clip) run in :func:`deferred`, which raises at its end instead.
+
+Native libraries may install their own handlers: pycolmap (glog) puts a failure-signal handler on
+SIGTERM that prints "*** SIGTERM received ... stack trace" in every process. :func:`reassert` puts
+Python's handlers back after such an import.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+from types import FrameType
+from typing import Any
+
+from hdtf3d.errors import EXIT_INTERRUPTED, EXIT_TERMINATED
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_EXIT = {signal.SIGINT: EXIT_INTERRUPTED, signal.SIGTERM: EXIT_TERMINATED}
+
+
+class Interrupted(KeyboardInterrupt):
+    """A SIGINT or SIGTERM arrived (a KeyboardInterrupt, so ``except Exception`` never swallows it)."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = int(signum)
+        super().__init__(signal.Signals(self.signum).name)
+
+    @property
+    def exit_code(self) -> int:
+        """130 for SIGINT, 143 for SIGTERM (128 + the signal number, as shells report it)."""
+        return _EXIT.get(signal.Signals(self.signum), 128 + self.signum)
+
+
+class _State:
+    received: int | None = None  #: the first signal received since install()
+    raised = False  #: Interrupted was raised once already
+    deferred = 0  #: depth of deferred() blocks
+    previous: dict[int, Any] = {}  #: the handlers install() replaced
+
+
+_state = _State()
+
+
+def _handler(signum: int, frame: FrameType | None) -> None:
+    if _state.received is None:
+        _state.received = signum
+    if _state.raised or _state.deferred:
+        return
+    _state.raised = True
+    raise Interrupted(signum)
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def install() -> bool:
+    """Handle SIGINT and SIGTERM as the module docstring says (main thread only; False elsewhere)."""
+    if not _main_thread():
+        return False
+    _state.received, _state.raised, _state.deferred = None, False, 0
+    for sig in SIGNALS:
+        previous = signal.signal(sig, _handler)
+        if previous is not _handler:
+            _state.previous[sig] = previous
+    return True
+
+
+def uninstall() -> None:
+    """Put back the handlers :func:`install` replaced (in-process callers such as tests)."""
+    if not _main_thread():
+        return
+    for sig, previous in list(_state.previous.items()):
+        signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
+    _state.previous.clear()
+    _state.received, _state.raised, _state.deferred = None, False, 0
+
+
+def reassert() -> None:
+    """After importing a native library: make Python's current SIGINT/SIGTERM handlers (ours, or the
+    defaults) the ones the OS calls again, replacing any the library installed (main thread only)."""
+    if not _main_thread():
+        return
+    for sig in SIGNALS:
+        current = signal.getsignal(sig)
+        signal.signal(sig, current if current is not None else signal.SIG_DFL)
+
+
+def ignore() -> None:
+    """Ignore SIGINT and SIGTERM in this process (pool workers: their parent stops them)."""
+    if _main_thread():
+        for sig in SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+
+
+def received() -> int | None:
+    """The signal number received since :func:`install`, or None."""
+    return _state.received
+
+
+def check() -> None:
+    """Raise :class:`Interrupted` if a signal was received (even if its first exception was lost)."""
+    if _state.received is not None:
+        _state.raised = True
+        raise Interrupted(_state.received)
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[None]:
+    """A block a signal does not cut short: it is raised when the (outermost) block ends."""
+    _state.deferred += 1
+    try:
+        yield
+    finally:
+        _state.deferred -= 1
+    if not _state.deferred:
+        check()
+
+
+def exit_code(err: BaseException | None = None) -> int:
+    """The exit code for an interruption: from ``err`` when it is :class:`Interrupted`, else from the
+    recorded signal (130 when none, e.g. a KeyboardInterrupt raised by other code)."""
+    if isinstance(err, Interrupted):
+        return err.exit_code
+    if _state.received is not None:
+        return Interrupted(_state.received).exit_code
+    return EXIT_INTERRUPTED

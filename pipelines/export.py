@@ -26,6 +26,7 @@ import json
 import os
 import pickle
 import wave
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -141,8 +142,13 @@ def _npy(array: np.ndarray) -> bytes:
 
 
 def _npz(arrays: dict[str, np.ndarray]) -> bytes:
+    """What ``np.savez`` writes (``np.load`` reads it), with fixed zip entry times: the same arrays give
+    the same bytes."""
     buf = io.BytesIO()
-    np.savez(buf, **arrays)  # type: ignore[arg-type]
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
+        for name in sorted(arrays):
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            zf.writestr(info, _npy(np.asarray(arrays[name])))
     return buf.getvalue()
 
 

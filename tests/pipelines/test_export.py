@@ -185,3 +185,14 @@ def test_real_30fps_clip(tmp_path: Path) -> None:
     code, summary = _cli(["dataset", str(tmp_path / "raw"), "-o", str(tmp_path / "shards")])
     assert code == 0, summary
     _check_vertices(tmp_path / "shards", "vrt", 30, 30, tmp_path)
+
+
+def test_export_is_byte_identical_on_rerun(tracked: Path, tmp_path: Path) -> None:
+    for layout in ("vertices", "flame-npz"):
+        runs = []
+        for k in range(2):
+            out = tmp_path / f"{layout}-{k}"
+            assert _cli(["export", str(tracked), "--format", layout, "--fps", "30", "-o", str(out)])[0] == 0
+            files = sorted(p for p in out.rglob("*") if p.is_file())
+            runs.append({p.relative_to(out).as_posix(): p.read_bytes() for p in files})
+        assert runs[0] == runs[1] and len(runs[0]) >= 3

@@ -171,7 +171,10 @@ def _export_clip(shard: Shard, layout: ShardLayout, out: Path, models: _Models, 
     wav = layout.wav(shard.clip_id)
     if not shard.metadata.get("audio", {}).get("present", False) or not wav.is_file():
         raise ShardError(shard.path, "has no audio (the trainers' layouts need a wav per sequence)")
-    params = _shard_params(shard, np.asarray(shard.metadata["identity"]["shape"], np.float64))
+    shape = (shard.metadata.get("identity") or {}).get("shape")
+    if not isinstance(shape, list) or not shape:
+        raise ShardError(shard.path, "has no identity shape in its metadata (nothing was fitted)")
+    params = _shard_params(shard, np.asarray(shape, np.float64))
     model = models.get(params.shape.size, params.expression.shape[1])
     parts, dropped = clip_parts(shard, params, config)
     rows = []

@@ -4,7 +4,7 @@
 Per clip: the shard's parameters (identity shape from the metadata, as ``render`` poses them) and its
 wav. Unusable frames — rows without finite expression, jaw and camera (a gap longer than the tracker's
 smoother fills; see the schema's ``conventions.missing``) — have no place in the target layouts, which
-know no missing frame: the clip is **split** there into parts ``<clip_id>_01``, ``_02``, ... and a
+know no missing frame: the clip is **split** there into parts ``<subject>_01``, ``_02``, ... and a
 part shorter than ``min_seconds`` is left out (listed in ``export.json``). Frames the smoother filled
 (``interpolated`` in the shard) are finite and kept; they stay **marked**: the ``interpolated`` mask
 of ``flame-npz`` and the per-sequence count in ``export.json``.
@@ -12,6 +12,12 @@ of ``flame-npz`` and the per-sequence count in ``export.json``.
 Each part is resampled to the target fps (:mod:`hdtf3d.export.resample`: Slerp for rotations) and its
 wav cut to exactly ``frames / fps`` seconds from the part's first timestamp (16-bit PCM samples copied,
 zero-padded only past the end of the shard's wav), so frame ``k`` is audio ``[k / fps, (k+1) / fps)``.
+
+Names: a clip's subject is its id with ``_`` written ``-`` (``RD_Radio34_0`` -> ``RD-Radio34-0``), a
+sequence ``<subject>_<part>``: the trainers' loaders find the subject as the name without its last
+``_`` field (FaceFormer, CodeTalker) or as its first ``_`` field (other FaceFormer versions), and the
+sentence number in its last two characters. Two clips whose ids map to the same subject: the second
+is not exported (listed under ``failed``).
 
 Files (``OUT``): ``wav/<seq>.wav``; ``vertices``: ``vertices_npy/<seq>.npy``, ``templates.pkl`` (and
 ``templates/<subject>.npy``), ``subjects_<split>.txt`` (space-separated, for the trainers'
@@ -88,6 +94,11 @@ def _resampled(params: FrameParams, flags: dict[str, np.ndarray], rows: slice, t
     return FrameParams(shape=params.shape, **cols), new_flags
 
 
+def subject_of(clip_id: str) -> str:
+    """The trainers' subject name of a clip: its id without ``_`` (see the module doc)."""
+    return clip_id.replace("_", "-")
+
+
 def clip_parts(shard: Shard, params: FrameParams, config: ExportConfig) -> tuple[list[Part], list[dict]]:
     """The parts of one clip (split at unusable rows, resampled) and the runs left out as too short."""
     times = shard.array("timestamp_s").astype(np.float64)
@@ -102,7 +113,7 @@ def clip_parts(shard: Shard, params: FrameParams, config: ExportConfig) -> tuple
             continue
         out_times = times[a] + np.arange(frame_count(duration, config.fps)) / config.fps
         p, f = _resampled(params, flags, slice(a, b), times, out_times)
-        parts.append(Part(f"{shard.clip_id}_{len(parts) + 1:02d}", a, b, out_times, p, f))
+        parts.append(Part(f"{subject_of(shard.clip_id)}_{len(parts) + 1:02d}", a, b, out_times, p, f))
     return parts, dropped
 
 
@@ -183,12 +194,12 @@ def _export_clip(shard: Shard, layout: ShardLayout, out: Path, models: _Models, 
         _write(out / "wav" / f"{part.name}.wav", wav_bytes)
         if config.layout == VERTEX_LAYOUT:
             _write(out / "vertices_npy" / f"{part.name}.npy", _npy(sequence_vertices(model, part.params)))
-            templates[shard.clip_id] = neutral_template(model, params.shape)
+            templates[subject_of(shard.clip_id)] = neutral_template(model, params.shape)
         else:
             size = np.array([shard.metadata["width"], shard.metadata["height"]])
             arrays = flame_arrays(part.params, part.flags, config.fps, part.times_s, size)
             _write(out / "flame" / f"{part.name}.npz", _npz(arrays))
-        rows.append({"sequence": part.name, "clip_id": shard.clip_id, "subject": shard.clip_id,
+        rows.append({"sequence": part.name, "clip_id": shard.clip_id, "subject": subject_of(shard.clip_id),
                      "rows": [part.start, part.stop], "start_s": round(float(part.times_s[0]), 6),
                      "frames": int(part.times_s.size), "wav_samples": samples, "wav_padded_samples": padded,
                      "interpolated_frames": int(part.flags["interpolated"].sum())})  # fmt: skip
@@ -207,9 +218,13 @@ def export_dataset(directory: Path, out: Path, assets: AssetSet, config: ExportC
     sequences: list[dict] = []
     dropped: list[dict] = []
     failed: list[dict] = []
+    owners: dict[str, str] = {}
     for path in shards:
         try:
             shard = read_shard(path)
+            owner = owners.setdefault(subject_of(shard.clip_id), shard.clip_id)
+            if owner != shard.clip_id:
+                raise ShardError(path, f"subject name {subject_of(shard.clip_id)} is taken by clip {owner}")
             _check_face_model(shard, assets)
             rows, short = _export_clip(shard, layout, out, models, config, templates)
         except HDTF3DError as exc:

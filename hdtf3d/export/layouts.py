@@ -5,13 +5,13 @@ Styles", CVPR 2019) as FaceFormer (Fan et al., CVPR 2022), CodeTalker (Xing et a
 SelfTalk (Peng et al., ACM MM 2023) read it from their ``vocaset/`` data folder:
 ``vertices_npy/<seq>.npy`` (N, V·3) float32 per sequence, ``wav/<seq>.wav``, and ``templates.pkl``
 = {subject: (V, 3) neutral face}. Their loaders take the subject as the sequence name without its last
-``_`` field and the sentence number from its last two characters (FaceFormer's VOCASET splits take
-sentences 1-40), so a sequence is named ``<clip_id>_<part>`` with parts 01, 02, ... and its subject is
-the clip: each clip has its
-own fitted identity shape, and its template is the neutral face with that shape (zero expression and
-poses). Vertices are the face model in use (FLAME or the demo model) in model space, metres, posed by
-shape, expression, jaw, neck and eyes, without the head rotation/translation (the camera), like
-VOCASET's registered meshes in their head frame.
+``_`` field (or as its first one) and the sentence number from its last two characters (FaceFormer's
+VOCASET splits take sentences 1-40), so a sequence is named ``<subject>_<part>`` with parts 01, 02, ...
+and its subject is the clip, its id written without ``_`` (``RD_Radio34_0`` -> ``RD-Radio34-0``):
+each clip has its own fitted identity shape, and its template is the neutral face with that shape
+(zero expression and poses). Vertices are the face model in use (FLAME or the demo model) in model
+space, metres, posed by shape, expression, jaw, neck and eyes, without the head rotation/translation
+(the camera), like VOCASET's registered meshes in their head frame.
 
 ``flame-npz`` — per sequence one ``.npz`` of FLAME parameters (our layout; key names follow FLAME's
 PyTorch ``forward``: shape_params, expression_params, pose as global/neck/jaw/eyes): what FLAME-based

@@ -71,6 +71,7 @@ def _check_vertices(tracked: Path, clip: str, src_fps: int, frames: int, out_roo
     (every fps/gcd-th, from source frame src_fps/gcd-th) equal the face model posed from the shard."""
     posed = _posed_from_shard(tracked / "frames" / f"{clip}.parquet")
     assert posed.shape[0] == frames
+    subject = clip.replace("_", "-")  # FaceFormer-style loaders: subject = name without its last _ field
     duration = frames / src_fps
     for fps in (25, 30, 60):
         out = out_root / f"v{fps}"
@@ -78,11 +79,11 @@ def _check_vertices(tracked: Path, clip: str, src_fps: int, frames: int, out_roo
                               "-o", str(out)])  # fmt: skip
         assert code == 0, summary
         (seq,) = summary["sequences"]
-        assert seq["sequence"] == f"{clip}_01" and seq["rows"] == [0, frames] and seq["split"] == "train"
-        verts = np.load(out / "vertices_npy" / f"{clip}_01.npy")
+        assert seq["sequence"] == f"{subject}_01" and seq["rows"] == [0, frames] and seq["split"] == "train"
+        verts = np.load(out / "vertices_npy" / f"{subject}_01.npy")
         assert verts.dtype == np.float32 and verts.shape[1] == posed.shape[1] * 3
         assert abs(len(verts) - duration * fps) <= 1
-        assert _wav_samples(out / "wav" / f"{clip}_01.wav") == round(len(verts) / fps * 16000)
+        assert _wav_samples(out / "wav" / f"{subject}_01.wav") == round(len(verts) / fps * 16000)
         step_out, step_src = fps // np.gcd(src_fps, fps), src_fps // np.gcd(src_fps, fps)
         got = verts[::step_out].reshape(-1, posed.shape[1], 3)
         want = posed[::step_src][: len(got)]
@@ -97,7 +98,10 @@ def test_vertices_round_trip_and_counts(tracked: Path, tmp_path: Path) -> None:
         import pickle
 
         templates = pickle.load(fh)
-    assert list(templates) == ["RD_Radio34"] and templates["RD_Radio34"].shape == posed.shape[1:]
+    assert list(templates) == ["RD-Radio34"] and templates["RD-Radio34"].shape == posed.shape[1:]
+    (seq,) = [p.stem for p in (tmp_path / "v25" / "wav").glob("*.wav")]  # the loaders' subject rules:
+    assert "_".join(seq.split("_")[:-1]) == seq.split("_")[0] == "RD-Radio34" and int(seq[-2:]) == 1
+    assert (tmp_path / "v25" / "subjects_train.txt").read_text() == "RD-Radio34\n"
 
 
 def test_flame_npz_poses_like_the_vertices(tracked: Path, tmp_path: Path) -> None:
@@ -105,7 +109,7 @@ def test_flame_npz_poses_like_the_vertices(tracked: Path, tmp_path: Path) -> Non
                           str(tmp_path / "f")])  # fmt: skip
     assert code == 0, summary
     code, _ = _cli(["export", str(tracked), "--format", "vertices", "--fps", "30", "-o", str(tmp_path / "v")])
-    f = np.load(tmp_path / "f" / "flame" / "RD_Radio34_01.npz")
+    f = np.load(tmp_path / "f" / "flame" / "RD-Radio34_01.npz")
     n = len(f["times_s"])
     assert abs(n - 2.0 * 30) <= 1 and float(f["fps"]) == 30.0
     for key in ("expression", "jaw_pose", "global_pose", "neck_pose", "eye_pose", "pose", "cam_translation",
@@ -120,7 +124,7 @@ def test_flame_npz_poses_like_the_vertices(tracked: Path, tmp_path: Path) -> Non
                           pose_jaw=f["jaw_pose"], pose_neck=f["neck_pose"],
                           pose_eye_left=f["eye_pose"][:, :3],
                           pose_eye_right=f["eye_pose"][:, 3:]).vertices  # fmt: skip
-    exported = np.load(tmp_path / "v" / "vertices_npy" / "RD_Radio34_01.npy").reshape(n, -1, 3)
+    exported = np.load(tmp_path / "v" / "vertices_npy" / "RD-Radio34_01.npy").reshape(n, -1, 3)
     np.testing.assert_allclose(verts, exported, atol=1e-5)  # float32 parameters re-posed
 
 
@@ -145,13 +149,13 @@ def test_split_at_unusable_frames(tracked: Path, tmp_path: Path) -> None:
                           "-o", str(tmp_path / "out")])  # fmt: skip
     assert code == 0, summary
     assert [(s["sequence"], s["rows"], s["frames"]) for s in summary["sequences"]] == [
-        ("RD_Radio34_01", [0, 20], 20), ("RD_Radio34_02", [24, 50], 26)]
+        ("RD-Radio34_01", [0, 20], 20), ("RD-Radio34_02", [24, 50], 26)]
     second = summary["sequences"][1]
     assert second["start_s"] == pytest.approx(24 / 25)
-    assert _wav_samples(tmp_path / "out" / "wav" / "RD_Radio34_02.wav") == 26 * 640
+    assert _wav_samples(tmp_path / "out" / "wav" / "RD-Radio34_02.wav") == 26 * 640
     code, summary = _cli(["export", str(data), "--format", "flame-npz", "--min-seconds", "0.9",
                           "-o", str(tmp_path / "out2")])  # fmt: skip
-    assert [s["sequence"] for s in summary["sequences"]] == ["RD_Radio34_01"]
+    assert [s["sequence"] for s in summary["sequences"]] == ["RD-Radio34_01"]
     assert summary["dropped_short_parts"] == [{"clip_id": "RD_Radio34", "rows": [0, 20], "duration_s": 0.8}]
 
 
@@ -196,3 +200,23 @@ def test_export_is_byte_identical_on_rerun(tracked: Path, tmp_path: Path) -> Non
             files = sorted(p for p in out.rglob("*") if p.is_file())
             runs.append({p.relative_to(out).as_posix(): p.read_bytes() for p in files})
         assert runs[0] == runs[1] and len(runs[0]) >= 3
+
+
+def test_clips_with_the_same_subject_name(tracked: Path, tmp_path: Path) -> None:
+    """RD_Radio34 and RD-Radio34 both map to subject RD-Radio34: the second one is not exported."""
+    data = tmp_path / "two"
+    shutil.copytree(tracked, data)
+    src = data / "frames" / "RD_Radio34.parquet"
+    kv = dict(pq.ParquetFile(src).metadata.metadata)
+    meta = json.loads(kv[b"hdtf3d"])
+    meta["clip_id"] = "RD-Radio34"
+    kv[b"hdtf3d"] = json.dumps(meta).encode()
+    kv.pop(b"ARROW:schema", None)
+    table = pq.read_table(src)
+    pq.write_table(table.replace_schema_metadata(kv), data / "frames" / "RD-Radio34.parquet")
+    shutil.copy(data / "audio" / "RD_Radio34.wav", data / "audio" / "RD-Radio34.wav")
+    code, summary = _cli(["export", str(data), "--format", "flame-npz", "-o", str(tmp_path / "out")])
+    assert code == 1
+    assert [s["clip_id"] for s in summary["sequences"]] == ["RD-Radio34"]  # sorted first
+    (failed,) = summary["failed"]
+    assert failed["clip_id"] == "RD_Radio34" and "taken by clip RD-Radio34" in failed["error"]

@@ -277,3 +277,15 @@ def test_symlinked_subfolders_refuse_writes(folder: tuple[Path, Outside]) -> Non
     with pytest.raises(ShardError, match="symbolic link"):
         ShardLayout.for_writing(directory)
     one_error_line(run("card", directory), EXIT_SHARD, directory / "frames", "symbolic link")
+
+
+@pytest.mark.parametrize("family", ["dotdot_prefix", "absolute", "windows_drive_backslash", "bidi_override"])
+def test_migrate_refuses_hostile_v1_keys(tmp_path: Path, factory: Any, family: str) -> None:
+    directory = factory.make_dir(tmp_path / "V1", 1)
+    outside = Outside.plant(tmp_path, excluded=(directory, tmp_path / "NEW"))
+    name = hostile_names(0, outside.folder)[family]
+    edit_manifest(directory, lambda d: d["clips"].__setitem__(name, d["clips"]["clip_a"]))
+    before = outside.snapshot()
+    one_error_line(run("migrate", directory, "-o", tmp_path / "NEW"), EXIT_SHARD, directory, "clip id")
+    assert not (tmp_path / "NEW").exists()
+    assert_untouched(outside, before, directory)

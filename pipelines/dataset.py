@@ -22,6 +22,7 @@ it was in, and the batch goes on. One run per directory at a time (``.dataset.lo
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import importlib
 import os
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from hdtf3d import interrupts
 from hdtf3d.errors import AssetError, HDTF3DError, MediaError, NoFaceError, ShardError
 from hdtf3d.shards.manifest import speaker_of
 from pipelines import stage_hook
@@ -341,20 +343,30 @@ def run_dataset(
                                     preload=(options.track_module,))  # fmt: skip
             summary.start(len(todo), progress=options.progress)
             shared = pickle.dumps((config, assets))  # once, not per clip (~5 KB with the real ones)
-            for clip_id, outcome in run_tasks(tasks, task or track_task, exec_opts, shared):
-                job = by_id[clip_id]
-                if outcome["ok"]:
-                    entry = {**outcome["entry"], "split": split.assignment[clip_id]}
-                    journal.ok(clip_id, entry)
-                    summary.add_ok(outcome, entry)
-                else:
-                    row = outcome["row"] if "crash" not in outcome else _crash_row(job, outcome)
-                    row["attempts"] = int(outcome.get("attempts", 1))
-                    _drop_stale(layout, clip_id)
-                    journal.failed(clip_id, row)
-                    summary.add_failed(row)
-                if on_clip is not None:
-                    on_clip(clip_id, outcome)
+            outcomes = run_tasks(tasks, task or track_task, exec_opts, shared)
+            try:
+                for clip_id, outcome in outcomes:
+                    interrupts.check()  # after Ctrl-C / SIGTERM nothing more is recorded
+                    job = by_id[clip_id]
+                    if outcome["ok"]:
+                        entry = {**outcome["entry"], "split": split.assignment[clip_id]}
+                        journal.ok(clip_id, entry)
+                        summary.add_ok(outcome, entry)
+                    else:
+                        row = outcome["row"] if "crash" not in outcome else _crash_row(job, outcome)
+                        row["attempts"] = int(outcome.get("attempts", 1))
+                        _drop_stale(layout, clip_id)
+                        journal.failed(clip_id, row)
+                        summary.add_failed(row)
+                    if on_clip is not None:
+                        on_clip(clip_id, outcome)
+            except BaseException:  # Interrupted (or an error): workers and clip processes stopped first,
+                getattr(outcomes, "close", lambda: None)()  # then what they were staging is removed
+                if interrupts.received() is not None:
+                    with contextlib.suppress(HDTF3DError, OSError):  # the signal stays the outcome
+                        remove_temp_leftovers(layout)
+                raise
+            interrupts.check()  # a signal whose exception was lost: the run is not finished
         summary.split = consolidate(out_dir, split)["split"]
         write_card(out_dir)
         summary.finish()

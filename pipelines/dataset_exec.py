@@ -31,10 +31,10 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass
 from typing import Any
 
-from hdtf3d import threads
+from hdtf3d import interrupts, threads
 from hdtf3d.errors import require
 from hdtf3d.threads import ThreadBudget, budget_for_workers
-from pipelines.dataset_child import run_isolated
+from pipelines.dataset_child import run_isolated, stop_clip_processes
 
 TaskFn = Callable[[bytes, bytes], dict[str, Any]]
 Outcome = tuple[str, dict[str, Any]]
@@ -70,6 +70,13 @@ def _crash(err: BaseException, system: bool, stage: str | None = None) -> dict[s
 def init_worker(intra_op: int) -> None:
     """Worker initializer: apply the thread budget before any task imports a runtime."""
     threads.apply(ThreadBudget(intra_op=intra_op))
+
+
+def init_pool_worker(intra_op: int) -> None:
+    """loky worker initializer: the thread budget, and SIGINT / SIGTERM ignored (a Ctrl-C reaches the
+    whole process group; the parent stops the pool and its clip processes itself, without tracebacks)."""
+    interrupts.ignore()
+    init_worker(intra_op)
 
 
 def run_in_worker(
@@ -111,11 +118,28 @@ def _executor(workers: int, budget: ThreadBudget) -> Any:
 
     env = {var: str(budget.intra_op) for var in _THREAD_ENV}
     return get_reusable_executor(
-        max_workers=workers, initializer=init_worker, initargs=(budget.intra_op,), env=env, reuse=True
+        max_workers=workers, initializer=init_pool_worker, initargs=(budget.intra_op,), env=env, reuse=True
     )
 
 
+def _stop_pool(executor: Any) -> None:
+    """Ctrl-C / SIGTERM / the consumer stopped: clip processes first (they clean up), then the workers."""
+    stop_clip_processes()
+    executor.shutdown(wait=True, kill_workers=True)
+
+
 def _run_loky(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) -> Iterator[Outcome]:
+    pool: list[Any] = []  # the executor in use (a fresh one after a worker died)
+    try:
+        yield from _loky_loop(tasks, fn, shared, opts, pool)
+    except BaseException:  # Interrupted, GeneratorExit (the consumer stopped), anything else
+        if pool:
+            _stop_pool(pool[-1])
+        raise
+
+
+def _loky_loop(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions, pool: list[Any]
+               ) -> Iterator[Outcome]:  # fmt: skip
     from joblib.externals.loky.process_executor import BrokenProcessPool
 
     budget = budget_for_workers(opts.workers)
@@ -123,6 +147,7 @@ def _run_loky(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) -
     inflight: dict[Future[dict[str, Any]], tuple[Task, int]] = {}
     while queue or inflight:
         executor = _executor(opts.workers, budget)  # a fresh pool after a worker died
+        pool.append(executor)
         try:
             while queue or inflight:
                 while queue and len(inflight) < opts.workers:
@@ -164,6 +189,7 @@ def _run_ray(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) ->
     if started:
         # None: a new local instance ("local"), never a stale cluster recorded in /tmp/ray
         ray.init(address=opts.ray_address or "local", include_dashboard=False, log_to_driver=False)
+    interrupts.reassert()  # Ray's core library installs a SIGTERM handler that dumps a stack trace
     try:
         budget = ray_budget(ray.nodes(), opts.workers)
         remote = ray.remote(run_in_worker).options(
@@ -189,6 +215,9 @@ def _run_ray(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) ->
                 final = queue.settle(task, attempt, outcome)
                 if final is not None:
                     yield final
+    except BaseException:  # Interrupted, GeneratorExit: stop local clip processes before the workers
+        stop_clip_processes()
+        raise
     finally:
         if started:
             ray.shutdown()

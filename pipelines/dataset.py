@@ -280,6 +280,9 @@ def _partition(
             journal.ok(job.clip_id, entry)
             verdict = True
         if verdict and entry is not None:
+            if job.speaker and entry.get("speaker") != job.speaker:  # --speakers changed: record the new one
+                entry = {**entry, "speaker": job.speaker}
+                journal.ok(job.clip_id, entry)
             done[job.clip_id] = entry
         else:
             todo.append(job)

@@ -29,8 +29,14 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
     "Train the audio-driven animation network (paper §3.2) on the train split of a shard directory "
     "(clips whose manifest split is null count as train). Each sample is a window of T = 12 frames: per "
     "frame the 16x80 log-mel window of the clip's wav; targets are the expression psi (50) and jaw pose "
-    "(3); the style code is one-hot over the training speakers (speaker = clip id without its trailing "
-    "'_<k>').\n\n"
+    "(3); the style code is one-hot over the training speakers (the manifest's speaker: `hdtf3d dataset "
+    "--speakers FILE`, else the clip id without its trailing '_<k>') plus a last 'neutral' code for "
+    "unseen speakers, fed instead of the speaker's with probability --style-dropout.\n\n"
+    "Default preset (cpu), unlike the paper: clips are resampled to 25 fps; the log-mel features are "
+    "normalised per clip (each bin minus its clip mean, over the clip's std: the recording channel "
+    "removed); the network predicts psi/jaw minus its speaker's mean (stored in the checkpoint; the "
+    "neutral code's is the training mean); Adam lr 1e-3. --preset paper keeps the paper's raw features, "
+    "absolute targets and lr 1e-4 (also at 25 fps, with the neutral code).\n\n"
     "Stage 1: L2 regression on psi and jaw (eq. 9). Stage 2 adds the mouth-closure loss (eq. 10, weight "
     "0.1): all lip landmarks of the predicted mesh (MediaPipe's outer + inner contours of both lips, "
     "the 40 ids, those the face model's embedding holds), re-projected with each frame's camera, "
@@ -45,7 +51,7 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
     "of each step depends only on --seed and the step).\n\n"
     "--preset paper: the paper's sizes (512-d audio feature, Wav2Lip-sized encoder) and batch sizes "
     "(128 in stage 1, 16 in stage 2); --preset cpu (default): a small network that trains on a laptop "
-    "CPU, batch 16. Adam lr 1e-4, T = 12 and lambda_mc = 0.1 are the paper's in both. The paper's "
+    "CPU, batch 16. T = 12 and lambda_mc = 0.1 are the paper's in both. The paper's "
     "two-stage schedule: hdtf3d train shards/ --out runs/s1 --preset paper --steps N1; then hdtf3d "
     "train shards/ --out runs/s2 --preset paper --stage 2 --init runs/s1/last.pt --steps N2 (the paper "
     "does not give N1, N2).\n\n" + _EXIT))
@@ -56,8 +62,10 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
               help="Total optimiser steps (a resumed run continues up to this number).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,
               help="Windows per step [default: the preset's: paper 128 (stage 1) / 16 (stage 2); cpu 16].")
-@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-4, show_default=True,
-              help="Adam learning rate.")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Adam learning rate [default: the preset's: paper 1e-4, cpu 1e-3].")
+@click.option("--style-dropout", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True,
+              help="Probability that a window is fed the neutral style code (trains it for unseen speakers).")
 @click.option("--stage", type=click.IntRange(1, 2), default=1, show_default=True,
               help="1: regression only; 2: + mouth closure (needs the face model).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds weights, data order, dropout.")
@@ -74,10 +82,11 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
 @one_line_errors
-def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float, stage: int,
+def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float | None,
+              style_dropout: float, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
               preset: str, assets_dir: Path | None, as_json: bool) -> None:
-    from hdtf3d.train.config import PRESET_BATCH, TrainConfig, preset_model
+    from hdtf3d.train.config import PRESET_BATCH, PRESET_LR, TrainConfig, preset_model
     from hdtf3d.train.trainer import train
 
     if resume and init is not None:
@@ -88,8 +97,9 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
         from hdtf3d import threads as thread_budget
 
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
-    config = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, stage=stage, seed=seed,
-                         checkpoint_every=checkpoint_every)
+    config = TrainConfig(steps=steps, batch_size=batch_size, lr=PRESET_LR[preset] if lr is None else lr,
+                         stage=stage, seed=seed, checkpoint_every=checkpoint_every,
+                         style_dropout=style_dropout)
     geometry = _geometry(assets_dir)[0] if stage == 2 else None
     model_config = preset_model(preset)
     result = train(shards, run_dir, config, model_config, geometry, resume=resume, init=init,
@@ -127,12 +137,12 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
 @click.argument("shards", type=_DIR)
 @click.option("--split", type=click.Choice(["test", "train", "all"]), default="test", show_default=True,
               help="Which manifest clips to score (null split counts as train).")
-@click.option("--style", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Style index for test speakers not seen in training.")
+@click.option("--style", default="neutral", show_default=True,
+              help="Style of speakers not seen in training: 'neutral', a style index or a training speaker.")
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 @one_line_errors
-def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_dir: Path | None,
+def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: str, assets_dir: Path | None,
                  as_json: bool) -> None:
     from hdtf3d.train.evaluate import evaluate, format_table
 
@@ -163,8 +173,9 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_
     "(mouth) masked out.\n\n" + _EXIT))
 @click.argument("audio", type=_FILE)
 @click.option("--checkpoint", required=True, type=_FILE, help="Trained checkpoint (RUN_DIR/last.pt).")
-@click.option("--style", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Style index (the checkpoint's config.json lists the speakers in order).")
+@click.option("--style", default="neutral", show_default=True,
+              help="Style: 'neutral' (any speaker; the training mean plus the motion shared by all "
+                   "training speakers), a training speaker's name, or its index (config.json lists them).")
 @click.option("--reference", required=True, type=_FILE,
               help="Identity + neck/eye poses: a shard, or a video / image tracked on the fly.")
 @click.option("--camera-from", required=True, type=_FILE,
@@ -182,7 +193,7 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: int, assets_
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 @one_line_errors
-def animate_cmd(audio: Path, checkpoint: Path, style: int, reference: Path, camera_from: Path,
+def animate_cmd(audio: Path, checkpoint: Path, style: str, reference: Path, camera_from: Path,
                 reference_seconds: float, out_path: Path, fps: float, emotion: str | None,
                 emotion_weight: float, templates: Path | None, assets_dir: Path | None,
                 as_json: bool) -> None:

@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation, Slerp
 import hdtf3d
 from hdtf3d.checksums import sha256_file
 from hdtf3d.errors import MediaError, ShardError
-from hdtf3d.media.audio import load_audio, log_mel, mel_windows, wav_bytes
+from hdtf3d.media.audio import load_audio, wav_bytes
 from hdtf3d.shards.columns import empty_columns
 from hdtf3d.shards.layout import layout_of_shard
 from hdtf3d.shards.publish import publish_clip
@@ -47,7 +47,7 @@ from hdtf3d.shards.writer import ShardWriter
 from hdtf3d.train.dataset import IDENTITY_COLUMNS, clip_identity
 from hdtf3d.train.emotion import apply_emotion
 from hdtf3d.train.geometry import FaceGeometry, project
-from hdtf3d.train.model import AnimationNet, one_hot
+from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_names
 from hdtf3d.train.trainer import load_checkpoint
 
 
@@ -55,34 +55,10 @@ from hdtf3d.train.trainer import load_checkpoint
 class AnimateConfig:
     """Options of one ``animate`` call."""
 
-    fps: float = 25.0  #: output frame rate
-    style: int = 0  #: style code index (0..num_styles-1; the checkpoint lists its speakers)
+    fps: float = 25.0  #: output frame rate (the network runs at its own, 25 fps, and is interpolated)
+    style: str | int = NEUTRAL  #: style code: index, training speaker, or "neutral" (unseen speakers)
     emotion: str | None = None  #: emotion template name (None: no manipulation)
     emotion_weight: float = 0.0  #: w in [0, 1] of eq. 16
-
-
-def predict_sequence(model: AnimationNet, mel: np.ndarray, style: int) -> tuple[np.ndarray, np.ndarray]:
-    """mel windows (N, 16, 80) -> expression (N, 50), jaw (N, 3) float32.
-
-    The sequence is cut into consecutive windows of the model's T frames; the last window is shifted
-    back to end at frame N (its overlap keeps the earlier window's values); N < T is edge-padded.
-    """
-    t, n = model.config.window, mel.shape[0]
-    if n < t:
-        mel = np.concatenate([mel, np.repeat(mel[-1:], t - n, axis=0)])
-    starts = list(range(0, max(1, len(mel) - t + 1), t))
-    if starts[-1] + t < len(mel):
-        starts.append(len(mel) - t)
-    x = torch.from_numpy(np.stack([mel[s:s + t] for s in starts]).astype(np.float32))
-    style_code = one_hot(torch.full((len(starts),), style, dtype=torch.int64), model.config.num_styles)
-    model.eval()
-    with torch.no_grad():
-        e, j = model(x, style_code)
-    expr = np.zeros((len(mel), e.shape[-1]), np.float32)
-    jaw = np.zeros((len(mel), j.shape[-1]), np.float32)
-    for k in reversed(range(len(starts))):  # earlier windows overwrite the overlap of the shifted last one
-        expr[starts[k]:starts[k] + t], jaw[starts[k]:starts[k] + t] = e[k].numpy(), j[k].numpy()
-    return expr[:n], jaw[:n]
 
 
 @dataclass(frozen=True)
@@ -195,8 +171,8 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
     ``reference`` / ``camera_from`` (the user's files when the shards were tracked from them).
     """
     ckpt = load_checkpoint(checkpoint)
-    if not 0 <= config.style < ckpt.model.config.num_styles:
-        raise ShardError(checkpoint, f"style {config.style} outside 0..{ckpt.model.config.num_styles - 1}")
+    style = resolve_style(ckpt, config.style)
+    style_name = style_names(ckpt)[style]
     audio = load_audio(audio_path)
     if audio is None or audio.samples.size == 0:
         raise MediaError(audio_path, "no audio stream")
@@ -204,8 +180,7 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
     if n < 1:
         raise MediaError(audio_path, f"audio of {audio.duration_s:.3f} s is shorter than one frame")
     timestamps = np.arange(n, dtype=np.float64) / config.fps
-    mel = mel_windows(log_mel(audio.samples, audio.sample_rate), timestamps)
-    expr, jaw = predict_sequence(ckpt.model, mel, config.style)
+    expr, jaw = predict_at(ckpt, audio.samples, audio.sample_rate, timestamps, style)
     if config.emotion is not None:
         if templates is None:
             raise ValueError("an emotion needs its template")
@@ -233,7 +208,7 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
                    "reference": str(reference), "camera_from": str(camera_from), **(inputs or {}),
                    "camera_frames": len(track.times), "camera_beyond_span": "ping-pong",
                    "camera_span_s": float(track.times[-1] - track.times[0]),
-                   "style_speaker": ckpt.speakers[config.style], **settings},
+                   "style_speaker": style_name, **settings},
         "synthesised": True,
         "fps": float(config.fps), "width": int(track.image_size[0]), "height": int(track.image_size[1]),
         "num_frames": n, "assets": assets or {}, "demo_assets": bool(demo_assets),
@@ -249,7 +224,7 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
 
     publish_clip(layout.root, out_path.stem, wav_bytes(audio.samples, audio.sample_rate), write, layout)
     return {"shard": str(out_path), "wav": str(wav_path), "frames": n, "duration_s": audio.duration_s,
-            "fps": config.fps, "style": config.style, "style_speaker": ckpt.speakers[config.style],
+            "fps": config.fps, "style": style, "style_speaker": style_name,
             "emotion": config.emotion, "emotion_weight": config.emotion_weight,
             "landmarks_projected": len(geometry.embedding.landmark_ids), "camera_frames": len(track.times),
             "camera_span_s": float(track.times[-1] - track.times[0]),

@@ -30,13 +30,17 @@ class ModelConfig:
     head_hidden: int = 128  #: hidden width of the expression and jaw MLP heads
     n_expression: int = 50  #: expression psi size
     n_jaw: int = 3  #: jaw pose size
+    fps: float | None = 25.0  #: model frame rate; clips at another rate are resampled onto it (None: native)
+    mel_norm: str = "clip"  #: audio features: "clip" (log-mel normalised per clip) or "none" (Wav2Lip's)
+    target: str = "offset"  #: "offset": psi/jaw minus the style's mean (stored per style); "absolute" (paper)
+    neutral_style: bool = True  #: last style code "neutral" (unseen speakers; trained by style dropout)
 
     @classmethod
     def paper(cls, num_styles: int) -> ModelConfig:
         """Sizes closer to the paper (Wav2Lip-like encoder, 512-d audio feature)."""
         return cls(conv_channels=(32, 64, 128, 256), res_blocks=2, first_stride=1, audio_dim=512,
                    model_dim=512, heads=8, layers=4, ff_dim=1024, dropout=0.1, num_styles=num_styles,
-                   style_dim=64, head_hidden=256)
+                   style_dim=64, head_hidden=256, mel_norm="none", target="absolute")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -45,13 +49,21 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
-        d = dict(d)
+        """Inverse of :meth:`to_dict`; keys a checkpoint of an older version lacks get that version's
+        behaviour (native frame rate, raw mel, absolute targets, no neutral style)."""
+        d = {**LEGACY_MODEL, **d}
         d["conv_channels"] = tuple(d["conv_channels"])
         return cls(**d)
 
 
+#: what a checkpoint written before the keys existed meant by them
+LEGACY_MODEL: dict[str, Any] = {"fps": None, "mel_norm": "none", "target": "absolute", "neutral_style": False}
+
+
 #: stage -> windows per optimiser step of each preset (paper §4.1: 128 in stage 1, 16 in stage 2)
 PRESET_BATCH: dict[str, dict[int, int]] = {"paper": {1: 128, 2: 16}, "cpu": {1: 16, 2: 16}}
+#: Adam learning rate of each preset (paper: 1e-4; the small cpu network learns 10x faster at 1e-3)
+PRESET_LR: dict[str, float] = {"paper": 1e-4, "cpu": 1e-3}
 
 
 def preset_model(preset: str) -> ModelConfig:
@@ -67,7 +79,7 @@ class DataConfig:
 
     window: int = 12  #: frames per training window T (paper: 12)
     stride: int = 1  #: frame step between consecutive training windows of a clip
-    cache_clips: int = 4  #: clips kept decoded in memory (the data order visits clips in blocks of this size)
+    cache_clips: int = 64  #: clips kept decoded in memory (the data order visits clips in blocks of it)
 
 
 @dataclass(frozen=True)
@@ -86,6 +98,7 @@ class TrainConfig:
     batch_size: int = 16  #: windows per step (paper: 128 in stage 1, 16 in stage 2)
     lr: float = 1e-4  #: Adam learning rate (paper: 1e-4)
     stage: int = 1  #: 1 = regression only; 2 = regression + mouth closure
+    style_dropout: float = 0.1  #: probability that a window's style code is replaced by the neutral one
     seed: int = 0  #: seeds the weights, the data order and dropout
     checkpoint_every: int = 100  #: steps between checkpoints (one is always written at the end)
     log_every: int = 1  #: steps between metrics.jsonl lines

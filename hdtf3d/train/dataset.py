@@ -16,6 +16,11 @@ Speaker = the manifest entry's ``speaker`` (recorded by ``hdtf3d dataset``), els
 numbers dropped: ``WDA_AmyKlobuchar1_0`` -> ``WDA_AmyKlobuchar``). The style codes are the sorted
 speakers of the train split (clips whose manifest split is null count as train).
 
+Frame rate: with ``fps`` (the model's, 25) a clip at another rate (30 fps) is resampled onto the model's
+grid (:mod:`hdtf3d.train.features`): targets, camera, landmarks and box interpolated linearly, a grid frame
+usable when both neighbours are, the mel window taken at the grid time; ``fps=None`` keeps every clip's
+own frames. ``mel_norm`` picks the audio features (``clip``: normalised per clip; ``none``: Wav2Lip's).
+
 Clips are decoded lazily: building the index reads each shard once (keeping only the flags); a window read
 decodes its clip (parameters + audio features) into a small LRU cache of ``DataConfig.cache_clips`` clips,
 and :func:`epoch_order` visits the clips in blocks of that size so the cache hits.
@@ -33,12 +38,13 @@ import torch
 from torch.utils.data import Dataset
 
 from hdtf3d.errors import ShardError
-from hdtf3d.media.audio import load_audio, log_mel, mel_windows
+from hdtf3d.media.audio import load_audio
 from hdtf3d.safe_paths import check_inside
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import load_manifest, speaker_of
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
+from hdtf3d.train.features import clip_mel, model_grid, resample_flags, resample_rows
 from hdtf3d.train.geometry import all_lip_ids
 
 POSE_IDENTITY = ("pose_neck", "pose_eye_left", "pose_eye_right")  #: from the tracker (always measured)
@@ -56,8 +62,9 @@ class ClipInfo:
     wav_path: Path
     split: str
     speaker: str
-    num_frames: int
+    num_frames: int  #: frames on the model's time base (the grid when resampled)
     starts: np.ndarray
+    grid: np.ndarray | None = None  #: (num_frames,) model-rate frame times when the clip is resampled
 
 
 def usable_frames(face_found: np.ndarray, interpolated: np.ndarray, expression: np.ndarray,
@@ -141,9 +148,10 @@ class ShardWindows(Dataset):
 
     def __init__(self, shard_dir: Path, split: str = "train", config: DataConfig | None = None,
                  speakers: list[str] | None = None, unknown_style: int | None = None,
-                 lip_ids: np.ndarray | None = None) -> None:
+                 lip_ids: np.ndarray | None = None, fps: float | None = None, mel_norm: str = "none") -> None:
         self.shard_dir = Path(shard_dir)
         self.config = config or DataConfig()
+        self.fps, self.mel_norm = fps, mel_norm
         self.lip_ids = all_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
         all_clips, self.skipped_no_audio = manifest_clips(self.shard_dir)
         if speakers is None:
@@ -163,8 +171,12 @@ class ShardWindows(Dataset):
         s = read_shard(shard)
         usable = usable_frames(s.array("face_found"), s.array("interpolated"), s.array("expression"),
                                s.array("pose_jaw"))
+        times = s.array("timestamp_s")
+        grid = model_grid(times, self.fps)
+        if grid is not None:
+            usable = resample_flags(times, usable, grid)
         starts = window_starts(usable, self.config.window, self.config.stride)
-        return ClipInfo(clip_id, shard, wav, split, speaker, s.num_frames, starts)
+        return ClipInfo(clip_id, shard, wav, split, speaker, len(usable), starts, grid)
 
     def style_of(self, clip: ClipInfo) -> int:
         """Style index of a clip's speaker (``unknown_style`` for speakers not trained on)."""
@@ -193,11 +205,12 @@ class ShardWindows(Dataset):
         audio = load_audio(clip.wav_path)
         if audio is None:
             raise ShardError(clip.wav_path, "wav file has no audio samples")
-        mel = log_mel(audio.samples, audio.sample_rate)
         cols = {name: s.array(name) for name in ("shape", *IDENTITY_COLUMNS)}
         face_found = s.array("face_found")
+        identity = clip_identity(s.metadata, cols, face_found, clip.shard_path)
+        times = s.array("timestamp_s")
         arrays: dict[str, np.ndarray] = {
-            "mel": mel_windows(mel, s.array("timestamp_s"), window=16).astype(np.float32),
+            "timestamp_s": times,
             "expression": s.array("expression").astype(np.float32),
             "pose_jaw": s.array("pose_jaw").astype(np.float32),
             "image_size": s.array("image_size").astype(np.float32),
@@ -206,13 +219,16 @@ class ShardWindows(Dataset):
         }
         for name in CAMERA_COLUMNS:
             arrays[name] = s.array(name).astype(np.float32)
+        if clip.grid is not None:  # onto the model's frame rate
+            arrays = {k: resample_rows(times, v, clip.grid) for k, v in arrays.items()}
+            face_found = resample_flags(times, face_found, clip.grid)
+        arrays["mel"] = clip_mel(audio.samples, audio.sample_rate, arrays["timestamp_s"], self.mel_norm)
         cam_ok = np.ones(clip.num_frames, bool)
         for name in (*CAMERA_COLUMNS, "lips_px", "face_box"):
             cam_ok &= np.isfinite(arrays[name].reshape(clip.num_frames, -1)).all(1)
         box = arrays["face_box"]
         cam_ok &= np.nan_to_num(np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])) > 0
         arrays["lip_mask"] = face_found & cam_ok
-        identity = clip_identity(s.metadata, cols, face_found, clip.shard_path)
         arrays.update({f"id_{k}": v for k, v in identity.items()})
         self._cache[clip.clip_id] = arrays
         while len(self._cache) > self.config.cache_clips:
@@ -224,7 +240,7 @@ class ShardWindows(Dataset):
         a = self.clip_arrays(c)
         sl = slice(start, start + self.config.window)
         item = {k[3:] if k.startswith("id_") else k: torch.from_numpy(np.ascontiguousarray(
-            v if k.startswith("id_") else v[sl])) for k, v in a.items()}
+            v if k.startswith("id_") else v[sl])) for k, v in a.items() if k != "timestamp_s"}
         item["style"] = torch.tensor(self.style_of(self.clips[c]), dtype=torch.int64)
         return item
 

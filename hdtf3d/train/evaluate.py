@@ -1,24 +1,30 @@
 """``hdtf3d evaluate``: the paper's metrics (§4.2) for a checkpoint next to two reference predictors.
 
-Each scored clip is cut into non-overlapping windows of the model's T frames (paper: T = 12 at test
+Every clip is scored at its own frame rate on its own frames: the model runs at its rate (25 fps) over
+the clip's audio and is interpolated to the clip's timestamps (:func:`hdtf3d.train.inference.predict_at`,
+overlapping windows). The clip is cut into non-overlapping windows of T frames (paper: T = 12 at test
 time; frames after the last full window, or in windows with unusable frames, are not scored). Three
 predictions are scored on the same windows against the tracked psi/jaw, posed with the clip identity
 (beta, neck, eyes shared by prediction and ground truth, so only psi and jaw differ):
 
-- ``model``: the checkpoint (a clip of a training speaker uses that speaker's style, others ``style``);
-- ``mean``: the training set's mean psi and jaw (usable frames of the ``train`` split of SHARDS) held
-  still: what a model that ignores the audio scores at best in the distance errors;
+- ``model``: the checkpoint (a clip of a training speaker uses that speaker's style, others ``style``,
+  by default ``neutral``);
+- ``mean``: the training set's mean psi and jaw held still, taken from the checkpoint (``train_mean``;
+  the ``train`` split of SHARDS only for checkpoints older than that), so any folder can be scored:
+  what a model that ignores the audio scores at best in the distance errors;
 - ``shifted``: the clip's own ground truth one window later (window k scored with window k+1's psi/jaw,
   the last with the first): real, plausibly-moving lips at the wrong time. Clips with a single window
   have no such partner and are left out of this baseline only (its ``windows`` count says how many).
 
 Every predictor reports both readings (see :mod:`hdtf3d.train.metrics`), ``mouth_open_r``: the
 Pearson correlation, per clip over its scored frames (then averaged, weighted by frames), between
-predicted and tracked inner-lip opening (mean
-distance of the paired inner upper/lower lip points of the posed meshes), and
-``mouth_open_r_detected``: the same against the opening of the detected MediaPipe landmarks (face-box
-units, frames with landmarks), which does not depend on how well the tracker's parameters fit them.
-None where undefined (the still mean baseline).
+predicted and tracked inner-lip opening (mean distance of the paired inner upper/lower lip points of
+the posed meshes), and ``mouth_open_r_detected``: the same against the opening of the detected
+MediaPipe landmarks (face-box units, frames with landmarks), which does not depend on how well the
+tracker's parameters fit them. ``lip_sync`` / ``lip_sync_detected``: the same correlations at lags
+-5..5 clip frames (:mod:`hdtf3d.train.lipsync`): r at lag 0, the best r and its lag (> 0: the
+prediction is late). None where undefined (the still mean baseline). ``per_clip`` lists every clip's
+figures.
 """
 
 from __future__ import annotations
@@ -28,16 +34,18 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import default_collate
 
 from hdtf3d.errors import ShardError
+from hdtf3d.media.audio import load_audio
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows, manifest_clips, usable_frames
 from hdtf3d.train.geometry import FaceGeometry
+from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_names
+from hdtf3d.train.lipsync import MAX_LAG, lag_curve, summarise
 from hdtf3d.train.metrics import pearson_r, window_metrics
-from hdtf3d.train.model import one_hot
-from hdtf3d.train.trainer import load_checkpoint
+from hdtf3d.train.offsets import Offsets, window_frames
+from hdtf3d.train.trainer import Checkpoint, load_checkpoint
 
 SPLITS = ("test", "train", "all")
 PREDICTORS = ("model", "mean", "shifted")
@@ -82,14 +90,13 @@ def _openings(lips: torch.Tensor, pairs: np.ndarray) -> np.ndarray:
     return torch.linalg.norm(lips[:, p[:, 0]] - lips[:, p[:, 1]], dim=-1).mean(-1).numpy()
 
 
-def _detected_openings(batch: dict[str, torch.Tensor], pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Detected inner-lip opening per frame in face-box units (B*T,) and its validity mask (B*T,)."""
-    b, t = batch["lip_mask"].shape
-    lips = torch.nan_to_num(batch["lips_px"]).reshape(b * t, -1, 2)
-    box = torch.nan_to_num(batch["face_box"]).reshape(b * t, 4)
-    side = torch.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]).clamp(min=1e-6)
-    ok = batch["lip_mask"].reshape(-1).numpy() & (len(pairs) > 0)
-    return _openings(lips, pairs) / side.numpy(), ok
+def _detected_openings(arrays: dict[str, np.ndarray], pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Detected inner-lip opening per frame in face-box units (N,) and its validity mask (N,)."""
+    lips = torch.from_numpy(np.nan_to_num(arrays["lips_px"]))
+    box = np.nan_to_num(arrays["face_box"])
+    side = np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]).clip(min=1e-6)
+    ok = arrays["lip_mask"].astype(bool) & (len(pairs) > 0)
+    return _openings(lips, pairs) / side, ok
 
 
 def clip_mean_r(pred: np.ndarray, ref: np.ndarray, clip: np.ndarray) -> float | None:
@@ -109,87 +116,141 @@ def clip_mean_r(pred: np.ndarray, ref: np.ndarray, clip: np.ndarray) -> float | 
     return float(np.average(rs, weights=weights)) if rs else None
 
 
-def _r(pred: list[np.ndarray], ref: list[np.ndarray], clip: list[np.ndarray],
-       ok: list[np.ndarray] | None = None) -> float | None:
+def _r(pred: list[np.ndarray], ref: list[np.ndarray], clip: list[np.ndarray]) -> float | None:
     if not pred:
         return None
-    p, q, c = np.concatenate(pred), np.concatenate(ref), np.concatenate(clip)
-    if ok is not None:
-        keep = np.concatenate(ok)
-        p, q, c = p[keep], q[keep], c[keep]
-    return clip_mean_r(p, q, c)
+    return clip_mean_r(np.concatenate(pred), np.concatenate(ref), np.concatenate(clip))
 
 
-def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: str = "test", style: int = 0,
-             batch_size: int = 16) -> dict[str, Any]:
-    """Metrics of the model and both baselines on ``split`` (test, train or all) of ``shard_dir``."""
+def baseline_mean(ckpt: Checkpoint, shard_dir: Path) -> tuple[np.ndarray, np.ndarray, int, str]:
+    """The still-mean baseline's psi (50,), jaw (3,), frame count and source: the checkpoint's stored
+    training mean, else (a checkpoint older than that) the train split of ``shard_dir``."""
+    stats = Offsets.from_state(ckpt.state)
+    if stats is not None:
+        return stats.train_mean[:50], stats.train_mean[50:], stats.train_frames, "checkpoint"
+    return (*train_mean(shard_dir), "shards")
+
+
+def _posed(geometry: FaceGeometry, ident: dict[str, np.ndarray], expr: np.ndarray,
+           jaw: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, 50), (N, 3) with a clip identity -> (all vertices (N, V, 3), inner-lip points (N, K, 3))."""
+    n, verts = len(expr), []
+    for a in range(0, n, 512):
+        m = min(n, a + 512) - a
+
+        def rep(name: str, m: int = m) -> torch.Tensor:
+            return torch.from_numpy(ident[name]).expand(m, -1)
+
+        verts.append(geometry.vertices(rep("shape"), torch.from_numpy(np.nan_to_num(expr[a:a + m])),
+                                       torch.from_numpy(np.nan_to_num(jaw[a:a + m])), rep("pose_neck"),
+                                       rep("pose_eye_left"), rep("pose_eye_right")))
+    v = torch.cat(verts)
+    return v, geometry.lips(v)
+
+
+def _shifted(arrays: dict[str, np.ndarray], starts: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame psi/jaw where window k's frames hold window k+1's (the last the first's)."""
+    e, j = arrays["expression"].copy(), arrays["pose_jaw"].copy()
+    for k, s in enumerate(starts):
+        nxt = int(starts[(k + 1) % len(starts)])
+        e[s:s + t], j[s:s + t] = arrays["expression"][nxt:nxt + t], arrays["pose_jaw"][nxt:nxt + t]
+    return e, j
+
+
+def score_clip(ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: int,
+               mean: tuple[np.ndarray, np.ndarray]) -> dict[str, Any]:
+    """Windows' metrics and opening series of every predictor on clip ``c`` of ``ds`` (its own rate)."""
+    clip, arrays, t = ds.clips[c], ds.clip_arrays(c), ckpt.model.config.window
+    audio = load_audio(clip.wav_path)
+    if audio is None:
+        raise ShardError(clip.wav_path, "wav file has no audio samples")
+    style = ds.style_of(clip)
+    n = clip.num_frames
+    pe, pj = predict_at(ckpt, audio.samples, audio.sample_rate, arrays["timestamp_s"], style)
+    preds = {"model": (pe, pj), "mean": (np.repeat(mean[0][None], n, 0), np.repeat(mean[1][None], n, 0))}
+    if len(clip.starts) > 1:
+        preds["shifted"] = _shifted(arrays, clip.starts, t)
+    ident = {k[3:]: v for k, v in arrays.items() if k.startswith("id_")}
+    with torch.no_grad():
+        gv, gl = _posed(geometry, ident, arrays["expression"], arrays["pose_jaw"])
+        scored = window_frames(n, clip.starts, t)
+        gt_open = _openings(gl, geometry.opening_pairs())
+        det_open, det_ok = _detected_openings(arrays, geometry.opening_pairs(geometry.mouth_ids))
+        out: dict[str, Any] = {"clip": clip.clip_id, "speaker": clip.speaker,
+                               "style": style_names(ckpt)[style],
+                               "fps": round(1.0 / float(np.median(np.diff(arrays["timestamp_s"]))), 3),
+                               "frames": int(scored.sum()), "windows": len(clip.starts), "scored": scored,
+                               "gt_open": gt_open, "det_open": det_open, "det_ok": det_ok & scored}
+        for name, (e, j) in preds.items():
+            pv, pl = _posed(geometry, ident, e, j)
+            rows = [window_metrics(pl[s:s + t].numpy(), gl[s:s + t].numpy(), pv[s:s + t].numpy(),
+                                   gv[s:s + t].numpy()) for s in clip.starts]
+            out[name] = {"rows": rows, "open": _openings(pl, geometry.opening_pairs())}
+    return out
+
+
+def _clip_summary(clip: dict[str, Any], name: str) -> dict[str, Any]:
+    """Per-clip figures of one predictor: metric means, opening r, lip sync."""
+    got, scored = clip[name]["rows"], clip["scored"]
+    summary: dict[str, Any] = {k: float(np.mean([w[k] for w in got])) for k in ("LDE_mm", "LVE_mm", "EDE_mm",
+                                                                                    "EVE_mm")}
+    op = clip[name]["open"]
+    r = pearson_r(op[scored], clip["gt_open"][scored])
+    det = clip["det_ok"]
+    rd = pearson_r(op[det], clip["det_open"][det]) if det.sum() > 2 else np.nan
+    summary["mouth_open_r"] = float(r) if np.isfinite(r) else None
+    summary["mouth_open_r_detected"] = float(rd) if np.isfinite(rd) else None
+    for ref, mask, key in (("gt_open", scored, "lip_sync"), ("det_open", det, "lip_sync_detected")):
+        curve = lag_curve(op, clip[ref], mask)
+        summary[key] = {k: v for k, v in summarise([curve]).items() if k != "r_by_lag"}
+        clip[name].setdefault("curves", {})[key] = curve
+    return summary
+
+
+def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: str = "test",
+             style: str | int = NEUTRAL) -> dict[str, Any]:
+    """Metrics of the model and both baselines on ``split`` (test, train or all) of ``shard_dir``, overall
+    and per clip, scored on every clip's own frames (see the module doc)."""
     if split not in SPLITS:
         raise ValueError(f"split {split!r} not one of {SPLITS}")
     ckpt = load_checkpoint(checkpoint)
-    t, num_styles = ckpt.model.config.window, ckpt.model.config.num_styles
-    if not 0 <= style < num_styles:
-        raise ShardError(checkpoint, f"style {style} outside 0..{num_styles - 1}")
+    t = ckpt.model.config.window
+    unknown = resolve_style(ckpt, style)
     in_split = [c for c in manifest_clips(shard_dir)[0] if split == "all" or c[3] == split]
     try:
-        ds = ShardWindows(shard_dir, split, DataConfig(window=t, stride=t), speakers=ckpt.speakers,
-                          unknown_style=style, lip_ids=geometry.mouth_ids)
+        ds = ShardWindows(shard_dir, split, DataConfig(window=t, stride=t, cache_clips=1),
+                          speakers=ckpt.speakers, unknown_style=unknown, lip_ids=geometry.mouth_ids)
     except ShardError as err:
         raise ShardError(shard_dir, _no_windows_message(split, t, len(in_split))) from err
-    mean_e, mean_j, mean_frames = train_mean(shard_dir)
-    pairs, det_pairs = geometry.opening_pairs(), geometry.opening_pairs(geometry.mouth_ids)
-    rows: dict[str, list[dict[str, float]]] = {k: [] for k in PREDICTORS}
-    opening: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}
-    gt: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}  # tracked opening aligned with each
-    det: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}  # detected opening aligned with each
-    det_ok: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}
-    clip_of: dict[str, list[np.ndarray]] = {k: [] for k in PREDICTORS}
-    with torch.no_grad():
-        for c, clip in enumerate(ds.clips):
-            first, last = int(ds._offsets[c]), int(ds._offsets[c + 1])
-            arrays = ds.clip_arrays(c)
-            for b in range(first, last, batch_size):
-                idx = range(b, min(last, b + batch_size))
-                batch = default_collate([ds[i] for i in idx])
-                pe, pj = ckpt.model(batch["mel"], one_hot(batch["style"], num_styles))
-                n = pe.shape[0]
-                nxt = [int(clip.starts[(i - first + 1) % (last - first)]) for i in idx]
-                preds = {
-                    "model": (pe, pj),
-                    "mean": (torch.from_numpy(mean_e).expand(n, t, -1),
-                             torch.from_numpy(mean_j).expand(n, t, -1)),
-                    "shifted": (torch.from_numpy(np.stack([arrays["expression"][s:s + t] for s in nxt])),
-                                torch.from_numpy(np.stack([arrays["pose_jaw"][s:s + t] for s in nxt]))),
-                }
-                gv = geometry.window_vertices(batch, batch["expression"], batch["pose_jaw"])
-                gl = geometry.lips(gv)
-                gt_open = _openings(gl, pairs)
-                det_open, det_valid = _detected_openings(batch, det_pairs)
-                for name, (e, j) in preds.items():
-                    if name == "shifted" and last - first < 2:
-                        continue
-                    pv = geometry.window_vertices(batch, e, j)
-                    pl = geometry.lips(pv)
-                    opening[name].append(_openings(pl, pairs))
-                    gt[name].append(gt_open)
-                    det[name].append(det_open)
-                    det_ok[name].append(det_valid)
-                    clip_of[name].append(np.full(len(gt_open), c))
-                    for w in range(n):
-                        s = slice(w * t, (w + 1) * t)
-                        rows[name].append(window_metrics(pl[s].numpy(), gl[s].numpy(), pv[s].numpy(),
-                                                         gv[s].numpy()))
-    result: dict[str, Any] = {"split": split, "clips": len(ds.clips), "windows": len(rows["model"]),
-                              "frames": len(rows["model"]) * t, "window": t, "readings": READINGS,
+    mean_e, mean_j, mean_frames, mean_source = baseline_mean(ckpt, shard_dir)
+    clips = [score_clip(ckpt, geometry, ds, c, (mean_e, mean_j)) for c in range(len(ds.clips))]
+    result: dict[str, Any] = {"split": split, "clips": len(clips),
+                              "windows": sum(c["windows"] for c in clips),
+                              "frames": sum(c["frames"] for c in clips), "window": t, "readings": READINGS,
                               "face_model": geometry.name, "lip_ids": [int(i) for i in geometry.lip_ids],
-                              "mean_baseline_train_frames": mean_frames}
+                              "mean_baseline_train_frames": mean_frames, "mean_baseline_source": mean_source,
+                              "unseen_style": style_names(ckpt)[unknown], "max_lag_frames": MAX_LAG}
+    per_clip: list[dict[str, Any]] = [{k: c[k] for k in ("clip", "speaker", "style", "fps", "frames",
+                                                         "windows")} for c in clips]
     for name in PREDICTORS:
-        got = rows[name]
-        summary: dict[str, float | int | None] = {
-            k: (float(np.mean([w[k] for w in got])) if got else None) for k in (got[0] if got else {})}
-        summary["mouth_open_r"] = _r(opening[name], gt[name], clip_of[name])
-        summary["mouth_open_r_detected"] = _r(opening[name], det[name], clip_of[name], det_ok[name])
+        having = [(i, c) for i, c in enumerate(clips) if name in c]
+        for i, c in having:
+            per_clip[i][name] = _clip_summary(c, name)
+        got = [w for _, c in having for w in c[name]["rows"]]
+        summary: dict[str, Any] = {k: (float(np.mean([w[k] for w in got])) if got else None)
+                                   for k in (got[0] if got else {})}
+        sel = [c for _, c in having]
+        summary["mouth_open_r"] = _r([c[name]["open"][c["scored"]] for c in sel],
+                                     [c["gt_open"][c["scored"]] for c in sel],
+                                     [np.full(int(c["scored"].sum()), i) for i, c in enumerate(sel)])
+        summary["mouth_open_r_detected"] = _r([c[name]["open"][c["det_ok"]] for c in sel],
+                                              [c["det_open"][c["det_ok"]] for c in sel],
+                                              [np.full(int(c["det_ok"].sum()), i) for i, c in enumerate(sel)])
+        for key in ("lip_sync", "lip_sync_detected"):
+            summary[key] = summarise([c[name]["curves"][key] for c in sel]) if name != "mean" else None
         summary["windows"] = len(got)
         result[name] = summary
+    result["per_clip"] = per_clip
     return result
 
 
@@ -213,6 +274,15 @@ def format_table(result: dict[str, Any]) -> list[str]:
             v = result[c].get(key)
             vals.append(f"{'n/a':>12}" if v is None else f"{v:>12.6g}")
         lines.append(f"{key:<7} {reading:<40} " + " ".join(vals))
+    for key, what in (("lip_sync", "tracked"), ("lip_sync_detected", "detected")):
+        vals = []
+        for c in cols:
+            ls = result[c].get(key)
+            vals.append(f"{'n/a':>12}" if not ls or ls["r_best"] is None else
+                        f"{ls['r_lag0']:>6.3f}/{ls['r_best']:.2f}@{ls['best_lag']:+d}".rjust(12))
+        lines.append(f"{'sync':<7} {'r lag 0 / best r @ lag (frames), ' + what:<40} " + " ".join(vals))
     lines.append(f"mean = train-set mean psi/jaw held still ({result['mean_baseline_train_frames']} train "
-                 f"frames); shifted = ground truth one window later ({result['shifted']['windows']} windows)")
+                 f"frames, from the {result['mean_baseline_source']}); shifted = ground truth one window "
+                 f"later ({result['shifted']['windows']} windows); unseen speakers use style "
+                 f"'{result['unseen_style']}'")
     return lines

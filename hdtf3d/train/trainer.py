@@ -28,6 +28,7 @@ from hdtf3d.train.dataset import ShardWindows, step_indices
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.losses import mouth_closure_loss, predicted_lips_px, regression_loss
 from hdtf3d.train.model import AnimationNet, one_hot
+from hdtf3d.train.offsets import Offsets, compute_offsets
 
 CHECKPOINT_FORMAT = "hdtf3d.train.checkpoint.v1"
 CHECKPOINT_NAME = "last.pt"
@@ -48,20 +49,23 @@ class TrainResult:
 
 @dataclass
 class Checkpoint:
-    """A loaded checkpoint: the network (eval mode), its style speakers and the raw state dict."""
+    """A loaded checkpoint: the network (eval mode), its style speakers and the raw state dict
+    (``style_offsets`` (S, 53), ``train_mean`` (53,), ``train_frames``: see :mod:`hdtf3d.train.offsets`)."""
 
     model: AnimationNet
     speakers: list[str]
     state: dict[str, Any]
+    path: Path | None = None
 
 
 def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Optimizer, step: int,
-                    config: TrainConfig, speakers: list[str]) -> None:
+                    config: TrainConfig, speakers: list[str], stats: Offsets) -> None:
     """Write a checkpoint atomically (temp file + fsync + rename)."""
     state = {
         "format": CHECKPOINT_FORMAT, "step": step, "model": model.state_dict(),
         "optimizer": optimizer.state_dict(), "model_config": model.config.to_dict(),
         "train_config": config.to_dict(), "speakers": speakers, "torch_rng": torch.get_rng_state(),
+        **stats.to_state(),
     }
     buf = io.BytesIO()
     torch.save(state, buf)
@@ -82,7 +86,7 @@ def load_checkpoint(path: Path) -> Checkpoint:
     model = AnimationNet(ModelConfig.from_dict(state["model_config"]))
     model.load_state_dict(state["model"])
     model.eval()
-    return Checkpoint(model=model, speakers=list(state["speakers"]), state=state)
+    return Checkpoint(model=model, speakers=list(state["speakers"]), state=state, path=Path(path))
 
 
 def _truncate_log(log: Path, step: int) -> None:
@@ -104,9 +108,19 @@ def _batch(dataset: ShardWindows, indices: np.ndarray) -> dict[str, torch.Tensor
 
 
 def batch_losses(model: AnimationNet, batch: dict[str, torch.Tensor], config: TrainConfig,
-                 geometry: FaceGeometry | None) -> dict[str, torch.Tensor]:
-    """Forward one collated batch; returns ``loss`` (weighted total), ``reg`` and, in stage 2, ``mc``."""
-    pred_e, pred_j = model(batch["mel"], one_hot(batch["style"], model.config.num_styles))
+                 geometry: FaceGeometry | None, offsets: torch.Tensor | None = None,
+                 codes: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """Forward one collated batch; returns ``loss`` (weighted total), ``reg`` and, in stage 2, ``mc``.
+
+    offsets: (S, 53) per-style mean psi/jaw subtracted from the targets (``target = "offset"``; the
+    speaker's own row, whatever code the window is fed); codes: (B,) style codes fed to the network
+    (default: the speakers' own, ``batch["style"]``).
+    """
+    codes = batch["style"] if codes is None else codes
+    pred_e, pred_j = model(batch["mel"], one_hot(codes, model.config.num_styles))
+    if offsets is not None:
+        off = offsets[batch["style"]][:, None, :]
+        pred_e, pred_j = pred_e + off[..., :pred_e.shape[-1]], pred_j + off[..., pred_e.shape[-1]:]
     out = {"reg": regression_loss(pred_e, pred_j, batch["expression"], batch["pose_jaw"])}
     total = config.loss.reg_weight * out["reg"]
     if config.stage == 2:
@@ -121,6 +135,15 @@ def batch_losses(model: AnimationNet, batch: dict[str, torch.Tensor], config: Tr
     return out
 
 
+def _codes(style: torch.Tensor, model: ModelConfig, config: TrainConfig, step: int) -> torch.Tensor:
+    """Style codes fed at ``step``: each window's own, or the neutral code with ``style_dropout``
+    probability (a pure function of (seed, step), so a resumed run draws the same)."""
+    if not model.neutral_style or config.style_dropout <= 0:
+        return style
+    drop = np.random.default_rng([config.seed, step, 7]).random(len(style)) < config.style_dropout
+    return torch.where(torch.from_numpy(drop), model.num_styles - 1, style)
+
+
 def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
           geometry: FaceGeometry | None = None, resume: bool = False, init: Path | None = None,
           progress: bool = False) -> TrainResult:
@@ -133,7 +156,10 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path, log_path = run_dir / CHECKPOINT_NAME, run_dir / LOG_NAME
     lip_ids = geometry.mouth_ids if geometry is not None else None
-    dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids)
+    source = ckpt_path if resume and ckpt_path.exists() else None if resume else init
+    base = load_checkpoint(source) if source is not None else None
+    mc = base.model.config if base is not None else (model_config or ModelConfig())
+    dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids, fps=mc.fps, mel_norm=mc.mel_norm)
     start = 0
     if resume:
         if not ckpt_path.exists():
@@ -153,8 +179,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
         if ckpt_path.exists():
             raise ShardError(run_dir, "holds a run already: pass --resume to continue it, or a new --out")
         torch.manual_seed(config.seed)
-        if init is not None:
-            base = load_checkpoint(init)
+        if init is not None and base is not None:
             if base.speakers != dataset.speakers:
                 raise ShardError(init, "the shard directory's training speakers differ from the checkpoint's")
             if base.model.config.window != config.data.window:
@@ -162,15 +187,16 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                 raise ShardError(init, f"checkpoint T={t_ckpt} != window {config.data.window}")
             model = base.model
         else:
-            mc = model_config or ModelConfig()
-            mc = ModelConfig.from_dict({**mc.to_dict(), "num_styles": len(dataset.speakers),
-                                        "window": config.data.window})
+            mc = ModelConfig.from_dict({**mc.to_dict(), "window": config.data.window,
+                                        "num_styles": len(dataset.speakers) + int(mc.neutral_style)})
             model = AnimationNet(mc)
         optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
         log_path.unlink(missing_ok=True)
         atomic_write_bytes(run_dir / "config.json", json.dumps(
             {"train": config.to_dict(), "model": model.config.to_dict(), "speakers": dataset.speakers,
              "shards": str(shard_dir), "init": str(init) if init else None}, indent=2).encode())
+    stats = compute_offsets(dataset, model.config.neutral_style)
+    offsets = torch.from_numpy(stats.style_offsets) if model.config.target == "offset" else None
     model.train()
     last: dict[str, float] = {}
     bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress,
@@ -178,7 +204,8 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     with open(log_path, "a") as log:
         for step in bar:
             batch = _batch(dataset, step_indices(dataset, config.seed, step, config.batch_size))
-            losses = batch_losses(model, batch, config, geometry)
+            losses = batch_losses(model, batch, config, geometry, offsets,
+                                  _codes(batch["style"], model.config, config, step))
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
             optimizer.step()
@@ -189,8 +216,8 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                 log.write(json.dumps({"step": done, **last}) + "\n")
                 log.flush()
             if done % config.checkpoint_every == 0 or done == config.steps:
-                save_checkpoint(ckpt_path, model, optimizer, done, config, dataset.speakers)
+                save_checkpoint(ckpt_path, model, optimizer, done, config, dataset.speakers, stats)
     if not last:  # nothing left to do: report the checkpoint's state
-        save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers)
+        save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers, stats)
     return TrainResult(step=max(start, config.steps), loss=last.get("loss", float("nan")), losses=last,
                        checkpoint=ckpt_path, log=log_path, skipped_no_audio=dataset.skipped_no_audio)

@@ -17,7 +17,7 @@ from hdtf3d.errors import ShardError
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
-from hdtf3d.train.animate import AnimateConfig, animate, predict_sequence
+from hdtf3d.train.animate import AnimateConfig, animate
 from hdtf3d.train.emotion import (
     MOUTH_DIMS,
     apply_emotion,
@@ -27,6 +27,7 @@ from hdtf3d.train.emotion import (
     save_templates,
 )
 from hdtf3d.train.geometry import FaceGeometry
+from hdtf3d.train.inference import predict_sequence
 from hdtf3d.train.trainer import load_checkpoint
 
 
@@ -134,8 +135,10 @@ def test_predict_sequence_covers_every_frame(trained_run: Path) -> None:
     mel = np.random.default_rng(0).normal(size=(14, 16, 80)).astype(np.float32)
     e, j = predict_sequence(model, mel, 0)
     assert e.shape == (14, 50) and j.shape == (14, 3)
-    e_head, _ = predict_sequence(model, mel[:12], 0)  # the shifted last window keeps frames < 12
-    assert np.allclose(e[:12], e_head, atol=1e-6)
+    e_head, _ = predict_sequence(model, mel[:12], 0)  # T = 6, hop 3: frames 0-7 lie in the same windows
+    assert np.allclose(e[:8], e_head[:8], atol=1e-5) and not np.allclose(e[8:12], e_head[8:12], atol=1e-5)
+    e_one, _ = predict_sequence(model, mel[:6], 0)  # a short input: edge-padded to one window
+    assert e_one.shape == (6, 50) and np.isfinite(e_one).all()
     e_short, _ = predict_sequence(model, mel[:3], 0)
     assert e_short.shape == (3, 50)
 

@@ -21,8 +21,15 @@ setup: $(BIN)/python
 	$(BIN)/hdtf3d assets build-int8
 	$(BIN)/hdtf3d assets parity
 
+# the determinism tests again with numpy / torch on their baseline kernels (README "Determinism")
+OLDER_ISA := NPY_DISABLE_CPU_FEATURES="X86_V3 X86_V4 AVX512_ICL AVX512_SPR" ATEN_CPU_CAPABILITY=default
+DETERMINISM_TESTS := tests/test_threads.py tests/face_model/test_demo_model.py \
+	tests/pipelines/test_determinism.py::test_older_isa_settings_in_force_when_asked \
+	tests/pipelines/test_determinism.py::test_real_clip_bytes_identical_on_1_2_8_threads
+
 test:
 	bash scripts/run_tests.sh $(BIN)/python
+	$(OLDER_ISA) HDTF3D_TEST_ISA=older bash scripts/run_tests.sh $(BIN)/python $(DETERMINISM_TESTS)
 
 demo:
 	$(BIN)/hdtf3d track demo/hdtf_RD_Radio34_000.mp4 -o out/demo

@@ -6,7 +6,7 @@ VIDEOS ?= demo
 OUT ?= out/shards
 WORKERS ?= 2
 
-.PHONY: setup test demo dataset bench lint clean
+.PHONY: setup test demo dataset bench lint clean proof
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -40,6 +40,11 @@ dataset:
 
 bench:
 	$(BIN)/python -m benchmarks.run
+
+# track VIDEOS, split by speaker, train stage 1 + 2, evaluate: OUT/results.{json,md}, OUT/final.pt (README "Training")
+SPEAKERS ?= scripts/corpus_speakers.csv
+proof:
+	BIN=$(BIN) SPEAKERS=$(SPEAKERS) OTHER="$(OTHER)" bash scripts/train_proof.sh $(VIDEOS) $(OUT)
 
 lint:
 	$(BIN)/ruff check hdtf3d pipelines schemas tests benchmarks

@@ -1,29 +1,48 @@
 #!/usr/bin/env bash
-# Proof that the shards teach (README "Training on real data"): track three speakers, train stage 1 + 2
-# on two of them, evaluate on the held-back one against both baselines.
-#   bash scripts/train_proof.sh [OUT_DIR] [HDTF3D] [MEDIA]  (defaults: runs/proof, .venv/bin/hdtf3d,
-#   ../shared/media); STEPS1 / STEPS2 override the step counts.
-# Needs ../shared/media (the three clips). CPU only, a few minutes on 2 cores.
+# make proof: track VIDEOS -> speaker-disjoint split -> train stage 1 + 2 -> evaluate -> OUT/results.{json,md}, OUT/final.pt
+# Usage: scripts/train_proof.sh VIDEOS OUT   (environment: BIN, SPEAKERS, TEST_SPEAKERS, SEED, STEPS1, STEPS2,
+#        THREADS, OTHER = more inputs scored with final.pt (--split all), e.g. "a.mp4 b.mp4")
 set -euo pipefail
-OUT=${1:-runs/proof}
-HDTF3D=${2:-.venv/bin/hdtf3d}
-MEDIA=${3:-../shared/media}
-STEPS1=${STEPS1:-300}
-STEPS2=${STEPS2:-60}
+VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
+BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
+STEPS1=${STEPS1:-1500}; STEPS2=${STEPS2:-200}; THREADS=${THREADS:-2}; OTHER=${OTHER:-}
 mkdir -p "$OUT"
-cat > "$OUT/split.txt" <<SPLIT
-hdtf_RD_Radio34_000 train
-lp_s18_1280x720 train
-vrt_face4 test
-SPLIT
-"$HDTF3D" dataset "$MEDIA/hdtf_RD_Radio34_000.mp4" "$MEDIA/lp_s18_1280x720.mp4" "$MEDIA/vrt_face4.mp4" \
-    -o "$OUT/shards" --split-file "$OUT/split.txt" --workers 1
-rm -rf "$OUT/s1" "$OUT/s2"  # the dataset step resumes (skips clips already tracked); training restarts
-"$HDTF3D" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --lr 1e-3 --threads 1 --json > "$OUT/s1.json"
-"$HDTF3D" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/last.pt" --steps "$STEPS2" \
-    --lr 1e-4 --threads 1 --json > "$OUT/s2.json"
-for run in s1 s2; do
-    "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split test --json > "$OUT/eval_$run.json"
-    "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split train --json > "$OUT/eval_train_$run.json"
-    "$HDTF3D" evaluate "$OUT/$run/last.pt" "$OUT/shards" --split test
-done
+: > "$OUT/commands.txt"
+declare -A T
+run() {  # NAME CMD...: run, log the command, time it
+  local name=$1; shift
+  echo "$*" >> "$OUT/commands.txt"
+  local t0 rc=0; t0=$(date +%s)
+  "$@" || rc=$?
+  T[$name]=$(( $(date +%s) - t0 ))
+  return $rc
+}
+spk=()
+if [[ -n "${SPEAKERS:-}" && -f "$SPEAKERS" ]]; then
+  # the speakers file is used only when it lists every video of VIDEOS (else: the clip-id rule, said here)
+  missing=$(find "$VIDEOS" -maxdepth 1 -type f \( -name '*.mp4' -o -name '*.mov' -o -name '*.mkv' -o -name '*.avi' \) \
+            -exec basename {} \; | sed 's/\.[^.]*$//' | while read -r c; do grep -q "^$c," "$SPEAKERS" || echo "$c"; done)
+  if [[ -z "$missing" ]]; then spk=(--speakers "$SPEAKERS"); else
+    echo "proof: $SPEAKERS does not list every clip of $VIDEOS: speakers from the clip ids" >&2; fi
+fi
+run dataset "$BIN/hdtf3d" dataset "$VIDEOS" -o "$OUT/shards" --workers 1 --encoders off \
+  --split-test-speakers "$TEST_SPEAKERS" --seed "$SEED" "${spk[@]}" || [[ $? == 1 ]]  # 1: some clips failed
+run stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --threads "$THREADS" --seed "$SEED" --json
+run stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/last.pt" --steps "$STEPS2" \
+  --threads "$THREADS" --seed "$SEED" --json
+cp "$OUT/s2/last.pt" "$OUT/final.pt"
+echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --json > $OUT/eval_test.json" >> "$OUT/commands.txt"
+t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/shards" --split test --json > "$OUT/eval_test.json"
+T[evaluate_test]=$(( $(date +%s) - t0 ))
+runs=("test=$OUT/eval_test.json")
+if [[ -n "$OTHER" ]]; then
+  # shellcheck disable=SC2086
+  run dataset_other "$BIN/hdtf3d" dataset $OTHER -o "$OUT/other_shards" --workers 1 --encoders off || [[ $? == 1 ]]
+  echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/other_shards --split all --json > $OUT/eval_other.json" >> "$OUT/commands.txt"
+  t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/other_shards" --split all --json > "$OUT/eval_other.json"
+  T[evaluate_other]=$(( $(date +%s) - t0 ))
+  runs+=("other=$OUT/eval_other.json")
+fi
+{ echo "{"; first=1; for k in "${!T[@]}"; do [[ $first == 1 ]] || echo ","; first=0; printf '"%s": %s' "$k" "${T[$k]}"; done; echo "}"; } > "$OUT/timings.json"
+"$BIN/python" -m hdtf3d.train.report "$OUT" "${runs[@]}"
+cat "$OUT/results.md"

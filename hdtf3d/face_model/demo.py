@@ -1,6 +1,9 @@
 """Build the openly licensed demo face model (NOT FLAME) on MediaPipe's canonical face mesh.
 
-Deterministic: the same ``canonical_face_model.obj`` gives byte-identical files.
+Deterministic on one CPU: the same ``canonical_face_model.obj`` gives byte-identical files. Another
+CPU (other SIMD cos/exp and BLAS kernels) may round a float32 value the other way: a rebuild there
+matches the shipped arrays within 1e-6 of each array's peak (tests/face_model/test_demo_model.py);
+the shipped files are the reference (their sha256 is in the bundled asset manifest).
 
 * Vertices: the 468 canonical-mesh vertices (the obj is in centimetres with x to the subject's
   left, y up, z out of the face -- already the schema's model space) converted to metres, plus 10

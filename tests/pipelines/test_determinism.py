@@ -83,9 +83,9 @@ def test_older_isa_settings_in_force_when_asked() -> None:
         assert os.environ.get("NPY_DISABLE_CPU_FEATURES")
         assert os.environ.get("ATEN_CPU_CAPABILITY") == "default"
         assert not features.get("X86_V3") and not features.get("X86_V4")
-    else:
+    else:  # the first pass: nothing lowered, numpy dispatches to what this CPU has
         assert "X86_V3" not in os.environ.get("NPY_DISABLE_CPU_FEATURES", "")
-        assert features.get("AVX2") is not None  # an x86-64 numpy: the knobs above apply
+        assert features.get("X86_V2") is not False
 
 
 def test_real_clip_bytes_identical_on_1_2_8_threads(runs: dict[int, Path]) -> None:

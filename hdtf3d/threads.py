@@ -50,7 +50,8 @@ def budget_for_workers(workers: int, cores: int | None = None) -> ThreadBudget:
 
 
 def apply(budget: ThreadBudget) -> ThreadBudget:
-    """Apply a budget to this process (BLAS env vars, OpenCV, torch if imported); returns it.
+    """Apply a budget to this process (BLAS env vars, and the thread count of every BLAS already loaded
+    (threadpoolctl); OpenCV; torch if imported); returns it.
 
     Call it before importing heavy runtimes; sessions created later read ``current()``.
     """

@@ -86,20 +86,20 @@ def _targets(num_tones: int) -> tuple[np.ndarray, np.ndarray]:
 
 def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: int,
                geometry: FaceGeometry, nan_tail: int = 0, coarse: bool = True,
-               moving_camera: bool = False, encoders: bool = True) -> None:
+               moving_camera: bool = False, encoders: bool = True, fps: float = FPS) -> None:
     """One synthetic clip: audio/<clip_id>.wav + frames/<clip_id>.parquet + its manifest entry.
 
     encoders False: a landmarks-only (``--encoders off``) shard: the encoder columns null, the clip beta
     (non-zero, ``LANDMARK_BETA``) only in the metadata ``identity.shape``, the landmarks made with it."""
     rng = np.random.default_rng(seed)
     tones = rng.integers(0, len(TONES_HZ), size=(n + SEGMENT - 1) // SEGMENT).repeat(SEGMENT)[:n]
-    t_audio = np.arange(int(round(n / FPS * SR))) / SR
-    frame_of_sample = np.minimum((t_audio * FPS).astype(int), n - 1)
+    t_audio = np.arange(int(round(n / fps * SR))) / SR  # fps: the clip's rate (tones last SEGMENT frames)
+    frame_of_sample = np.minimum((t_audio * fps).astype(int), n - 1)
     samples = 0.5 * np.sin(2 * np.pi * np.asarray(TONES_HZ)[tones[frame_of_sample]] * t_audio)
     psi_table, jaw_table = _targets(len(TONES_HZ))
     cols = empty_columns(n)
     cols["clip_id"][:] = clip_id
-    cols["timestamp_s"] = np.arange(n) / FPS
+    cols["timestamp_s"] = np.arange(n) / fps
     cols["face_found"][:] = True
     cols["fit_ok"][:] = True
     cols["num_faces"][:] = 1
@@ -113,7 +113,7 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     for name, value in CAMERA.items():
         cols[name][:] = value
     if moving_camera:  # the head turns and slides: yaw 0.15 sin(2 pi t / 1.2 s), x = 0.02 cos(...)
-        phase = 2 * np.pi * np.arange(n) / FPS / 1.2
+        phase = 2 * np.pi * np.arange(n) / fps / 1.2
         cols["cam_rotation"][:, 1] = 0.15 * np.sin(phase)
         cols["cam_translation"][:, 0] = 0.02 * np.cos(phase)
     cols["cam_weak"][:] = [8.0, 0.0, 0.0]
@@ -149,7 +149,7 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     layout = ShardLayout.for_writing(directory)
     wav = layout.wav(clip_id)
     atomic_write_bytes(wav, wav_bytes(samples, SR))
-    meta = {"clip_id": clip_id, "hdtf3d_version": "test", "source": {"kind": "synthetic"}, "fps": FPS,
+    meta = {"clip_id": clip_id, "hdtf3d_version": "test", "source": {"kind": "synthetic"}, "fps": fps,
             "width": IMAGE[0], "height": IMAGE[1], "num_frames": n, "assets": {}, "demo_assets": True,
             "config_hash": "test", "encoders": "on" if encoders else "off",
             "identity": {"shape": [float(b) for b in beta], **({} if encoders else {"albedo": None})},

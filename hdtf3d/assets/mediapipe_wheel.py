@@ -17,6 +17,7 @@ from pathlib import Path
 from hdtf3d.errors import AssetError
 
 MEDIAPIPE_VERSION = "0.10.21"
+MAX_MEMBER_BYTES = 64 << 20  #: the models are 0.2-3 MB; a member declaring more is refused unread
 #: wheel member -> file name in the assets folder
 WHEEL_MEMBERS = {
     "mediapipe/modules/face_detection/face_detection_short_range.tflite": "face_detection_short_range.tflite",
@@ -51,6 +52,9 @@ def extract_models(wheel: Path, out_dir: Path) -> list[Path]:
             for member, name in WHEEL_MEMBERS.items():
                 if member not in names:
                     raise AssetError(wheel, f"wheel has no {member}")
+                size = archive.getinfo(member).file_size  # zipfile inflates no more than this
+                if size > MAX_MEMBER_BYTES:
+                    raise AssetError(wheel, f"{member} declares {size} bytes (at most {MAX_MEMBER_BYTES})")
                 target = out_dir / name
                 target.write_bytes(archive.read(member))
                 written.append(target)

@@ -198,3 +198,16 @@ def test_pickles_that_would_expand_are_refused(tmp_path: Path) -> None:
              b"J\x00\xe1\xf5\x05\x85C\x01b\x87R.")  # _reconstruct(ndarray, (10^8,), b"b")
     with pytest.raises(AssetError, match="refused to reconstruct"):
         restricted_loads(recon, tmp_path / "r.pkl")
+
+
+def test_wheel_member_declaring_too_much_is_refused_unread(tmp_path: Path) -> None:
+    from hdtf3d.assets.mediapipe_wheel import MAX_MEMBER_BYTES, WHEEL_MEMBERS, extract_models
+
+    wheel = tmp_path / "mediapipe.whl"
+    with zipfile.ZipFile(wheel, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for member in WHEEL_MEMBERS:
+            zf.writestr(member, bytes(MAX_MEMBER_BYTES + 1) if "face_landmark" in member else b"model")
+    assert wheel.stat().st_size < 200_000
+    with pytest.raises(AssetError, match="declares"):
+        extract_models(wheel, tmp_path / "out")
+    assert not any((tmp_path / "out").glob("face_landmark*"))

@@ -159,7 +159,7 @@ def choose_split(
 
         doc = load_manifest(out_dir, missing_ok=True)
         known = {c: e.get("split") for c, e in doc["clips"].items() if e.get("split")}
-        if known and "split" in doc:
+        if known and isinstance(doc.get("split"), dict):
             assignment = {c: known.get(c, "train") for c in sorted(ids)}
             new = sorted(c for c in ids if c not in known)
             info = {**doc["split"], "test_clips": sum(v == "test" for v in assignment.values()),

@@ -60,6 +60,13 @@ def _footer_matches(meta: dict[str, Any] | None, chash: str, job: ClipJob) -> bo
     )
 
 
+def _unusable(clip_id: str, entry: dict[str, Any]) -> bool:
+    """The entry could not make the dataset card (missing keys, wrong types): not kept as it is."""
+    from hdtf3d.shards.card import unusable_entry
+
+    return unusable_entry({"clips": {clip_id: entry}}) is not None
+
+
 def _inside(root: Path, *paths: Path) -> bool:
     """Every path resolves inside the dataset folder (no symbolic link out of it)."""
     from hdtf3d.safe_paths import inside_problem
@@ -79,6 +86,12 @@ def entry_is_current(layout: ShardLayout, entry: dict[str, Any], job: ClipJob, c
     None: the entry records no sizes (not written by a dataset run): check the shard in full instead."""
     if not isinstance(entry.get("parquet_bytes"), int):
         return None
+    rows, duration = entry.get("rows"), entry.get("duration_s")
+    counted = isinstance(rows, int) and not isinstance(rows, bool) and rows > 0
+    if not (counted and isinstance(duration, (int, float))) or _unusable(job.clip_id, entry):
+        return False
+    if entry.get("config_hash") != chash:
+        return False  # a hand-edited or foreign entry: track the clip again rather than count it
     shard, wav = layout.shard(job.clip_id), layout.wav(job.clip_id)
     if not _inside(layout.root, shard, wav):
         return False  # a link out of the folder: never read; the clip is tracked again (replaces it)

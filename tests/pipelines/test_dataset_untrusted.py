@@ -202,3 +202,17 @@ def test_linked_frames_folder_is_refused(done: tuple[Path, Path, Outside]) -> No
     with pytest.raises(ShardError, match="symbolic link"):
         _run(videos, out)
     assert outside.snapshot() == before
+
+
+@pytest.mark.parametrize("edit", [{"rows": "many"}, {"rows": True}, {"duration_s": None}, {"track": "x"},
+                                  {"source": 5}, {"config_hash": None, "speaker": None}],
+                         ids=["rows-string", "rows-bool", "duration-null", "track-string", "source-number",
+                              "nulls"])  # fmt: skip
+def test_wrong_type_entries_are_tracked_again(done: tuple[Path, Path, Outside], edit: dict) -> None:
+    videos, out, _ = done
+    doc = json.loads((out / "_manifest.json").read_text())
+    doc["clips"]["spk_000"].update(edit)
+    doc["split"] = ["not", "an", "object"]
+    (out / "_manifest.json").write_text(json.dumps(doc))
+    summary = _run(videos, out)
+    assert (summary["clips"]["ok"], summary["clips"]["skipped"]) == (1, 1) and validate_dir(out).ok

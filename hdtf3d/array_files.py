@@ -77,6 +77,14 @@ def _check_entry(info: zipfile.ZipInfo, path: Path, error: type[HDTF3DError]) ->
                           "more than deflate can; refused")  # fmt: skip
 
 
+def _check_shape(shape: tuple[int, ...], dtype: np.dtype, where: str, path: Path,
+                 error: type[HDTF3DError]) -> None:  # fmt: skip
+    if any(not isinstance(n, int) or n < 0 for n in shape) or len(shape) > 32:
+        raise error(path, f"{where}: invalid shape {shape}")
+    if dtype.itemsize == 0 and math.prod(shape) > 0:
+        raise error(path, f"{where}: zero-size elements ({dtype}) of shape {shape}")
+
+
 def _over_limit(total: int, max_bytes: int, what: str) -> str | None:
     if total <= max_bytes:
         return None
@@ -94,6 +102,7 @@ def _member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path, error: type[
         offset = fh.tell()
     if dtype.hasobject:
         raise error(path, f"{where} holds Python objects (pickled data); refused")
+    _check_shape(tuple(shape), dtype, where, path, error)
     nbytes = math.prod(shape) * dtype.itemsize
     if nbytes != info.file_size - offset:
         raise error(path, f"{where} declares a {shape} {dtype} array ({_gib(nbytes)}) but holds "
@@ -153,7 +162,7 @@ def read_npz(path: Path | str, max_bytes: int = MAX_ARRAY_BYTES, error: type[HDT
                 with zf.open(f"{member.key}.npy") as fh:
                     _read_header(fh, member.key, error, path)
                     arrays[member.key] = _fill(fh, member, path, error)
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, TypeError) as exc:
         raise error(path, f"corrupt .npz ({type(exc).__name__}: {exc})") from exc
     return arrays
 
@@ -185,6 +194,7 @@ def read_npy(path: Path | str, max_bytes: int = MAX_ARRAY_BYTES, error: type[HDT
             offset = fh.tell()
             if dtype.hasobject:
                 raise error(path, "holds Python objects (pickled data); refused")
+            _check_shape(tuple(shape), dtype, "array", path, error)
             member = NpyMember("array", tuple(shape), dtype, bool(fortran), math.prod(shape) * dtype.itemsize)
             problem = _over_limit(member.nbytes, max_bytes, "of array")
             if problem:
@@ -195,3 +205,5 @@ def read_npy(path: Path | str, max_bytes: int = MAX_ARRAY_BYTES, error: type[HDT
             return _fill(fh, member, path, error)
     except OSError as exc:
         raise error(path, f"cannot read: {exc.strerror or exc}") from exc
+    except (ValueError, TypeError) as exc:
+        raise error(path, f"corrupt .npy ({type(exc).__name__}: {exc})") from exc

@@ -32,6 +32,7 @@ NUM_SHAPE_BASIS = 300
 NUM_EXPR_BASIS = 100
 JOINT_NAMES = ("global", "neck", "jaw", "eye_left", "eye_right")
 
+MAX_META_CHARS = 1 << 20  #: the ``meta`` JSON string of an .npz model (a few hundred bytes in practice)
 _REQUIRED_KEYS = ("v_template", "f", "shapedirs", "posedirs", "J_regressor", "kintree_table", "weights")
 
 
@@ -74,10 +75,14 @@ def _read_raw(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
         raw = read_npz(path)  # declared sizes checked against the file and a limit before reading
         meta: dict[str, Any] = {}
         if "meta" in raw:
+            text = str(raw.pop("meta"))
             try:
-                meta = json.loads(str(raw.pop("meta")))
-            except json.JSONDecodeError as exc:
-                raise AssetError(path, f"'meta' is not valid JSON: {exc}") from exc
+                parsed = json.loads(text) if len(text) <= MAX_META_CHARS else None
+            except (ValueError, RecursionError) as exc:  # JSONDecodeError, or nested too deep
+                raise AssetError(path, f"'meta' is not valid JSON: {type(exc).__name__}: {exc}") from exc
+            if not isinstance(parsed, dict):
+                raise AssetError(path, f"'meta' must be a JSON object of at most {MAX_META_CHARS} characters")
+            meta = parsed
         return raw, meta
     raise AssetError(path, "face model must be a .pkl or .npz file")
 

@@ -54,10 +54,11 @@ class SparseHolder:
         fmt = str(s.get("format", self.format_name))
         if fmt in ("csc", "csr"):
             cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
-            mat = cls((np.asarray(s["data"]), np.asarray(s["indices"]), np.asarray(s["indptr"])), shape=shape)
+            parts = tuple(_bounded_asarray(s[k]) for k in ("data", "indices", "indptr"))
+            mat = cls(parts, shape=shape)
         elif fmt == "coo":
-            rows, cols = (np.asarray(s["row"]), np.asarray(s["col"]))
-            mat = sp.coo_matrix((np.asarray(s["data"]), (rows, cols)), shape=shape)
+            rows, cols = (_bounded_asarray(s["row"]), _bounded_asarray(s["col"]))
+            mat = sp.coo_matrix((_bounded_asarray(s["data"]), (rows, cols)), shape=shape)
         else:
             raise ValueError(f"unsupported sparse format {fmt!r}")
         return np.asarray(mat.toarray(), dtype=np.float64)

@@ -211,3 +211,30 @@ def test_wheel_member_declaring_too_much_is_refused_unread(tmp_path: Path) -> No
     with pytest.raises(AssetError, match="declares"):
         extract_models(wheel, tmp_path / "out")
     assert not any((tmp_path / "out").glob("face_landmark*"))
+
+
+def test_odd_headers_and_meta_are_one_line_errors(tmp_path: Path) -> None:
+    """Negative or zero-size shapes, a 100,000-deep or non-object ``meta``: AssetError, never a traceback."""
+    for name, descr, shape in (("negative", "<f8", "(-1, -1)"), ("zero_size", "|V0", "(10000000000,)")):
+        header = f"{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}"
+        raw = header.encode().ljust(117) + b"\n"
+        data = b"\x93NUMPY\x01\x00" + len(raw).to_bytes(2, "little") + raw + bytes(8)
+        (tmp_path / f"{name}.npy").write_bytes(data)
+        with pytest.raises(AssetError):
+            read_npy(tmp_path / f"{name}.npy")
+        with zipfile.ZipFile(tmp_path / f"{name}.npz", "w") as zf:
+            zf.writestr("x.npy", data)
+        with pytest.raises(AssetError):
+            read_npz(tmp_path / f"{name}.npz")
+    with zipfile.ZipFile(DEMO / "demo_face_model.npz") as src:
+        members = {n: src.read(n) for n in src.namelist()}
+    for name, meta in (("deep", "[" * 100_000 + "]" * 100_000), ("list", "[1, 2]")):
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.array(meta))
+        path = tmp_path / f"meta_{name}.npz"
+        with zipfile.ZipFile(path, "w") as zf:
+            for member, data in {**members, "meta.npy": buf.getvalue()}.items():
+                zf.writestr(member, data)
+        code, err = _install(path, tmp_path)
+        assert code == EXIT_ASSET
+        _one_error_line(err, path, "'meta'")

@@ -1,0 +1,58 @@
+"""hdtf3d.interrupts: SIGINT and SIGTERM raise once, are recorded, and wait for deferred blocks."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from hdtf3d import interrupts
+from hdtf3d.errors import EXIT_INTERRUPTED, EXIT_TERMINATED
+
+
+@pytest.fixture(autouse=True)
+def installed() -> Iterator[None]:
+    before = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    assert interrupts.install()
+    try:
+        yield
+    finally:
+        interrupts.uninstall()
+        assert {s: signal.getsignal(s) for s in interrupts.SIGNALS} == before
+
+
+def _deliver(sig: signal.Signals) -> None:
+    os.kill(os.getpid(), sig)
+    time.sleep(0.05)  # the handler runs in this (main) thread at the next bytecode
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, EXIT_INTERRUPTED),
+                                           (signal.SIGTERM, EXIT_TERMINATED)])
+def test_both_signals_raise_once_with_their_exit_code(sig: signal.Signals, code: int) -> None:
+    with pytest.raises(interrupts.Interrupted) as caught:
+        _deliver(sig)
+    assert caught.value.exit_code == code and isinstance(caught.value, KeyboardInterrupt)
+    assert interrupts.received() == sig
+    _deliver(signal.SIGINT)  # during cleanup: recorded, not raised
+    assert interrupts.received() == sig and interrupts.exit_code() == code
+    with pytest.raises(interrupts.Interrupted):  # code about to publish still sees it
+        interrupts.check()
+
+
+def test_deferred_block_finishes_then_raises() -> None:
+    steps = []
+    with pytest.raises(interrupts.Interrupted):
+        with interrupts.deferred():
+            _deliver(signal.SIGTERM)
+            steps.append("after the signal, inside the block")
+    assert steps == ["after the signal, inside the block"]
+
+
+def test_no_signal_no_effect() -> None:
+    with interrupts.deferred():
+        pass
+    interrupts.check()
+    assert interrupts.received() is None and interrupts.exit_code() == EXIT_INTERRUPTED

@@ -29,10 +29,14 @@ def _yaml_str(value: str) -> str:
 
 
 def split_files(clips: dict[str, dict[str, Any]]) -> dict[str, list[str]]:
-    """``{split: [relative parquet paths]}`` in the order train, test, unsplit (empty splits left out)."""
+    """``{split: [relative parquet paths]}`` in the order train, test, unsplit (empty splits left out).
+
+    The paths are the clips' own ``frames/<clip>.parquet`` (:class:`ShardLayout`), made from the clip
+    ids, never copied from an entry's ``parquet`` value: the card names no file outside the folder."""
+    layout = ShardLayout(Path("."), 2)
     out: dict[str, list[str]] = {}
     for name in ("train", "test", None):
-        files = sorted(e["parquet"] for e in clips.values() if e.get("split") == name)
+        files = sorted(layout.shard(c).as_posix() for c, e in clips.items() if e.get("split") == name)
         if files:
             out[name or UNSPLIT] = files
     return out
@@ -47,13 +51,18 @@ def _front_matter(clips: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
+    """One table cell: ``|`` escaped, and a non-printable character (a newline, a bidi override: never in
+    hdtf3d's own values) written as its escape, so a foreign manifest cannot reshape the card."""
     if value is None:
         return "n/a"
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, float):
         return f"{value:.{digits}f}"
-    return str(value).replace("|", "\\|")
+    text = str(value)
+    if not text.isprintable():
+        text = "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)
+    return text.replace("|", "\\|")
 
 
 def _clip_rows(clips: dict[str, dict[str, Any]]) -> list[str]:

@@ -289,3 +289,24 @@ def test_migrate_refuses_hostile_v1_keys(tmp_path: Path, factory: Any, family: s
     one_error_line(run("migrate", directory, "-o", tmp_path / "NEW"), EXIT_SHARD, directory, "clip id")
     assert not (tmp_path / "NEW").exists()
     assert_untouched(outside, before, directory)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_card_cells_cannot_reshape_the_card(folder: tuple[Path, Outside], seed: int) -> None:
+    directory, outside = folder
+    names = hostile_names(seed, outside.folder)
+    injected = "\n".join(["x", "---", "configs:", f"- data_files: {names['absolute']}",
+                          names["bidi_override"]])  # fmt: skip
+
+    def edit(doc: dict) -> None:
+        doc["clips"]["clip_a"].update(speaker=injected, config_hash=names["newline"])
+        doc["clips"]["clip_a"]["source"]["path"] = f"/v/{names['escape_sequence']}.mp4"
+
+    edit_manifest(directory, edit)
+    assert run("card", directory).exit_code == 0
+    card = (directory / "README.md").read_text()
+    front = card.split("---\n")[1]
+    assert '"frames/clip_a.parquet"' in front and names["absolute"] not in front and "\x1b" not in card
+    row = next(line for line in card.splitlines() if line.startswith("| clip_a |"))
+    assert "\\n---\\n" in row and "\\u202e" in row
+    assert not [p for p in validate_dir(directory).problems if p.file == "README.md"]  # card matches

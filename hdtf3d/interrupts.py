@@ -13,7 +13,7 @@ half (the renames that publish a clip) run in :func:`deferred`, which raises at 
 
 Native libraries may install their own handlers: pycolmap (glog) puts a failure-signal handler on
 SIGTERM that prints "*** SIGTERM received ... stack trace" in every process. :func:`reassert` puts
-Python's handlers back after such an import.
+Python's handlers back after such an import; :func:`kept` around a call that replaces them (Ray).
 """
 
 from __future__ import annotations
@@ -97,6 +97,18 @@ def reassert() -> None:
     for sig in SIGNALS:
         current = signal.getsignal(sig)
         signal.signal(sig, current if current is not None else signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def kept() -> Iterator[None]:
+    """Keep this process's SIGINT/SIGTERM handlers across a block that may replace them at the Python
+    level (``ray.init`` installs a SIGTERM handler that exits 15 at once) or the C level."""
+    saved = {sig: signal.getsignal(sig) for sig in SIGNALS} if _main_thread() else {}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 def ignore() -> None:

@@ -188,8 +188,8 @@ def _run_ray(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) ->
     started = not ray.is_initialized()
     if started:
         # None: a new local instance ("local"), never a stale cluster recorded in /tmp/ray
-        ray.init(address=opts.ray_address or "local", include_dashboard=False, log_to_driver=False)
-    interrupts.reassert()  # Ray's core library installs a SIGTERM handler that dumps a stack trace
+        with interrupts.kept():  # ray.init's own SIGTERM handler would exit 15 and leave clips running
+            ray.init(address=opts.ray_address or "local", include_dashboard=False, log_to_driver=False)
     try:
         budget = ray_budget(ray.nodes(), opts.workers)
         remote = ray.remote(run_in_worker).options(

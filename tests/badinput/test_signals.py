@@ -131,3 +131,11 @@ def test_dataset_signals(sig: signal.Signals, moment: str, group: bool, tmp_path
                               capture_output=True, text=True, timeout=300)  # fmt: skip
         assert done.returncode == 0, done.stderr
         assert validate_dir(out).ok
+
+
+def test_dataset_ray_sigterm(tmp_path: Path) -> None:
+    """Ray's driver installs its own SIGTERM handler (exit 15 at once, clips left running): not ours."""
+    pytest.importorskip("ray")
+    out = tmp_path / "out"
+    _run_and_signal(["dataset", str(DEMO_CLIP), "-o", str(out), "--workers", "1", "--backend", "ray"], out,
+                    signal.SIGTERM, "staging", False)  # fmt: skip

@@ -25,7 +25,11 @@ from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
 from hdtf3d.train.config import DataConfig, ModelConfig, TrainConfig
 from hdtf3d.train.geometry import FaceGeometry, load_geometry, project
 from hdtf3d.train.trainer import train
-from pipelines.clip_fit import ENCODER_COLUMNS
+
+try:  # the clip fit's home moves (issue 26); the encoder column list is the same in either
+    from hdtf3d.fitting.clip_tail import ENCODER_COLUMNS
+except ImportError:  # pragma: no cover - before the move
+    from pipelines.clip_fit import ENCODER_COLUMNS  # type: ignore[no-redef]
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO_DIR = REPO / "hdtf3d" / "assets" / "demo" / "face_model"

@@ -16,12 +16,14 @@ must be one plain file-name component that ``hdtf3d validate`` does not treat as
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from hdtf3d.errors import EXIT_USAGE, HDTF3DError
 from hdtf3d.safe_paths import name_problem
 
 MAX_CLIP_ID_BYTES = 200  #: longest clip id (UTF-8 bytes)
+_PLAIN_ID = re.compile(r"[A-Za-z0-9+-][A-Za-z0-9_.+-]*")  #: ids that obviously pass every rule below
 _TEMP_MARKER = ".tmp-"  # hdtf3d.shards.writer.TEMP_MARKER (not imported: no dependency on shards)
 
 
@@ -35,6 +37,13 @@ def clip_id_problem(clip_id: object) -> str | None:
     """Why ``clip_id`` (typed, or any value read from a file) is not a valid clip id, or None when it is."""
     if not isinstance(clip_id, str):
         return f"is not a string (a {type(clip_id).__name__})"
+    if len(clip_id) <= MAX_CLIP_ID_BYTES and _PLAIN_ID.fullmatch(clip_id) and _TEMP_MARKER not in clip_id:
+        return None  # the usual case (plain ASCII), decided at once: the same verdict as _rules
+    return _rules(clip_id)
+
+
+def _rules(clip_id: str) -> str | None:
+    """:func:`clip_id_problem` without its fast path for plain ASCII ids."""
     if not clip_id:
         return "is empty"
     if clip_id != clip_id.strip():

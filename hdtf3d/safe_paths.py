@@ -39,6 +39,8 @@ MAX_NAME_BYTES = 1024  #: longest relative name read from a file (UTF-8 bytes)
 MAX_COMPONENT_BYTES = 255  #: longest component (the usual file-name limit)
 _DRIVE = re.compile(r"^[A-Za-z]:")
 _BAD_CATEGORIES = {"Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"}
+#: names that obviously pass: ASCII components of at most 255 characters, none starting with a dot
+_PLAIN = re.compile(r"[A-Za-z0-9_+-][A-Za-z0-9_.+-]{0,254}(?:/[A-Za-z0-9_+-][A-Za-z0-9_.+-]{0,254})*")
 
 
 def _text_problem(name: str) -> str | None:
@@ -69,11 +71,20 @@ def name_problem(name: object, single: bool = False) -> str | None:
     """
     if not isinstance(name, str):
         return f"is not a string (a JSON {type(name).__name__})"
+    if len(name) <= MAX_NAME_BYTES and _PLAIN.fullmatch(name) and not (single and "/" in name):
+        return None  # the usual case, decided without Unicode tables (the same verdict as _rules)
+    return _rules(name, single)
+
+
+def _rules(name: str, single: bool) -> str | None:
+    """:func:`name_problem` without its fast path for plain ASCII names."""
     if not name:
         return "is empty"
     if "\x00" in name:
         return "contains a NUL byte"
-    bad = next((ch for ch in name if unicodedata.category(ch) in _BAD_CATEGORIES), None)
+    plain_ascii = name.isascii() and name.isprintable()  # the usual case: no Unicode tables needed
+    categories = () if plain_ascii else (unicodedata.category(ch) for ch in name)
+    bad = next((ch for ch, cat in zip(name, categories, strict=False) if cat in _BAD_CATEGORIES), None)
     if bad is not None:
         return f"contains the control or invisible character U+{ord(bad):04X}"
     try:
@@ -84,7 +95,7 @@ def name_problem(name: object, single: bool = False) -> str | None:
         return f"is {size} bytes long (at most {MAX_NAME_BYTES})"
     if single and "/" in name:
         return "contains a path separator"
-    for spelling in dict.fromkeys((name, unicodedata.normalize("NFKC", name))):
+    for spelling in dict.fromkeys((name, name if plain_ascii else unicodedata.normalize("NFKC", name))):
         problem = _text_problem(spelling)
         if problem is not None:
             return problem if spelling == name else f"{problem} once Unicode-normalised (NFKC)"

@@ -36,7 +36,9 @@ from pathlib import Path
 from typing import Any
 
 from hdtf3d.checksums import sha256_file  # re-exported
+from hdtf3d.clip_ids import clip_id_problem
 from hdtf3d.errors import ShardError
+from hdtf3d.safe_paths import name_problem
 from hdtf3d.shards.layout import MANIFEST_NAME, ShardLayout, layout_of_shard
 from hdtf3d.shards.reader import file_metadata, open_parquet
 from hdtf3d.shards.writer import atomic_write_bytes
@@ -67,9 +69,6 @@ def entry_problems(clip_id: str, entry: Any) -> list[tuple[str, str]]:
     (:func:`hdtf3d.safe_paths.name_problem`). ``where`` is ``clips`` or ``<clip_id>.<key>``. Missing keys
     and paths that are safe but not the clip's own files are not unsafe (``hdtf3d validate`` reports
     them; readers find files through :class:`ShardLayout`, never through these values)."""
-    from hdtf3d.clip_ids import clip_id_problem
-    from hdtf3d.safe_paths import name_problem
-
     problem = clip_id_problem(clip_id)
     if problem is not None:
         return [("clips", f"clip id {clip_id[:80]!r} {problem}")]

@@ -22,7 +22,6 @@ Speakers (the grouping key of both speaker splits and the trainer's style codes)
 from __future__ import annotations
 
 import hashlib
-import json
 import random
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -109,10 +108,9 @@ def _parse_split_text(path: Path, text: str) -> dict[str, str]:
 
 def _parse_split_json(path: Path, text: str) -> dict[str, str]:
     """Either JSON form -> mapping."""
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise HDTF3DError(path, f"invalid JSON: {exc}") from exc
+    from hdtf3d.bounded_json import loads
+
+    doc = loads(text, path, HDTF3DError, what="split file")  # bounded depth: no RecursionError
     if not isinstance(doc, dict):
         raise HDTF3DError(path, "split JSON must be an object")
     if set(doc) <= set(SPLITS) and all(isinstance(v, list) for v in doc.values()):
@@ -125,8 +123,11 @@ def _parse_split_json(path: Path, text: str) -> dict[str, str]:
 
 def split_from_file(path: Path, clip_ids: Iterable[str]) -> SplitResult:
     """Split read from ``path``; raises HDTF3DError (exit 2) if it is malformed or misses a clip."""
-    try:
-        raw = path.read_bytes()
+    from hdtf3d.bounded_json import MAX_MANIFEST_BYTES
+    from hdtf3d.safe_paths import read_regular
+
+    try:  # a regular file of bounded size (a FIFO or device is refused, never read)
+        raw = read_regular(path, MAX_MANIFEST_BYTES, HDTF3DError, follow_symlinks=True)
     except OSError as exc:
         raise HDTF3DError(path, f"cannot read split file: {exc.strerror}") from exc
     text = raw.decode("utf-8-sig", errors="replace")

@@ -216,3 +216,18 @@ def test_wrong_type_entries_are_tracked_again(done: tuple[Path, Path, Outside], 
     (out / "_manifest.json").write_text(json.dumps(doc))
     summary = _run(videos, out)
     assert (summary["clips"]["ok"], summary["clips"]["skipped"]) == (1, 1) and validate_dir(out).ok
+
+
+@pytest.mark.parametrize("kind", ["deep", "nan", "fifo"])
+def test_hostile_split_files(tmp_path: Path, kind: str) -> None:
+    from hdtf3d.errors import HDTF3DError
+    from pipelines.split import split_from_file
+
+    path = tmp_path / "split.json"
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.write_text('{"a": ' + "[" * 100_000 + "]" * 100_000 + "}" if kind == "deep" else '{"a": NaN}')
+    reason = {"deep": "nests deeper", "nan": "NaN", "fifo": "not a regular file"}[kind]
+    with pytest.raises(HDTF3DError, match=reason):
+        split_from_file(path, ["a"])

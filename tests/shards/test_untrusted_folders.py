@@ -310,3 +310,24 @@ def test_card_cells_cannot_reshape_the_card(folder: tuple[Path, Outside], seed: 
     row = next(line for line in card.splitlines() if line.startswith("| clip_a |"))
     assert "\\n---\\n" in row and "\\u202e" in row
     assert not [p for p in validate_dir(directory).problems if p.file == "README.md"]  # card matches
+
+
+def test_card_and_ledger_fifos_do_not_hang(folder: tuple[Path, Outside]) -> None:
+    import subprocess
+    import sys
+
+    directory, _ = folder
+    (directory / "README.md").unlink()
+    os.mkfifo(directory / "README.md")
+    os.mkfifo(directory / "_failures.jsonl")
+    cmd = [sys.executable, "-m", "hdtf3d"]
+    proc = subprocess.run([*cmd, "validate", str(directory)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == EXIT_PROBLEMS and "Traceback" not in proc.stderr
+    assert "README.md: unreadable dataset card: is not a regular file" in proc.stdout, proc.stdout
+    proc = subprocess.run([*cmd, "report", str(directory), "-o", str(directory.parent / "R")],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("hdtf3d: error")]
+    assert proc.returncode == EXIT_SHARD and "Traceback" not in proc.stderr
+    ledger = directory / "_failures.jsonl"
+    assert errors == [f"hdtf3d: error: {ledger}: is not a regular file (a FIFO, device or directory): "
+                      "refusing to read it"], proc.stderr  # fmt: skip

@@ -106,6 +106,15 @@ def _zip_checkpoint(path: Path) -> bool:
     return True
 
 
+def torch_load_reason(exc: BaseException) -> str:
+    """The informative line of a ``torch.load`` error: without torch's advice to retry with
+    ``weights_only=False`` (which would run the file's code) or its documentation links."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    noise = ("Weights only load failed", "Check the documentation", "Please file an issue")
+    kept = [ln for ln in lines if not ln.startswith(noise)]
+    return (kept[0] if kept else type(exc).__name__)[:300]
+
+
 def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     """The tensors of a checkpoint's ``state_dict`` (or of a bare state dict), loaded on CPU."""
     if not path.is_file():
@@ -119,16 +128,18 @@ def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
             obj = torch.load(path, map_location="cpu", weights_only=True)
         except pickle.UnpicklingError as exc:  # a global outside torch's allow-list (OmegaConf hparams, ...)
             if not is_zip:
-                raise AssetError(path, "legacy (non-zip) checkpoint refers to globals outside torch's "
-                                       "weights-only allow-list; refused (its pickles are never run: re-save "
-                                       "it with torch.save from a trusted copy)") from exc  # fmt: skip
+                why = torch_load_reason(exc)
+                raise AssetError(path, f"not a readable PyTorch checkpoint: a legacy (non-zip) file that "
+                                       f"torch's weights-only unpickler refuses ({why}); it is never "
+                                       "unpickled any other way (re-save it with torch.save from a trusted "
+                                       "copy)") from exc  # fmt: skip
             inert: Any = _InertPickleModule
             obj = torch.load(path, map_location="cpu", weights_only=False, pickle_module=inert)
     except AssetError:
         raise
     except Exception as exc:  # noqa: BLE001 - any failure means "not a readable checkpoint"
-        first = (str(exc).strip().splitlines() or [""])[0][:300]
-        raise AssetError(path, f"not a readable PyTorch checkpoint ({type(exc).__name__}: {first})") from exc
+        why = torch_load_reason(exc)
+        raise AssetError(path, f"not a readable PyTorch checkpoint ({type(exc).__name__}: {why})") from exc
     state = obj.get("state_dict", obj) if isinstance(obj, dict) else None
     if not isinstance(state, dict):
         raise AssetError(path, "checkpoint holds no state_dict")

@@ -79,7 +79,9 @@ def load_checkpoint(path: Path) -> Checkpoint:
     try:  # torch's allow-list unpickler: a file naming any other global is refused, nothing runs
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, EOFError, ...: unreadable
-        reason = (str(exc).strip().splitlines() or ["empty or truncated file"])[0][:300]
+        from hdtf3d.encoders.checkpoint import torch_load_reason
+
+        reason = torch_load_reason(exc) if str(exc).strip() else "empty or truncated file"
         raise ShardError(path, f"cannot read checkpoint: {type(exc).__name__}: {reason}") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ShardError(path, f"not an hdtf3d training checkpoint (expected format {CHECKPOINT_FORMAT})")

@@ -331,3 +331,26 @@ def test_card_and_ledger_fifos_do_not_hang(folder: tuple[Path, Outside]) -> None
     ledger = directory / "_failures.jsonl"
     assert errors == [f"hdtf3d: error: {ledger}: is not a regular file (a FIFO, device or directory): "
                       "refusing to read it"], proc.stderr  # fmt: skip
+
+
+def test_manifest_key_naming_a_real_outside_shard(folder: tuple[Path, Outside]) -> None:
+    """The reported case: key ``../../OUTSIDE/evil`` with a real shard and wav at OUTSIDE/evil.*."""
+    import shutil
+
+    directory, outside = folder
+    shutil.copyfile(directory / "frames" / "clip_a.parquet", outside.folder / "evil.parquet")
+    shutil.copyfile(directory / "audio" / "clip_a.wav", outside.folder / "evil.wav")
+    key = f"../../{outside.folder.name}/evil"
+    assert (directory / "frames" / f"{key}.parquet").resolve() == outside.folder / "evil.parquet"
+    edit_manifest(directory, lambda d: d["clips"].__setitem__(key, d["clips"]["clip_a"]))
+    video = directory.parent / "videos" / "clip_z.mp4"  # never decoded: the manifest is refused first
+    video.parent.mkdir()
+    video.write_bytes(b"")
+    before = outside.snapshot()
+    assert any(p.column == "clips" for p in validate_dir(directory).problems)
+    for args in (("train", directory, "--out", directory.parent / "R", "--steps", "1"),
+                 ("dataset", video, "-o", directory)):  # fmt: skip
+        one_error_line(run(*args), EXIT_SHARD, directory / MANIFEST_NAME, "clip id")
+    with pytest.raises(ShardError, match="clip id"):  # what evaluate and emotion-template read through
+        manifest_clips(directory, need_audio=False)
+    assert_untouched(outside, before, directory)

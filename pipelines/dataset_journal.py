@@ -11,7 +11,7 @@ size of the dataset). :func:`consolidate` folds the journal into ``_manifest.jso
 journal is replayed; replaying twice gives the same result) and at its end. A line cut by ``kill -9`` is
 ignored: its clip is then checked like any other at the next start. The journal is read as untrusted
 input (a dataset folder may come from elsewhere): never through a symbolic link, bounded in size and
-depth, and a record naming an unsafe clip id or path stops the run (ShardError, exit 6).
+depth, and a finished clip's record naming an unsafe clip id or path stops the run (ShardError, exit 6).
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 from hdtf3d.bounded_json import read_json_lines
-from hdtf3d.clip_ids import clip_id_problem
 from hdtf3d.errors import HDTF3DError, ShardError
 from hdtf3d.safe_paths import open_nofollow
 from hdtf3d.shards.manifest import entry_problems, load_manifest, update_manifest
@@ -73,10 +72,8 @@ def _lines(path: Path) -> list[tuple[int, Any]]:
 
 
 def _check_record(path: Path, number: int, rec: dict[str, Any]) -> None:
-    """ShardError ``<journal>:<line>: <reason>`` when a record's clip id or entry is unsafe to use."""
-    problem = clip_id_problem(rec["clip"])
-    if problem is not None:
-        raise ShardError(f"{path}:{number}", f"clip id {rec['clip'][:80]!r} {problem}")
+    """ShardError ``<journal>:<line>: <reason>`` when a finished clip's id or entry is unsafe to use.
+    (A failure record names no file: its clip id may be the invalid name that made the clip fail.)"""
     if rec["ok"]:
         unsafe = entry_problems(rec["clip"], rec["entry"])
         if unsafe:
@@ -101,14 +98,11 @@ def read_journal(out_dir: Path) -> list[dict[str, Any]]:
 
 def load_failures(out_dir: Path) -> dict[str, dict[str, Any]]:
     """Rows of ``_failures.jsonl`` by clip (missing file: empty; unparsable lines are dropped); read like
-    the journal (ShardError for a link, a special file, an unsafe clip id)."""
-    path = Path(out_dir) / FAILURES_NAME
+    the journal (ShardError for a link, a special file, a file beyond the bounds). A row's clip id names
+    no file (it may be the invalid name the clip failed for)."""
     rows: dict[str, dict[str, Any]] = {}
-    for number, row in _lines(path):
+    for _number, row in _lines(Path(out_dir) / FAILURES_NAME):
         if isinstance(row, dict) and isinstance(row.get("clip"), str):
-            problem = clip_id_problem(row["clip"])
-            if problem is not None:
-                raise ShardError(f"{path}:{number}", f"clip id {row['clip'][:80]!r} {problem}")
             rows[row["clip"]] = row
     return rows
 

@@ -145,17 +145,18 @@ def test_hostile_journal_records(done: tuple[Path, Path, Outside], family: str, 
     entry = load_manifest(out)["clips"]["spk_000"]
     as_clip = {"clip": name, "ok": True, "entry": entry}
     as_path = {"clip": "spk_000", "ok": True, "entry": {**entry, ["parquet", "wav"][seed % 2]: name}}
-    as_failure = {"clip": name, "ok": False, "row": {"clip": name, "error": "x"}}
-    for record in (as_clip, as_path, as_failure):
+    for record in (as_clip, as_path):
         (out / JOURNAL_NAME).write_text("{cut by kill -9\n" + json.dumps(record) + "\n")
         before = outside.snapshot()
         with pytest.raises(ShardError, match=f"{JOURNAL_NAME}:2: "):
             _run(videos, out)
         assert outside.snapshot() == before and sorted(load_manifest(out)["clips"]) == ["spk_000", "spk_001"]
-    (out / JOURNAL_NAME).unlink()
-    (out / FAILURES_NAME).write_text(json.dumps({"clip": name, "error": "x"}) + "\n")
-    with pytest.raises(ShardError, match=f"{FAILURES_NAME}:1: clip id"):
-        _run(videos, out)
+    # a failure names no file (its id may be the very name it failed for): kept in the ledger, harmless
+    (out / JOURNAL_NAME).write_text(json.dumps({"clip": name, "ok": False, "row": {"clip": name}}) + "\n")
+    before = outside.snapshot()
+    assert _run(videos, out)["clips"]["skipped"] == 2 and outside.snapshot() == before
+    assert name in {json.loads(line)["clip"] for line in (out / FAILURES_NAME).read_text().splitlines()}
+    assert sorted(load_manifest(out)["clips"]) == ["spk_000", "spk_001"]
 
 
 def test_deep_or_cut_journal_lines_are_dropped(done: tuple[Path, Path, Outside]) -> None:

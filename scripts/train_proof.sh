@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # make proof: track VIDEOS -> speaker-disjoint split -> train stage 1 + 2 -> evaluate -> OUT/results.{json,md}, OUT/final.pt
 # Usage: scripts/train_proof.sh VIDEOS OUT   (environment: BIN, SPEAKERS, TEST_SPEAKERS, SEED, STEPS1, STEPS2,
-#        THREADS, OTHER = more inputs scored with final.pt (--split all), e.g. "a.mp4 b.mp4")
+#        THREADS, OTHER = more inputs scored with final.pt (--split all), e.g. "a.mp4 b.mp4",
+#        REFERENCE_S = also score with each clip's first S seconds as its speaker's reference (0: not))
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
-STEPS1=${STEPS1:-1500}; STEPS2=${STEPS2:-200}; THREADS=${THREADS:-2}; OTHER=${OTHER:-}
+STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-2}
 mkdir -p "$OUT"
 : > "$OUT/commands.txt"
 declare -A T
@@ -35,6 +36,15 @@ echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --json > $OUT/
 t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/shards" --split test --json > "$OUT/eval_test.json"
 T[evaluate_test]=$(( $(date +%s) - t0 ))
 runs=("test=$OUT/eval_test.json")
+score() {  # NAME SHARDS SPLIT: evaluate final.pt with the speaker reference, add the run
+  echo "$BIN/hdtf3d evaluate $OUT/final.pt $2 --split $3 --reference-seconds $REFERENCE_S --json > $OUT/eval_$1.json" \
+    >> "$OUT/commands.txt"
+  local t0; t0=$(date +%s)
+  "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$2" --split "$3" --reference-seconds "$REFERENCE_S" --json > "$OUT/eval_$1.json"
+  T[evaluate_$1]=$(( $(date +%s) - t0 ))
+  runs+=("$1=$OUT/eval_$1.json")
+}
+[[ "$REFERENCE_S" == 0 ]] || score test_ref "$OUT/shards" test
 if [[ -n "$OTHER" ]]; then
   # shellcheck disable=SC2086
   run dataset_other "$BIN/hdtf3d" dataset $OTHER -o "$OUT/other_shards" --workers 1 --encoders off || [[ $? == 1 ]]
@@ -42,6 +52,7 @@ if [[ -n "$OTHER" ]]; then
   t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/other_shards" --split all --json > "$OUT/eval_other.json"
   T[evaluate_other]=$(( $(date +%s) - t0 ))
   runs+=("other=$OUT/eval_other.json")
+  [[ "$REFERENCE_S" == 0 ]] || score other_ref "$OUT/other_shards" all
 fi
 { echo "{"; first=1; for k in "${!T[@]}"; do [[ $first == 1 ]] || echo ","; first=0; printf '"%s": %s' "$k" "${T[$k]}"; done; echo "}"; } > "$OUT/timings.json"
 "$BIN/python" -m hdtf3d.train.report "$OUT" "${runs[@]}"

@@ -139,14 +139,20 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
               help="Which manifest clips to score (null split counts as train).")
 @click.option("--style", default="neutral", show_default=True,
               help="Style of speakers not seen in training: 'neutral', a style index or a training speaker.")
+@click.option("--reference-seconds", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="> 0: each clip's first S seconds are its speaker's reference and are not scored; their "
+                   "mean tracked psi/jaw replaces the style's stored mean in the model's output, and a "
+                   "fourth predictor 'ref_mean' holds that mean still (what the reference alone gives).")
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 @one_line_errors
-def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: str, assets_dir: Path | None,
+def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: str, reference_seconds: float,
+                 assets_dir: Path | None,
                  as_json: bool) -> None:
     from hdtf3d.train.evaluate import evaluate, format_table
 
-    result = evaluate(checkpoint, shards, _geometry(assets_dir)[0], split=split, style=style)
+    result = evaluate(checkpoint, shards, _geometry(assets_dir)[0], split=split, style=style,
+                      reference_s=reference_seconds)
     if as_json:
         emit_json(result)
     else:

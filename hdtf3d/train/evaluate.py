@@ -157,34 +157,50 @@ def _shifted(arrays: dict[str, np.ndarray], starts: np.ndarray, t: int) -> tuple
     return e, j
 
 
+def _still(e: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.repeat(e[None], n, 0), np.repeat(j[None], n, 0)
+
+
 def score_clip(ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: int,
-               mean: tuple[np.ndarray, np.ndarray]) -> dict[str, Any]:
-    """Windows' metrics and opening series of every predictor on clip ``c`` of ``ds`` (its own rate)."""
+               mean: tuple[np.ndarray, np.ndarray], reference_s: float = 0.0) -> dict[str, Any] | None:
+    """Windows' metrics and opening series of every predictor on clip ``c`` of ``ds`` (its own rate).
+
+    reference_s > 0: the clip's first ``reference_s`` seconds are its speaker's reference, not scored:
+    their mean tracked psi/jaw is the model's offset and the ``ref_mean`` baseline. None when the clip
+    has no usable reference frame or no window after it."""
     clip, arrays, t = ds.clips[c], ds.clip_arrays(c), ckpt.model.config.window
     audio = load_audio(clip.wav_path)
     if audio is None:
         raise ShardError(clip.wav_path, "wav file has no audio samples")
-    style = ds.style_of(clip)
-    n = clip.num_frames
-    pe, pj = predict_at(ckpt, audio.samples, audio.sample_rate, arrays["timestamp_s"], style)
-    preds = {"model": (pe, pj), "mean": (np.repeat(mean[0][None], n, 0), np.repeat(mean[1][None], n, 0))}
-    if len(clip.starts) > 1:
-        preds["shifted"] = _shifted(arrays, clip.starts, t)
+    style, n, times = ds.style_of(clip), clip.num_frames, arrays["timestamp_s"]
+    starts, offset = clip.starts, None
+    if reference_s > 0:
+        in_ref = window_frames(n, clip.starts, t) & (times < times[0] + reference_s)
+        starts = clip.starts[times[clip.starts] >= times[0] + reference_s]
+        if not in_ref.any() or not len(starts):
+            return None
+        offset = (arrays["expression"][in_ref].mean(0), arrays["pose_jaw"][in_ref].mean(0))
+    pe, pj = predict_at(ckpt, audio.samples, audio.sample_rate, times, style, offset)
+    preds = {"model": (pe, pj), "mean": _still(*mean, n)}
+    if offset is not None:
+        preds["ref_mean"] = _still(*offset, n)
+    if len(starts) > 1:
+        preds["shifted"] = _shifted(arrays, starts, t)
     ident = {k[3:]: v for k, v in arrays.items() if k.startswith("id_")}
     with torch.no_grad():
         gv, gl = _posed(geometry, ident, arrays["expression"], arrays["pose_jaw"])
-        scored = window_frames(n, clip.starts, t)
+        scored = window_frames(n, starts, t)
         gt_open = _openings(gl, geometry.opening_pairs())
         det_open, det_ok = _detected_openings(arrays, geometry.opening_pairs(geometry.mouth_ids))
         out: dict[str, Any] = {"clip": clip.clip_id, "speaker": clip.speaker,
                                "style": style_names(ckpt)[style],
                                "fps": round(1.0 / float(np.median(np.diff(arrays["timestamp_s"]))), 3),
-                               "frames": int(scored.sum()), "windows": len(clip.starts), "scored": scored,
+                               "frames": int(scored.sum()), "windows": len(starts), "scored": scored,
                                "gt_open": gt_open, "det_open": det_open, "det_ok": det_ok & scored}
         for name, (e, j) in preds.items():
             pv, pl = _posed(geometry, ident, e, j)
             rows = [window_metrics(pl[s:s + t].numpy(), gl[s:s + t].numpy(), pv[s:s + t].numpy(),
-                                   gv[s:s + t].numpy()) for s in clip.starts]
+                                   gv[s:s + t].numpy()) for s in starts]
             out[name] = {"rows": rows, "open": _openings(pl, geometry.opening_pairs())}
     return out
 
@@ -208,9 +224,10 @@ def _clip_summary(clip: dict[str, Any], name: str) -> dict[str, Any]:
 
 
 def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: str = "test",
-             style: str | int = NEUTRAL) -> dict[str, Any]:
+             style: str | int = NEUTRAL, reference_s: float = 0.0) -> dict[str, Any]:
     """Metrics of the model and both baselines on ``split`` (test, train or all) of ``shard_dir``, overall
-    and per clip, scored on every clip's own frames (see the module doc)."""
+    and per clip, scored on every clip's own frames (see the module doc); ``reference_s``: see
+    :func:`score_clip`."""
     if split not in SPLITS:
         raise ValueError(f"split {split!r} not one of {SPLITS}")
     ckpt = load_checkpoint(checkpoint)
@@ -223,16 +240,21 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
     except ShardError as err:
         raise ShardError(shard_dir, _no_windows_message(split, t, len(in_split))) from err
     mean_e, mean_j, mean_frames, mean_source = baseline_mean(ckpt, shard_dir)
-    clips = [score_clip(ckpt, geometry, ds, c, (mean_e, mean_j)) for c in range(len(ds.clips))]
+    scored = [score_clip(ckpt, geometry, ds, c, (mean_e, mean_j), reference_s) for c in range(len(ds.clips))]
+    clips = [c for c in scored if c is not None]
+    if not clips:
+        raise ShardError(shard_dir, f"no clip has a window after its {reference_s:g} s reference")
     result: dict[str, Any] = {"split": split, "clips": len(clips),
                               "windows": sum(c["windows"] for c in clips),
                               "frames": sum(c["frames"] for c in clips), "window": t, "readings": READINGS,
                               "face_model": geometry.name, "lip_ids": [int(i) for i in geometry.lip_ids],
                               "mean_baseline_train_frames": mean_frames, "mean_baseline_source": mean_source,
-                              "unseen_style": style_names(ckpt)[unknown], "max_lag_frames": MAX_LAG}
+                              "unseen_style": style_names(ckpt)[unknown], "max_lag_frames": MAX_LAG,
+                              "reference_s": reference_s, "skipped_clips": [ds.clips[i].clip_id for i, c in
+                                                                           enumerate(scored) if c is None]}
     per_clip: list[dict[str, Any]] = [{k: c[k] for k in ("clip", "speaker", "style", "fps", "frames",
                                                          "windows")} for c in clips]
-    for name in PREDICTORS:
+    for name in (*PREDICTORS, *(["ref_mean"] if reference_s > 0 else [])):
         having = [(i, c) for i, c in enumerate(clips) if name in c]
         for i, c in having:
             per_clip[i][name] = _clip_summary(c, name)
@@ -247,7 +269,7 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
                                               [c["det_open"][c["det_ok"]] for c in sel],
                                               [np.full(int(c["det_ok"].sum()), i) for i, c in enumerate(sel)])
         for key in ("lip_sync", "lip_sync_detected"):
-            summary[key] = summarise([c[name]["curves"][key] for c in sel]) if name != "mean" else None
+            summary[key] = summarise([c[name]["curves"][key] for c in sel]) if "mean" not in name else None
         summary["windows"] = len(got)
         result[name] = summary
     result["per_clip"] = per_clip
@@ -266,7 +288,7 @@ def format_table(result: dict[str, Any]) -> list[str]:
     """The human-readable table of :func:`evaluate`'s result (model and baselines side by side)."""
     head = (f"split {result['split']}: {result['clips']} clips, {result['windows']} windows of "
             f"{result['window']} frames; face model {result['face_model']}")
-    cols = ("model", "mean", "shifted")
+    cols = tuple(c for c in ("model", "mean", "shifted", "ref_mean") if c in result)
     lines = [head, f"{'metric':<7} {'reading':<40} " + " ".join(f"{c:>12}" for c in cols)]
     for key, reading in METRIC_ROWS:
         vals = []

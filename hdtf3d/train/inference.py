@@ -93,16 +93,21 @@ def style_offset(ckpt: Checkpoint, style: int) -> tuple[np.ndarray, np.ndarray]:
     return row[:config.n_expression], row[config.n_expression:]
 
 
-def predict_at(ckpt: Checkpoint, samples: np.ndarray, sample_rate: int, times: np.ndarray,
-               style: int) -> tuple[np.ndarray, np.ndarray]:
-    """Audio (S,) and frame times (N,) s -> absolute expression (N, 50), jaw (N, 3) at those times."""
+def predict_at(ckpt: Checkpoint, samples: np.ndarray, sample_rate: int, times: np.ndarray, style: int,
+               offset: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Audio (S,) and frame times (N,) s -> absolute expression (N, 50), jaw (N, 3) at those times.
+
+    offset: the (50,) psi and (3,) jaw added to the network's output instead of the style's stored one
+    (a speaker's own mean from reference frames; only for ``target = "offset"`` models)."""
     config = ckpt.model.config
     times = np.asarray(times, np.float64)
     grid = model_grid(times, config.fps)
     run_times = times if grid is None else grid
     mel = clip_mel(samples, sample_rate, run_times, config.mel_norm)
     expr, jaw = predict_sequence(ckpt.model, mel, style)
-    off_e, off_j = style_offset(ckpt, style)
+    if offset is not None and config.target != "offset":
+        raise ShardError(ckpt.path, "a reference offset needs a model that predicts offsets ('offset')")
+    off_e, off_j = style_offset(ckpt, style) if offset is None else offset
     expr, jaw = expr + off_e, jaw + off_j
     if grid is not None:
         expr, jaw = resample_rows(grid, expr, times), resample_rows(grid, jaw, times)

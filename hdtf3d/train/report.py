@@ -15,7 +15,7 @@ from typing import Any
 
 from hdtf3d.shards.writer import atomic_write_bytes
 
-PREDICTORS = ("model", "mean", "shifted")
+PREDICTORS = ("model", "mean", "shifted", "ref_mean")
 OVERALL = ("LDE_mm", "LVE_mm", "EDE_mm", "EVE_mm", "mouth_open_r", "mouth_open_r_detected")
 
 
@@ -40,18 +40,24 @@ def checks(result: dict[str, Any]) -> dict[str, bool | None]:
     lag, r0 = sync.get("best_lag"), sync.get("r_lag0")
     lde = lt(m["LDE_mm"], min(x for x in (mean["LDE_mm"], sh.get("LDE_mm")) if x is not None))
     lve = None if m["LVE_mm"] is None else bool(m["LVE_mm"] <= mean["LVE_mm"])
-    return {"LDE_mm below both baselines": lde, "LVE_mm at most the still mean's": lve,
-            "mouth-opening r vs tracked >= 0.4": None if r0 is None else bool(r0 >= 0.4),
-            "best lag within +-1 frame": None if lag is None else bool(abs(lag) <= 1)}
+    out = {"LDE_mm below both baselines": lde, "LVE_mm at most the still mean's": lve,
+           "mouth-opening r vs tracked >= 0.4": None if r0 is None else bool(r0 >= 0.4),
+           "best lag within +-1 frame": None if lag is None else bool(abs(lag) <= 1)}
+    if "ref_mean" in result:  # the reference's own mean held still: what the audio must add to
+        out["LDE_mm below the reference mean's"] = lt(m["LDE_mm"], result["ref_mean"]["LDE_mm"])
+    return out
 
 
 def run_markdown(name: str, result: dict[str, Any]) -> list[str]:
     """The overall and per-clip tables of one evaluate result."""
+    ref = result.get("reference_s") or 0
     lines = [f"### {name}: split {result['split']}, {result['clips']} clips, {result['windows']} windows "
-             f"of {result['window']} frames, unseen speakers style '{result['unseen_style']}'", "",
+             f"of {result['window']} frames, unseen speakers style '{result['unseen_style']}'"
+             + (f"; each clip's first {ref:g} s = its speaker's reference (model offset, `ref_mean`), not "
+                "scored" if ref else ""), "",
              "| predictor | " + " | ".join(f"`{k}`" for k in OVERALL)
              + " | sync vs tracked (r0 / best @ lag) | sync vs detected |", "|---" * (len(OVERALL) + 3) + "|"]
-    for p in PREDICTORS:
+    for p in (p for p in PREDICTORS if p in result):
         s = result[p]
         lines.append(f"| {p} | " + " | ".join(_f(s.get(k)) for k in OVERALL)
                      + f" | {_sync(s.get('lip_sync'))} | {_sync(s.get('lip_sync_detected'))} |")

@@ -1,0 +1,50 @@
+"""``make proof`` end to end, tiny: real clips tracked, split by speaker, stage 1 + 2, evaluate, results.
+
+Runs scripts/train_proof.sh on two short real clips of ../shared/media (two speakers, one held out),
+with 20 + 3 training steps, and scores the committed demo clip (a third speaker) with final.pt through
+OTHER (``--split all`` on a folder without a train split). It checks the plumbing and the files, not
+the figures (those are the README's `make proof` table). Skips when ../shared/media is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.slow
+def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
+    from tests.conftest import DEMO_CLIP, shared_media
+
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    for name in ("vrt_face4.mp4", "lp_s18_1280x720.mp4"):
+        (videos / name).symlink_to(shared_media(name))
+    out = tmp_path / "out"
+    env = {**os.environ, "BIN": str(Path(sys.executable).parent), "STEPS1": "20", "STEPS2": "3",
+           "TEST_SPEAKERS": "1", "THREADS": "1", "OTHER": str(DEMO_CLIP)}
+    env.pop("SPEAKERS", None)
+    r = subprocess.run(["bash", str(REPO / "scripts" / "train_proof.sh"), str(videos), str(out)], cwd=REPO,
+                       env=env, capture_output=True, text=True, timeout=1500)
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["runs"]) == {"test", "other"} and (out / "final.pt").stat().st_size > 0
+    test, other = doc["runs"]["test"], doc["runs"]["other"]
+    assert test["clips"] == 1 and test["split"] == "test" and other["clips"] == 1
+    assert other["mean_baseline_source"] == "checkpoint" and other["per_clip"][0]["style"] == "neutral"
+    for run in (test, other):
+        for name in ("model", "mean"):
+            assert run[name]["LDE_mm"] > 0 and run[name]["LVE_mm"] > 0
+        assert run["model"]["lip_sync"]["best_lag"] in range(-5, 6)
+        assert len(run["per_clip"]) == run["clips"]
+    assert set(doc["checks"]["test"]) >= {"LDE_mm below both baselines", "best lag within +-1 frame"}
+    assert {"dataset", "stage1", "stage2", "evaluate_test"} <= set(doc["timings_s"])
+    md = (out / "results.md").read_text()
+    assert "| model |" in md and "| mean |" in md and "| shifted |" in md and "Checks:" in md

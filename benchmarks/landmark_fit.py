@@ -11,18 +11,21 @@ from benchmarks.workbench import Workbench
 
 
 def _fit(bench: Workbench, name: str, enabled: bool) -> tuple[Any, float, int]:
-    """fit_and_smooth on clip ``name``'s measurements: (FittedClip, seconds, frames)."""
+    """fit_clip on clip ``name``'s measurements: (FittedClip, seconds, frames)."""
     from hdtf3d.face_model.loaded import load_face_assets
-    from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
+    from hdtf3d.fitting.clip_measurements import MeasurementsBuilder
+    from hdtf3d.fitting.clip_stage import fit_clip
+    from hdtf3d.stage_timer import StageTimer
     from pipelines.track import TrackConfig
 
     seen = bench.perceived(name)
-    meas = ClipMeasurements()
+    meas = MeasurementsBuilder()
     meas.append(seen.frames, seen.track, seen.crops, bench.encoded(name).codes)
     face = load_face_assets(bench.assets.path("face_model"), bench.assets.path("mediapipe_embedding"))
     config = TrackConfig()
     config = replace(config, landmark_fit=replace(config.landmark_fit, enabled=enabled))
-    fitted, seconds = timed(fit_and_smooth, meas.finish(), seen.image_size, face, config, StageTimer())
+    clip = meas.finish()
+    fitted, seconds = timed(fit_clip, clip, seen.image_size, face, config.clip_fit(), "demo", StageTimer())
     return fitted, seconds, seen.num_frames
 
 

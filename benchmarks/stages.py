@@ -3,7 +3,7 @@
 Decode, tracker, crop and encoders are timed while the workbench runs them batch by batch; detection
 and landmarks are also timed on their own per frame (the tracker runs the detector only when it has
 lost the face, so its cost is mostly mesh + iris); fit and smooth come from the pipeline's own
-``fit_and_smooth`` stage timer.
+``fit_clip`` stage timer.
 """
 
 from __future__ import annotations
@@ -53,15 +53,17 @@ def landmark_seconds(bench: Workbench, name: str) -> tuple[float, float, int]:
 def fit_smooth_seconds(bench: Workbench, name: str) -> dict[str, float]:
     """The pipeline's fit and smooth stage times on the clip's measurements (seconds per stage)."""
     from hdtf3d.face_model.loaded import load_face_assets
-    from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
+    from hdtf3d.fitting.clip_measurements import MeasurementsBuilder
+    from hdtf3d.fitting.clip_stage import fit_clip
+    from hdtf3d.stage_timer import StageTimer
     from pipelines.track import TrackConfig
 
     seen = bench.perceived(name)
-    meas = ClipMeasurements()
+    meas = MeasurementsBuilder()
     meas.append(seen.frames, seen.track, seen.crops, bench.encoded(name).codes)
     timer = StageTimer()
     face = load_face_assets(bench.assets.path("face_model"), bench.assets.path("mediapipe_embedding"))
-    fit_and_smooth(meas.finish(), seen.image_size, face, TrackConfig(), timer)
+    fit_clip(meas.finish(), seen.image_size, face, TrackConfig().clip_fit(), "demo", timer)
     return dict(timer.seconds)
 
 

@@ -28,14 +28,14 @@ import importlib
 import os
 import pickle
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from hdtf3d import interrupts
+from hdtf3d import interrupts, stage_timer
 from hdtf3d.errors import AssetError, HDTF3DError, MediaError, NoFaceError, ShardError
 from hdtf3d.shards.manifest import speaker_of
-from pipelines import stage_hook
+from pipelines.dataset_plan import ClipJob, DatasetPlan
 from pipelines.hdtf import match_videos, parse_annotations
 from pipelines.inputs import expand_inputs
 from pipelines.split import (
@@ -56,28 +56,6 @@ _STAGES: tuple[tuple[type[BaseException], str], ...] = (
     (AssetError, "assets"),
     (ShardError, "write"),
 )
-
-
-@dataclass(frozen=True)
-class ClipJob:
-    """One clip of the run (what a worker needs to build its ``ClipSpec``)."""
-
-    clip_id: str
-    video: Path
-    start_s: float | None = None
-    end_s: float | None = None
-    speaker: str = ""  #: split grouping key
-    extra: dict[str, Any] = field(default_factory=dict)  #: stored in the shard's source metadata
-
-
-@dataclass
-class DatasetPlan:
-    """Clips to run plus what the planning found on the way (all listed in the summary)."""
-
-    jobs: list[ClipJob]  #: sorted by clip id
-    missing_videos: list[str] = field(default_factory=list)  #: annotated, absent on disk
-    unannotated: list[str] = field(default_factory=list)  #: input files no annotation refers to
-    annotation_problems: list[str] = field(default_factory=list)  #: ``file:line: reason``
 
 
 @dataclass(frozen=True)
@@ -208,12 +186,12 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
     job, out_dir, track_module = pickle.loads(payload)
     config, assets = pickle.loads(shared)
     try:
-        stage_hook.enter("setup")
+        stage_timer.enter("setup")
         mod = importlib.import_module(track_module)
         spec = mod.ClipSpec(video=job.video, clip_id=job.clip_id, start_s=job.start_s, end_s=job.end_s,
                             extra=job.extra)
         res = mod.track_clip(spec, out_dir, config, assets)
-        stage_hook.enter("record")
+        stage_timer.enter("record")
         wav = Path(res.wav_path) if res.wav_path else None
         entry = published_entry(Path(res.shard_path), wav, None, job.speaker)
     except Exception as err:  # one bad clip must never stop the batch: report it as data

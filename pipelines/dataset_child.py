@@ -3,7 +3,7 @@
 A dataset worker (loky process or Ray task) never runs a clip in its own process. It asks a forkserver
 (started once per worker, with the track module preloaded, so a child starts in milliseconds instead of
 re-importing the runtimes) for a child per clip. The child applies the thread budget, writes the name of
-each pipeline stage it enters (``pipelines.stage_hook``) into a small shared buffer, and sends its outcome
+each pipeline stage it enters (``hdtf3d.stage_timer``) into a small shared buffer, and sends its outcome
 through a pipe. The parent waits for it:
 
 - outcome received: the outcome (success, or an application error reported as data);
@@ -51,9 +51,7 @@ def _die_with_parent() -> None:
 
 
 def _child(fn: TaskFn, payload: bytes, shared: bytes, intra_op: int, conn: Any, stage_buf: Any) -> None:
-    from hdtf3d import interrupts
-    from pipelines import stage_hook
-    from pipelines.dataset_exec import init_worker
+    from hdtf3d import interrupts, stage_timer, threads
 
     interrupts.install()  # SIGINT / SIGTERM: the clip's staging and temp files are removed, then exit
     _die_with_parent()
@@ -61,10 +59,10 @@ def _child(fn: TaskFn, payload: bytes, shared: bytes, intra_op: int, conn: Any, 
     def mark(stage: str) -> None:
         stage_buf.value = stage.encode()[: _STAGE_BYTES - 1]
 
-    stage_hook.set_listener(mark)
-    stage_hook.enter("start")
+    stage_timer.set_listener(mark)
+    stage_timer.enter("start")
     try:
-        init_worker(intra_op)
+        threads.apply(threads.ThreadBudget(intra_op=intra_op))  # before the task imports a runtime
         conn.send(fn(payload, shared))
         conn.close()
     except interrupts.Interrupted as err:  # quietly: no traceback from multiprocessing

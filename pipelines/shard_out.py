@@ -3,54 +3,40 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from hdtf3d.fitting.clip_measurements import MEASURED_COLUMNS, STORED_CODES, ClipMeasurements
+from hdtf3d.fitting.clip_tail import FittedClip
 from hdtf3d.shards.columns import empty_columns
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter
 
-if TYPE_CHECKING:
-    from pipelines.clip_fit import FittedClip
-
 #: rows per Parquet write (bounded memory for the Arrow conversion)
 WRITE_ROWS = 2048
 
-#: shard column <- measurement array (perception and raw encoder outputs)
-_MEASURED = {
-    "timestamp_s": "timestamps_s",
-    "face_found": "face_found",
-    "num_faces": "num_faces",
-    "det_box_xyxy": "boxes_xyxy",
-    "det_score": "det_scores",
-    "landmarks_px": "landmarks",
-    "landmark_confidence": "confidence",
-    "shape": "shape",
-    "pose_global": "pose_global",
-    "albedo": "albedo",
-    "light_sh": "light_sh",
-    "cam_weak": "cam_weak",
-}
-
 
 def clip_columns(
-    clip_id: str, arrays: dict[str, np.ndarray], fitted: FittedClip, image_size: tuple[int, int]
+    clip_id: str, meas: ClipMeasurements, fitted: FittedClip, image_size: tuple[int, int]
 ) -> dict[str, Any]:
-    """All schema columns for the clip, shaped (N, *shape)."""
+    """All schema columns for the clip, shaped (N, *shape): the measurements and encoder outputs
+    stored as they are, the fitted columns, nulls for what was not measured."""
     schema = load_schema()
-    n = arrays["face_found"].shape[0]
+    n = meas.num_frames
     cols: dict[str, Any] = empty_columns(n, schema, include_optional=True)
     cols["clip_id"] = [clip_id] * n
     cols["frame_index"] = np.arange(n, dtype=np.int32)
-    for column, source in _MEASURED.items():  # flat encoder outputs take the column's shape ((27,) -> (9, 3))
-        cols[column] = np.asarray(arrays[source]).reshape(n, *schema.column(column).shape)
+    stored = {c: getattr(meas, c) for c in MEASURED_COLUMNS} | {
+        c: getattr(meas.codes, c) for c in STORED_CODES
+    }
+    for column, value in stored.items():  # flat encoder outputs take the column's shape ((27,) -> (9, 3))
+        cols[column] = np.asarray(value).reshape(n, *schema.column(column).shape)
     for column, value in fitted.columns.items():
-        if column in cols:
-            cols[column] = value
+        cols[column] = value
     cols["image_size"] = np.broadcast_to(np.asarray(image_size, np.int32), (n, 2))
     # frames with neither a measurement nor a smoother value: every float parameter is NaN
-    blank = ~fitted.columns["interpolated"] & ~arrays["face_found"]
+    blank = ~fitted.interpolated & ~meas.face_found
     for spec in schema.columns:
         if spec.dtype.startswith("float") and spec.name not in ("timestamp_s",):
             value = np.array(cols[spec.name], dtype=np.float32, copy=True)
@@ -64,13 +50,13 @@ def clip_columns(
 def write_clip_shard(
     path: Path,
     clip_id: str,
-    arrays: dict[str, np.ndarray],
+    meas: ClipMeasurements,
     fitted: FittedClip,
     image_size: tuple[int, int],
     metadata: dict[str, Any],
 ) -> None:
     """Write the clip's shard atomically, WRITE_ROWS rows at a time."""
-    cols = clip_columns(clip_id, arrays, fitted, image_size)
+    cols = clip_columns(clip_id, meas, fitted, image_size)
     n = len(cols["clip_id"])
     with ShardWriter(path, metadata) as writer:
         for s in range(0, n, WRITE_ROWS):

@@ -30,6 +30,8 @@ from hdtf3d.encoders.choice import ENCODER_ASSETS, demo_warning
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig, PrecisionPlan, plan_precision
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
+from hdtf3d.fitting.clip_measurements import MeasurementsBuilder
+from hdtf3d.fitting.clip_stage import ClipFitConfig, EncoderOutputs, fit_clip
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
 from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
@@ -41,9 +43,8 @@ from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
+from hdtf3d.stage_timer import StageTimer, enter
 from hdtf3d.types import EncoderCrops, FaceTrack, FrameBatch
-from pipelines import stage_hook
-from pipelines.clip_fit import ClipMeasurements, StageTimer, fit_and_smooth
 from pipelines.shard_out import write_clip_shard
 
 
@@ -76,6 +77,10 @@ class TrackConfig:
     #: run the EMOCA encoders; False = landmarks-only: no encoder session is loaded, the encoder columns
     #: are null and psi/jaw/eyes/shape come from the landmark fit alone (needs landmark_fit.enabled)
     encoders: bool = True
+
+    def clip_fit(self) -> ClipFitConfig:
+        """The whole-clip stage's part of this config."""
+        return ClipFitConfig(self.camera, self.smoothing, self.landmark_fit, self.perception.min_presence)
 
 
 @dataclass(frozen=True)
@@ -235,14 +240,14 @@ def track_clip(
     assets = used_assets(config, assets)  # landmarks only: the encoder files are never looked up
     video = Path(spec.video)
     check_clip_id(spec.clip_id, video, "rename the video or give the clip another id")
-    stage_hook.enter("probe")  # stages before the timed ones, for the dataset run's crash records
+    enter("probe")  # stages before the timed ones, for the dataset run's crash records
     info = probe_video(video)
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
     chash = config_hash(config, assets)
-    stage_hook.enter("load")
+    enter("load")
     models = loaded_models(assets, config)
     tracker = FaceTracker(models.perception, config.perception)  # fresh tracking state per clip
-    meas = ClipMeasurements()
+    meas = MeasurementsBuilder()
     timer = StageTimer()
     truncated: str | None = None
     decode_stats = DecodeStats()
@@ -278,18 +283,19 @@ def track_clip(
         timer.seconds[stage] = timer.seconds.get(stage, 0.0) + seconds
     if meas.num_frames == 0:
         raise MediaError(video, f"no frames decoded in the requested interval ({truncated or 'empty'})")
-    arrays = meas.finish()
-    if int(arrays["face_found"].sum()) < config.min_face_frames:
+    clip = meas.finish()
+    if int(clip.face_found.sum()) < config.min_face_frames:
         raise NoFaceError(video, f"no face tracked in any of {meas.num_frames} frames")
     timer.on_stage = on_stage  # the stages after the frame loop are named to the caller
 
-    informative = models.encoders is not None and not models.encoders.is_demo
-    fitted = fit_and_smooth(arrays, (info.width, info.height), models.face, config, timer,
-                            encoders_informative=informative)  # fmt: skip
+    outputs: EncoderOutputs = "none"
+    if models.encoders is not None:
+        outputs = "demo" if models.encoders.is_demo else "real"
+    fitted = fit_clip(clip, (info.width, info.height), models.face, config.clip_fit(), outputs, timer)
 
     with timer("audio"):
         audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
-    frames_s = frames_duration(float(arrays["timestamps_s"][-1]), info.fps) if info.fps > 0 else 0.0
+    frames_s = frames_duration(float(clip.timestamp_s[-1]), info.fps) if info.fps > 0 else 0.0
     audio_fit: dict[str, int] = {}
     if audio is not None:
         audio, audio_fit = fit_to_duration(audio, frames_s)
@@ -340,7 +346,7 @@ def track_clip(
     with timer("write"):
         wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
         publish_clip(out_dir, spec.clip_id, wav, lambda path: write_clip_shard(
-            path, spec.clip_id, arrays, fitted, (info.width, info.height), metadata
+            path, spec.clip_id, clip, fitted, (info.width, info.height), metadata
         ), after=on_published)  # fmt: skip
 
     wall = time.perf_counter() - t0
@@ -349,7 +355,7 @@ def track_clip(
         shard_path=shard_path,
         wav_path=wav_path,
         num_frames=meas.num_frames,
-        face_ratio=float(arrays["face_found"].mean()),
+        face_ratio=float(clip.face_found.mean()),
         residual_median_px=fitted.stats["residual_median_px"],
         residual_p95_px=fitted.stats["residual_p95_px"],
         jitter_raw=fitted.stats["jitter_raw"],

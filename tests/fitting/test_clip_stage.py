@@ -11,13 +11,14 @@ from scipy.spatial.transform import Rotation
 from hdtf3d.assets.registry import resolve_assets
 from hdtf3d.errors import ShardError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
+from hdtf3d.fitting.clip_measurements import ClipMeasurements
+from hdtf3d.fitting.clip_stage import ClipFitConfig, fit_clip
 from hdtf3d.fitting.projection import project_points
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
-from pipelines.clip_fit import StageTimer, fit_and_smooth
+from hdtf3d.types import FlameCodes
 from pipelines.shard_out import write_clip_shard
-from pipelines.track import TrackConfig
 
 N, SIZE, FOCAL = 60, 512, 800.0
 BAD = slice(20, 50)  # 30 frames of garbage landmarks: longer than the smoother's 12-frame gap limit
@@ -29,7 +30,7 @@ def face() -> FaceAssets:
     return load_face_assets(assets.path("face_model"), assets.path("mediapipe_embedding"))
 
 
-def _measurements(face: FaceAssets, scramble: bool) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+def _measurements(face: FaceAssets, scramble: bool) -> tuple[ClipMeasurements, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(3)
     t = np.arange(N) / 25.0
     rot = np.column_stack([0.1 * np.sin(t), 0.3 * np.sin(0.7 * t), 0.05 * np.cos(t)])  # up to 17 deg yaw
@@ -46,15 +47,17 @@ def _measurements(face: FaceAssets, scramble: bool) -> tuple[dict[str, np.ndarra
     affine[:, 0, 0] = affine[:, 1, 1] = scale
     affine[:, :, 2] = 112.0 - scale[:, None] * (lo + hi) / 2
     zeros = lambda k: np.zeros((N, k), np.float32)  # noqa: E731
-    arrays = {
-        "timestamps_s": t, "face_found": np.ones(N, bool),
-        "boxes_xyxy": np.column_stack([lo, hi]).astype(np.float32), "det_scores": np.full(N, 0.9, np.float32),
-        "num_faces": np.ones(N, np.int16), "landmarks": lm.astype(np.float32),
-        "confidence": np.full(N, 0.95, np.float32), "crop_affine": affine,
-        "shape": zeros(100), "expression": zeros(50), "expression_coarse": zeros(50), "pose_global": zeros(3),
-        "pose_jaw": zeros(3), "albedo": zeros(50), "light_sh": zeros(27),
-        "cam_weak": np.tile(np.float32([9.0, 0.0, 0.0]), (N, 1)),
-    }  # fmt: skip
+    codes = FlameCodes(
+        shape=zeros(100), expression=zeros(50), expression_coarse=zeros(50), pose_global=zeros(3),
+        pose_jaw=zeros(3), albedo=zeros(50), light_sh=zeros(27),
+        cam_weak=np.tile(np.float32([9.0, 0.0, 0.0]), (N, 1)),
+    )  # fmt: skip
+    arrays = ClipMeasurements(
+        timestamp_s=t, face_found=np.ones(N, bool), num_faces=np.ones(N, np.int16),
+        det_box_xyxy=np.column_stack([lo, hi]).astype(np.float32), det_score=np.full(N, 0.9, np.float32),
+        landmarks_px=lm.astype(np.float32), landmark_confidence=np.full(N, 0.95, np.float32),
+        crop_affine=affine, codes=codes,
+    )  # fmt: skip
     return arrays, rot, trans
 
 
@@ -64,7 +67,7 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def test_known_camera_is_recovered(face: FaceAssets) -> None:
     arrays, rot, trans = _measurements(face, scramble=False)
-    fitted = fit_and_smooth(arrays, (SIZE, SIZE), face, TrackConfig(), StageTimer())
+    fitted = fit_clip(arrays, (SIZE, SIZE), face, ClipFitConfig(), "demo")
     cols = fitted.columns
     assert cols["fit_ok"].all()
     assert _angle_deg(cols["cam_rotation"], rot).max() < 1.0
@@ -76,7 +79,7 @@ def test_known_camera_is_recovered(face: FaceAssets) -> None:
 
 def test_long_run_of_failed_fits_gives_a_valid_shard(face: FaceAssets, tmp_path: Path) -> None:
     arrays, rot, _ = _measurements(face, scramble=True)
-    fitted = fit_and_smooth(arrays, (SIZE, SIZE), face, TrackConfig(), StageTimer())
+    fitted = fit_clip(arrays, (SIZE, SIZE), face, ClipFitConfig(), "demo")
     cols = fitted.columns
     assert not cols["fit_ok"][25:45].any() and cols["fit_ok"][:20].all() and cols["fit_ok"][50:].all()
     assert cols["low_confidence"][25:45].all()
@@ -98,7 +101,7 @@ def test_long_run_of_failed_fits_gives_a_valid_shard(face: FaceAssets, tmp_path:
 
 def test_invalid_shard_is_not_published(face: FaceAssets, tmp_path: Path) -> None:
     arrays, _, _ = _measurements(face, scramble=False)
-    fitted = fit_and_smooth(arrays, (SIZE, SIZE), face, TrackConfig(), StageTimer())
+    fitted = fit_clip(arrays, (SIZE, SIZE), face, ClipFitConfig(), "demo")
     fitted.columns["expression"][5] = np.nan  # a found frame without expression breaks the contract
     md = {
         "clip_id": "bad", "hdtf3d_version": "test", "source": {"path": "x", "sha256": "0" * 64}, "fps": 25.0,
@@ -112,3 +115,32 @@ def test_invalid_shard_is_not_published(face: FaceAssets, tmp_path: Path) -> Non
             tmp_path, "bad", None, lambda p: write_clip_shard(p, "bad", arrays, fitted, (SIZE, SIZE), md)
         )
     assert not (tmp_path / "frames" / "bad.parquet").exists() and not list(tmp_path.glob(".incoming*"))
+
+
+def test_encoder_path_recovers_the_camera_and_keeps_the_encoder_values(face: FaceAssets) -> None:
+    """Landmark fit off (the paper's pipeline): expression and jaw are the encoders' (here zero, so
+    their smoothed values are zero), eye poses zero, the camera still recovered."""
+    from dataclasses import replace
+
+    arrays, rot, _ = _measurements(face, scramble=False)
+    cfg = ClipFitConfig()
+    off = replace(cfg, landmark_fit=replace(cfg.landmark_fit, enabled=False))
+    fitted = fit_clip(arrays, (SIZE, SIZE), face, off, "demo")
+    assert fitted.fit_info["expression_source"] == "encoder"
+    assert np.array_equal(fitted.expression, np.zeros((N, 50))) and np.array_equal(
+        fitted.pose_eye_left, np.zeros((N, 3))
+    )
+    assert _angle_deg(fitted.cam_rotation, rot).max() < 1.0
+    assert fitted.null_columns == ()
+
+
+def test_encoders_not_run_need_the_landmark_fit(face: FaceAssets) -> None:
+    from dataclasses import replace
+
+    arrays, _, _ = _measurements(face, scramble=False)
+    cfg = ClipFitConfig()
+    off = replace(cfg, landmark_fit=replace(cfg.landmark_fit, enabled=False))
+    with pytest.raises(ValueError, match="landmark fit must be on"):
+        fit_clip(arrays, (SIZE, SIZE), face, off, "none")
+    fitted = fit_clip(arrays, (SIZE, SIZE), face, cfg, "none")
+    assert "expression_encoder" in fitted.null_columns and fitted.identity["albedo"] is None

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from hdtf3d import stage_timer
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
-from pipelines import stage_hook
 
 FPS = 25.0
 
@@ -108,7 +108,7 @@ def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: An
     if words[0] == "crash":
         os.kill(os.getpid(), signal.SIGKILL)
     if words[0] == "segv":
-        stage_hook.enter("decode")  # as the real tracker's StageTimer does
+        stage_timer.enter("decode")  # as the real tracker's StageTimer does
         ctypes.string_at(0)
     if words[0] == "crash-once":
         marker = Path(words[1])

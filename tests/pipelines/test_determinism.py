@@ -168,9 +168,9 @@ def test_other_reduction_order_within_tolerance(
     stays within the cross-ISA tolerance of the 1-thread run."""
     import contextlib
 
-    import pipelines.clip_fit as clip_fit
+    import hdtf3d.fitting.clip_stage as clip_stage
 
-    monkeypatch.setattr(clip_fit.threads, "single_thread_blas", contextlib.nullcontext)
+    monkeypatch.setattr(clip_stage.threads, "single_thread_blas", contextlib.nullcontext)
     monkeypatch.setattr(threads, "map_ordered", lambda fn, items, workers=None: [fn(x) for x in items])
     before = threads.current()
     try:

@@ -10,10 +10,10 @@ import pytest
 from click.testing import CliRunner
 
 from hdtf3d.cli import main
+from hdtf3d.fitting.clip_tail import ENCODER_COLUMNS, JITTER_ENCODER, JITTER_FIT
 from hdtf3d.shards.layout import shard_paths
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_dir
-from pipelines.clip_fit import ENCODER_COLUMNS, JITTER_ENCODER, JITTER_FIT
 
 
 def _track(out: Path, *extra: str) -> dict:

@@ -1,0 +1,154 @@
+"""Audio-video offset (hdtf3d.quality.av_offset): known lags recovered on synthetic speech, shifts found on
+real clips (skipped without the shared media), and what is not measured is None with a reason."""
+
+from __future__ import annotations
+
+import wave
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdtf3d.quality.av_offset import (
+    INNER_LIP,
+    NATURAL_LEAD_S,
+    AvOffsetConfig,
+    estimate_av_offset,
+    mouth_opening,
+    shift_audio,
+)
+
+SR = 16000
+
+
+def _synthetic_clip(lag_frames: int, n: int = 250, fps: float = 25.0, seed: int = 0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A 'speaker' whose voice is noise modulated by a syllable envelope and whose inner lips open with
+    that envelope, ``lag_frames`` frames BEFORE the sound (the audio late by that lag).
+
+    Returns (landmarks (n, 478, 2), face_found (n,), samples (S,), timestamps (n,))."""
+    rng = np.random.default_rng(seed)
+    # syllables: random bursts of 3-8 frames, pauses of 2-10 frames
+    env = np.zeros(n + 40)
+    t = 0
+    while t < len(env):
+        length = int(rng.integers(3, 9))
+        burst = np.hanning(length + 2)[1:-1] * rng.uniform(0.5, 1.0)
+        env[t:t + length] = burst[: len(env[t:t + length])]
+        t += length + int(rng.integers(2, 11))
+    lips = env[20:20 + n]  # opening at frame i follows the envelope at i
+    sound_env = np.repeat(env[20 - lag_frames:20 - lag_frames + n], SR // int(fps))  # sound lags the lips
+    noise = rng.standard_normal(sound_env.size + 64)
+    band = np.convolve(noise, np.hanning(64) / 32, "valid")[: sound_env.size]
+    samples = 0.3 * sound_env * band + 1e-3 * rng.standard_normal(sound_env.size)
+    lm = np.tile(rng.uniform(100, 400, (1, 478, 2)), (n, 1, 1))
+    lm[:, 234], lm[:, 454] = (150.0, 250.0), (350.0, 250.0)  # face width 200 px
+    lm[:, INNER_LIP[0]] = (250.0, 300.0)
+    lm[:, INNER_LIP[1], 0] = 250.0
+    lm[:, INNER_LIP[1], 1] = 300.0 + 30.0 * lips + rng.normal(0, 0.3, n)
+    return lm, np.ones(n, bool), samples, np.arange(n) / fps
+
+
+@pytest.mark.parametrize("lag", [-6, -3, 0, 2, 5, 9])
+def test_known_lag_is_recovered_within_half_a_frame(lag: int) -> None:
+    lm, ff, samples, ts = _synthetic_clip(lag, seed=lag + 10)
+    est = estimate_av_offset(lm, ff, samples, SR, ts, 25.0)
+    assert est.reason is None and est.raw_lag_frames is not None and est.offset_frames is not None
+    assert abs(est.raw_lag_frames - lag) <= 0.5, est
+    assert est.offset_frames == pytest.approx(est.raw_lag_frames - NATURAL_LEAD_S * 25.0)
+    assert est.confidence is not None and est.confidence > 0.1
+
+
+def test_shifting_the_audio_moves_the_estimate_by_the_shift() -> None:
+    lm, ff, samples, ts = _synthetic_clip(1, seed=3)
+    base = estimate_av_offset(lm, ff, samples, SR, ts, 25.0).raw_lag_frames
+    for shift in (-6, -3, 3, 6):
+        moved = estimate_av_offset(lm, ff, shift_audio(samples, SR, shift / 25.0), SR, ts, 25.0)
+        assert base is not None and moved.raw_lag_frames is not None
+        assert abs(moved.raw_lag_frames - base - shift) <= 1.0, (shift, moved)
+
+
+def test_missing_faces_are_left_out_not_invented() -> None:
+    lm, ff, samples, ts = _synthetic_clip(2, seed=5)
+    lm[40:60] = np.nan
+    ff[40:60] = False
+    est = estimate_av_offset(lm, ff, samples, SR, ts, 25.0)
+    assert est.raw_lag_frames is not None and abs(est.raw_lag_frames - 2) <= 0.5
+
+
+@pytest.mark.parametrize(("change", "reason"), [
+    ("silent", "no sound"),
+    ("short", "usable frames"),
+    ("still", "do not move"),
+    ("noface", "usable frames"),
+])
+def test_what_cannot_be_measured_is_none_with_the_reason(change: str, reason: str) -> None:
+    lm, ff, samples, ts = _synthetic_clip(0, seed=7)
+    if change == "silent":
+        samples = np.zeros_like(samples)
+    elif change == "short":
+        lm, ff, ts = lm[:70], ff[:70], ts[:70]
+    elif change == "still":
+        lm[:, INNER_LIP[1], 1] = 310.0
+    else:
+        ff[:] = False
+    est = estimate_av_offset(lm, ff, samples, SR, ts, 25.0)
+    assert est.offset_frames is None and est.raw_lag_frames is None and est.confidence is None
+    assert est.reason is not None and reason in est.reason
+    assert est.to_json()["offset_frames"] is None and est.to_json()["reason"] == est.reason
+
+
+def test_unrelated_sound_gives_a_low_confidence() -> None:
+    lm, ff, _, ts = _synthetic_clip(0, seed=11)
+    _, _, other, _ = _synthetic_clip(0, seed=12)  # another 'speaker's voice
+    est = estimate_av_offset(lm, ff, other, SR, ts, 25.0)
+    matched = estimate_av_offset(*_synthetic_clip(0, seed=11)[:3], SR, ts, 25.0)
+    assert matched.confidence is not None
+    assert est.confidence is None or est.confidence < matched.confidence
+
+
+def test_shift_audio_keeps_length_and_moves_samples() -> None:
+    x = np.arange(10, dtype=np.float64)
+    assert shift_audio(x, 10, 0.3).tolist() == [0, 0, 0, 0, 1, 2, 3, 4, 5, 6]
+    assert shift_audio(x, 10, -0.2).tolist() == [2, 3, 4, 5, 6, 7, 8, 9, 0, 0]
+    assert shift_audio(x, 10, 5.0).tolist() == [0] * 10
+
+
+def test_mouth_opening_is_relative_to_face_width() -> None:
+    lm = np.zeros((2, 478, 2))
+    lm[:, 234, 0], lm[:, 454, 0] = 0.0, 100.0
+    lm[:, INNER_LIP[1], 1] = (5.0, 10.0)
+    np.testing.assert_allclose(mouth_opening(lm), [0.05, 0.10])
+    assert np.isnan(mouth_opening(np.zeros((1, 478, 2)))[0])
+
+
+def _read_wav(path: Path) -> np.ndarray:
+    with wave.open(str(path)) as w:
+        return np.frombuffer(w.readframes(w.getnframes()), np.int16).astype(np.float64) / 32768.0
+
+
+@pytest.mark.slow
+def test_real_clip_shifts_are_found(tmp_path: Path) -> None:
+    """A real speaker (corpus clip with speech): -6/-3/+3/+6-frame shifts move the estimate by the shift
+    ±1 frame (the issue's measure; scripts/av_offset_sweep.py runs it over a whole folder)."""
+    from click.testing import CliRunner
+
+    from hdtf3d.cli import main
+    from hdtf3d.shards.reader import read_shard
+    from tests.conftest import shared_media
+
+    clip = shared_media("corpus/mimictalk_german_20s.mp4")
+    out = tmp_path / "ds"
+    res = CliRunner().invoke(main, ["track", str(clip), "-o", str(out), "--end", "10", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    shard = read_shard(out / "frames" / f"{clip.stem}.parquet")
+    samples = _read_wav(out / "audio" / f"{clip.stem}.wav")
+    args = (shard.array("landmarks_px"), shard.array("face_found"))
+    ts, fps = shard.array("timestamp_s"), float(shard.metadata["fps"])
+    config = AvOffsetConfig()
+    base = estimate_av_offset(*args, samples, SR, ts, fps, config)
+    assert base.raw_lag_frames is not None and abs(base.offset_frames or 0.0) <= 3.0, base
+    for shift in (-6, -3, 3, 6):
+        moved = estimate_av_offset(*args, shift_audio(samples, SR, shift / fps), SR, ts, fps, config)
+        assert moved.raw_lag_frames is not None
+        assert abs(moved.raw_lag_frames - base.raw_lag_frames - shift) <= 1.0, (shift, moved)

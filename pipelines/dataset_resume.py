@@ -19,7 +19,7 @@ from hdtf3d.errors import HDTF3DError
 from hdtf3d.shards.layout import ShardLayout
 
 if TYPE_CHECKING:
-    from pipelines.dataset import ClipJob
+    from pipelines.dataset_plan import ClipJob
 
 
 def published_entry(shard: Path, wav: Path | None, split: str | None, speaker: str) -> dict[str, Any]:

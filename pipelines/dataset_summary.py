@@ -6,7 +6,7 @@ import time
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from pipelines.dataset import DatasetPlan
+    from pipelines.dataset_plan import DatasetPlan
 
 
 class Summary:

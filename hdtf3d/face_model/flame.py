@@ -326,11 +326,3 @@ class FaceModel:
 
     __call__ = forward
 
-
-def __getattr__(name: str) -> Any:
-    """Lazy export of :class:`FaceModelTorch` so that numpy users never import torch."""
-    if name == "FaceModelTorch":
-        from hdtf3d.face_model.torch_model import FaceModelTorch
-
-        return FaceModelTorch
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

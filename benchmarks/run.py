@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import tempfile
@@ -19,7 +18,6 @@ import traceback
 from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
 
 from benchmarks import (
     dataset_scale,
@@ -40,6 +38,7 @@ from benchmarks.common import (
     render_markdown,
 )
 from benchmarks.workbench import Workbench
+from hdtf3d.json_values import json_ready
 
 FAMILIES: dict[str, Callable[[Workbench], FamilyResult]] = {
     "fitting": fitting.run,
@@ -92,17 +91,6 @@ def settings_from(args: argparse.Namespace) -> BenchSettings:
     return settings
 
 
-def finite_json(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (strict JSON has no NaN/inf)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: finite_json(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [finite_json(v) for v in value]
-    return value
-
-
 def run_families(names: list[str], bench: Workbench) -> list[FamilyResult]:
     """Run each family; a failure is recorded in its result and the others still run."""
     results = []
@@ -142,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     output = args.output or (None if settings.smoke else RESULTS_JSON)
     if output is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(finite_json(record), indent=2, default=str, allow_nan=False)
+        text = json.dumps(json_ready(record), indent=2, default=str, allow_nan=False)
         output.write_text(text + "\n")
         print(f"\nJSON: {output}")
     return 1 if any(r.error for r in results) else 0

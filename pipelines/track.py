@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
@@ -34,6 +33,7 @@ from hdtf3d.fitting.clip_measurements import MeasurementsBuilder
 from hdtf3d.fitting.clip_stage import ClipFitConfig, EncoderOutputs, fit_clip
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
 from hdtf3d.fitting.kalman import default_group_configs
+from hdtf3d.json_values import json_ready
 from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
 from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches, probe_video
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
@@ -115,17 +115,6 @@ class TrackResult:
         out["shard_path"] = str(self.shard_path)
         out["wav_path"] = str(self.wav_path) if self.wav_path else None
         return out
-
-
-def json_ready(value: Any) -> Any:
-    """``value`` with every non-finite float (a value not measured) replaced by None, recursively."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    return value
 
 
 def used_assets(config: TrackConfig, assets: AssetSet) -> AssetSet:
@@ -239,7 +228,9 @@ def track_clip(
         raise ValueError("with the encoders off the landmark fit must be on (nothing else gives psi)")
     assets = used_assets(config, assets)  # landmarks only: the encoder files are never looked up
     video = Path(spec.video)
-    check_clip_id(spec.clip_id, video, "rename the video or give the clip another id")
+    # the one clip-id check of a run (CLI and dataset alike): the file stem may need renaming
+    stem_hint = "rename the video or give it another id" if spec.clip_id == video.stem else ""
+    check_clip_id(spec.clip_id, video, stem_hint)
     enter("probe")  # stages before the timed ones, for the dataset run's crash records
     info = probe_video(video)
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders

@@ -213,7 +213,6 @@ def track_command(
     no_progress: bool,
 ) -> None:
     from hdtf3d import threads as thread_budget
-    from hdtf3d.clip_ids import check_clip_id
     from hdtf3d.encoders.choice import demo_closing_line
     from hdtf3d.media.decode import probe_video
     from hdtf3d.shards.card import write_card
@@ -223,10 +222,8 @@ def track_command(
 
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
-    if clip_id is not None:  # --clip-id '' is an empty clip id (exit 2), not "use the file stem"
-        clip_id = check_clip_id(clip_id, video, "")
-    else:
-        clip_id = check_clip_id(video.stem, video, "pass --clip-id")
+    if clip_id is None:  # --clip-id '' is an empty clip id (exit 2, checked by track_clip), not the stem
+        clip_id = video.stem
     info = probe_video(video)  # bad input fails here, before anything else is said or loaded
     run = run_config(TrackConfig(batch_size=batch_size), expression_fit, encoders, assets_dir, device,
                      precision)

@@ -229,12 +229,13 @@ def test_cli_evaluate_and_animate(shard_dir: Path, trained_run: Path, face_asset
     assert {"LDE", "LVE", "EDE", "EVE", "LDE_mm"} <= set(metrics["model"]) and metrics["face_model"]
     out = tmp_path / "cli_anim.parquet"
     r = CliRunner().invoke(main, ["animate", str(_wav(shard_dir, "spkA_002")), "--checkpoint", ckpt,
-                                  "--style", "0", "--reference", str(_pq(shard_dir, "spkA_000")),
+                                  "--style", "neutral", "--reference", str(_pq(shard_dir, "spkA_000")),
                                   "--camera-from", str(_pq(shard_dir, "spkA_001")), "-o", str(out),
                                   "--assets", str(demo), "--json"])
     assert r.exit_code == 0, r.output
     assert json.loads(r.output)["frames"] == round(_duration(_wav(shard_dir, "spkA_002")) * 25)
     assert validate_shard(out) == []
     assert read_shard(out).metadata["demo_assets"] is True
+    assert read_shard(out).metadata["source"]["style_speaker"] == "neutral"
     r = CliRunner().invoke(main, ["evaluate", ckpt, str(shard_dir), "--assets", str(demo), "--style", "9"])
     assert r.exit_code == 6 and "style 9" in r.output

@@ -12,40 +12,36 @@ whole sequence.
 
 from __future__ import annotations
 
-import functools
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import hdtf3d
-from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.checksums import sha256_file
 from hdtf3d.clip_ids import check_clip_id
 from hdtf3d.encoders.choice import ENCODER_ASSETS, demo_warning
-from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig, PrecisionPlan, plan_precision
-from hdtf3d.errors import MediaError, NoFaceError
-from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
-from hdtf3d.fitting.clip_measurements import MeasurementsBuilder
-from hdtf3d.fitting.clip_stage import ClipFitConfig, EncoderOutputs, fit_clip
+from hdtf3d.encoders.runtime import EncoderConfig, PrecisionPlan, plan_precision
+from hdtf3d.fitting.clip_stage import ClipFitConfig, fit_clip
+from hdtf3d.fitting.clip_tail import FittedClip
 from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
 from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.json_values import json_ready
 from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
-from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches, probe_video
-from hdtf3d.perception.crop import CropConfig, make_encoder_crops
-from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.media.decode import DecodeStats, VideoInfo, probe_video
+from hdtf3d.perception.crop import CropConfig
+from hdtf3d.perception.tracker import PerceptionConfig
 from hdtf3d.shards.config_hash import config_hash_of
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.stage_timer import StageTimer, enter
-from hdtf3d.types import EncoderCrops, FaceTrack, FrameBatch
 from pipelines.shard_out import write_clip_shard
+from pipelines.track_frames import FrameLoopConfig, MeasuredFrames, ProgressFn, loaded_models, measure_frames
 
 
 @dataclass(frozen=True)
@@ -155,55 +151,6 @@ def config_hash(config: TrackConfig, assets: AssetSet) -> str:
     return config_hash_of(hashed, shas, load_schema().version, hdtf3d.__version__)
 
 
-ProgressFn = Callable[[int], None]
-
-
-@dataclass(frozen=True)
-class LoadedModels:
-    """Every model one clip needs, loaded once per process and reused across clips."""
-
-    perception: PerceptionModels
-    encoders: EmocaEncoders | None  #: None in landmarks-only mode (TrackConfig.encoders False)
-    face: FaceAssets
-
-
-@functools.lru_cache(maxsize=2)
-def _load_models(paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, threads: int) -> LoadedModels:
-    """Perception gets the producer's share of ``threads``, the encoders the consumer's (overlap)."""
-    p = dict(paths)
-    split = thread_budget.split_for_overlap(thread_budget.ThreadBudget(intra_op=threads))
-    if encoder.threads is None:
-        encoder = replace(encoder, threads=split.consumer)
-    encoders = None
-    if "encoder_coarse" in p:
-        encoders = EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder)
-    return LoadedModels(
-        perception=PerceptionModels.from_paths(p, split.producer),
-        encoders=encoders,
-        face=load_face_assets(p["face_model"], p["mediapipe_embedding"]),
-    )
-
-
-_MODEL_ASSETS = (
-    "face_detector_full",
-    "face_detector_short",
-    "face_mesh",
-    "iris",
-    "encoder_coarse",
-    "encoder_expression",
-    "face_model",
-    "mediapipe_embedding",
-)
-
-
-def loaded_models(assets: AssetSet, config: TrackConfig) -> LoadedModels:
-    """The models of ``assets``, cached per process by file paths, encoder config and thread budget
-    (without the encoders when ``config.encoders`` is False: their files are not even looked up)."""
-    ids = tuple(k for k in _MODEL_ASSETS if config.encoders or k not in ENCODER_ASSETS)
-    paths = tuple((k, assets.path(k)) for k in ids)
-    return _load_models(paths, config.encoder, thread_budget.current().intra_op)
-
-
 def track_clip(
     spec: ClipSpec,
     out_dir: Path,
@@ -236,53 +183,14 @@ def track_clip(
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
     chash = config_hash(config, assets)
     enter("load")
-    models = loaded_models(assets, config)
-    tracker = FaceTracker(models.perception, config.perception)  # fresh tracking state per clip
-    meas = MeasurementsBuilder()
+    models = loaded_models(assets, config.encoders, config.encoder)
     timer = StageTimer()
-    truncated: str | None = None
-    decode_stats = DecodeStats()
-    ahead = StageTimer()  # the producer thread's own timer (merged below)
-
-    def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops | None]]:
-        batches = iter_frame_batches(video, config.batch_size, spec.start_s, spec.end_s, stats=decode_stats)
-        while True:
-            with ahead("decode"):
-                batch = next(batches, None)
-            if batch is None:
-                return
-            with ahead("perception"):
-                track = tracker.run(batch)
-            crops = None
-            if models.encoders is not None:
-                with ahead("crop"):
-                    crops = make_encoder_crops(batch, track, config.crop)
-            yield batch, track, crops
-
-    try:  # decode + perception of batch k+1 run in a second thread while batch k is encoded
-        for batch, track, crops in thread_budget.prefetch(perceived(), depth=1):
-            codes = None
-            if models.encoders is not None and crops is not None:
-                with timer("encode"):
-                    codes = models.encoders.run(crops)
-            meas.append(batch, track, crops, codes)
-            if progress is not None:
-                progress(len(batch))
-    except TruncatedMediaError as err:
-        truncated = str(err)
-    for stage, seconds in ahead.seconds.items():
-        timer.seconds[stage] = timer.seconds.get(stage, 0.0) + seconds
-    if meas.num_frames == 0:
-        raise MediaError(video, f"no frames decoded in the requested interval ({truncated or 'empty'})")
-    clip = meas.finish()
-    if int(clip.face_found.sum()) < config.min_face_frames:
-        raise NoFaceError(video, f"no face tracked in any of {meas.num_frames} frames")
+    loop = FrameLoopConfig(config.batch_size, config.perception, config.crop, config.min_face_frames)
+    frames = measure_frames(video, spec.start_s, spec.end_s, loop, models, timer, progress)
+    clip, truncated, decode_stats = frames.clip, frames.truncated, frames.decode_stats
     timer.on_stage = on_stage  # the stages after the frame loop are named to the caller
 
-    outputs: EncoderOutputs = "none"
-    if models.encoders is not None:
-        outputs = "demo" if models.encoders.is_demo else "real"
-    fitted = fit_clip(clip, (info.width, info.height), models.face, config.clip_fit(), outputs, timer)
+    fitted = fit_clip(clip, (info.width, info.height), models.face, config.clip_fit(), models.outputs, timer)
 
     with timer("audio"):
         audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
@@ -292,6 +200,54 @@ def track_clip(
         audio, audio_fit = fit_to_duration(audio, frames_s)
     wav_path = layout.wav(spec.clip_id) if audio is not None else None
     problems = _input_problems(truncated, decode_stats, audio, audio_fit)
+    metadata = _metadata(spec, video, info, frames, audio, audio_fit, wav_path, assets, config, chash,
+                         models.encoders.plan.describe() if models.encoders is not None else None, fitted)
+    shard_path = layout.shard(spec.clip_id)
+    with timer("write"):
+        wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
+        publish_clip(out_dir, spec.clip_id, wav, lambda path: write_clip_shard(
+            path, spec.clip_id, clip, fitted, (info.width, info.height), metadata
+        ), after=on_published)  # fmt: skip
+
+    wall = time.perf_counter() - t0
+    return TrackResult(
+        clip_id=spec.clip_id,
+        shard_path=shard_path,
+        wav_path=wav_path,
+        num_frames=clip.num_frames,
+        face_ratio=float(clip.face_found.mean()),
+        residual_median_px=fitted.stats["residual_median_px"],
+        residual_p95_px=fitted.stats["residual_p95_px"],
+        jitter_raw=fitted.stats["jitter_raw"],
+        jitter_smoothed=fitted.stats["jitter_smoothed"],
+        jitter_source=fitted.stats["jitter_source"],
+        wall_s=wall,
+        fps=clip.num_frames / wall if wall > 0 else float("nan"),
+        demo_assets=bool(assets.any_demo),
+        config_hash=chash,
+        duration_s=frames_s,
+        truncated="; ".join(problems) or None,
+        warnings=[f"{video}: warning: {p}" for p in problems],
+        encoder_runtime=models.encoders.plan.label if models.encoders is not None else "off (landmarks only)",
+        stage_seconds=dict(timer.seconds),
+    )
+
+
+def _metadata(
+    spec: ClipSpec,
+    video: Path,
+    info: VideoInfo,
+    frames: MeasuredFrames,
+    audio: Audio | None,
+    audio_fit: dict[str, int],
+    wav_path: Path | None,
+    assets: AssetSet,
+    config: TrackConfig,
+    chash: str,
+    encoder_runtime: dict[str, Any] | None,
+    fitted: FittedClip,
+) -> dict[str, Any]:
+    """The shard footer's ``hdtf3d`` metadata (schemas/frame.v2.json ``file_metadata``)."""
     metadata = {
         "clip_id": spec.clip_id,
         "hdtf3d_version": hdtf3d.__version__,
@@ -303,9 +259,9 @@ def track_clip(
             "end_s": spec.end_s,
             "codec": info.codec,
             "rotation_deg": info.rotation_deg,
-            **({"truncated": truncated} if truncated else {}),
+            **({"truncated": frames.truncated} if frames.truncated else {}),
             "decode": {
-                "skipped_video_packets": decode_stats.skipped_packets,
+                "skipped_video_packets": frames.decode_stats.skipped_packets,
                 "skipped_audio_packets": audio.skipped_packets if audio is not None else 0,
             },
             **spec.extra,
@@ -313,12 +269,12 @@ def track_clip(
         "fps": float(info.fps),
         "width": int(info.width),
         "height": int(info.height),
-        "num_frames": meas.num_frames,
+        "num_frames": frames.clip.num_frames,
         "assets": assets.describe(),
         "demo_assets": bool(assets.any_demo),
         "config_hash": chash,
         "config": json.loads(json.dumps(asdict(resolved_config(config, assets)), default=str)),
-        "encoder_runtime": models.encoders.plan.describe() if models.encoders is not None else None,
+        "encoder_runtime": encoder_runtime,
         "identity": fitted.identity,
         "expression_fit": fitted.fit_info,
         "encoders": "on" if config.encoders else "off",
@@ -333,35 +289,7 @@ def track_clip(
     }
     if assets.any_demo:
         metadata["demo_warning"] = demo_warning(config.encoders)
-    shard_path = layout.shard(spec.clip_id)
-    with timer("write"):
-        wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
-        publish_clip(out_dir, spec.clip_id, wav, lambda path: write_clip_shard(
-            path, spec.clip_id, clip, fitted, (info.width, info.height), metadata
-        ), after=on_published)  # fmt: skip
-
-    wall = time.perf_counter() - t0
-    return TrackResult(
-        clip_id=spec.clip_id,
-        shard_path=shard_path,
-        wav_path=wav_path,
-        num_frames=meas.num_frames,
-        face_ratio=float(clip.face_found.mean()),
-        residual_median_px=fitted.stats["residual_median_px"],
-        residual_p95_px=fitted.stats["residual_p95_px"],
-        jitter_raw=fitted.stats["jitter_raw"],
-        jitter_smoothed=fitted.stats["jitter_smoothed"],
-        jitter_source=fitted.stats["jitter_source"],
-        wall_s=wall,
-        fps=meas.num_frames / wall if wall > 0 else float("nan"),
-        demo_assets=bool(assets.any_demo),
-        config_hash=chash,
-        duration_s=frames_s,
-        truncated="; ".join(problems) or None,
-        warnings=[f"{video}: warning: {p}" for p in problems],
-        encoder_runtime=models.encoders.plan.label if models.encoders is not None else "off (landmarks only)",
-        stage_seconds=dict(timer.seconds),
-    )
+    return metadata
 
 
 def _input_problems(truncated: str | None, stats: DecodeStats, audio: Audio | None,

@@ -45,7 +45,7 @@ def test_track_summary_names_the_jitter_source() -> None:
 
 @pytest.mark.slow
 def test_landmarks_only_loads_no_encoder_and_nulls_their_columns(tmp_path: Path, monkeypatch) -> None:
-    import pipelines.track as track_mod
+    import pipelines.track_frames as track_mod
     from tests.conftest import DEMO_CLIP
 
     def refuse(*_a: object, **_k: object) -> None:

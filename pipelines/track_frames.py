@@ -1,0 +1,155 @@
+"""The frame loop of one clip: the models it needs, decode -> detect -> landmarks -> crop -> encode.
+
+Decode + perception + crop of batch k+1 run in a second thread while the encoders work on batch k
+(``hdtf3d.threads.prefetch``, one batch ahead; the thread budget is split by
+``hdtf3d.threads.split_for_overlap``); results do not depend on the overlap. Only per-frame
+measurements are kept (:class:`hdtf3d.fitting.clip_measurements.ClipMeasurements`), never pixels.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from hdtf3d import threads as thread_budget
+from hdtf3d.assets.registry import AssetSet
+from hdtf3d.encoders.choice import ENCODER_ASSETS
+from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
+from hdtf3d.errors import MediaError, NoFaceError
+from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
+from hdtf3d.fitting.clip_measurements import ClipMeasurements, MeasurementsBuilder
+from hdtf3d.fitting.clip_stage import EncoderOutputs
+from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches
+from hdtf3d.perception.crop import CropConfig, make_encoder_crops
+from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.stage_timer import StageTimer
+from hdtf3d.types import EncoderCrops, FaceTrack, FrameBatch
+
+ProgressFn = Callable[[int], None]
+
+
+@dataclass(frozen=True)
+class LoadedModels:
+    """Every model one clip needs, loaded once per process and reused across clips."""
+
+    perception: PerceptionModels
+    encoders: EmocaEncoders | None  #: None in landmarks-only mode (TrackConfig.encoders False)
+    face: FaceAssets
+
+    @property
+    def outputs(self) -> EncoderOutputs:
+        """What the encoders' outputs will be: not run, demo weights or real ones."""
+        if self.encoders is None:
+            return "none"
+        return "demo" if self.encoders.is_demo else "real"
+
+
+@functools.lru_cache(maxsize=2)
+def _load_models(paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, threads: int) -> LoadedModels:
+    """Perception gets the producer's share of ``threads``, the encoders the consumer's (overlap)."""
+    p = dict(paths)
+    split = thread_budget.split_for_overlap(thread_budget.ThreadBudget(intra_op=threads))
+    if encoder.threads is None:
+        encoder = replace(encoder, threads=split.consumer)
+    encoders = None
+    if "encoder_coarse" in p:
+        encoders = EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder)
+    return LoadedModels(
+        perception=PerceptionModels.from_paths(p, split.producer),
+        encoders=encoders,
+        face=load_face_assets(p["face_model"], p["mediapipe_embedding"]),
+    )
+
+
+_MODEL_ASSETS = (
+    "face_detector_full",
+    "face_detector_short",
+    "face_mesh",
+    "iris",
+    "encoder_coarse",
+    "encoder_expression",
+    "face_model",
+    "mediapipe_embedding",
+)
+
+
+def loaded_models(assets: AssetSet, encoders: bool, encoder: EncoderConfig) -> LoadedModels:
+    """The models of ``assets``, cached per process by file paths, encoder config and thread budget
+    (without the encoders when ``encoders`` is False: their files are not even looked up)."""
+    ids = tuple(k for k in _MODEL_ASSETS if encoders or k not in ENCODER_ASSETS)
+    paths = tuple((k, assets.path(k)) for k in ids)
+    return _load_models(paths, encoder, thread_budget.current().intra_op)
+
+
+@dataclass(frozen=True)
+class FrameLoopConfig:
+    """The frame loop's part of ``TrackConfig`` (batch size, perception, crop, min_face_frames)."""
+
+    batch_size: int
+    perception: PerceptionConfig
+    crop: CropConfig
+    min_face_frames: int
+
+
+@dataclass(frozen=True)
+class MeasuredFrames:
+    """The clip's measurements; ``truncated`` why the source ended early (or None); decode counts."""
+
+    clip: ClipMeasurements
+    truncated: str | None
+    decode_stats: DecodeStats
+
+
+def measure_frames(
+    video: Path,
+    start_s: float | None,
+    end_s: float | None,
+    config: FrameLoopConfig,
+    models: LoadedModels,
+    timer: StageTimer,
+    progress: ProgressFn | None = None,
+) -> MeasuredFrames:
+    """Run the frame stages over ``[start_s, end_s)`` of ``video``; ``progress(n)`` after every batch.
+    Raises MediaError when no frame decodes, NoFaceError with fewer than ``min_face_frames`` faces."""
+    tracker = FaceTracker(models.perception, config.perception)  # fresh tracking state per clip
+    meas = MeasurementsBuilder()
+    truncated: str | None = None
+    decode_stats = DecodeStats()
+    ahead = StageTimer()  # the producer thread's own timer (merged below)
+
+    def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops | None]]:
+        batches = iter_frame_batches(video, config.batch_size, start_s, end_s, stats=decode_stats)
+        while True:
+            with ahead("decode"):
+                batch = next(batches, None)
+            if batch is None:
+                return
+            with ahead("perception"):
+                track = tracker.run(batch)
+            crops = None
+            if models.encoders is not None:
+                with ahead("crop"):
+                    crops = make_encoder_crops(batch, track, config.crop)
+            yield batch, track, crops
+
+    try:  # decode + perception of batch k+1 run in a second thread while batch k is encoded
+        for batch, track, crops in thread_budget.prefetch(perceived(), depth=1):
+            codes = None
+            if models.encoders is not None and crops is not None:
+                with timer("encode"):
+                    codes = models.encoders.run(crops)
+            meas.append(batch, track, crops, codes)
+            if progress is not None:
+                progress(len(batch))
+    except TruncatedMediaError as err:
+        truncated = str(err)
+    for stage, seconds in ahead.seconds.items():
+        timer.seconds[stage] = timer.seconds.get(stage, 0.0) + seconds
+    if meas.num_frames == 0:
+        raise MediaError(video, f"no frames decoded in the requested interval ({truncated or 'empty'})")
+    clip = meas.finish()
+    if int(clip.face_found.sum()) < config.min_face_frames:
+        raise NoFaceError(video, f"no face tracked in any of {clip.num_frames} frames")
+    return MeasuredFrames(clip, truncated, decode_stats)

@@ -23,7 +23,7 @@ def _fit(bench: Workbench, name: str, enabled: bool) -> tuple[Any, float, int]:
     meas.append(seen.frames, seen.track, seen.crops, bench.encoded(name).codes)
     face = load_face_assets(bench.assets.path("face_model"), bench.assets.path("mediapipe_embedding"))
     config = TrackConfig()
-    config = replace(config, landmark_fit=replace(config.landmark_fit, enabled=enabled))
+    config = replace(config, expression_fit=replace(config.expression_fit, enabled=enabled))
     clip = meas.finish()
     fitted, seconds = timed(fit_clip, clip, seen.image_size, face, config.clip_fit(), "demo", StageTimer())
     return fitted, seconds, seen.num_frames

@@ -21,7 +21,7 @@ def _config(precision: str) -> Any:
     from pipelines.track import TrackConfig
 
     config = TrackConfig()
-    return replace(config, encoder=replace(config.encoder, precision=precision))
+    return replace(config, encoder_session=replace(config.encoder_session, precision=precision))
 
 
 def run(bench: Workbench) -> FamilyResult:

@@ -27,11 +27,11 @@ from hdtf3d.encoders.choice import ENCODER_ASSETS, demo_warning
 from hdtf3d.encoders.runtime import EncoderConfig, PrecisionPlan, plan_precision
 from hdtf3d.fitting.clip_stage import ClipFitConfig, fit_clip
 from hdtf3d.fitting.clip_tail import FittedClip
-from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
+from hdtf3d.fitting.config import CameraConfig, ExpressionFitConfig, IdentityConfig, KalmanGroupConfig
 from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.json_values import json_ready
 from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
-from hdtf3d.media.decode import DecodeStats, VideoInfo, probe_video
+from hdtf3d.media.decode import DecodeConfig, DecodeStats, VideoInfo, probe_video
 from hdtf3d.perception.crop import CropConfig
 from hdtf3d.perception.tracker import PerceptionConfig
 from hdtf3d.shards.config_hash import config_hash_of
@@ -62,21 +62,25 @@ class TrackConfig:
     """Every stage's configuration; hashed into each shard so resume knows when a shard is stale."""
 
     batch_size: int = 32  #: frames per batch through perception and the encoders
+    decode: DecodeConfig = field(default_factory=DecodeConfig)  #: decoder threads, truncation tolerance
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     crop: CropConfig = field(default_factory=CropConfig)
-    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    encoder_session: EncoderConfig = field(default_factory=EncoderConfig)  #: device, precision, threads
     camera: CameraConfig = field(default_factory=CameraConfig)
+    identity: IdentityConfig = field(default_factory=IdentityConfig)  #: clip shape / albedo / light medians
     smoothing: dict[str, KalmanGroupConfig] = field(default_factory=default_group_configs)
-    landmark_fit: LandmarkFitConfig = field(default_factory=LandmarkFitConfig)  #: psi/jaw/eyes/shape fit
+    #: psi / jaw / eyes / clip shape fitted to the landmarks (CLI --expression-fit)
+    expression_fit: ExpressionFitConfig = field(default_factory=ExpressionFitConfig)
     min_face_frames: int = 1  #: fewer tracked frames than this -> NoFaceError (no shard is written)
     keep_expression_coarse: bool = True  #: also store E_c's expression (column expression_coarse)
     #: run the EMOCA encoders; False = landmarks-only: no encoder session is loaded, the encoder columns
-    #: are null and psi/jaw/eyes/shape come from the landmark fit alone (needs landmark_fit.enabled)
+    #: are null and psi/jaw/eyes/shape come from the landmark fit alone (needs expression_fit.enabled)
     encoders: bool = True
 
     def clip_fit(self) -> ClipFitConfig:
         """The whole-clip stage's part of this config."""
-        return ClipFitConfig(self.camera, self.smoothing, self.landmark_fit, self.perception.min_presence)
+        return ClipFitConfig(camera=self.camera, smoothing=self.smoothing, expression_fit=self.expression_fit,
+                             min_presence=self.perception.min_presence, identity=self.identity)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -127,7 +131,8 @@ def used_assets(config: TrackConfig, assets: AssetSet) -> AssetSet:
 
 def encoder_plan(config: TrackConfig, assets: AssetSet) -> PrecisionPlan:
     """The encoders' resolved precision/runtime for ``config`` (auto measures parity once, cached)."""
-    return plan_precision(config.encoder, assets.path("encoder_coarse"), assets.path("encoder_expression"))
+    coarse, expression = assets.path("encoder_coarse"), assets.path("encoder_expression")
+    return plan_precision(config.encoder_session, coarse, expression)
 
 
 def resolved_config(config: TrackConfig, assets: AssetSet) -> TrackConfig:
@@ -136,9 +141,9 @@ def resolved_config(config: TrackConfig, assets: AssetSet) -> TrackConfig:
     With the encoders off the encoder settings are recorded as the defaults with precision "off" (no
     encoder file is touched and encoder flags do not change the hash)."""
     if not config.encoders:
-        return replace(config, encoder=EncoderConfig(precision="off"))
+        return replace(config, encoder_session=EncoderConfig(precision="off"))
     precision = encoder_plan(config, assets).precision
-    return replace(config, encoder=replace(config.encoder, precision=precision))
+    return replace(config, encoder_session=replace(config.encoder_session, precision=precision))
 
 
 def config_hash(config: TrackConfig, assets: AssetSet) -> str:
@@ -171,7 +176,7 @@ def track_clip(
     SIGINT/SIGTERM cannot cut short (:func:`hdtf3d.shards.publish.publish_clip`).
     """
     t0 = time.perf_counter()
-    if not config.encoders and not config.landmark_fit.enabled:
+    if not config.encoders and not config.expression_fit.enabled:
         raise ValueError("with the encoders off the landmark fit must be on (nothing else gives psi)")
     assets = used_assets(config, assets)  # landmarks only: the encoder files are never looked up
     video = Path(spec.video)
@@ -183,9 +188,11 @@ def track_clip(
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
     chash = config_hash(config, assets)
     enter("load")
-    models = loaded_models(assets, config.encoders, config.encoder)
+    models = loaded_models(assets, config.encoders, config.encoder_session)
     timer = StageTimer()
-    loop = FrameLoopConfig(config.batch_size, config.perception, config.crop, config.min_face_frames)
+    loop = FrameLoopConfig(
+        config.batch_size, config.decode, config.perception, config.crop, config.min_face_frames
+    )
     frames = measure_frames(video, spec.start_s, spec.end_s, loop, models, timer, progress)
     clip, truncated, decode_stats = frames.clip, frames.truncated, frames.decode_stats
     timer.on_stage = on_stage  # the stages after the frame loop are named to the caller

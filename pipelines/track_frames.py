@@ -21,7 +21,7 @@ from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.fitting.clip_measurements import ClipMeasurements, MeasurementsBuilder
 from hdtf3d.fitting.clip_stage import EncoderOutputs
-from hdtf3d.media.decode import DecodeStats, TruncatedMediaError, iter_frame_batches
+from hdtf3d.media.decode import DecodeConfig, DecodeStats, TruncatedMediaError, iter_frame_batches
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
 from hdtf3d.stage_timer import StageTimer
@@ -85,9 +85,10 @@ def loaded_models(assets: AssetSet, encoders: bool, encoder: EncoderConfig) -> L
 
 @dataclass(frozen=True)
 class FrameLoopConfig:
-    """The frame loop's part of ``TrackConfig`` (batch size, perception, crop, min_face_frames)."""
+    """The frame loop's part of ``TrackConfig`` (batch size, decode, perception, crop, min_face_frames)."""
 
     batch_size: int
+    decode: DecodeConfig
     perception: PerceptionConfig
     crop: CropConfig
     min_face_frames: int
@@ -120,7 +121,9 @@ def measure_frames(
     ahead = StageTimer()  # the producer thread's own timer (merged below)
 
     def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops | None]]:
-        batches = iter_frame_batches(video, config.batch_size, start_s, end_s, stats=decode_stats)
+        batches = iter_frame_batches(
+            video, config.batch_size, start_s, end_s, config=config.decode, stats=decode_stats
+        )
         while True:
             with ahead("decode"):
                 batch = next(batches, None)

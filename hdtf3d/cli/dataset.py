@@ -118,7 +118,7 @@ def dataset(
     else:
         click.echo(format_summary(summary))
         if assets.any_demo:
-            closing = demo_closing_line(config.encoders, config.landmark_fit.enabled)
+            closing = demo_closing_line(config.encoders, config.expression_fit.enabled)
             click.secho(closing, fg="yellow", bold=True)
     sys.exit(EXIT_PROBLEMS if summary["clips"]["failed"] else EXIT_OK)
 

@@ -102,13 +102,13 @@ def run_config(config: TrackConfig, expression_fit: str, encoders: str, assets_d
         raise click.UsageError("--encoders off needs --expression-fit on (nothing else gives the expression)")
     resolved = resolve_assets(assets_dir)
     choice = choose_encoders(encoders, resolved, expression_fit == "on")
-    encoder = config.encoder
+    encoder = config.encoder_session
     if device is not None:
         encoder = dataclasses.replace(encoder, device=device)
     if precision is not None:
         encoder = dataclasses.replace(encoder, precision=precision)
-    fit = dataclasses.replace(config.landmark_fit, enabled=expression_fit == "on")
-    config = dataclasses.replace(config, encoder=encoder, landmark_fit=fit, encoders=choice.run)
+    fit = dataclasses.replace(config.expression_fit, enabled=expression_fit == "on")
+    config = dataclasses.replace(config, encoder_session=encoder, expression_fit=fit, encoders=choice.run)
     assets = used_assets(config, resolved)
     if assets.any_demo:
         click.secho(f"WARNING: {demo_warning(choice.run)}", err=True, fg="yellow", bold=True)
@@ -252,7 +252,7 @@ def track_command(
         for line in _summary_lines(result):
             click.echo(line)
         if assets.any_demo:
-            closing = demo_closing_line(config.encoders, config.landmark_fit.enabled)
+            closing = demo_closing_line(config.encoders, config.expression_fit.enabled)
             click.secho(closing, fg="yellow", bold=True)
 
 

@@ -1,4 +1,4 @@
-"""The landmark path of the whole-clip stage (``LandmarkFitConfig.enabled``): expression, jaw, eyes and
+"""The landmark path of the whole-clip stage (``ExpressionFitConfig.enabled``): expression, jaw, eyes and
 the clip shape fitted to the face model's landmarks (478 for the demo model, FLAME's 105 + none of the
 iris), then smoothed so that the stored camera and the stored geometry agree.
 
@@ -18,7 +18,7 @@ import numpy as np
 from hdtf3d.face_model.loaded import FaceAssets
 from hdtf3d.fitting.camera import CameraTrack, fit_camera
 from hdtf3d.fitting.clip_measurements import ClipMeasurements
-from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
+from hdtf3d.fitting.config import CameraConfig, ExpressionFitConfig, IdentityConfig, KalmanGroupConfig
 from hdtf3d.fitting.expression_fit import (
     ExpressionFit,
     FitData,
@@ -73,13 +73,13 @@ class LandmarkStage:
     info: dict[str, Any]
 
 
-def prior_mode(config: LandmarkFitConfig, encoders_informative: bool) -> str:
+def prior_mode(config: ExpressionFitConfig, encoders_informative: bool) -> str:
     """ "encoder" or "zero": what the priors pull towards (``config.prior_mean`` resolved)."""
     mode = config.prior_mean
     if mode == "auto":
         return "encoder" if encoders_informative else "zero"
     if mode == "encoder" and not encoders_informative:
-        raise ValueError("landmark_fit.prior_mean='encoder' needs encoder outputs (encoders are off)")
+        raise ValueError("expression_fit.prior_mean='encoder' needs encoder outputs (encoders are off)")
     return mode
 
 
@@ -101,11 +101,13 @@ def smooth(values: np.ndarray, valid: np.ndarray, cfg: KalmanGroupConfig, ts: np
     return rts_smooth(values, valid, cfg, timestamps_s=ts).mean
 
 
-def priors(meas: ClipMeasurements, mode: str, expression: np.ndarray, jaw: np.ndarray) -> Priors:
+def priors(
+    meas: ClipMeasurements, mode: str, expression: np.ndarray, jaw: np.ndarray, identity: IdentityConfig
+) -> Priors:
     """The priors of ``mode``; ``expression``/``jaw`` (N, D) are the smoothed encoder outputs."""
     n, n_expr, n_shape = meas.num_frames, meas.codes.expression.shape[1], meas.codes.shape.shape[1]
     if mode == "encoder":
-        beta0 = clip_identity(meas.codes.shape, meas.face_found)
+        beta0 = clip_identity(meas.codes.shape, meas.face_found, config=identity)
         return Priors(np.nan_to_num(expression), np.nan_to_num(jaw), beta0, mode)
     return Priors(np.zeros((n, n_expr)), np.zeros((n, 3)), np.zeros(n_shape), mode)
 
@@ -116,7 +118,7 @@ def landmark_stage(
     face: FaceAssets,
     camera: CameraConfig,
     smoothing: dict[str, KalmanGroupConfig],
-    lf: LandmarkFitConfig,
+    lf: ExpressionFitConfig,
     prior: Priors,
     seed_translation: np.ndarray,
     seed_focal: float,

@@ -2,7 +2,7 @@
 
 Two paths share one tail (:mod:`hdtf3d.fitting.clip_tail`):
 
-- :func:`encoder_path` (``LandmarkFitConfig.enabled`` False, the paper's pipeline): the encoders'
+- :func:`encoder_path` (``ExpressionFitConfig.enabled`` False, the paper's pipeline): the encoders'
   expression and jaw smoothed, the clip shape their median, a rigid camera fitted to the 2D landmarks
   with that geometry, then smoothed.
 - :func:`landmark_path` (default): expression, jaw, eyes and the clip shape fitted to the landmarks,
@@ -36,7 +36,7 @@ from hdtf3d.fitting.clip_landmark_path import (
 )
 from hdtf3d.fitting.clip_measurements import ClipMeasurements
 from hdtf3d.fitting.clip_tail import FittedClip, PathResult, finish_clip
-from hdtf3d.fitting.config import CameraConfig, KalmanGroupConfig, LandmarkFitConfig
+from hdtf3d.fitting.config import CameraConfig, ExpressionFitConfig, IdentityConfig, KalmanGroupConfig
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.kalman import SmoothResult, default_group_configs, rts_smooth, smooth_rotations
 from hdtf3d.fitting.projection import focal_from_fov, seed_from_weak_perspective
@@ -55,14 +55,16 @@ class ClipFitConfig:
     """The configs the whole-clip stage uses (each one part of ``TrackConfig``, hashed there).
 
     camera: the rigid camera fit; smoothing: RTS smoother per group (``default_group_configs``);
-    landmark_fit: the landmark fit (``enabled`` False: the encoder path); min_presence: landmark
-    confidence below which a tracked frame is ``low_confidence`` (the tracker's threshold, 0.5).
+    expression_fit: the landmark fit (``enabled`` False: the encoder path); min_presence: landmark
+    confidence below which a tracked frame is ``low_confidence`` (the tracker's threshold, 0.5);
+    identity: the clip shape / albedo / light medians (``hdtf3d.fitting.identity.clip_identity``).
     """
 
     camera: CameraConfig = field(default_factory=CameraConfig)
     smoothing: dict[str, KalmanGroupConfig] = field(default_factory=default_group_configs)
-    landmark_fit: LandmarkFitConfig = field(default_factory=LandmarkFitConfig)
+    expression_fit: ExpressionFitConfig = field(default_factory=ExpressionFitConfig)
     min_presence: float = 0.5
+    identity: IdentityConfig = field(default_factory=IdentityConfig)
 
 
 def fit_clip(
@@ -74,10 +76,10 @@ def fit_clip(
     timer: StageTimer | None = None,
 ) -> FittedClip:
     """Fit and smooth one clip (``image_size`` (width, height) px) on the path ``config`` selects."""
-    if encoder_outputs == "none" and not config.landmark_fit.enabled:
+    if encoder_outputs == "none" and not config.expression_fit.enabled:
         raise ValueError("with the encoders off the landmark fit must be on (nothing else gives psi)")
     timer = timer or StageTimer()
-    path = landmark_path if config.landmark_fit.enabled else encoder_path
+    path = landmark_path if config.expression_fit.enabled else encoder_path
     with threads.single_thread_blas():
         with timer("smooth"):
             ts, sm, found = meas.timestamp_s, config.smoothing, meas.face_found
@@ -87,7 +89,16 @@ def fit_clip(
             )
             expression_coarse = smooth(meas.codes.expression_coarse, found, sm["expression"], ts)
         result = path(meas, image_size, face, config, encoder_outputs, smoothed, timer)
-        return finish_clip(meas, result, expression_coarse, face, config.min_presence, encoder_outputs, timer)
+        return finish_clip(
+            meas,
+            result,
+            expression_coarse,
+            face,
+            config.min_presence,
+            config.identity,
+            encoder_outputs,
+            timer,
+        )
 
 
 def _seed(
@@ -117,9 +128,9 @@ def landmark_path(
     """Expression, jaw, eyes and shape fitted to the landmarks; the stored camera is the smoothed one
     and its residual is against the stored geometry."""
     seed, seed_focal = _seed(meas, image_size, config.camera)
-    mode = prior_mode(config.landmark_fit, encoder_outputs == "real")
-    prior = priors(meas, mode, smoothed[0].mean, smoothed[1].mean)
-    stage = landmark_stage(meas, image_size, face, config.camera, config.smoothing, config.landmark_fit,
+    mode = prior_mode(config.expression_fit, encoder_outputs == "real")
+    prior = priors(meas, mode, smoothed[0].mean, smoothed[1].mean, config.identity)
+    stage = landmark_stage(meas, image_size, face, config.camera, config.smoothing, config.expression_fit,
                            prior, seed, seed_focal, timer)  # fmt: skip
     st = stage.stored
     model_pts = model_points(stage.bases, st.shape, st.expression, st.pose_jaw, st.pose_eye_left,
@@ -156,7 +167,7 @@ def encoder_path(
     emb = face.embedding
     with timer("fit"):
         model = face.model(meas.codes.shape.shape[1], meas.codes.expression.shape[1])
-        shape = clip_identity(meas.codes.shape, found)
+        shape = clip_identity(meas.codes.shape, found, config=config.identity)
         model_pts = _model_landmarks(model, face.data.faces, emb, shape, np.nan_to_num(expression),
                                      np.nan_to_num(jaw))  # fmt: skip
         cam = fit_camera(

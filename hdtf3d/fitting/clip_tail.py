@@ -15,6 +15,7 @@ from hdtf3d.face_model.landmarks import LandmarkEmbedding
 from hdtf3d.face_model.loaded import FaceAssets
 from hdtf3d.fitting.camera import CameraTrack
 from hdtf3d.fitting.clip_measurements import ClipMeasurements
+from hdtf3d.fitting.config import IdentityConfig
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.lip_metrics import lip_residual_px, lip_signal
 from hdtf3d.fitting.projection import project_points, weak_perspective_full
@@ -120,6 +121,7 @@ def finish_clip(
     expression_coarse: np.ndarray,
     face: FaceAssets,
     min_presence: float,
+    identity: IdentityConfig,
     encoder_outputs: str,
     timer: StageTimer,
 ) -> FittedClip:
@@ -157,8 +159,9 @@ def finish_clip(
         focal_px=np.where(cam_rows, cam.focal_px, np.nan),
         principal_point_px=np.where(cam_rows[:, None], np.asarray(cam.principal_point, np.float64), np.nan),
         reprojection_px=np.where(found, cam.residual_px, np.nan), fit_ok=fit_ok, interpolated=interpolated,
-        low_confidence=low_conf, lip_residual_px=lip_px, identity=_identity(meas, path, encoders_ran),
-        stats=stats, fit_info=path.info, null_columns=() if encoders_ran else ENCODER_COLUMNS,
+        low_confidence=low_conf, lip_residual_px=lip_px,
+        identity=_identity(meas, path, encoders_ran, identity), stats=stats, fit_info=path.info,
+        null_columns=() if encoders_ran else ENCODER_COLUMNS,
     )  # fmt: skip
 
 
@@ -195,13 +198,19 @@ def _stats(
     }  # fmt: skip
 
 
-def _identity(meas: ClipMeasurements, path: PathResult, encoders_ran: bool) -> dict[str, Any]:
+def _identity(
+    meas: ClipMeasurements, path: PathResult, encoders_ran: bool, config: IdentityConfig
+) -> dict[str, Any]:
     """The shard metadata's ``identity``: clip shape, albedo and light (None without the encoders)."""
     found = meas.face_found
     return {
         "shape": [float(x) for x in path.shape],
-        "albedo": [float(x) for x in clip_identity(meas.codes.albedo, found)] if encoders_ran else None,
-        "light_sh": [float(x) for x in clip_identity(meas.codes.light_sh, found)] if encoders_ran else None,
+        "albedo": [float(x) for x in clip_identity(meas.codes.albedo, found, config=config)]
+        if encoders_ran
+        else None,
+        "light_sh": [float(x) for x in clip_identity(meas.codes.light_sh, found, config=config)]
+        if encoders_ran
+        else None,
         "method": f"shape: {path.shape_method}; albedo, light: median over frames with a tracked face; "
         "the trainer uses these clip values",
     }

@@ -92,7 +92,7 @@ class IdentityConfig:
 
 
 @dataclass(frozen=True)
-class LandmarkFitConfig:
+class ExpressionFitConfig:
     """Fit of expression, jaw, eye poses and clip shape to the 2D landmarks (hdtf3d.fitting.expression_fit).
 
     enabled: run the fit (default True). False reproduces the encoder-only pipeline exactly

@@ -1,6 +1,6 @@
 """Clip-level landmark fit: clip shape beta + per-frame expression, jaw, eye poses and camera.
 
-Alternates the batched per-frame LM of ``landmark_fit.refine_frames`` (beta fixed) with a
+Alternates the batched per-frame LM of ``landmark_lm.refine_frames`` (beta fixed) with a
 Gauss-Newton step on beta over ``shape_frames`` frames spread over the clip, in which each frame's
 unknowns are eliminated exactly (Schur complement of the joint normal equations), so the step
 accounts for what expression and camera would absorb. beta has a Tikhonov prior towards ``beta0``.
@@ -16,10 +16,10 @@ from scipy.spatial.transform import Rotation
 
 from hdtf3d import threads
 from hdtf3d.face_model import lbs
-from hdtf3d.fitting.config import LandmarkFitConfig
+from hdtf3d.fitting.config import ExpressionFitConfig
 from hdtf3d.fitting.landmark_basis import LandmarkBases, apply_shape, group_order, grouped_basis, permuted
-from hdtf3d.fitting.landmark_fit import frame_chunks, refine_frames
 from hdtf3d.fitting.landmark_jacobian import linearise, system
+from hdtf3d.fitting.landmark_lm import frame_chunks, refine_frames
 from hdtf3d.fitting.landmark_problem import (
     FrameState,
     Priors,
@@ -64,7 +64,7 @@ class FitData:
     jaw0: np.ndarray
     beta0: np.ndarray
 
-    def priors(self, idx: np.ndarray, config: LandmarkFitConfig) -> Priors:
+    def priors(self, idx: np.ndarray, config: ExpressionFitConfig) -> Priors:
         """The per-frame fit's priors of frames ``idx``."""
         return Priors(np.asarray(self.psi0[idx], np.float64), np.asarray(self.jaw0[idx], np.float64),
                       config.lam_expression, config.lam_jaw, config.lam_eyes)  # fmt: skip
@@ -142,7 +142,7 @@ def refit_local(
     data: FitData,
     rotation: np.ndarray,
     translation: np.ndarray,
-    config: LandmarkFitConfig,
+    config: ExpressionFitConfig,
 ) -> ExpressionFit:
     """Re-fit expression, jaw and eyes of the frames of ``fit.ok`` with the camera held at
     ``rotation`` / ``translation`` (N, 3) (e.g. the smoothed camera), from ``fit``'s values, shape
@@ -206,7 +206,7 @@ def fit_expression(
     valid: np.ndarray,
     rotation: np.ndarray,
     translation: np.ndarray,
-    config: LandmarkFitConfig,
+    config: ExpressionFitConfig,
 ) -> ExpressionFit:
     """Fit the clip to ``data``: valid (N,) frames to fit (a camera start is needed: finite
     ``rotation``/``translation`` (N, 3), schema convention)."""

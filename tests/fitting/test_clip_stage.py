@@ -124,7 +124,7 @@ def test_encoder_path_recovers_the_camera_and_keeps_the_encoder_values(face: Fac
 
     arrays, rot, _ = _measurements(face, scramble=False)
     cfg = ClipFitConfig()
-    off = replace(cfg, landmark_fit=replace(cfg.landmark_fit, enabled=False))
+    off = replace(cfg, expression_fit=replace(cfg.expression_fit, enabled=False))
     fitted = fit_clip(arrays, (SIZE, SIZE), face, off, "demo")
     assert fitted.fit_info["expression_source"] == "encoder"
     assert np.array_equal(fitted.expression, np.zeros((N, 50))) and np.array_equal(
@@ -139,7 +139,7 @@ def test_encoders_not_run_need_the_landmark_fit(face: FaceAssets) -> None:
 
     arrays, _, _ = _measurements(face, scramble=False)
     cfg = ClipFitConfig()
-    off = replace(cfg, landmark_fit=replace(cfg.landmark_fit, enabled=False))
+    off = replace(cfg, expression_fit=replace(cfg.expression_fit, enabled=False))
     with pytest.raises(ValueError, match="landmark fit must be on"):
         fit_clip(arrays, (SIZE, SIZE), face, off, "none")
     fitted = fit_clip(arrays, (SIZE, SIZE), face, cfg, "none")

@@ -29,7 +29,7 @@ from hdtf3d.fitting.landmark_basis import (
     landmarks,
     permuted,
 )
-from hdtf3d.fitting.landmark_fit import refine_frames
+from hdtf3d.fitting.landmark_lm import refine_frames
 from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import project_points
 from hdtf3d.types import FlameCodes

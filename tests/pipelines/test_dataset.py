@@ -263,9 +263,9 @@ def test_cli_fit_mode_options_reach_the_hashed_track_config(tmp_path: Path, monk
                                     "--precision", "fp32", *flags])  # fmt: skip
     assert res.exit_code == 0, res.output
     config = seen["config"]
-    assert config.encoders is encoders and config.landmark_fit.enabled is fit  # type: ignore[attr-defined]
+    assert config.encoders is encoders and config.expression_fit.enabled is fit  # type: ignore[attr-defined]
     assert ("encoder_coarse" in seen["assets"].entries) is encoders  # type: ignore[attr-defined]
-    default = track_mod.TrackConfig(encoder=track_mod.EncoderConfig(precision="fp32"))
+    default = track_mod.TrackConfig(encoder_session=track_mod.EncoderConfig(precision="fp32"))
     hashes_differ = track_mod.config_hash(config, seen["assets"]) != track_mod.config_hash(  # type: ignore[arg-type]
         default, resolve_assets())
     assert hashes_differ is not (encoders and fit)  # resume re-tracks when a mode changes

@@ -74,7 +74,7 @@ def test_expression_fit_off_is_the_encoder_pipeline(tmp_path: Path) -> None:
 
     md = _track(tmp_path / "enc", "--expression-fit", "off")
     assert md["expression_fit"]["expression_source"] == "encoder" and md["encoders"] == "on"
-    assert md["config"]["landmark_fit"]["enabled"] is False
+    assert md["config"]["expression_fit"]["enabled"] is False
     _assert_jitter_of(md["stats"], JITTER_ENCODER)
     shard = read_shard(shard_paths(tmp_path / "enc", DEMO_CLIP.stem)[0])
     found = shard.array("face_found")
@@ -120,7 +120,7 @@ def test_landmarks_only_needs_no_encoder_files(tmp_path: Path, monkeypatch) -> N
     monkeypatch.setattr(track_mod, "plan_precision", refuse)
     md = _track(tmp_path / "lm", "--encoders", "off")
     assert md["encoders"] == "off" and md["encoder_runtime"] is None
-    assert md["config"]["encoders"] is False and md["config"]["encoder"]["precision"] == "off"
+    assert md["config"]["encoders"] is False and md["config"]["encoder_session"]["precision"] == "off"
     assert not any(k.startswith("encoder_") for k in md["assets"])  # only what was used is recorded
     off_flags = _track(tmp_path / "lm2", "--encoders", "off", "--precision", "fp32")  # encoder flags: moot
     assert off_flags["config_hash"] == md["config_hash"]

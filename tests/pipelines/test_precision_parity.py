@@ -6,7 +6,7 @@ within 0.1 % of depth; ``STORED_TOLERANCES``) are asserted for
 
 - the default pipeline (landmark fit on): with demo weights ψ / jaw / camera come from the landmarks
   (zero-mean prior), so the encoders' precision barely reaches the stored values;
-- the paper pipeline (``landmark_fit.enabled=False``: ψ and jaw straight from E_e, smoothed), where
+- the paper pipeline (``expression_fit.enabled=False``: ψ and jaw straight from E_e, smoothed), where
   the bars are known to fail with the random demo weights (bf16's error is ~55 % of the demo encoders'
   tiny crop-to-crop spread, and the camera is fitted with that ψ and jaw): a strict xfail, so it turns
   into a failure the day it passes. The measured figures are in the README.
@@ -31,8 +31,8 @@ COLUMNS = ["expression", "pose_jaw", "cam_rotation", "cam_translation"]
 
 def _config(precision: str, landmark_fit: bool) -> TrackConfig:
     config = TrackConfig()
-    return replace(config, encoder=replace(config.encoder, precision=precision),
-                   landmark_fit=replace(config.landmark_fit, enabled=landmark_fit))  # fmt: skip
+    return replace(config, encoder_session=replace(config.encoder_session, precision=precision),
+                   expression_fit=replace(config.expression_fit, enabled=landmark_fit))  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_fast_precision_is_recorded_and_deterministic(runs: dict[str, Any]) -> N
     meta = read_shard(runs["fast"]).metadata
     assert meta["encoder_runtime"]["precision"] == runs["plan"].precision
     assert meta["encoder_runtime"]["requested"] == "auto"
-    assert meta["config"]["encoder"]["precision"] == runs["plan"].precision  # hashed as resolved
+    assert meta["config"]["encoder_session"]["precision"] == runs["plan"].precision  # hashed as resolved
     assert meta["encoder_runtime"]["parity"]["within_tolerance"] is True
     assert read_shard(runs["fp32"]).metadata["encoder_runtime"]["parity"] is None
     assert Path(runs["fast"]).read_bytes() == Path(runs["fast_again"]).read_bytes()

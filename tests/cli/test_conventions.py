@@ -76,7 +76,7 @@ def test_litert_delegate_line_stays_out_of_the_output() -> None:
         "    noise = b'INFO: Created TensorFlow Lite XNNPACK delegate for CPU.\\n'\n"
         "    os.write(2, noise + b'native: a real error\\n')\n"
     )
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=repo)
     assert result.returncode == 0, result.stderr
     assert "XNNPACK" not in result.stderr and "native: a real error" in result.stderr

@@ -11,8 +11,7 @@ from click.testing import CliRunner
 from hdtf3d.assets.registry import BUNDLED_DIR, ENV_VAR, resolve_assets
 from hdtf3d.cli import main
 from hdtf3d.errors import EXIT_ASSET
-
-from .helpers import make_assets_dir
+from tests.assets.helpers import make_assets_dir
 
 
 @pytest.fixture(autouse=True)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from hdtf3d.errors import HDTF3DError
-from pipelines.dataset import ClipSpec, DatasetPlan, choose_split, with_speakers
+from pipelines.dataset import DatasetPlan, choose_split, plan_dataset, with_speakers
 from pipelines.split import speakers_from_file, split_by_speaker_count
 
 
@@ -24,8 +24,12 @@ def test_speakers_file_parses_header_comments_and_requires_every_clip(tmp_path: 
 
 
 def test_speakers_file_overrides_the_clip_id_rule_and_drives_the_split(tmp_path: Path) -> None:
-    ids = ["pcavs_00015", "pcavs_00086", "vrt_2", "vrt_5", "skyreels_2", "skyreels_5"]
-    plan = DatasetPlan(jobs=[ClipSpec(c, Path(f"{c}.mp4"), speaker=c.rsplit("_", 1)[0]) for c in ids])
+    ids = ["pcavs_00015", "pcavs_00086", "skyreels_2", "skyreels_5", "vrt_2", "vrt_5"]
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    for c in ids:  # planning looks at names only
+        (videos / f"{c}.mp4").write_bytes(b"")
+    plan = plan_dataset([str(videos)])
     assert len({j.speaker for j in plan.jobs}) == 3  # the HDTF rule merges pcavs_*, vrt_*, skyreels_*
     f = tmp_path / "spk.csv"
     f.write_text("".join(f"{c},{c}\n" for c in ids))

@@ -3,7 +3,12 @@
 A run directory holds ``last.pt`` (model + optimiser + step + RNG state + configs + style speakers),
 ``metrics.jsonl`` (one JSON line per logged step) and ``config.json``. The batch of step ``s`` is a pure
 function of (seed, s) (see :func:`hdtf3d.train.dataset.step_indices`) and the torch RNG state is saved, so
-a resumed run continues exactly the loss curve of an uninterrupted one.
+a resumed run continues exactly the loss curve of an uninterrupted one (the style dropout draws are a
+function of (seed, s) too).
+
+The checkpoint also stores the training set's per-style mean psi/jaw and overall mean
+(:mod:`hdtf3d.train.offsets`): a ``target = "offset"`` network predicts psi/jaw minus its speaker's mean,
+and ``evaluate``'s still-mean baseline needs no train split.
 """
 
 from __future__ import annotations

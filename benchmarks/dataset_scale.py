@@ -81,9 +81,9 @@ def stub_task(payload: bytes, shared: bytes) -> dict[str, Any]:
 
 
 def _plan(n: int, video: Path) -> Any:
-    from pipelines.dataset import ClipJob, DatasetPlan
+    from pipelines.dataset import ClipSpec, DatasetPlan
 
-    return DatasetPlan([ClipJob(f"clip{i:06d}", video, speaker=f"spk{i % 300:03d}") for i in range(n)])
+    return DatasetPlan([ClipSpec(f"clip{i:06d}", video, speaker=f"spk{i % 300:03d}") for i in range(n)])
 
 
 def _split(plan: Any) -> Any:

@@ -34,7 +34,7 @@ def measure(bench: Workbench) -> EndToEnd:
 
     def go() -> EndToEnd:
         end = end_for_frames(DEMO_CLIP, bench.settings.frames)
-        spec = ClipSpec(DEMO_CLIP, "bench_demo", None, end)
+        spec = ClipSpec(video=DEMO_CLIP, clip_id="bench_demo", end_s=end)
         tracks, bases, encs = [], [], []
         for _ in range(max(1, bench.settings.e2e_repeats)):
             tracks.append(track_clip(spec, bench.tmp / "track", TrackConfig(), bench.assets))

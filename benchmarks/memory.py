@@ -160,7 +160,7 @@ def _child(argv: list[str]) -> None:
     from pipelines.track import ClipSpec, TrackConfig, track_clip
 
     video, out_dir, end_s = Path(argv[0]), Path(argv[1]), float(argv[2])
-    spec = ClipSpec(video, f"memory_{end_s:g}s", None, end_s)
+    spec = ClipSpec(video=video, clip_id=f"memory_{end_s:g}s", end_s=end_s)
     with RssSampler() as rss:
         result = track_clip(spec, out_dir, TrackConfig(), resolve_assets(), progress=rss.mark)
     mb = 1024.0 * 1024.0

@@ -29,7 +29,8 @@ def run(bench: Workbench) -> FamilyResult:
     from pipelines.track import ClipSpec, encoder_plan, track_clip
 
     res = FamilyResult("precision", "6. encoder precision: track --precision auto vs fp32 (512x512)")
-    spec = ClipSpec(DEMO_CLIP, "bench_precision", None, end_for_frames(DEMO_CLIP, bench.settings.frames))
+    end_s = end_for_frames(DEMO_CLIP, bench.settings.frames)
+    spec = ClipSpec(video=DEMO_CLIP, clip_id="bench_precision", end_s=end_s)
     runs: dict[str, list[Any]] = {p: [] for p in PRECISIONS}
     for _ in range(max(1, bench.settings.e2e_repeats)):
         for precision in PRECISIONS:

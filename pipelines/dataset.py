@@ -2,7 +2,7 @@
 
 Flow of ``hdtf3d dataset``::
 
-    INPUT... ─► expand_inputs ─► (HDTF annotations?) ─► ClipJob list ─► split ─► run_dataset
+    INPUT... ─► expand_inputs ─► (HDTF annotations?) ─► ClipSpec list ─► split ─► run_dataset
                                                                                    │
     parent: fold a killed run's journal into the manifest, skip clips whose entry  │
             still matches their files (sizes + footer), submit the rest ───────────┘
@@ -35,7 +35,7 @@ from typing import Any
 from hdtf3d import interrupts, stage_timer
 from hdtf3d.errors import AssetError, HDTF3DError, MediaError, NoFaceError, ShardError
 from hdtf3d.shards.manifest import speaker_of
-from pipelines.dataset_plan import ClipJob, DatasetPlan
+from pipelines.dataset_plan import ClipSpec, DatasetPlan
 from pipelines.hdtf import match_videos, parse_annotations
 from pipelines.inputs import expand_inputs
 from pipelines.split import (
@@ -84,7 +84,7 @@ def plan_dataset(inputs: Sequence[str | Path], hdtf_annotations: Path | None = N
             if path.stem in by_id:
                 raise HDTF3DError(path, f"clip id '{path.stem}' also used by {by_id[path.stem]}; rename one")
             by_id[path.stem] = path
-        jobs = [ClipJob(cid, p, speaker=speaker_of(cid)) for cid, p in sorted(by_id.items())]
+        jobs = [ClipSpec(cid, p, speaker=speaker_of(cid)) for cid, p in sorted(by_id.items())]
         return DatasetPlan(jobs=jobs)
     ann = parse_annotations(hdtf_annotations)
     match = match_videos(ann, files)
@@ -92,7 +92,7 @@ def plan_dataset(inputs: Sequence[str | Path], hdtf_annotations: Path | None = N
         given = f"{len(files)} files given"
         raise HDTF3DError(hdtf_annotations, f"no input file matches the annotations ({given})")
     jobs = [
-        ClipJob(c.clip_id, c.video, c.start_s, c.end_s, c.speaker, {"hdtf": c.metadata}) for c in match.clips
+        ClipSpec(c.clip_id, c.video, c.start_s, c.end_s, c.speaker, {"hdtf": c.metadata}) for c in match.clips
     ]
     return DatasetPlan(
         jobs=jobs,
@@ -161,7 +161,7 @@ def _one_line(text: str, limit: int = 500) -> str:
 
 
 def failure_row(
-    job: ClipJob, stage: str | None, error: str, message: str, signal: str | None = None, attempts: int = 1
+    job: ClipSpec, stage: str | None, error: str, message: str, signal: str | None = None, attempts: int = 1
 ) -> dict[str, Any]:
     """One ``_failures.jsonl`` row. ``signal``: the signal that killed the clip's process (crashes only);
     ``stage``: the pipeline stage it failed in (None: unknown, e.g. its node was lost)."""
@@ -232,7 +232,7 @@ class _DirLock:
 ProgressHook = Callable[[str, dict[str, Any]], None]
 
 
-def _crash_row(job: ClipJob, outcome: dict[str, Any]) -> dict[str, Any]:
+def _crash_row(job: ClipSpec, outcome: dict[str, Any]) -> dict[str, Any]:
     crash = outcome["crash"]
     return failure_row(job, crash.get("stage"), crash["error"], crash["message"], crash.get("signal"),
                        int(outcome.get("attempts", 1)))  # fmt: skip
@@ -240,12 +240,12 @@ def _crash_row(job: ClipJob, outcome: dict[str, Any]) -> dict[str, Any]:
 
 def _partition(
     plan: DatasetPlan, layout: Any, clips: dict[str, dict[str, Any]], chash: str, journal: Any
-) -> tuple[list[ClipJob], dict[str, dict[str, Any]]]:
+) -> tuple[list[ClipSpec], dict[str, dict[str, Any]]]:
     """(jobs to run, entries of clips already done). Done = recorded entry still matches (cheap check);
     a shard without such an entry is checked in full once and adopted into the journal when current."""
     from pipelines.dataset_resume import entry_is_current, published_entry, shard_is_current
 
-    todo: list[ClipJob] = []
+    todo: list[ClipSpec] = []
     done: dict[str, dict[str, Any]] = {}
     for job in plan.jobs:
         entry = clips.get(job.clip_id)

@@ -19,7 +19,7 @@ from hdtf3d.errors import HDTF3DError
 from hdtf3d.shards.layout import ShardLayout
 
 if TYPE_CHECKING:
-    from pipelines.dataset_plan import ClipJob
+    from pipelines.dataset_plan import ClipSpec
 
 
 def published_entry(shard: Path, wav: Path | None, split: str | None, speaker: str) -> dict[str, Any]:
@@ -32,7 +32,7 @@ def published_entry(shard: Path, wav: Path | None, split: str | None, speaker: s
     return entry
 
 
-def same_source(source: dict[str, Any], job: ClipJob) -> bool:
+def same_source(source: dict[str, Any], job: ClipSpec) -> bool:
     """The shard was made from this job's video (file name, size when recorded) and interval."""
     if Path(str(source.get("path", ""))).name != job.video.name:
         return False
@@ -51,7 +51,7 @@ def _footer(shard: Path) -> dict[str, Any] | None:
         return None
 
 
-def _footer_matches(meta: dict[str, Any] | None, chash: str, job: ClipJob) -> bool:
+def _footer_matches(meta: dict[str, Any] | None, chash: str, job: ClipSpec) -> bool:
     return (
         meta is not None
         and meta.get("clip_id") == job.clip_id
@@ -81,7 +81,7 @@ def _size(path: Path) -> int | None:
         return None
 
 
-def entry_is_current(layout: ShardLayout, entry: dict[str, Any], job: ClipJob, chash: str) -> bool | None:
+def entry_is_current(layout: ShardLayout, entry: dict[str, Any], job: ClipSpec, chash: str) -> bool | None:
     """True: the recorded clip is intact and current (sizes + footer). False: stale or damaged.
     None: the entry records no sizes (not written by a dataset run): check the shard in full instead."""
     if not isinstance(entry.get("parquet_bytes"), int):
@@ -102,7 +102,7 @@ def entry_is_current(layout: ShardLayout, entry: dict[str, Any], job: ClipJob, c
     return _footer_matches(_footer(shard), chash, job)
 
 
-def shard_is_current(shard: Path, chash: str, job: ClipJob | None = None) -> bool:
+def shard_is_current(shard: Path, chash: str, job: ClipSpec | None = None) -> bool:
     """Full check: a shard that validates, was made with config hash ``chash`` (and has its wav) and,
     given ``job``, from the job's source video and interval."""
     from hdtf3d.shards.layout import layout_of_shard, wav_for_shard

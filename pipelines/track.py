@@ -40,21 +40,9 @@ from hdtf3d.shards.manifest import frames_duration
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.stage_timer import StageTimer, enter
+from pipelines.dataset_plan import ClipSpec
 from pipelines.shard_out import write_clip_shard
 from pipelines.track_frames import FrameLoopConfig, MeasuredFrames, ProgressFn, loaded_models, measure_frames
-
-
-@dataclass(frozen=True)
-class ClipSpec:
-    """What to track: a video file, the clip's id, and an optional [start_s, end_s) interval."""
-
-    video: Path
-    clip_id: str
-    start_s: float | None = None
-    end_s: float | None = None
-    extra: dict[str, Any] = field(
-        default_factory=dict
-    )  #: caller metadata stored in the shard (e.g. HDTF crop)
 
 
 @dataclass(frozen=True)

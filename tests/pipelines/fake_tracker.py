@@ -15,7 +15,7 @@ import hashlib
 import os
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,17 +26,9 @@ from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
+from pipelines.dataset_plan import ClipSpec
 
 FPS = 25.0
-
-
-@dataclass(frozen=True)
-class ClipSpec:
-    video: Path
-    clip_id: str
-    start_s: float | None = None
-    end_s: float | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

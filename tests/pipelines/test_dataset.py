@@ -223,17 +223,17 @@ def test_rerun_without_split_options_keeps_the_recorded_split(tmp_path: Path) ->
 
 
 def test_changed_interval_or_replaced_video_is_recomputed(tmp_path: Path) -> None:
-    from pipelines.dataset import ClipJob
+    from pipelines.dataset import ClipSpec
     from pipelines.dataset_resume import shard_is_current
 
     videos, out = _videos(tmp_path / "v", {"s1_000.mp4": "ok 5"}), tmp_path / "out"
     _run(videos, out, workers=1)
     shard = out / "frames" / "s1_000.parquet"
     chash = read_shard(shard).metadata["config_hash"]
-    job = ClipJob("s1_000", videos / "s1_000.mp4")
+    job = ClipSpec("s1_000", videos / "s1_000.mp4")
     assert shard_is_current(shard, chash, job)
-    assert not shard_is_current(shard, chash, ClipJob("s1_000", videos / "s1_000.mp4", 1.0, 2.0))
-    assert not shard_is_current(shard, chash, ClipJob("s1_000", videos / "other.mp4"))
+    assert not shard_is_current(shard, chash, ClipSpec("s1_000", videos / "s1_000.mp4", 1.0, 2.0))
+    assert not shard_is_current(shard, chash, ClipSpec("s1_000", videos / "other.mp4"))
 
 
 @pytest.mark.parametrize(("flags", "encoders", "fit"), [

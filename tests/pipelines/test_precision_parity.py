@@ -41,7 +41,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     plan = encoder_plan(_config("auto", True), assets)
     if plan.precision == "fp32":
         pytest.skip(f"no fast precision on this machine ({plan.reason})")
-    spec = ClipSpec(DEMO_CLIP, "parity_demo", None, 2.0)
+    spec = ClipSpec(video=DEMO_CLIP, clip_id="parity_demo", end_s=2.0)
     out: dict[str, Any] = {"plan": plan}
     for name, precision, fit in (("fp32", "fp32", True), ("fast", "auto", True), ("fast_again", "auto", True),
                                  ("fp32_paper", "fp32", False), ("fast_paper", "auto", False)):  # fmt: skip

@@ -225,6 +225,7 @@ def track_command(
     if clip_id is None:  # --clip-id '' is an empty clip id (exit 2, checked by track_clip), not the stem
         clip_id = video.stem
     info = probe_video(video)  # bad input fails here, before anything else is said or loaded
+    load_manifest(out_dir, missing_ok=True)  # so does a folder whose manifest is unsafe (exit 6), before work
     run = run_config(TrackConfig(batch_size=batch_size), expression_fit, encoders, assets_dir, device,
                      precision)
     config, assets = run.config, run.assets

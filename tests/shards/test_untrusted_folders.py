@@ -354,3 +354,18 @@ def test_manifest_key_naming_a_real_outside_shard(folder: tuple[Path, Outside]) 
     with pytest.raises(ShardError, match="clip id"):  # what evaluate and emotion-template read through
         manifest_clips(directory, need_audio=False)
     assert_untouched(outside, before, directory)
+
+
+@pytest.mark.parametrize("family", FAMILIES[:4])
+def test_track_refuses_an_unsafe_manifest_before_any_work(folder: tuple[Path, Outside], family: str) -> None:
+    """``track -o DIR`` into a folder whose manifest is unsafe fails before decoding: nothing published."""
+    from tests.conftest import DEMO_CLIP
+
+    directory, outside = folder
+    name = hostile_names(0, outside.folder)[family]
+    edit_manifest(directory, lambda d: d["clips"].__setitem__(name, d["clips"].pop("clip_a")))
+    before, shards = outside.snapshot(), sorted((directory / "frames").iterdir())
+    result = run("track", DEMO_CLIP, "-o", directory, "--end", "0.2", "--no-progress")
+    one_error_line(result, EXIT_SHARD, directory / MANIFEST_NAME, "clip id")
+    assert sorted((directory / "frames").iterdir()) == shards  # nothing published
+    assert_untouched(outside, before, directory, output=result.output)

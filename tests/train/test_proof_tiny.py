@@ -35,8 +35,11 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
                        env=env, capture_output=True, text=True, timeout=1500)
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads((out / "results.json").read_text())
-    assert set(doc["runs"]) == {"test", "other"} and (out / "final.pt").stat().st_size > 0
+    assert set(doc["runs"]) == {"test", "other", "test_ref", "other_ref"}
+    assert (out / "final.pt").stat().st_size > 0
     test, other = doc["runs"]["test"], doc["runs"]["other"]
+    assert doc["runs"]["test_ref"]["reference_s"] == 2 and "ref_mean" in doc["runs"]["other_ref"]
+    assert "LDE_mm below the reference mean's" in doc["checks"]["other_ref"]
     assert test["clips"] == 1 and test["split"] == "test" and other["clips"] == 1
     assert other["mean_baseline_source"] == "checkpoint" and other["per_clip"][0]["style"] == "neutral"
     for run in (test, other):
@@ -45,6 +48,6 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
         assert run["model"]["lip_sync"]["best_lag"] in range(-5, 6)
         assert len(run["per_clip"]) == run["clips"]
     assert set(doc["checks"]["test"]) >= {"LDE_mm below both baselines", "best lag within +-1 frame"}
-    assert {"dataset", "stage1", "stage2", "evaluate_test"} <= set(doc["timings_s"])
+    assert {"dataset", "stage1", "stage2", "evaluate_test", "evaluate_other_ref"} <= set(doc["timings_s"])
     md = (out / "results.md").read_text()
     assert "| model |" in md and "| mean |" in md and "| shifted |" in md and "Checks:" in md

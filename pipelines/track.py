@@ -123,14 +123,15 @@ def encoder_plan(config: TrackConfig, assets: AssetSet) -> PrecisionPlan:
     return plan_precision(config.encoder_session, coarse, expression)
 
 
-def resolved_config(config: TrackConfig, assets: AssetSet) -> TrackConfig:
-    """``config`` with ``encoder.precision`` resolved (auto -> what this machine runs: fp32, bf16, ...);
+def resolved_config(config: TrackConfig, assets: AssetSet, plan: PrecisionPlan | None = None) -> TrackConfig:
+    """``config`` with ``encoder_session.precision`` resolved (``plan``'s, else ``encoder_plan``'s; auto ->
+    what this machine runs: fp32, bf16, ...);
     what the shard's ``config`` and ``config_hash`` record (the request is in ``encoder_runtime``).
     With the encoders off the encoder settings are recorded as the defaults with precision "off" (no
     encoder file is touched and encoder flags do not change the hash)."""
     if not config.encoders:
         return replace(config, encoder_session=EncoderConfig(precision="off"))
-    precision = encoder_plan(config, assets).precision
+    precision = (plan or encoder_plan(config, assets)).precision
     return replace(config, encoder_session=replace(config.encoder_session, precision=precision))
 
 
@@ -139,9 +140,13 @@ def config_hash(config: TrackConfig, assets: AssetSet) -> str:
     checksums, the schema version and the hdtf3d version (:func:`hdtf3d.shards.config_hash.config_hash_of`,
     which ``hdtf3d migrate`` uses too, on the footer's ``config``: the resolved one)."""
     assets = used_assets(config, assets)
+    return _hash_resolved(resolved_config(config, assets), assets)
+
+
+def _hash_resolved(resolved: TrackConfig, assets: AssetSet) -> str:
+    """``config_hash`` of an already resolved config (``assets``: those it uses)."""
     shas = {k: v["sha256"] for k, v in assets.describe().items()}
-    hashed = asdict(resolved_config(config, assets))
-    return config_hash_of(hashed, shas, load_schema().version, hdtf3d.__version__)
+    return config_hash_of(asdict(resolved), shas, load_schema().version, hdtf3d.__version__)
 
 
 def track_clip(
@@ -174,9 +179,12 @@ def track_clip(
     enter("probe")  # stages before the timed ones, for the dataset run's crash records
     info = probe_video(video)
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
-    chash = config_hash(config, assets)
+    # the precision is decided once here: the hash, the footer's config and the encoder sessions use it
+    plan = encoder_plan(config, assets) if config.encoders else None
+    resolved = resolved_config(config, assets, plan)
+    chash = _hash_resolved(resolved, assets)
     enter("load")
-    models = loaded_models(assets, config.encoders, config.encoder_session)
+    models = loaded_models(assets, config.encoders, config.encoder_session, plan)
     timer = StageTimer()
     loop = FrameLoopConfig(
         config.batch_size, config.decode, config.perception, config.crop, config.min_face_frames
@@ -195,7 +203,7 @@ def track_clip(
         audio, audio_fit = fit_to_duration(audio, frames_s)
     wav_path = layout.wav(spec.clip_id) if audio is not None else None
     problems = _input_problems(truncated, decode_stats, audio, audio_fit)
-    metadata = _metadata(spec, video, info, frames, audio, audio_fit, wav_path, assets, config, chash,
+    metadata = _metadata(spec, video, info, frames, audio, audio_fit, wav_path, assets, resolved, chash,
                          models.encoders.plan.describe() if models.encoders is not None else None, fitted)
     shard_path = layout.shard(spec.clip_id)
     with timer("write"):
@@ -242,7 +250,8 @@ def _metadata(
     encoder_runtime: dict[str, Any] | None,
     fitted: FittedClip,
 ) -> dict[str, Any]:
-    """The shard footer's ``hdtf3d`` metadata (schemas/frame.v2.json ``file_metadata``)."""
+    """The shard footer's ``hdtf3d`` metadata (schemas/frame.v2.json ``file_metadata``); ``config`` is the
+    resolved one (``resolved_config``), as hashed into ``chash``."""
     metadata = {
         "clip_id": spec.clip_id,
         "hdtf3d_version": hdtf3d.__version__,
@@ -268,7 +277,7 @@ def _metadata(
         "assets": assets.describe(),
         "demo_assets": bool(assets.any_demo),
         "config_hash": chash,
-        "config": json.loads(json.dumps(asdict(resolved_config(config, assets)), default=str)),
+        "config": json.loads(json.dumps(asdict(config), default=str)),
         "encoder_runtime": encoder_runtime,
         "identity": fitted.identity,
         "expression_fit": fitted.fit_info,

@@ -16,7 +16,7 @@ from pathlib import Path
 from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.encoders.choice import ENCODER_ASSETS
-from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig
+from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig, PrecisionPlan
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.fitting.clip_measurements import ClipMeasurements, MeasurementsBuilder
@@ -47,7 +47,9 @@ class LoadedModels:
 
 
 @functools.lru_cache(maxsize=2)
-def _load_models(paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, threads: int) -> LoadedModels:
+def _load_models(
+    paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, threads: int, plan: PrecisionPlan | None
+) -> LoadedModels:
     """Perception gets the producer's share of ``threads``, the encoders the consumer's (overlap)."""
     p = dict(paths)
     split = thread_budget.split_for_overlap(thread_budget.ThreadBudget(intra_op=threads))
@@ -55,7 +57,7 @@ def _load_models(paths: tuple[tuple[str, Path], ...], encoder: EncoderConfig, th
         encoder = replace(encoder, threads=split.consumer)
     encoders = None
     if "encoder_coarse" in p:
-        encoders = EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder)
+        encoders = EmocaEncoders(p["encoder_coarse"], p["encoder_expression"], encoder, plan)
     return LoadedModels(
         perception=PerceptionModels.from_paths(p, split.producer),
         encoders=encoders,
@@ -75,12 +77,15 @@ _MODEL_ASSETS = (
 )
 
 
-def loaded_models(assets: AssetSet, encoders: bool, encoder: EncoderConfig) -> LoadedModels:
+def loaded_models(
+    assets: AssetSet, encoders: bool, encoder: EncoderConfig, plan: PrecisionPlan | None = None
+) -> LoadedModels:
     """The models of ``assets``, cached per process by file paths, encoder config and thread budget
-    (without the encoders when ``encoders`` is False: their files are not even looked up)."""
+    (without the encoders when ``encoders`` is False: their files are not even looked up); ``plan``:
+    the encoders' resolved precision (None: resolved when they load)."""
     ids = tuple(k for k in _MODEL_ASSETS if encoders or k not in ENCODER_ASSETS)
     paths = tuple((k, assets.path(k)) for k in ids)
-    return _load_models(paths, encoder, thread_budget.current().intra_op)
+    return _load_models(paths, encoder, thread_budget.current().intra_op, plan)
 
 
 @dataclass(frozen=True)

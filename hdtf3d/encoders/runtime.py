@@ -241,12 +241,22 @@ def parity_report(coarse: Path, expression: Path) -> list[str]:
 
 
 class EmocaEncoders:
-    """EMOCA-v2 E_c + E_e as two sessions in the planned precision; ``run(crops) -> FlameCodes``."""
+    """EMOCA-v2 E_c + E_e as two sessions in the planned precision; ``run(crops) -> FlameCodes``.
 
-    def __init__(self, coarse: Path, expression: Path, config: EncoderConfig | None = None) -> None:
+    ``plan``: the precision plan the caller already resolved (``plan_precision``), so that the shard's
+    config hash, its metadata and the sessions use one decision; None: resolved here.
+    """
+
+    def __init__(
+        self,
+        coarse: Path,
+        expression: Path,
+        config: EncoderConfig | None = None,
+        plan: PrecisionPlan | None = None,
+    ) -> None:
         self.config = config or EncoderConfig()
         machine = Machine.here()
-        self.plan = plan_precision(self.config, coarse, expression, machine)
+        self.plan = plan or plan_precision(self.config, coarse, expression, machine)
         pair = open_pair(
             self.plan.precision, {"coarse": coarse, "expression": expression}, self.config, machine
         )

@@ -65,6 +65,10 @@ class TrackConfig:
     #: are null and psi/jaw/eyes/shape come from the landmark fit alone (needs expression_fit.enabled)
     encoders: bool = True
 
+    def frame_loop(self) -> FrameLoopConfig:
+        """The frame loop's part of this config."""
+        return FrameLoopConfig(self.batch_size, self.decode, self.perception, self.crop, self.min_face_frames)
+
     def clip_fit(self) -> ClipFitConfig:
         """The whole-clip stage's part of this config."""
         return ClipFitConfig(camera=self.camera, smoothing=self.smoothing, expression_fit=self.expression_fit,
@@ -186,15 +190,11 @@ def track_clip(
     enter("load")
     models = loaded_models(assets, config.encoders, config.encoder_session, plan)
     timer = StageTimer()
-    loop = FrameLoopConfig(
-        config.batch_size, config.decode, config.perception, config.crop, config.min_face_frames
-    )
-    frames = measure_frames(video, spec.start_s, spec.end_s, loop, models, timer, progress)
+    frames = measure_frames(video, spec.start_s, spec.end_s, config.frame_loop(), models, timer, progress)
     clip, truncated, decode_stats = frames.clip, frames.truncated, frames.decode_stats
     timer.on_stage = on_stage  # the stages after the frame loop are named to the caller
 
     fitted = fit_clip(clip, (info.width, info.height), models.face, config.clip_fit(), models.outputs, timer)
-
     with timer("audio"):
         audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
     frames_s = frames_duration(float(clip.timestamp_s[-1]), info.fps) if info.fps > 0 else 0.0
@@ -211,7 +211,6 @@ def track_clip(
         publish_clip(out_dir, spec.clip_id, wav, lambda path: write_clip_shard(
             path, spec.clip_id, clip, fitted, (info.width, info.height), metadata
         ), after=on_published)  # fmt: skip
-
     wall = time.perf_counter() - t0
     return TrackResult(
         clip_id=spec.clip_id,

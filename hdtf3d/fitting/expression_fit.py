@@ -228,17 +228,9 @@ def fit_expression(
     nan3 = np.full((n, 3), np.nan)
     beta0 = np.asarray(data.beta0, np.float64).reshape(s)
     if idx.size == 0:
-        return ExpressionFit(
-            beta0.copy(),
-            np.full((n, e), np.nan),
-            nan3,
-            nan3.copy(),
-            nan3.copy(),
-            nan3.copy(),
-            nan3.copy(),
-            ok,
-            np.full(n, np.nan),
-        )
+        nan = np.full((n, e), np.nan)
+        return ExpressionFit(beta0.copy(), nan, nan3, nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy(), ok,
+                             np.full(n, np.nan))  # fmt: skip
     w = np.where(usable[idx], weights[None], 0.0)
     uvi = np.where(usable[idx][..., None], uv[idx], 0.0)
     eye = np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy()

@@ -311,13 +311,30 @@ def _decode_loop(
     if (batch := builder.flush()) is not None:
         yield batch
     if not reached_end and stream.duration is not None and max_end is not None:
-        expected = (stream_start or 0) + int(stream.duration)
-        if end_ticks is not None:
-            expected = min(expected, end_ticks)
-        if expected - max_end > cfg.truncation_tolerance_frames * nominal_dur:
-            raise TruncatedMediaError(
-                path,
-                f"video stream ends at {float(max_end * tb):.3f} s but its header says "
-                f"{float(expected * tb):.3f} s (file truncated?)",
-                builder.count,
-            )
+        _check_complete(path, stream, stream_start, end_ticks, max_end, nominal_dur, cfg, builder.count)
+
+
+def _check_complete(
+    path: Path,
+    stream: av.video.stream.VideoStream,
+    stream_start: int | None,
+    end_ticks: int | None,
+    max_end: int,
+    nominal_dur: int,
+    cfg: DecodeConfig,
+    decoded: int,
+) -> None:
+    """Raise TruncatedMediaError when the decoded frames end more than ``truncation_tolerance_frames``
+    before the header's duration (or ``end_ticks``); ticks in the stream's time base."""
+    tb = stream.time_base
+    assert tb is not None and stream.duration is not None
+    expected = (stream_start or 0) + int(stream.duration)
+    if end_ticks is not None:
+        expected = min(expected, end_ticks)
+    if expected - max_end > cfg.truncation_tolerance_frames * nominal_dur:
+        raise TruncatedMediaError(
+            path,
+            f"video stream ends at {float(max_end * tb):.3f} s but its header says "
+            f"{float(expected * tb):.3f} s (file truncated?)",
+            decoded,
+        )

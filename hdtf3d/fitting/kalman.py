@@ -215,25 +215,12 @@ def _forward(
     next_plain = np.append(plain, n)[np.searchsorted(plain, np.arange(n + 1))].tolist()
     matmul = np.matmul
     prod = _product(slices)
-    step, memo = steps.step, steps.memo
+    step = steps.step
     state = 0
     start, block, run = 1, _BLOCK_MIN, 0
     while start < n:
         stop = min(n, start + block)
-        ids: list[int] = []
-        s, k = state, start
-        while k < stop:
-            key = (s, dt_list[k], valid_list[k])
-            t = memo.get(key)
-            t = step(*key) if t is None else t
-            k += 1
-            if t == s and key[1] == ref:  # a fixed point for the typical spacing: stays until
-                j = min(next_plain[k], stop)  # the next missing frame or other spacing
-                ids.extend([t] * (j - k + 1))
-                k = j
-            else:
-                ids.append(t)
-            s = t
+        ids = _state_ids(steps, state, start, stop, dt_list, valid_list, ref, next_plain)
         ids_arr = np.asarray(ids)
         tab_pred, tab_cov, tab_mat, tab_sinv = steps.arrays()
         m = tab_mat[ids_arr]  # (L, C, 3, 3)
@@ -274,6 +261,30 @@ def _forward(
         run += 1
         start, block = cut + 1, _BLOCK_MIN
     return pf, pp, gated
+
+
+def _state_ids(
+    steps: RiccatiSteps, state: int, start: int, stop: int, dt_list: list[float], valid_list: list[bool],
+    ref: float, next_plain: list[int],
+) -> list[int]:
+    """Riccati state id of frames ``start .. stop - 1`` from ``state`` at ``start - 1``: a fixed point for
+    the typical spacing ``ref`` stays until the next frame that can leave it (``next_plain``)."""
+    step, memo = steps.step, steps.memo
+    ids: list[int] = []
+    s, k = state, start
+    while k < stop:
+        key = (s, dt_list[k], valid_list[k])
+        t = memo.get(key)
+        t = step(*key) if t is None else t
+        k += 1
+        if t == s and key[1] == ref:  # a fixed point for the typical spacing: stays until
+            j = min(next_plain[k], stop)  # the next missing frame or other spacing
+            ids.extend([t] * (j - k + 1))
+            k = j
+        else:
+            ids.append(t)
+        s = t
+    return ids
 
 
 def _backward(

@@ -66,6 +66,11 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
               help="Adam learning rate [default: the preset's: paper 1e-4, cpu 1e-3].")
 @click.option("--style-dropout", type=click.FloatRange(0.0, 1.0), default=0.1, show_default=True,
               help="Probability that a window is fed the neutral style code (trains it for unseen speakers).")
+@click.option("--val-speakers", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Hold out K training speakers (seeded); every --val-every steps score their mouth r with "
+                   "the neutral style and keep the best step as RUN_DIR/best.pt (early stopping).")
+@click.option("--val-every", type=click.IntRange(min=1), default=100, show_default=True,
+              help="Steps between validations (with --val-speakers).")
 @click.option("--stage", type=click.IntRange(1, 2), default=1, show_default=True,
               help="1: regression only; 2: + mouth closure (needs the face model).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds weights, data order, dropout.")
@@ -83,7 +88,7 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
 @one_line_errors
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float | None,
-              style_dropout: float, stage: int,
+              style_dropout: float, val_speakers: int, val_every: int, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
               preset: str, assets_dir: Path | None, as_json: bool) -> None:
     from hdtf3d.train.config import PRESET_BATCH, PRESET_LR, TrainConfig, preset_model
@@ -99,8 +104,8 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
     config = TrainConfig(steps=steps, batch_size=batch_size, lr=PRESET_LR[preset] if lr is None else lr,
                          stage=stage, seed=seed, checkpoint_every=checkpoint_every,
-                         style_dropout=style_dropout)
-    geometry = _geometry(assets_dir)[0] if stage == 2 else None
+                         style_dropout=style_dropout, val_speakers=val_speakers, val_every=val_every)
+    geometry = _geometry(assets_dir)[0] if stage == 2 or val_speakers else None
     model_config = preset_model(preset)
     result = train(shards, run_dir, config, model_config, geometry, resume=resume, init=init,
                    progress=not as_json)

@@ -99,6 +99,8 @@ class TrainConfig:
     lr: float = 1e-4  #: Adam learning rate (paper: 1e-4)
     stage: int = 1  #: 1 = regression only; 2 = regression + mouth closure
     style_dropout: float = 0.1  #: probability that a window's style code is replaced by the neutral one
+    val_speakers: int = 0  #: training speakers held out (seeded) to pick the best step by their mouth r
+    val_every: int = 100  #: steps between validations (with val_speakers > 0)
     seed: int = 0  #: seeds the weights, the data order and dropout
     checkpoint_every: int = 100  #: steps between checkpoints (one is always written at the end)
     log_every: int = 1  #: steps between metrics.jsonl lines

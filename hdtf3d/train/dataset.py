@@ -141,19 +141,25 @@ class ShardWindows(Dataset):
     """Windows of T frames over the clips of one split (``train``, ``test`` or ``all``) of a shard directory.
 
     ``speakers`` fixes the style order (pass the checkpoint's list at evaluation); default: the sorted
-    speakers of the train split. A clip whose speaker is not in the list gets ``unknown_style`` (an error
-    when None). ``lip_ids`` are the MediaPipe ids of the ground-truth lip landmarks returned per frame
+    speakers of the train split. ``speaker_filter`` (keep, speakers): only those speakers' clips (keep
+    True) or every clip but theirs (False), e.g. validation speakers held out of training. A clip whose
+    speaker is not in the list gets ``unknown_style`` (an error when None). ``lip_ids`` are the MediaPipe
+    ids of the ground-truth lip landmarks returned per frame
     (default: all 40 lip ids; pass the face model's ``mouth_ids``, the ones its embedding holds).
     """
 
     def __init__(self, shard_dir: Path, split: str = "train", config: DataConfig | None = None,
                  speakers: list[str] | None = None, unknown_style: int | None = None,
-                 lip_ids: np.ndarray | None = None, fps: float | None = None, mel_norm: str = "none") -> None:
+                 lip_ids: np.ndarray | None = None, fps: float | None = None, mel_norm: str = "none",
+                 speaker_filter: tuple[bool, frozenset[str]] | None = None) -> None:
         self.shard_dir = Path(shard_dir)
         self.config = config or DataConfig()
         self.fps, self.mel_norm = fps, mel_norm
         self.lip_ids = all_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
         all_clips, self.skipped_no_audio = manifest_clips(self.shard_dir)
+        if speaker_filter is not None:  # (keep, speakers): only those speakers' clips, or all but theirs
+            keep, chosen = speaker_filter
+            all_clips = [c for c in all_clips if (c[4] in chosen) == keep]
         if speakers is None:
             speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
         self.speakers = list(speakers)

@@ -34,9 +34,11 @@ from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.losses import mouth_closure_loss, predicted_lips_px, regression_loss
 from hdtf3d.train.model import AnimationNet, one_hot
 from hdtf3d.train.offsets import Offsets, compute_offsets
+from hdtf3d.train.validation import choose_val_speakers
 
 CHECKPOINT_FORMAT = "hdtf3d.train.checkpoint.v1"
 CHECKPOINT_NAME = "last.pt"
+BEST_NAME = "best.pt"  #: the step with the best validation mouth r (with TrainConfig.val_speakers)
 LOG_NAME = "metrics.jsonl"
 
 
@@ -64,13 +66,14 @@ class Checkpoint:
 
 
 def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Optimizer, step: int,
-                    config: TrainConfig, speakers: list[str], stats: Offsets) -> None:
-    """Write a checkpoint atomically (temp file + fsync + rename)."""
+                    config: TrainConfig, speakers: list[str], stats: Offsets,
+                    extra: dict[str, Any] | None = None) -> None:
+    """Write a checkpoint atomically (temp file + fsync + rename); ``extra``: more state keys."""
     state = {
         "format": CHECKPOINT_FORMAT, "step": step, "model": model.state_dict(),
         "optimizer": optimizer.state_dict(), "model_config": model.config.to_dict(),
         "train_config": config.to_dict(), "speakers": speakers, "torch_rng": torch.get_rng_state(),
-        **stats.to_state(),
+        **stats.to_state(), **(extra or {}),
     }
     buf = io.BytesIO()
     torch.save(state, buf)
@@ -151,6 +154,40 @@ def _codes(style: torch.Tensor, model: ModelConfig, config: TrainConfig, step: i
     return torch.where(torch.from_numpy(drop), model.num_styles - 1, style)
 
 
+def _held_out(shard_dir: Path, config: TrainConfig, base: Checkpoint | None) -> list[str] | None:
+    """Validation speakers: the resumed / --init checkpoint's, else chosen when val_speakers > 0."""
+    if base is not None and base.state.get("val_speakers") is not None:
+        return list(base.state["val_speakers"])
+    return choose_val_speakers(shard_dir, config.val_speakers, config.seed) if config.val_speakers else None
+
+
+class _EarlyStop:
+    """Validation on held-out speakers (:mod:`hdtf3d.train.validation`): writes ``best.pt``."""
+
+    def __init__(self, shard_dir: Path, run_dir: Path, speakers: list[str], val: list[str] | None,
+                 geometry: FaceGeometry | None, window: int) -> None:
+        self.speakers, self.path, self.best = speakers, run_dir / BEST_NAME, -np.inf
+        self.extra: dict[str, Any] = {"val_speakers": list(val)} if val else {}
+        self.validator = None
+        if val:
+            if geometry is None:
+                raise ValueError("validation speakers need the face-model geometry")
+            from hdtf3d.train.validation import Validator
+
+            self.validator = Validator(shard_dir, speakers, list(val), geometry, window)
+
+    def check(self, step: int, model: AnimationNet, optimizer: torch.optim.Optimizer, config: TrainConfig,
+              stats: Offsets, log: Any) -> None:
+        if self.validator is None:
+            return
+        r = self.validator.score(model, self.speakers, stats)
+        log.write(json.dumps({"step": step, "val_mouth_r": r}) + "\n")
+        if np.isfinite(r) and r > self.best:
+            self.best = r
+            save_checkpoint(self.path, model, optimizer, step, config, self.speakers, stats,
+                            {**self.extra, "val_mouth_r": r})
+
+
 def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
           geometry: FaceGeometry | None = None, resume: bool = False, init: Path | None = None,
           progress: bool = False) -> TrainResult:
@@ -166,7 +203,9 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     source = ckpt_path if resume and ckpt_path.exists() else None if resume else init
     base = load_checkpoint(source) if source is not None else None
     mc = base.model.config if base is not None else (model_config or ModelConfig())
-    dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids, fps=mc.fps, mel_norm=mc.mel_norm)
+    val = _held_out(shard_dir, config, base)
+    dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids, fps=mc.fps, mel_norm=mc.mel_norm,
+                           speaker_filter=(False, frozenset(val)) if val else None)
     start = 0
     if resume:
         if not ckpt_path.exists():
@@ -204,6 +243,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
              "shards": str(shard_dir), "init": str(init) if init else None}, indent=2).encode())
     stats = compute_offsets(dataset, model.config.neutral_style)
     offsets = torch.from_numpy(stats.style_offsets) if model.config.target == "offset" else None
+    early = _EarlyStop(shard_dir, run_dir, dataset.speakers, val, geometry, model.config.window)
     model.train()
     last: dict[str, float] = {}
     bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress,
@@ -222,9 +262,12 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
             if done % config.log_every == 0 or done == config.steps:
                 log.write(json.dumps({"step": done, **last}) + "\n")
                 log.flush()
+            if config.val_speakers and (done % config.val_every == 0 or done == config.steps):
+                early.check(done, model, optimizer, config, stats, log)
             if done % config.checkpoint_every == 0 or done == config.steps:
-                save_checkpoint(ckpt_path, model, optimizer, done, config, dataset.speakers, stats)
+                save_checkpoint(ckpt_path, model, optimizer, done, config, dataset.speakers, stats,
+                                early.extra)
     if not last:  # nothing left to do: report the checkpoint's state
-        save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers, stats)
+        save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers, stats, early.extra)
     return TrainResult(step=max(start, config.steps), loss=last.get("loss", float("nan")), losses=last,
                        checkpoint=ckpt_path, log=log_path, skipped_no_audio=dataset.skipped_no_audio)

@@ -114,3 +114,24 @@ def test_neutral_style_and_the_checkpoint_train_mean(shard_dir: Path, trained_ru
 
 def test_data_config_keeps_all_clips_in_memory_by_default() -> None:
     assert DataConfig().cache_clips >= 32  # batches mix windows of many clips, not blocks of four
+
+
+def test_validation_speakers_are_held_out_and_pick_best_pt(shard_dir: Path, geometry: FaceGeometry,
+                                                          tmp_path: Path) -> None:
+    import json
+
+    config = TrainConfig(steps=40, batch_size=8, lr=2e-3, data=DATA, checkpoint_every=1000, val_speakers=1,
+                         val_every=10)
+    run = tmp_path / "s1"
+    train(shard_dir, run, config, TINY, geometry)
+    best, last = load_checkpoint(run / "best.pt"), load_checkpoint(run / "last.pt")
+    held = best.state["val_speakers"]
+    assert len(held) == 1 and held == last.state["val_speakers"]
+    assert best.speakers == last.speakers and held[0] not in last.speakers  # not trained on
+    vals = [json.loads(ln)["val_mouth_r"] for ln in (run / "metrics.jsonl").read_text().splitlines()
+            if "val_mouth_r" in ln]
+    assert len(vals) == 4 and float(best.state["val_mouth_r"]) == pytest.approx(max(vals))
+    s2 = tmp_path / "s2"  # stage 2 from best.pt keeps the same speakers out
+    train(shard_dir, s2, TrainConfig(steps=3, batch_size=4, stage=2, data=DATA, checkpoint_every=1000),
+          geometry=geometry, init=run / "best.pt")
+    assert load_checkpoint(s2 / "last.pt").state["val_speakers"] == held

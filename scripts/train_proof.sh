@@ -2,11 +2,15 @@
 # make proof: track VIDEOS -> speaker-disjoint split -> train stage 1 + 2 -> evaluate -> OUT/results.{json,md}, OUT/final.pt
 # Usage: scripts/train_proof.sh VIDEOS OUT   (environment: BIN, SPEAKERS, TEST_SPEAKERS, SEED, STEPS1, STEPS2,
 #        THREADS, OTHER = more inputs scored with final.pt (--split all), e.g. "a.mp4 b.mp4",
-#        REFERENCE_S = also score with each clip's first S seconds as its speaker's reference (0: not))
+#        REFERENCE_S = also score with each clip's first S seconds as its speaker's reference (0: not),
+#        VAL_SPEAKERS = K training speakers held out for early stopping: final.pt = stage 2's best.pt (0: last.pt))
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
 STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-2}
+VAL_SPEAKERS=${VAL_SPEAKERS:-0}
+pick=last.pt; val=()
+if [[ "$VAL_SPEAKERS" != 0 ]]; then pick=best.pt; val=(--val-speakers "$VAL_SPEAKERS" --val-every 100); fi
 mkdir -p "$OUT"
 : > "$OUT/commands.txt"
 declare -A T
@@ -28,10 +32,12 @@ if [[ -n "${SPEAKERS:-}" && -f "$SPEAKERS" ]]; then
 fi
 run dataset "$BIN/hdtf3d" dataset "$VIDEOS" -o "$OUT/shards" --workers 1 --encoders off \
   --split-test-speakers "$TEST_SPEAKERS" --seed "$SEED" "${spk[@]}" || [[ $? == 1 ]]  # 1: some clips failed
-run stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --threads "$THREADS" --seed "$SEED" --json
-run stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/last.pt" --steps "$STEPS2" \
-  --threads "$THREADS" --seed "$SEED" --json
-cp "$OUT/s2/last.pt" "$OUT/final.pt"
+run stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --threads "$THREADS" --seed "$SEED" \
+  "${val[@]}" --json
+[[ "$VAL_SPEAKERS" == 0 ]] || val=(--val-speakers "$VAL_SPEAKERS" --val-every 20)
+run stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/$pick" --steps "$STEPS2" \
+  --threads "$THREADS" --seed "$SEED" "${val[@]}" --json
+cp "$OUT/s2/$pick" "$OUT/final.pt"
 echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --json > $OUT/eval_test.json" >> "$OUT/commands.txt"
 t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/shards" --split test --json > "$OUT/eval_test.json"
 T[evaluate_test]=$(( $(date +%s) - t0 ))

@@ -40,6 +40,7 @@ dataset:
 
 bench:
 	$(BIN)/python -m benchmarks.run
+	$(BIN)/python -m benchmarks.render_docs  # docs/benchmarks.md from results/latest.json
 
 # track VIDEOS, split by speaker, train stage 1 + 2, evaluate: OUT/results.{json,md}, OUT/final.pt (README "Training")
 SPEAKERS ?= scripts/corpus_speakers.csv

@@ -1,5 +1,5 @@
 """A folder made by `hdtf3d dataset` opens as it is in polars, pyarrow, pandas, DuckDB and HF `datasets`
-(landmarks (N, 478, 2), the manifest's splits), and every README "Reading the dataset" snippet runs.
+(landmarks (N, 478, 2), the manifest's splits), and every snippet of docs/format.md "Reading the dataset" runs.
 
 The folder: two 1-second HDTF intervals of the committed demo clip (with audio), train/test by a split
 file, tracked by the real pipeline with the demo assets (~50 frames). The readers that are not
@@ -86,18 +86,18 @@ def test_every_reader_opens_the_folder_by_its_path(dataset_dir: Path, hf_offline
 
 
 def _snippets() -> list[str]:
-    readme = (REPO / "README.md").read_text(encoding="utf-8")
-    section = readme.split("## Reading the dataset", 1)[1].split("\n## ", 1)[0]
+    page = (REPO / "docs" / "format.md").read_text(encoding="utf-8")
+    section = page.split("## Reading the dataset", 1)[1].split("\n## ", 1)[0]
     return re.findall(r"```python\n(.*?)```", section, re.S)
 
 
-def test_readme_snippets_run(dataset_dir: Path, hf_offline: None, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_reading_snippets_run(dataset_dir: Path, hf_offline: None, monkeypatch: pytest.MonkeyPatch) -> None:
     blocks = _snippets()
     assert len(blocks) >= 5 and any("from hdtf3d import read_shard" in b for b in blocks)
     monkeypatch.chdir(dataset_dir.parent)  # the snippets name the folder "shards"
     for block in blocks:
         namespace: dict = {}
-        exec(compile(block, "README.md", "exec"), namespace)  # noqa: S102 - the README's own code
+        exec(compile(block, "docs/format.md", "exec"), namespace)  # noqa: S102 - the docs' own code
         assert namespace["lm"].shape[1:] == (478, 2), block
 
 

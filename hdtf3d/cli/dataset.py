@@ -26,7 +26,7 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
         "fresh process, then recorded with its signal and stage; application errors are not retried.\n\n"
         "Cluster: start Ray on every machine (`ray start --head` on one, `ray start --address HEAD:6379` on "
         "the others), put INPUTs and SHARDS on a file system all of them see at the same path, and run "
-        "with --backend ray --ray-address auto on the head (see README, 'Many machines').\n\n"
+        "with --backend ray --ray-address auto on the head (see docs/dataset.md, 'Many machines').\n\n"
         + exit_codes(0, 1, 2, 5, 6, c0="every clip ok", c1="some clips failed (see _failures.jsonl)")
     ),
 )

@@ -75,7 +75,7 @@ def fit_mode_options(command: Callable[..., None]) -> Callable[..., None]:
         type=click.Choice(["on", "off"]),
         default="on",
         show_default=True,
-        help="Fit expression, jaw, eye poses and the clip shape to the landmarks (docs 'Landmark fit'); "
+        help="Fit expression, jaw, eye poses and the clip shape to the landmarks (docs/expression-fit.md); "
         "off reproduces the paper's pipeline exactly (expression and jaw from the encoders, eyes zero).",
     )(command)
 

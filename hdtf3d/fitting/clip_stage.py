@@ -67,6 +67,20 @@ class ClipFitConfig:
     identity: IdentityConfig = field(default_factory=IdentityConfig)
 
 
+@dataclass(frozen=True)
+class PathInputs:
+    """What either path gets: the clip's measurements, image size (width, height) px, the face model,
+    the stage's config, what the encoder outputs are, and the encoders' expression and jaw smoothed
+    (``SmoothResult`` each, (N, D): the landmark path's "encoder" priors, the encoder path's values)."""
+
+    meas: ClipMeasurements
+    image_size: tuple[int, int]
+    face: FaceAssets
+    config: ClipFitConfig
+    encoder_outputs: EncoderOutputs
+    smoothed: tuple[SmoothResult, SmoothResult]
+
+
 def fit_clip(
     meas: ClipMeasurements,
     image_size: tuple[int, int],
@@ -88,7 +102,7 @@ def fit_clip(
                 rts_smooth(meas.codes.pose_jaw, found, sm["jaw"], timestamps_s=ts),
             )
             expression_coarse = smooth(meas.codes.expression_coarse, found, sm["expression"], ts)
-        result = path(meas, image_size, face, config, encoder_outputs, smoothed, timer)
+        result = path(PathInputs(meas, image_size, face, config, encoder_outputs, smoothed), timer)
         return finish_clip(
             meas,
             result,
@@ -116,20 +130,13 @@ def _seed(
     return seed, focal
 
 
-def landmark_path(
-    meas: ClipMeasurements,
-    image_size: tuple[int, int],
-    face: FaceAssets,
-    config: ClipFitConfig,
-    encoder_outputs: EncoderOutputs,
-    smoothed: tuple[SmoothResult, SmoothResult],
-    timer: StageTimer,
-) -> PathResult:
+def landmark_path(x: PathInputs, timer: StageTimer) -> PathResult:
     """Expression, jaw, eyes and shape fitted to the landmarks; the stored camera is the smoothed one
     and its residual is against the stored geometry."""
+    meas, image_size, face, config = x.meas, x.image_size, x.face, x.config
     seed, seed_focal = _seed(meas, image_size, config.camera)
-    mode = prior_mode(config.expression_fit, encoder_outputs == "real")
-    prior = priors(meas, mode, smoothed[0].mean, smoothed[1].mean, config.identity)
+    mode = prior_mode(config.expression_fit, x.encoder_outputs == "real")
+    prior = priors(meas, mode, x.smoothed[0].mean, x.smoothed[1].mean, config.identity)
     stage = landmark_stage(meas, image_size, face, config.camera, config.smoothing, config.expression_fit,
                            prior, seed, seed_focal, timer)  # fmt: skip
     st = stage.stored
@@ -150,19 +157,12 @@ def landmark_path(
     )  # fmt: skip
 
 
-def encoder_path(
-    meas: ClipMeasurements,
-    image_size: tuple[int, int],
-    face: FaceAssets,
-    config: ClipFitConfig,
-    encoder_outputs: EncoderOutputs,
-    smoothed: tuple[SmoothResult, SmoothResult],
-    timer: StageTimer,
-) -> PathResult:
+def encoder_path(x: PathInputs, timer: StageTimer) -> PathResult:
     """The encoders' smoothed expression and jaw, their clip shape; a rigid camera fitted to the 2D
     landmarks with that geometry, then smoothed. Eye poses zero (EMOCA predicts none)."""
+    meas, image_size, face, config = x.meas, x.image_size, x.face, x.config
     seed, seed_focal = _seed(meas, image_size, config.camera)
-    expression, jaw = smoothed[0].mean, smoothed[1].mean
+    expression, jaw = x.smoothed[0].mean, x.smoothed[1].mean
     found, ts, sm = meas.face_found, meas.timestamp_s, config.smoothing
     emb = face.embedding
     with timer("fit"):
@@ -185,7 +185,7 @@ def encoder_path(
     return PathResult(
         shape=shape, expression=expression, jaw=jaw, eye_left=zeros, eye_right=zeros, rotation=rot.mean,
         translation=trans.mean, camera=cam, model_points=model_pts,
-        gated=(smoothed[0].gated, smoothed[1].gated, rot.gated, trans.gated),
+        gated=(x.smoothed[0].gated, x.smoothed[1].gated, rot.gated, trans.gated),
         raw_motion=(meas.codes.expression, meas.codes.pose_jaw),
         info={"expression_source": "encoder", "prior_mean": None},
         shape_method="median over frames with a tracked face",

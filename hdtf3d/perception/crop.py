@@ -9,7 +9,7 @@ EMOCA's video pipeline takes that box from the 68 FAN (iBUG 300-W) landmarks. By
 (``CropConfig.box_points = "ibug68"``) we build the same 68 points from the MediaPipe mesh with the
 published MediaPipe→dlib-68 correspondence (Peizhi Yan, github.com/PeizhiYan/Mediapipe_2_Dlib_Landmarks,
 2024: one mesh point per iBUG point, or the mean of two); ``"all"`` uses every tracked point (the box
-then reaches the forehead: on the demo clip ~10 % larger and shifted up, see the README).
+then reaches the forehead: on the demo clip ~10 % larger and shifted up, see docs/assets.md).
 """
 
 from __future__ import annotations

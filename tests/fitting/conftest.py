@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hdtf3d.fitting.clip_measurements import ClipMeasurements
 from hdtf3d.fitting.projection import project_points
+from hdtf3d.types import FlameCodes
 
 DEMO_MODEL = Path(__file__).resolve().parents[2] / "hdtf3d/assets/demo/face_model/demo_face_model.npz"
 WIDTH, HEIGHT, FOCAL = 1280, 720, 1000.0
@@ -81,3 +83,22 @@ def sequence() -> Sequence:
 def sequence_factory() -> Callable[..., Sequence]:
     """``make_sequence(n=120, seed=0)`` for tests that need their own sequence."""
     return make_sequence
+
+
+def measurements_of(t: np.ndarray, found: np.ndarray, landmarks: np.ndarray, affine: np.ndarray,
+                    lo: np.ndarray, hi: np.ndarray) -> ClipMeasurements:  # fmt: skip
+    """Whole-clip measurements of a synthetic clip: ``landmarks`` (N, K, 2) px with their box corners
+    ``lo``/``hi`` (N, 2), crop ``affine`` (N, 2, 3); encoder codes zero but a weak-perspective camera."""
+    n = t.shape[0]
+    zeros = lambda k: np.zeros((n, k), np.float32)  # noqa: E731
+    codes = FlameCodes(
+        shape=zeros(100), expression=zeros(50), expression_coarse=zeros(50), pose_global=zeros(3),
+        pose_jaw=zeros(3), albedo=zeros(50), light_sh=zeros(27),
+        cam_weak=np.tile(np.float32([9.0, 0.0, 0.0]), (n, 1)),
+    )  # fmt: skip
+    return ClipMeasurements(
+        timestamp_s=t, face_found=found, num_faces=np.ones(n, np.int16),
+        det_box_xyxy=np.column_stack([lo, hi]).astype(np.float32), det_score=np.full(n, 0.9, np.float32),
+        landmarks_px=landmarks.astype(np.float32), landmark_confidence=np.full(n, 0.95, np.float32),
+        crop_affine=affine, codes=codes,
+    )  # fmt: skip

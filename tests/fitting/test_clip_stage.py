@@ -17,8 +17,8 @@ from hdtf3d.fitting.projection import project_points
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_shard
-from hdtf3d.types import FlameCodes
 from pipelines.shard_out import write_clip_shard
+from tests.fitting.conftest import measurements_of
 
 N, SIZE, FOCAL = 60, 512, 800.0
 BAD = slice(20, 50)  # 30 frames of garbage landmarks: longer than the smoother's 12-frame gap limit
@@ -46,18 +46,7 @@ def _measurements(face: FaceAssets, scramble: bool) -> tuple[ClipMeasurements, n
     affine = np.zeros((N, 2, 3))
     affine[:, 0, 0] = affine[:, 1, 1] = scale
     affine[:, :, 2] = 112.0 - scale[:, None] * (lo + hi) / 2
-    zeros = lambda k: np.zeros((N, k), np.float32)  # noqa: E731
-    codes = FlameCodes(
-        shape=zeros(100), expression=zeros(50), expression_coarse=zeros(50), pose_global=zeros(3),
-        pose_jaw=zeros(3), albedo=zeros(50), light_sh=zeros(27),
-        cam_weak=np.tile(np.float32([9.0, 0.0, 0.0]), (N, 1)),
-    )  # fmt: skip
-    arrays = ClipMeasurements(
-        timestamp_s=t, face_found=np.ones(N, bool), num_faces=np.ones(N, np.int16),
-        det_box_xyxy=np.column_stack([lo, hi]).astype(np.float32), det_score=np.full(N, 0.9, np.float32),
-        landmarks_px=lm.astype(np.float32), landmark_confidence=np.full(N, 0.95, np.float32),
-        crop_affine=affine, codes=codes,
-    )  # fmt: skip
+    arrays = measurements_of(t, np.ones(N, bool), lm, affine, lo, hi)
     return arrays, rot, trans
 
 

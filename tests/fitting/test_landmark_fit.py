@@ -17,7 +17,6 @@ from hdtf3d.face_model.landmarks import LandmarkEmbedding, vertices_to_landmarks
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
 from hdtf3d.fitting import landmark_jacobian as lj
 from hdtf3d.fitting import landmark_problem as lp
-from hdtf3d.fitting.clip_measurements import ClipMeasurements
 from hdtf3d.fitting.clip_stage import ClipFitConfig, fit_clip
 from hdtf3d.fitting.config import CameraConfig
 from hdtf3d.fitting.landmark_basis import (
@@ -32,7 +31,7 @@ from hdtf3d.fitting.landmark_basis import (
 from hdtf3d.fitting.landmark_lm import refine_frames
 from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import project_points
-from hdtf3d.types import FlameCodes
+from tests.fitting.conftest import measurements_of
 
 
 @pytest.fixture(scope="module")
@@ -242,18 +241,7 @@ def test_synthetic_clip_is_recovered(face: FaceAssets) -> None:
     side = (hi - lo).max(1) * 1.25
     affine = np.zeros((N, 2, 3))
     affine[:, 0, 0] = affine[:, 1, 1] = 224.0 / side
-    zeros = lambda k: np.zeros((N, k), np.float32)  # noqa: E731
-    codes = FlameCodes(
-        shape=zeros(100), expression=zeros(50), expression_coarse=zeros(50), pose_global=zeros(3),
-        pose_jaw=zeros(3), albedo=zeros(50), light_sh=zeros(27),
-        cam_weak=np.tile(np.float32([9.0, 0.0, 0.0]), (N, 1)),
-    )  # fmt: skip
-    arrays = ClipMeasurements(
-        timestamp_s=t, face_found=found, num_faces=np.ones(N, np.int16),
-        det_box_xyxy=np.column_stack([lo, hi]).astype(np.float32), det_score=np.full(N, 0.9, np.float32),
-        landmarks_px=lm.astype(np.float32), landmark_confidence=np.full(N, 0.95, np.float32),
-        crop_affine=affine, codes=codes,
-    )  # fmt: skip
+    arrays = measurements_of(t, found, lm, affine, lo, hi)
     # the focal is given: with a free shape a monocular clip barely constrains it (perspective vs shape)
     cam = CameraConfig(focal_mode="fov", fov_deg=math.degrees(2 * math.atan(SIZE / 2 / FOCAL)))
     fitted = fit_clip(arrays, (SIZE, SIZE), face, ClipFitConfig(camera=cam), "demo")

@@ -1,4 +1,8 @@
-"""Fitting stages: rigid camera fit to the 2D landmarks, temporal smoothing, clip identity.
+"""Fitting stages: rigid camera fit to the 2D landmarks, temporal smoothing, clip identity, and the
+whole-clip stage that combines them.
+
+- ``clip_stage.fit_clip(ClipMeasurements, ...) -> FittedClip``: the whole-clip stage (its landmark path
+  in ``clip_landmark_path``, the shared tail in ``clip_tail``, the typed input in ``clip_measurements``).
 
 - ``camera.fit_camera`` -> ``CameraTrack`` (schema ``conventions.camera``), ``project_points``,
   ``weak_perspective_full``, ``seed_from_weak_perspective``; ``weights.mediapipe_landmark_weights``.

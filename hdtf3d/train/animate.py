@@ -44,11 +44,11 @@ from hdtf3d.shards.layout import layout_of_shard
 from hdtf3d.shards.publish import publish_clip
 from hdtf3d.shards.reader import Shard, read_shard
 from hdtf3d.shards.writer import ShardWriter
+from hdtf3d.train.checkpoints import load_checkpoint
 from hdtf3d.train.dataset import IDENTITY_COLUMNS, clip_identity
 from hdtf3d.train.emotion import apply_emotion
 from hdtf3d.train.geometry import FaceGeometry, project
 from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_names
-from hdtf3d.train.trainer import load_checkpoint
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ import torch
 from hdtf3d.errors import ShardError
 from hdtf3d.media.audio import load_audio
 from hdtf3d.shards.reader import read_shard
+from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows, manifest_clips, usable_frames
 from hdtf3d.train.geometry import FaceGeometry
@@ -45,7 +46,6 @@ from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_nam
 from hdtf3d.train.lipsync import MAX_LAG, lag_curve, summarise
 from hdtf3d.train.metrics import pearson_r, window_metrics
 from hdtf3d.train.offsets import Offsets, window_frames
-from hdtf3d.train.trainer import Checkpoint, load_checkpoint
 
 SPLITS = ("test", "train", "all")
 PREDICTORS = ("model", "mean", "shifted")

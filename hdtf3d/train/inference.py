@@ -31,7 +31,7 @@ from hdtf3d.train.features import clip_mel, model_grid, resample_rows
 from hdtf3d.train.model import AnimationNet, one_hot
 
 if TYPE_CHECKING:
-    from hdtf3d.train.trainer import Checkpoint
+    from hdtf3d.train.checkpoints import Checkpoint
 
 NEUTRAL = "neutral"
 

@@ -13,9 +13,7 @@ and ``evaluate``'s still-mean baseline needs no train split.
 
 from __future__ import annotations
 
-import io
 import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,9 +23,9 @@ import torch
 from torch.utils.data import default_collate
 from tqdm import tqdm
 
-from hdtf3d.array_files import MAX_CHECKPOINT_BYTES, check_zip_sizes
 from hdtf3d.errors import ShardError
 from hdtf3d.shards.writer import atomic_write_bytes
+from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint, save_checkpoint
 from hdtf3d.train.config import ModelConfig, TrainConfig
 from hdtf3d.train.dataset import ShardWindows, step_indices
 from hdtf3d.train.geometry import FaceGeometry
@@ -36,7 +34,6 @@ from hdtf3d.train.model import AnimationNet, one_hot
 from hdtf3d.train.offsets import Offsets, compute_offsets
 from hdtf3d.train.validation import choose_val_speakers
 
-CHECKPOINT_FORMAT = "hdtf3d.train.checkpoint.v1"
 CHECKPOINT_NAME = "last.pt"
 BEST_NAME = "best.pt"  #: the step with the best validation mouth r (with TrainConfig.val_speakers)
 LOG_NAME = "metrics.jsonl"
@@ -52,51 +49,6 @@ class TrainResult:
     checkpoint: Path
     log: Path
     skipped_no_audio: list[str]  #: manifest clips left out because they have no audio
-
-
-@dataclass
-class Checkpoint:
-    """A loaded checkpoint: the network (eval mode), its style speakers and the raw state dict
-    (``style_offsets`` (S, 53), ``train_mean`` (53,), ``train_frames``: see :mod:`hdtf3d.train.offsets`)."""
-
-    model: AnimationNet
-    speakers: list[str]
-    state: dict[str, Any]
-    path: Path | None = None
-
-
-def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Optimizer, step: int,
-                    config: TrainConfig, speakers: list[str], stats: Offsets,
-                    extra: dict[str, Any] | None = None) -> None:
-    """Write a checkpoint atomically (temp file + fsync + rename); ``extra``: more state keys."""
-    state = {
-        "format": CHECKPOINT_FORMAT, "step": step, "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(), "model_config": model.config.to_dict(),
-        "train_config": config.to_dict(), "speakers": speakers, "torch_rng": torch.get_rng_state(),
-        **stats.to_state(), **(extra or {}),
-    }
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_checkpoint(path: Path) -> Checkpoint:
-    """Read a checkpoint written by :func:`save_checkpoint` (ShardError when unreadable or foreign)."""
-    if zipfile.is_zipfile(path):  # declared sizes checked before torch allocates or inflates anything
-        check_zip_sizes(path, MAX_CHECKPOINT_BYTES, ShardError)
-    try:  # torch's allow-list unpickler: a file naming any other global is refused, nothing runs
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, EOFError, ...: unreadable
-        from hdtf3d.encoders.checkpoint import torch_load_reason
-
-        reason = torch_load_reason(exc) if str(exc).strip() else "empty or truncated file"
-        raise ShardError(path, f"cannot read checkpoint: {type(exc).__name__}: {reason}") from exc
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ShardError(path, f"not an hdtf3d training checkpoint (expected format {CHECKPOINT_FORMAT})")
-    model = AnimationNet(ModelConfig.from_dict(state["model_config"]))
-    model.load_state_dict(state["model"])
-    model.eval()
-    return Checkpoint(model=model, speakers=list(state["speakers"]), state=state, path=Path(path))
 
 
 def _truncate_log(log: Path, step: int) -> None:

@@ -46,8 +46,8 @@ class Validator:
 
     def score(self, model: AnimationNet, speakers: list[str], stats: Offsets) -> float:
         """Frame-weighted mean per-clip mouth-opening r (NaN when no clip defines one)."""
+        from hdtf3d.train.checkpoints import Checkpoint
         from hdtf3d.train.evaluate import score_clip
-        from hdtf3d.train.trainer import Checkpoint
 
         ckpt = Checkpoint(model=model, speakers=speakers, state=stats.to_state())
         mean = (stats.train_mean[:50], stats.train_mean[50:])

@@ -181,10 +181,12 @@ def failure_row(
 def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
     """Worker body: unpickle (importing runtimes only now, after the thread budget), track, record the
     published files' entry, report as data."""
+    from hdtf3d.shards.layout import STOP_MARKER_ENV, STOP_MARKER_NAME
     from pipelines.dataset_resume import published_entry
 
     job, out_dir, track_module = pickle.loads(payload)
     config, assets = pickle.loads(shared)
+    os.environ[STOP_MARKER_ENV] = str(Path(out_dir) / STOP_MARKER_NAME)  # publish nothing once it exists
     try:
         stage_timer.enter("setup")
         mod = importlib.import_module(track_module)
@@ -204,6 +206,16 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
         "duration_s": float(res.duration_s),
         "truncated": res.truncated,
     }
+
+
+def _write_stop_marker(out_dir: Path) -> None:
+    """The stop marker every clip process of this run checks right before publishing (never through a
+    link; the next run's clean-up removes it with the other temp names)."""
+    from hdtf3d.safe_paths import open_nofollow
+    from hdtf3d.shards.layout import STOP_MARKER_NAME
+
+    with contextlib.suppress(HDTF3DError, OSError):
+        os.close(open_nofollow(out_dir / STOP_MARKER_NAME, os.O_WRONLY | os.O_CREAT))
 
 
 class _DirLock:
@@ -342,6 +354,8 @@ def run_dataset(
                     if on_clip is not None:
                         on_clip(clip_id, outcome)
             except BaseException:  # Interrupted (or an error): workers and clip processes stopped first,
+                if interrupts.received() is not None:  # clips we cannot signal (Ray) publish nothing more
+                    _write_stop_marker(out_dir)
                 getattr(outcomes, "close", lambda: None)()  # then what they were staging is removed
                 if interrupts.received() is not None:
                     with contextlib.suppress(HDTF3DError, OSError):  # the signal stays the outcome

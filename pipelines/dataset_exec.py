@@ -203,7 +203,9 @@ def _run_ray(tasks: list[Task], fn: TaskFn, shared: bytes, opts: ExecOptions) ->
                 task, attempt = queue.pop()
                 ref = remote.remote(fn, budget.intra_op, task.payload, shared_ref, opts.preload)
                 inflight[ref] = (task, attempt)
-            done, _ = ray.wait(list(inflight), num_returns=1)
+            # a timeout, so that a Ctrl-C / SIGTERM is handled within 0.2 s: Python runs its signal handler
+            # only once ray.wait returns, and without one that is when a whole clip has finished
+            done, _ = ray.wait(list(inflight), num_returns=1, timeout=0.2)
             for ref in done:
                 task, attempt = inflight.pop(ref)
                 try:

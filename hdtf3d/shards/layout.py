@@ -27,6 +27,11 @@ FAILURES_NAME = "_failures.jsonl"
 SHARD_SUFFIX = ".parquet"
 WAV_SUFFIX = ".wav"
 TEMP_MARKER = ".tmp-"  # temp files are ".<final name>.tmp-<pid>-<token>" (see hdtf3d.shards.writer)
+#: written by a ``dataset`` run that got Ctrl-C / SIGTERM: its clip processes (Ray's included, which the
+#: parent cannot signal) then publish nothing more; a temp name, so the next run's clean-up removes it
+STOP_MARKER_NAME = ".dataset-stopped.tmp-signal"
+#: environment variable naming the stop marker in a ``dataset`` clip process (hdtf3d.shards.publish)
+STOP_MARKER_ENV = "HDTF3D_STOP_MARKER"
 LAYOUT_VERSIONS = (1, 2)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 from collections.abc import Callable
 from pathlib import Path
 
@@ -18,7 +19,15 @@ from hdtf3d import interrupts
 from hdtf3d.errors import ShardError
 from hdtf3d.safe_paths import real_dir_inside
 from hdtf3d.shards.card import write_card
-from hdtf3d.shards.layout import AUDIO_DIR, CARD_NAME, FRAMES_DIR, MANIFEST_NAME, ShardLayout, is_temp_name
+from hdtf3d.shards.layout import (
+    AUDIO_DIR,
+    CARD_NAME,
+    FRAMES_DIR,
+    MANIFEST_NAME,
+    STOP_MARKER_ENV,
+    ShardLayout,
+    is_temp_name,
+)
 from hdtf3d.shards.manifest import LOCK_NAME, manifest_entry, update_manifest
 from hdtf3d.shards.validate import validate_dir
 from hdtf3d.shards.writer import atomic_write_bytes, fsync_path
@@ -95,6 +104,13 @@ def _remove_empty(*folders: Path) -> None:
             folder.rmdir()
 
 
+def run_stopped() -> bool:
+    """True in a ``dataset`` clip process whose run has been stopped: its parent wrote the stop marker
+    (:data:`hdtf3d.shards.layout.STOP_MARKER_NAME`) named by ``$HDTF3D_STOP_MARKER``."""
+    marker = os.environ.get(STOP_MARKER_ENV)
+    return marker is not None and marker != "" and os.path.lexists(marker)
+
+
 def publish_clip(
     out_dir: Path,
     clip_id: str,
@@ -136,6 +152,8 @@ def publish_clip(
             raise ShardError(final_shard, f"refusing to publish an invalid shard: {report.problems[0]}")
         interrupts.check()  # nothing is published after Ctrl-C / SIGTERM
         with interrupts.deferred():  # the renames are not cut in half; a signal is raised after them
+            if run_stopped():  # the dataset run this clip belongs to got a signal (its parent)
+                raise interrupts.Interrupted(signal.SIGTERM)
             for folder in (target.frames_dir, target.audio_dir):
                 folder.mkdir(parents=True, exist_ok=True)
             if wav is not None:

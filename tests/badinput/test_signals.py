@@ -139,3 +139,38 @@ def test_dataset_ray_sigterm(tmp_path: Path) -> None:
     out = tmp_path / "out"
     _run_and_signal(["dataset", str(DEMO_CLIP), "-o", str(out), "--workers", "1", "--backend", "ray"], out,
                     signal.SIGTERM, "staging", False)  # fmt: skip
+
+
+def test_a_stopped_run_publishes_nothing_more(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A clip process of a ``dataset`` run whose parent got a signal (the stop marker exists; Ray's clip
+    processes are not the parent's children, so they cannot be signalled in time) publishes nothing and
+    leaves no staging behind; the next run's clean-up removes the marker."""
+    from hdtf3d.interrupts import Interrupted
+    from hdtf3d.shards.layout import STOP_MARKER_ENV, STOP_MARKER_NAME, ShardLayout
+    from hdtf3d.shards.publish import publish_clip
+    from pipelines.dataset_resume import remove_temp_leftovers
+    from tests.shards.conftest import clip_columns, clip_metadata
+
+    def write_shard(path: Path) -> None:  # a valid 8-frame shard, as the tracker would stage it
+        from hdtf3d.shards.writer import ShardWriter
+
+        called.append(path)
+        with ShardWriter(path, clip_metadata("clip", 8, None)) as writer:
+            writer.write_batch(clip_columns("clip", 8))
+
+    out = tmp_path / "ds"
+    out.mkdir()
+    marker = out / STOP_MARKER_NAME
+    monkeypatch.setenv(STOP_MARKER_ENV, str(marker))
+    marker.touch()
+    called: list[Path] = []
+    with pytest.raises(Interrupted):
+        publish_clip(out, "clip", None, write_shard)
+    assert called, "the shard was written into staging before the check"
+    assert not (out / "frames" / "clip.parquet").exists()
+    assert sorted(p.name for p in out.iterdir()) == [STOP_MARKER_NAME]
+    assert remove_temp_leftovers(ShardLayout.for_writing(out)) == [STOP_MARKER_NAME]
+    assert not marker.exists()
+    monkeypatch.delenv(STOP_MARKER_ENV)
+    publish_clip(out, "clip", None, write_shard)  # without a marker (or outside a dataset run) it publishes
+    assert (out / "frames" / "clip.parquet").is_file()

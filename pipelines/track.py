@@ -25,6 +25,7 @@ from hdtf3d.checksums import sha256_file
 from hdtf3d.clip_ids import check_clip_id
 from hdtf3d.encoders.choice import ENCODER_ASSETS, demo_warning
 from hdtf3d.encoders.runtime import EncoderConfig, PrecisionPlan, plan_precision
+from hdtf3d.fitting.clip_measurements import ClipMeasurements
 from hdtf3d.fitting.clip_stage import ClipFitConfig, fit_clip
 from hdtf3d.fitting.clip_tail import FittedClip
 from hdtf3d.fitting.config import CameraConfig, ExpressionFitConfig, IdentityConfig, KalmanGroupConfig
@@ -34,6 +35,7 @@ from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
 from hdtf3d.media.decode import DecodeConfig, DecodeStats, VideoInfo, probe_video
 from hdtf3d.perception.crop import CropConfig
 from hdtf3d.perception.tracker import PerceptionConfig
+from hdtf3d.quality.av_offset import AvOffset, AvOffsetConfig, estimate_av_offset
 from hdtf3d.shards.config_hash import config_hash_of
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
@@ -64,6 +66,7 @@ class TrackConfig:
     #: run the EMOCA encoders; False = landmarks-only: no encoder session is loaded, the encoder columns
     #: are null and psi/jaw/eyes/shape come from the landmark fit alone (needs expression_fit.enabled)
     encoders: bool = True
+    av_offset: AvOffsetConfig = field(default_factory=AvOffsetConfig)  #: audio-video offset measure
 
     def frame_loop(self) -> FrameLoopConfig:
         """The frame loop's part of this config."""
@@ -205,6 +208,8 @@ def track_clip(
     problems = _input_problems(truncated, decode_stats, audio, audio_fit)
     metadata = _metadata(spec, video, info, frames, audio, audio_fit, wav_path, assets, resolved, chash,
                          models.encoders.plan.describe() if models.encoders is not None else None, fitted)
+    with timer("sync"):
+        metadata["stats"]["av_offset"] = measure_av_offset(clip, audio, info.fps, config.av_offset).to_json()
     shard_path = layout.shard(spec.clip_id)
     with timer("write"):
         wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
@@ -293,6 +298,16 @@ def _metadata(
     if assets.any_demo:
         metadata["demo_warning"] = demo_warning(config.encoders)
     return metadata
+
+
+def measure_av_offset(clip: ClipMeasurements, audio: Audio | None, fps: float,
+                      config: AvOffsetConfig) -> AvOffset:
+    """The clip's audio-video offset from its detected lips and its (fitted-to-frames) audio, or why
+    it is not measured (footer ``stats.av_offset``; docs/in-the-wild.md)."""
+    if audio is None:
+        return AvOffset(None, None, None, None, fps, "no audio track")
+    return estimate_av_offset(clip.landmarks_px, clip.face_found, audio.samples, audio.sample_rate,
+                              clip.timestamp_s, fps, config)
 
 
 def _input_problems(truncated: str | None, stats: DecodeStats, audio: Audio | None,

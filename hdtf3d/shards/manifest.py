@@ -49,6 +49,8 @@ SPLITS = ("train", "test", None)
 ENTRY_KEYS_V1 = ("rows", "duration_s", "fps", "parquet_sha256", "wav_sha256", "split")
 #: keys of a version-2 entry that come from the shard footer (validate compares them with it)
 FOOTER_KEYS = ("fps", "width", "height", "demo_assets", "assets", "config_hash", "source", "track")
+#: entry keys derived from the footer only when the footer has them (schema 2.1; older shards lack them)
+OPTIONAL_FOOTER_KEYS = ("sync",)
 ENTRY_KEYS = (*ENTRY_KEYS_V1, "speaker", "parquet", "wav", *FOOTER_KEYS[1:])
 
 
@@ -212,12 +214,18 @@ def _finite_or_none(value: Any) -> float | None:
 
 
 def footer_facts(meta: dict[str, Any]) -> dict[str, Any]:
-    """The entry keys :data:`FOOTER_KEYS` derived from a shard's footer metadata (unmeasured: null)."""
+    """The entry keys :data:`FOOTER_KEYS` (and those of :data:`OPTIONAL_FOOTER_KEYS` the footer has)
+    derived from a shard's footer metadata (unmeasured: null)."""
     def block(key: str) -> dict[str, Any]:
         value = meta.get(key)
         return value if isinstance(value, dict) else {}
 
     source, assets, stats = block("source"), block("assets"), block("stats")
+    optional: dict[str, Any] = {}
+    offset = stats.get("av_offset")
+    if isinstance(offset, dict):  # schema 2.1: the audio-video offset (hdtf3d.quality.av_offset)
+        optional["sync"] = {"av_offset_frames": _finite_or_none(offset.get("offset_frames")),
+                            "av_offset_confidence": _finite_or_none(offset.get("confidence"))}
     return {
         "fps": meta.get("fps"),
         "width": meta.get("width"),
@@ -231,6 +239,7 @@ def footer_facts(meta: dict[str, Any]) -> dict[str, Any]:
             "residual_p95_px": _finite_or_none(stats.get("residual_p95_px")),
             "face_ratio": _finite_or_none(stats.get("face_found_ratio")),
         },
+        **optional,
     }
 
 

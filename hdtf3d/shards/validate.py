@@ -27,6 +27,7 @@ from hdtf3d.shards.layout import AUDIO_DIR, CARD_NAME, FRAMES_DIR, ShardLayout, 
 from hdtf3d.shards.manifest import (
     FOOTER_KEYS,
     MANIFEST_NAME,
+    OPTIONAL_FOOTER_KEYS,
     SPLITS,
     entry_keys,
     footer_facts,
@@ -179,9 +180,10 @@ def _compare(clip_id: str, entry: dict[str, Any], info: ShardInfo, out: Problems
     if "track" not in entry:
         return  # a version-1 entry repeats nothing else from the footer
     facts = footer_facts(info.metadata)
-    for key in FOOTER_KEYS[1:]:
-        if entry.get(key) != facts[key]:
-            out.add(None, f"manifest {key} {entry.get(key)!r} disagrees with the shard footer {facts[key]!r}")
+    for key in (*FOOTER_KEYS[1:], *(k for k in OPTIONAL_FOOTER_KEYS if k in facts or k in entry)):
+        if entry.get(key) != facts.get(key):
+            footer = facts.get(key)
+            out.add(None, f"manifest {key} {entry.get(key)!r} disagrees with the shard footer {footer!r}")
 
 
 def _disp(name: str) -> str:

@@ -48,6 +48,8 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
         "residual_p95_px": _nanstat(lambda a: np.percentile(a, 95), res),
         "lip_residual_median_px": _nanstat(np.median, shard.array("lip_residual_px").astype(np.float64)),
         "lip": stats.get("lip"),  # the landmark fit's lip figures (hdtf3d.fitting.lip_metrics), if any
+        #: audio-video offset (hdtf3d.quality.av_offset; shards before schema 2.1 have none: null)
+        "av_offset": stats.get("av_offset") if isinstance(stats.get("av_offset"), dict) else None,
         "demo_assets": bool(shard.metadata.get("demo_assets")),
         "jitter_before_after": {
             "raw": stats.get("jitter_raw"),
@@ -170,6 +172,15 @@ def _failures_html(failures: list[dict[str, Any]]) -> str:
     return f"<h2>Failures ({len(failures)})</h2>{table}"
 
 
+def _av_offset_cell(offset: dict[str, Any] | None) -> str:
+    """'+0.19 (0.26)' (audio late by 0.19 frame), the reason it was not measured, or 'n/a'."""
+    if offset is None:
+        return "n/a"
+    if offset.get("offset_frames") is None:
+        return html.escape(f"not measured: {offset.get('reason')}")
+    return f"{offset['offset_frames']:+.2f} ({_fmt(offset.get('confidence'))})"
+
+
 def _html(report: dict[str, Any]) -> str:
     ov = report["overall"]
     rows = "".join(
@@ -178,7 +189,7 @@ def _html(report: dict[str, Any]) -> str:
         f"<td>{_fmt(c['residual_median_px'])}</td><td>{_fmt(c['residual_p95_px'])}</td>"
         f"<td>{c['low_confidence_frames']}</td><td>{c['interpolated_frames']}</td>"
         f"<td>{_fmt(c['jitter_before_after']['raw'])} → "
-        f"{_fmt(c['jitter_before_after']['smoothed'])}</td></tr>"
+        f"{_fmt(c['jitter_before_after']['smoothed'])}</td><td>{_av_offset_cell(c['av_offset'])}</td></tr>"
         for c in report["clips"]
     )
     clips = "".join(
@@ -206,6 +217,6 @@ def _html(report: dict[str, Any]) -> str:
         f"{_failures_html(report['failures'])}"
         "<h2>Clips</h2><table border='1' cellpadding='4'><tr><th>clip</th><th>frames</th><th>face ratio</th>"
         "<th>residual median px</th><th>p95 px</th><th>low confidence</th><th>interpolated</th>"
-        "<th>jitter raw → smoothed</th></tr>"
+        "<th>jitter raw → smoothed</th><th>audio-video offset, frames (confidence)</th></tr>"
         f"{rows}</table>{clips}</body></html>"
     )

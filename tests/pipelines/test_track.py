@@ -50,6 +50,10 @@ def test_demo_shard_contents(tracked: tuple[Path, dict]) -> None:
     assert md["demo_assets"] is True and "encoders did not run" in md["demo_warning"]
     assert md["encoders"] == "off" and "encoder_coarse" not in md["assets"]
     assert md["expression_fit"]["expression_source"].startswith("landmark")
+    # 2 s are too few frames for the audio-video offset: null values and the reason, never a guess
+    offset = md["stats"]["av_offset"]
+    assert offset["offset_frames"] is None and offset["confidence"] is None
+    assert "usable frames" in offset["reason"]
     ts = shard.array("timestamp_s")
     np.testing.assert_allclose(np.diff(ts), 0.04, atol=1e-6)  # 25 fps presentation times
     lm = shard.array("landmarks_px")

@@ -148,6 +148,13 @@ def test_real_clip_shifts_are_found(tmp_path: Path) -> None:
     config = AvOffsetConfig()
     base = estimate_av_offset(*args, samples, SR, ts, fps, config)
     assert base.raw_lag_frames is not None and abs(base.offset_frames or 0.0) <= 3.0, base
+    # what track stored: the same estimate in the footer, repeated in the manifest entry (schema 2.1)
+    assert shard.metadata["stats"]["av_offset"] == base.to_json()
+    import json
+
+    entry = json.loads((out / "_manifest.json").read_text())["clips"][clip.stem]
+    assert entry["sync"] == {"av_offset_frames": base.to_json()["offset_frames"],
+                             "av_offset_confidence": base.to_json()["confidence"]}
     for shift in (-6, -3, 3, 6):
         moved = estimate_av_offset(*args, shift_audio(samples, SR, shift / fps), SR, ts, fps, config)
         assert moved.raw_lag_frames is not None

@@ -40,9 +40,9 @@ import numpy as np
 from hdtf3d import threads
 from hdtf3d.media.audio import slaney_mel_filterbank
 
-#: the lips' natural lead over the sound in well-muxed video, seconds: the median raw lag of the 26
-#: corpus clips with speech and 3 other shared clips (docs: "Audio-video offset"); subtracted from the raw lag
-NATURAL_LEAD_S = 0.018
+#: the lips' natural lead over the sound in well-muxed video, seconds: the median raw lag of the 21 shared
+#: clips (corpus and others) whose estimate has confidence >= 0.1 (docs/in-the-wild.md); subtracted
+NATURAL_LEAD_S = 0.043
 #: MediaPipe mesh ids: inner-lip centres (upper, lower), cheek contour points for the face width
 INNER_LIP = (13, 14)
 FACE_WIDTH = (234, 454)

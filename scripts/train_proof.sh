@@ -3,7 +3,9 @@
 # Usage: scripts/train_proof.sh VIDEOS OUT   (environment: BIN, SPEAKERS, TEST_SPEAKERS, SEED, STEPS1, STEPS2,
 #        THREADS, OTHER = more inputs scored with final.pt (--split all), e.g. "a.mp4 b.mp4",
 #        REFERENCE_S = also score with each clip's first S seconds as its speaker's reference (0: not),
-#        VAL_SPEAKERS = K training speakers held out for early stopping: final.pt = stage 2's best.pt (0: last.pt))
+#        VAL_SPEAKERS = K training speakers held out for early stopping: final.pt = stage 2's best.pt (0: last.pt),
+#        then smoothing + shrinkage fitted on those K speakers (hdtf3d calibrate) and stored in final.pt,
+#        PICK = best.pt or last.pt overrides which checkpoint of each stage is kept)
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
@@ -11,6 +13,7 @@ STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OT
 VAL_SPEAKERS=${VAL_SPEAKERS:-0}
 pick=last.pt; val=()
 if [[ "$VAL_SPEAKERS" != 0 ]]; then pick=best.pt; val=(--val-speakers "$VAL_SPEAKERS" --val-every 100); fi
+pick=${PICK:-$pick}
 mkdir -p "$OUT"
 : > "$OUT/commands.txt"
 declare -A T
@@ -38,6 +41,10 @@ run stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" -
 run stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/$pick" --steps "$STEPS2" \
   --threads "$THREADS" --seed "$SEED" "${val[@]}" --json
 cp "$OUT/s2/$pick" "$OUT/final.pt"
+if [[ "$VAL_SPEAKERS" != 0 ]]; then
+  run calibrate "$BIN/hdtf3d" calibrate "$OUT/final.pt" "$OUT/shards" --out "$OUT/final.pt" --json \
+    > "$OUT/calibration.json"
+fi
 echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --json > $OUT/eval_test.json" >> "$OUT/commands.txt"
 t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/shards" --split test --json > "$OUT/eval_test.json"
 T[evaluate_test]=$(( $(date +%s) - t0 ))

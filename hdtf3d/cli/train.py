@@ -262,4 +262,35 @@ def emotion_template_cmd(shards: Path, labels: Path, out_path: Path, source: str
         click.echo(f"wrote {out_path}: " + ", ".join(f"{n} ({c} frames)" for n, c in counts.items()))
 
 
-COMMANDS: list[click.Command] = [train_cmd, evaluate_cmd, animate_cmd, emotion_template_cmd]
+@click.command("calibrate", help=(
+    "Fit the post-processing of a checkpoint for unseen speakers on its held-out TRAINING speakers "
+    "(train --val-speakers K; never the test split) and write the checkpoint with it to --out. Two "
+    "corrections of the predicted deviation from the style's mean, on the model's 25 fps grid: a "
+    "Gaussian smoothing over time (sigma in frames, picked by the held-out speakers' mouth-opening r) "
+    "and a shrink factor (0 = the mean held still, 1 = unchanged; picked by the smallest LDE_mm/still + "
+    "LVE_mm/still). evaluate and animate apply what the checkpoint stores; a checkpoint without it is "
+    "used unchanged. --json prints the whole grid.\n\n"
+    "Example: hdtf3d calibrate runs/s2/last.pt shards --out runs/final.pt\n\n" + _EXIT))
+@click.argument("checkpoint", type=_FILE)
+@click.argument("shards", type=_DIR)
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Where the calibrated checkpoint is written (may be CHECKPOINT itself).")
+@assets_option
+@click.option("--json", "as_json", is_flag=True, help="Print the chosen values and the grid as JSON.")
+@one_line_errors
+def calibrate_cmd(checkpoint: Path, shards: Path, out_path: Path, assets_dir: Path | None,
+                  as_json: bool) -> None:
+    from hdtf3d.train.calibrate import calibrate
+
+    result = calibrate(checkpoint, shards, _geometry(assets_dir)[0], out_path)
+    if as_json:
+        emit_json(result)
+    else:
+        post, got, still = result["postprocess"], result["chosen"], result["still"]
+        click.echo(f"wrote {out_path}: smooth_frames {post['smooth_frames']:g}, shrink {post['shrink']:g} "
+                   f"(held-out speakers {', '.join(result['val_speakers'])}: LDE_mm {got['LDE_mm']:.4f} vs "
+                   f"still {still['LDE_mm']:.4f}, LVE_mm {got['LVE_mm']:.4f} vs {still['LVE_mm']:.4f}, "
+                   f"mouth r {got['mouth_open_r']})")
+
+
+COMMANDS: list[click.Command] = [train_cmd, evaluate_cmd, animate_cmd, emotion_template_cmd, calibrate_cmd]

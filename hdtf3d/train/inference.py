@@ -14,6 +14,9 @@ Windows: a sequence of N frames is cut into windows of the model's T frames ever
 one ending at frame N); each frame's value is the average over the windows that hold it, weighted by
 a triangle peaking at the window centre, so window edges neither jump nor freeze. N < T is edge-padded.
 
+Post-processing: :func:`predict_at` smooths and shrinks the network's output when the checkpoint
+stores a fitted ``postprocess`` (``hdtf3d calibrate``, :mod:`hdtf3d.train.postprocess`).
+
 Frame rate: :func:`predict_at` runs the network on the model's grid (25 fps) over the requested times
 and interpolates linearly back to them, so a 30 fps clip, or ``animate --fps 30``, gets the motion the
 network learned at its own rate.
@@ -29,6 +32,7 @@ import torch
 from hdtf3d.errors import ShardError
 from hdtf3d.train.features import clip_mel, model_grid, resample_rows
 from hdtf3d.train.model import AnimationNet, one_hot
+from hdtf3d.train.postprocess import PostProcess, apply
 
 if TYPE_CHECKING:
     from hdtf3d.train.checkpoints import Checkpoint
@@ -94,17 +98,26 @@ def style_offset(ckpt: Checkpoint, style: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def predict_at(ckpt: Checkpoint, samples: np.ndarray, sample_rate: int, times: np.ndarray, style: int,
-               offset: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+               offset: tuple[np.ndarray, np.ndarray] | None = None,
+               post: PostProcess | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Audio (S,) and frame times (N,) s -> absolute expression (N, 50), jaw (N, 3) at those times.
 
     offset: the (50,) psi and (3,) jaw added to the network's output instead of the style's stored one
-    (a speaker's own mean from reference frames; only for ``target = "offset"`` models)."""
+    (a speaker's own mean from reference frames; only for ``target = "offset"`` models).
+    post: smoothing/shrinkage of the output on the model's grid (:mod:`hdtf3d.train.postprocess`;
+    default: the checkpoint's stored ``postprocess``, identity when it has none)."""
     config = ckpt.model.config
     times = np.asarray(times, np.float64)
     grid = model_grid(times, config.fps)
     run_times = times if grid is None else grid
     mel = clip_mel(samples, sample_rate, run_times, config.mel_norm)
     expr, jaw = predict_sequence(ckpt.model, mel, style)
+    post = PostProcess.from_state(ckpt.state) if post is None else post
+    if not post.identity:
+        if post.shrink != 1 and config.target != "offset":
+            raise ShardError(ckpt.path, "shrinkage needs a model that predicts offsets ('offset')")
+        both = apply(np.concatenate([expr, jaw], 1), post)
+        expr, jaw = both[:, :expr.shape[1]], both[:, expr.shape[1]:]
     if offset is not None and config.target != "offset":
         raise ShardError(ckpt.path, "a reference offset needs a model that predicts offsets ('offset')")
     off_e, off_j = style_offset(ckpt, style) if offset is None else offset

@@ -1,0 +1,129 @@
+"""``hdtf3d calibrate``: fit the post-processing (smoothing, shrinkage) on held-out training speakers.
+
+The checkpoint must come from ``train --val-speakers K``: its ``val_speakers`` were left out of training,
+so they stand in for unseen speakers without touching the test split. Their clips (train split of the
+shard directory) are run with the neutral style, at their own frame rate, and scored on non-overlapping
+windows of T frames like ``evaluate``. Over the grid:
+
+1. smoothing sigma (model frames, :data:`SMOOTH_GRID`): the one with the best mouth-opening r (lag 0,
+   per clip then frame-weighted, as ``evaluate``) at shrink 1 (r barely depends on the shrink);
+2. shrink (:data:`SHRINK_GRID`, at that sigma): the one with the smallest
+   ``LDE_mm / LDE_mm(still) + LVE_mm / LVE_mm(still)``, still = the training mean held still (what a
+   shrink of 0 gives), so lip distance and velocity errors weigh alike.
+
+The chosen :class:`~hdtf3d.train.postprocess.PostProcess` and the whole grid (``postprocess_fit``) are
+written into a copy of the checkpoint.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hdtf3d.errors import ShardError
+from hdtf3d.media.audio import load_audio
+from hdtf3d.shards.writer import atomic_write_bytes
+from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint
+from hdtf3d.train.config import DataConfig
+from hdtf3d.train.dataset import ShardWindows
+from hdtf3d.train.evaluate import _openings, _posed, _still, baseline_mean, clip_mean_r
+from hdtf3d.train.geometry import FaceGeometry
+from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style
+from hdtf3d.train.metrics import window_metrics
+from hdtf3d.train.offsets import window_frames
+from hdtf3d.train.postprocess import STATE_KEY, PostProcess
+
+SMOOTH_GRID: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0)  #: Gaussian sigma candidates, model frames
+SHRINK_GRID: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)  #: shrink candidates (0 = the still mean)
+
+
+class _Clip:
+    """One held-out clip: its posed ground truth and how to score a prediction against it."""
+
+    def __init__(self, ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: int) -> None:
+        clip, self.arrays = ds.clips[c], ds.clip_arrays(c)
+        audio = load_audio(clip.wav_path)
+        if audio is None:
+            raise ShardError(clip.wav_path, "wav file has no audio samples")
+        self.audio, self.style, self.geometry = audio, ds.style_of(clip), geometry
+        self.t, self.starts = ckpt.model.config.window, clip.starts
+        self.ident = {k[3:]: v for k, v in self.arrays.items() if k.startswith("id_")}
+        self.scored = window_frames(clip.num_frames, clip.starts, self.t)
+        with torch.no_grad():
+            self.gv, self.gl = _posed(geometry, self.ident, self.arrays["expression"],
+                                      self.arrays["pose_jaw"])
+        self.gt_open = _openings(self.gl, geometry.opening_pairs())
+
+    def score(self, expr: np.ndarray, jaw: np.ndarray) -> tuple[list[dict[str, float]], np.ndarray]:
+        """(N, 50), (N, 3) -> per-window metrics and the (scored,) predicted opening."""
+        with torch.no_grad():
+            pv, pl = _posed(self.geometry, self.ident, expr, jaw)
+        t = self.t
+        rows = [window_metrics(pl[s:s + t].numpy(), self.gl[s:s + t].numpy(), pv[s:s + t].numpy(),
+                               self.gv[s:s + t].numpy()) for s in self.starts]
+        return rows, _openings(pl, self.geometry.opening_pairs())[self.scored]
+
+
+def _summary(scores: list[tuple[list[dict[str, float]], np.ndarray]], clips: list[_Clip]) -> dict[str, Any]:
+    rows = [w for got, _ in scores for w in got]
+    opened = np.concatenate([o for _, o in scores])
+    tracked = np.concatenate([c.gt_open[c.scored] for c in clips])
+    which = np.concatenate([np.full(int(c.scored.sum()), i) for i, c in enumerate(clips)])
+    r = clip_mean_r(opened, tracked, which)
+    return {"LDE_mm": float(np.mean([w["LDE_mm"] for w in rows])),
+            "LVE_mm": float(np.mean([w["LVE_mm"] for w in rows])), "mouth_open_r": r}
+
+
+def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
+                    smooth_grid: tuple[float, ...] = SMOOTH_GRID,
+                    shrink_grid: tuple[float, ...] = SHRINK_GRID) -> tuple[PostProcess, dict[str, Any]]:
+    """The post-processing chosen on the checkpoint's held-out speakers (module doc) and the grid record."""
+    val = ckpt.state.get("val_speakers")
+    if not val:
+        raise ShardError(ckpt.path, "checkpoint has no held-out speakers to calibrate on: train it with "
+                                    "--val-speakers K (and stage 2 --init from that run)")
+    if ckpt.model.config.target != "offset":
+        shrink_grid = (1.0,)
+    t = ckpt.model.config.window
+    ds = ShardWindows(shard_dir, "train", DataConfig(window=t, stride=t, cache_clips=1),
+                      speakers=ckpt.speakers, unknown_style=resolve_style(ckpt, NEUTRAL),
+                      lip_ids=geometry.mouth_ids, speaker_filter=(True, frozenset(val)))
+    clips = [_Clip(ckpt, geometry, ds, c) for c in range(len(ds.clips))]
+    mean_e, mean_j = baseline_mean(ckpt, shard_dir)[:2]
+    still = _summary([c.score(*_still(mean_e, mean_j, len(c.scored))) for c in clips], clips)
+    grid: list[dict[str, Any]] = []
+    for sigma in smooth_grid:
+        full = [predict_at(ckpt, c.audio.samples, c.audio.sample_rate, c.arrays["timestamp_s"], c.style,
+                           post=PostProcess(sigma, 1.0)) for c in clips]
+        for s in shrink_grid:  # the shrink is linear after the offset: offset + s * (full - offset)
+            scores = []
+            for c, (e, j) in zip(clips, full, strict=True):
+                off = ckpt.state["style_offsets"][c.style].numpy() if s != 1 else np.zeros(53, np.float32)
+                scores.append(c.score(off[:50] + s * (e - off[:50]), off[50:] + s * (j - off[50:])))
+            got = _summary(scores, clips)
+            got["cost"] = got["LDE_mm"] / still["LDE_mm"] + got["LVE_mm"] / still["LVE_mm"]
+            grid.append({"smooth_frames": sigma, "shrink": s, **got})
+    at_one = [g for g in grid if g["shrink"] == max(shrink_grid)]
+    sharpest = max(at_one, key=lambda g: -np.inf if g["mouth_open_r"] is None else g["mouth_open_r"])
+    sigma = sharpest["smooth_frames"]
+    best = min((g for g in grid if g["smooth_frames"] == sigma), key=lambda g: g["cost"])
+    post = PostProcess(float(sigma), float(best["shrink"]))
+    chosen = {**post.to_dict(), **{k: best[k] for k in ("LDE_mm", "LVE_mm", "mouth_open_r")}}
+    record = {"val_speakers": list(val), "clips": len(clips), "windows": sum(len(c.starts) for c in clips),
+              "still": still, "grid": grid, "chosen": chosen}
+    return post, record
+
+
+def calibrate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, out: Path) -> dict[str, Any]:
+    """Fit the post-processing of ``checkpoint`` and write the checkpoint with it to ``out``."""
+    ckpt = load_checkpoint(checkpoint)
+    post, record = fit_postprocess(ckpt, shard_dir, geometry)
+    state = {**ckpt.state, STATE_KEY: post.to_dict(), "postprocess_fit": record}
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(out, buf.getvalue())
+    return {"out": str(out), STATE_KEY: post.to_dict(), **record}

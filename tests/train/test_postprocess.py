@@ -1,0 +1,74 @@
+"""Post-processing (smoothing, shrinkage) of predictions for unseen speakers, and its calibration guard."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hdtf3d.errors import ShardError
+from hdtf3d.train.checkpoints import Checkpoint
+from hdtf3d.train.config import ModelConfig
+from hdtf3d.train.inference import predict_at
+from hdtf3d.train.model import AnimationNet
+from hdtf3d.train.postprocess import STATE_KEY, PostProcess, apply, gaussian_smooth
+
+
+def test_smoothing_keeps_constants_and_ramps_and_damps_noise_by_the_kernel_energy() -> None:
+    const = np.full((50, 3), 2.5)
+    np.testing.assert_allclose(gaussian_smooth(const, 2.0), const, atol=1e-12)
+    ramp = np.arange(60, dtype=np.float64)[:, None]
+    # a symmetric kernel keeps a line exactly away from the edges (radius ceil(3 sigma) = 6)
+    np.testing.assert_allclose(gaussian_smooth(ramp, 2.0)[6:-6], ramp[6:-6], atol=1e-9)
+    noise = np.random.default_rng(0).normal(size=(40000, 1))
+    k = np.exp(-0.5 * (np.arange(-3, 4) / 1.0) ** 2)
+    k /= k.sum()
+    expected_var = float((k ** 2).sum())  # white noise through the filter: variance * sum(k^2)
+    assert abs(gaussian_smooth(noise, 1.0).var() / expected_var - 1) < 0.05
+    np.testing.assert_array_equal(gaussian_smooth(noise[:10], 0.0), noise[:10])
+
+
+def test_shrink_scales_the_deviation_and_identity_changes_nothing() -> None:
+    dev = np.random.default_rng(1).normal(size=(30, 53)).astype(np.float32)
+    np.testing.assert_array_equal(apply(dev, PostProcess()), dev)
+    np.testing.assert_allclose(apply(dev, PostProcess(0.0, 0.4)), 0.4 * dev, rtol=1e-6)
+    assert not apply(dev, PostProcess(0.0, 0.0)).any()
+    with pytest.raises(ValueError):
+        PostProcess(-1.0, 1.0)
+    with pytest.raises(ValueError):
+        PostProcess(0.0, 1.5)
+
+
+def test_state_round_trip_and_default() -> None:
+    assert PostProcess.from_state({}).identity
+    p = PostProcess(1.5, 0.25)
+    assert PostProcess.from_state({STATE_KEY: p.to_dict()}) == p
+
+
+def _ckpt(post: PostProcess | None) -> Checkpoint:
+    torch.manual_seed(0)
+    model = AnimationNet(ModelConfig(num_styles=2))
+    offsets = torch.from_numpy(np.random.default_rng(2).normal(size=(2, 53)).astype(np.float32))
+    state = {"style_offsets": offsets, **({STATE_KEY: post.to_dict()} if post else {})}
+    return Checkpoint(model=model, speakers=["a"], state=state, path=Path("x.pt"))
+
+
+def test_predict_at_applies_the_stored_postprocess_to_the_deviation_only() -> None:
+    sr, times = 16000, np.arange(60) / 25.0
+    audio = np.random.default_rng(3).normal(scale=0.1, size=int(sr * 2.6)).astype(np.float32)
+    plain_e, plain_j = predict_at(_ckpt(None), audio, sr, times, 1)
+    post = PostProcess(2.0, 0.5)
+    got_e, got_j = predict_at(_ckpt(post), audio, sr, times, 1)
+    off = _ckpt(None).state["style_offsets"][1].numpy()
+    dev = np.concatenate([plain_e, plain_j], 1) - off
+    want = off + 0.5 * gaussian_smooth(dev, 2.0)
+    np.testing.assert_allclose(np.concatenate([got_e, got_j], 1), want, atol=1e-4)
+
+
+def test_calibration_needs_held_out_speakers(tmp_path: Path) -> None:
+    from hdtf3d.train.calibrate import fit_postprocess
+
+    with pytest.raises(ShardError, match="--val-speakers"):
+        fit_postprocess(_ckpt(None), tmp_path, None)  # type: ignore[arg-type]

@@ -27,6 +27,7 @@ class Summary:
         self.dataset_video_s = 0.0
         self.failures: list[dict[str, Any]] = []
         self.truncated: dict[str, str] = {}
+        self.av_offset_flagged: dict[str, float | None] = {}  #: clip -> offset beyond --max-av-offset
         self.t0 = time.perf_counter()
         self.wall_s = 0.0
         self._bar: Any = None
@@ -58,6 +59,9 @@ class Summary:
         self.dataset_video_s += float(entry["duration_s"])
         if outcome.get("truncated"):
             self.truncated[outcome["clip"]] = outcome["truncated"]
+        sync = entry.get("sync")
+        if isinstance(sync, dict) and sync.get("flagged"):  # --max-av-offset with --av-offset-action flag
+            self.av_offset_flagged[outcome["clip"]] = sync.get("av_offset_frames")
         self._tick(int(outcome["frames"]))
 
     def add_failed(self, row: dict[str, Any]) -> None:
@@ -88,6 +92,7 @@ class Summary:
             "split": self.split,
             "failures": sorted(self.failures, key=lambda r: r["clip"]),
             "truncated": self.truncated,
+            "av_offset_flagged": dict(sorted(self.av_offset_flagged.items())),
             "missing_videos": self.plan.missing_videos,
             "unannotated": self.plan.unannotated,
             "annotation_problems": self.plan.annotation_problems,
@@ -117,6 +122,8 @@ def format_summary(doc: dict[str, Any]) -> str:
         lines.append(f"FAILED {row['clip']} [{row['stage'] or '?'}] {row['error']}{tries}: {row['message']}")
     for clip, why in sorted(doc["truncated"].items()):
         lines.append(f"TRUNCATED {clip}: {why}")
+    for clip, frames in doc.get("av_offset_flagged", {}).items():
+        lines.append(f"AV OFFSET {clip}: {frames:+.2f} frames, beyond --max-av-offset (kept, flagged)")
     if doc["missing_videos"]:
         lines.append(f"missing videos ({len(doc['missing_videos'])}): {', '.join(doc['missing_videos'])}")
     if doc["unannotated"]:

@@ -25,6 +25,7 @@ from hdtf3d.checksums import sha256_file
 from hdtf3d.clip_ids import check_clip_id
 from hdtf3d.encoders.choice import ENCODER_ASSETS, demo_warning
 from hdtf3d.encoders.runtime import EncoderConfig, PrecisionPlan, plan_precision
+from hdtf3d.errors import MediaError
 from hdtf3d.fitting.clip_measurements import ClipMeasurements
 from hdtf3d.fitting.clip_stage import ClipFitConfig, fit_clip
 from hdtf3d.fitting.clip_tail import FittedClip
@@ -35,7 +36,7 @@ from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
 from hdtf3d.media.decode import DecodeConfig, DecodeStats, VideoInfo, probe_video
 from hdtf3d.perception.crop import CropConfig
 from hdtf3d.perception.tracker import PerceptionConfig
-from hdtf3d.quality.av_offset import AvOffset, AvOffsetConfig, estimate_av_offset
+from hdtf3d.quality.av_offset import AvOffset, AvOffsetConfig, decide, estimate_av_offset, shift_audio
 from hdtf3d.shards.config_hash import config_hash_of
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
@@ -206,10 +207,12 @@ def track_clip(
         audio, audio_fit = fit_to_duration(audio, frames_s)
     wav_path = layout.wav(spec.clip_id) if audio is not None else None
     problems = _input_problems(truncated, decode_stats, audio, audio_fit)
+    with timer("sync"):
+        offset = measure_av_offset(clip, audio, info.fps, config.av_offset)
+        audio, offset_json = act_on_av_offset(video, offset, audio, config.av_offset)
     metadata = _metadata(spec, video, info, frames, audio, audio_fit, wav_path, assets, resolved, chash,
                          models.encoders.plan.describe() if models.encoders is not None else None, fitted)
-    with timer("sync"):
-        metadata["stats"]["av_offset"] = measure_av_offset(clip, audio, info.fps, config.av_offset).to_json()
+    metadata["stats"]["av_offset"] = offset_json
     shard_path = layout.shard(spec.clip_id)
     with timer("write"):
         wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
@@ -308,6 +311,21 @@ def measure_av_offset(clip: ClipMeasurements, audio: Audio | None, fps: float,
         return AvOffset(None, None, None, None, fps, "no audio track")
     return estimate_av_offset(clip.landmarks_px, clip.face_found, audio.samples, audio.sample_rate,
                               clip.timestamp_s, fps, config)
+
+
+def act_on_av_offset(video: Path, offset: AvOffset, audio: Audio | None, config: AvOffsetConfig
+                     ) -> tuple[Audio | None, dict[str, Any]]:
+    """Flag, skip (MediaError, exit 3: nothing published) or align the audio on the measured offset
+    (``--max-av-offset``, ``--av-offset-action``, ``--av-align``); returns the audio to store and the footer's
+    ``stats.av_offset`` (the measurement, then what was done with it)."""
+    decision = decide(offset, config)
+    if decision.skip:
+        raise MediaError(video, f"audio-video offset {offset.offset_frames:+.2f} frames (confidence "
+                         f"{offset.confidence:.2f}) is beyond --max-av-offset {config.max_offset_frames:g}: "
+                         "not published (--av-offset-action skip)")
+    if decision.shift_s is not None and audio is not None:
+        audio = replace(audio, samples=shift_audio(audio.samples, audio.sample_rate, decision.shift_s))
+    return audio, {**offset.to_json(), **decision.to_json()}
 
 
 def _input_problems(truncated: str | None, stats: DecodeStats, audio: Audio | None,

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
-from hdtf3d.cli.track import fit_mode_options, run_config
+from hdtf3d.cli.track import av_offset_config, av_offset_options, fit_mode_options, run_config
 from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
 
 
@@ -64,6 +64,7 @@ from hdtf3d.errors import EXIT_OK, EXIT_PROBLEMS
               show_default=True, help="Encoder precision, as in `hdtf3d track --precision` (resolved once, "
               "hashed into every shard's config).")  # fmt: skip
 @fit_mode_options
+@av_offset_options
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @one_line_errors
@@ -84,6 +85,9 @@ def dataset(
     precision: str,
     expression_fit: str,
     encoders: str,
+    max_av_offset: float | None,
+    av_offset_action: str,
+    av_align: bool,
     assets_dir: Path | None,
     as_json: bool,
 ) -> None:
@@ -107,7 +111,8 @@ def dataset(
     plan = with_speakers(plan_dataset(inputs, hdtf_annotations), speakers_file)
     split = choose_split(plan, split_test, split_file, seed, out_dir, split_test_speakers)
 
-    run = run_config(TrackConfig(), expression_fit, encoders, assets_dir, precision=precision)  # hashed
+    base = TrackConfig(av_offset=av_offset_config(max_av_offset, av_offset_action, av_align))
+    run = run_config(base, expression_fit, encoders, assets_dir, precision=precision)  # hashed
     config, assets = run.config, run.assets
     options = RunOptions(workers=workers, backend=backend, ray_address=ray_address, max_retries=max_retries,
                          gpus_per_worker=gpus_per_worker, progress=sys.stderr.isatty() or not as_json)

@@ -16,6 +16,7 @@ from hdtf3d.progress import Progress
 if TYPE_CHECKING:
     from hdtf3d.assets.registry import AssetSet
     from hdtf3d.encoders.choice import EncoderChoice
+    from hdtf3d.quality.av_offset import AvOffsetConfig
     from pipelines.track import TrackConfig, TrackResult
 
 
@@ -78,6 +79,33 @@ def fit_mode_options(command: Callable[..., None]) -> Callable[..., None]:
         help="Fit expression, jaw, eye poses and the clip shape to the landmarks (docs/expression-fit.md); "
         "off reproduces the paper's pipeline exactly (expression and jaw from the encoders, eyes zero).",
     )(command)
+
+
+def av_offset_options(command: Callable[..., None]) -> Callable[..., None]:
+    """``--max-av-offset``, ``--av-offset-action``, ``--av-align`` (``track`` and ``dataset``; see
+    docs/in-the-wild.md); :func:`av_offset_config` turns them into the hashed ``TrackConfig.av_offset``."""
+    command = click.option(
+        "--av-align", is_flag=True,
+        help="Shift the stored wav by the measured audio-video offset when its confidence is >= 0.1 (the "
+        "footer records the measurement and the shift, stats.av_offset).",
+    )(command)
+    command = click.option(
+        "--av-offset-action", type=click.Choice(["flag", "skip"]), default="flag", show_default=True,
+        help="With --max-av-offset: flag such clips (footer and manifest 'flagged') or skip them (not "
+        "published; exit 3 for track, a failed clip for dataset).",
+    )(command)
+    return click.option(
+        "--max-av-offset", type=click.FloatRange(min=0), default=None, metavar="FRAMES",
+        help="Flag (or skip) clips whose audio leads or lags the lips by more than FRAMES video frames "
+        "(confident estimates only; every shard stores the estimate anyway).",
+    )(command)
+
+
+def av_offset_config(max_av_offset: float | None, av_offset_action: str, av_align: bool) -> AvOffsetConfig:
+    """The ``TrackConfig.av_offset`` of the :func:`av_offset_options`."""
+    from hdtf3d.quality.av_offset import AvOffsetConfig
+
+    return AvOffsetConfig(max_offset_frames=max_av_offset, beyond_max=av_offset_action, align=av_align)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,6 +219,7 @@ def run_config(config: TrackConfig, expression_fit: str, encoders: str, assets_d
     help="Split recorded for this clip in the manifest (default: keep the recorded one, else none).",
 )
 @fit_mode_options
+@av_offset_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--no-progress", is_flag=True,
               help="No progress (a bar on a terminal; in a log a plain line every 5 s and the stages).")
@@ -209,6 +238,9 @@ def track_command(
     split: str | None,
     expression_fit: str,
     encoders: str,
+    max_av_offset: float | None,
+    av_offset_action: str,
+    av_align: bool,
     as_json: bool,
     no_progress: bool,
 ) -> None:
@@ -226,8 +258,9 @@ def track_command(
         clip_id = video.stem
     info = probe_video(video)  # bad input fails here, before anything else is said or loaded
     load_manifest(out_dir, missing_ok=True)  # so does a folder whose manifest is unsafe (exit 6), before work
-    run = run_config(TrackConfig(batch_size=batch_size), expression_fit, encoders, assets_dir, device,
-                     precision)
+    base = TrackConfig(batch_size=batch_size, av_offset=av_offset_config(max_av_offset, av_offset_action,
+                                                                          av_align))
+    run = run_config(base, expression_fit, encoders, assets_dir, device, precision)
     config, assets = run.config, run.assets
     spec = ClipSpec(video=video, clip_id=clip_id, start_s=start_s, end_s=end_s)
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)

@@ -60,6 +60,11 @@ class AvOffsetConfig:
     mel_bands: tuple[int, ...] = (16, 24)  #: mel bands of each window length (same order)
     min_frames: int = 50  #: fewer usable frames than this (after the lag margins): not measured
     peak_halfwidth_frames: int = 3  #: lags within this of the best belong to its peak (confidence)
+    #: what a run does with the estimate (CLI ``--max-av-offset``, ``--av-offset-action``, ``--av-align``)
+    max_offset_frames: float | None = None  #: |offset| beyond this (when confident) is flagged / skipped
+    beyond_max: str = "flag"  #: "flag": kept and flagged in footer and manifest; "skip": not published
+    align: bool = False  #: shift the stored wav by the confident estimate (recorded in the footer)
+    min_confidence: float = 0.1  #: below this an estimate is neither acted on nor flagged
     min_audio_rms: float = 1e-4  #: quieter soundtracks (full scale 1.0) are silent: not measured
 
 
@@ -90,6 +95,39 @@ class AvOffset:
             "natural_lead_s": NATURAL_LEAD_S,
             "reason": self.reason,
         }
+
+
+@dataclass(frozen=True)
+class AvDecision:
+    """What a run does with one clip's estimate (:func:`decide`)."""
+
+    flagged: bool | None  #: beyond ``max_offset_frames``; None: not checked (no maximum, not confident)
+    skip: bool  #: do not publish the clip (``beyond_max == "skip"`` and flagged)
+    shift_s: float | None  #: shift applied to the stored wav (``align``), None when none was applied
+    note: str | None  #: why nothing was checked or applied, else None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"flagged": self.flagged,
+                "aligned_shift_s": None if self.shift_s is None else round(self.shift_s, 4),
+                "decision_note": self.note}
+
+
+def decide(estimate: AvOffset, config: AvOffsetConfig) -> AvDecision:
+    """Flag, skip or align on ``estimate`` as ``config`` says; only a confident estimate is acted on."""
+    if config.beyond_max not in ("flag", "skip"):
+        raise ValueError(f"beyond_max must be 'flag' or 'skip', not {config.beyond_max!r}")
+    confident = (estimate.offset_frames is not None and estimate.confidence is not None
+                 and estimate.confidence >= config.min_confidence)
+    note = None if confident else (estimate.reason or f"confidence below {config.min_confidence}")
+    flagged = None
+    if config.max_offset_frames is not None and confident and estimate.offset_frames is not None:
+        flagged = abs(estimate.offset_frames) > config.max_offset_frames
+    shift = None
+    if config.align and confident and estimate.offset_frames is not None:
+        shift = -estimate.offset_frames / estimate.fps  # audio late by d: move it d earlier
+    skip = bool(flagged) and config.beyond_max == "skip"
+    return AvDecision(flagged, skip, shift, note if (config.align or config.max_offset_frames is not None)
+                      else None)
 
 
 def mouth_opening(landmarks_px: np.ndarray) -> np.ndarray:

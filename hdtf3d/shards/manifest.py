@@ -224,8 +224,10 @@ def footer_facts(meta: dict[str, Any]) -> dict[str, Any]:
     optional: dict[str, Any] = {}
     offset = stats.get("av_offset")
     if isinstance(offset, dict):  # schema 2.1: the audio-video offset (hdtf3d.quality.av_offset)
+        flagged = offset.get("flagged")
         optional["sync"] = {"av_offset_frames": _finite_or_none(offset.get("offset_frames")),
-                            "av_offset_confidence": _finite_or_none(offset.get("confidence"))}
+                            "av_offset_confidence": _finite_or_none(offset.get("confidence")),
+                            "flagged": flagged if isinstance(flagged, bool) else None}
     return {
         "fps": meta.get("fps"),
         "width": meta.get("width"),

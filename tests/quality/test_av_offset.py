@@ -12,7 +12,9 @@ import pytest
 from hdtf3d.quality.av_offset import (
     INNER_LIP,
     NATURAL_LEAD_S,
+    AvOffset,
     AvOffsetConfig,
+    decide,
     estimate_av_offset,
     mouth_opening,
     shift_audio,
@@ -149,13 +151,79 @@ def test_real_clip_shifts_are_found(tmp_path: Path) -> None:
     base = estimate_av_offset(*args, samples, SR, ts, fps, config)
     assert base.raw_lag_frames is not None and abs(base.offset_frames or 0.0) <= 3.0, base
     # what track stored: the same estimate in the footer, repeated in the manifest entry (schema 2.1)
-    assert shard.metadata["stats"]["av_offset"] == base.to_json()
+    stored = shard.metadata["stats"]["av_offset"]
+    assert {k: stored[k] for k in base.to_json()} == base.to_json()
+    assert stored["flagged"] is None and stored["aligned_shift_s"] is None  # no --max-av-offset/--av-align
     import json
 
     entry = json.loads((out / "_manifest.json").read_text())["clips"][clip.stem]
     assert entry["sync"] == {"av_offset_frames": base.to_json()["offset_frames"],
-                             "av_offset_confidence": base.to_json()["confidence"]}
+                             "av_offset_confidence": base.to_json()["confidence"], "flagged": None}
     for shift in (-6, -3, 3, 6):
         moved = estimate_av_offset(*args, shift_audio(samples, SR, shift / fps), SR, ts, fps, config)
         assert moved.raw_lag_frames is not None
         assert abs(moved.raw_lag_frames - base.raw_lag_frames - shift) <= 1.0, (shift, moved)
+
+
+def _estimate(offset: float | None, confidence: float | None) -> AvOffset:
+    return AvOffset(offset, offset, confidence, 0.5, 25.0, None if offset is not None else "no sound")
+
+
+@pytest.mark.parametrize(("offset", "conf", "config", "flagged", "skip", "shift"), [
+    (4.0, 0.3, AvOffsetConfig(), None, False, None),  # no maximum, no --av-align: nothing done
+    (4.0, 0.3, AvOffsetConfig(max_offset_frames=3), True, False, None),
+    (-2.0, 0.3, AvOffsetConfig(max_offset_frames=3), False, False, None),
+    (4.0, 0.3, AvOffsetConfig(max_offset_frames=3, beyond_max="skip"), True, True, None),
+    (4.0, 0.05, AvOffsetConfig(max_offset_frames=3, beyond_max="skip"), None, False, None),  # not confident
+    (None, None, AvOffsetConfig(max_offset_frames=3, align=True), None, False, None),  # not measured
+    (5.0, 0.3, AvOffsetConfig(align=True), None, False, -0.2),  # audio 5 frames late: moved 0.2 s earlier
+])
+def test_decide_acts_only_on_confident_estimates(offset: float | None, conf: float | None,
+                                                 config: AvOffsetConfig, flagged: bool | None, skip: bool,
+                                                 shift: float | None) -> None:
+    d = decide(_estimate(offset, conf), config)
+    assert d.flagged is flagged and d.skip is skip
+    assert (d.shift_s is None) if shift is None else d.shift_s == pytest.approx(shift)
+    assert (d.note is not None) == ((offset is None or (conf or 0) < 0.1) and
+                                    (config.align or config.max_offset_frames is not None))
+
+
+@pytest.mark.slow
+def test_track_flags_skips_and_aligns_on_a_real_clip(tmp_path: Path) -> None:
+    """``--max-av-offset 0`` flags (or with ``--av-offset-action skip`` refuses) a confident estimate,
+    ``--av-align`` stores the wav shifted by it and records the shift; the measurement itself is the same."""
+    import json
+
+    from click.testing import CliRunner
+
+    from hdtf3d.cli import main
+    from hdtf3d.shards.reader import read_shard
+    from tests.conftest import shared_media
+
+    clip = shared_media("corpus/mimictalk_german_20s.mp4")
+
+    def track(out: Path, *flags: str) -> tuple[int, str]:
+        res = CliRunner().invoke(main, ["track", str(clip), "-o", str(out), "--end", "8", "--no-progress",
+                                        *flags])  # fmt: skip
+        return res.exit_code, res.output
+
+    plain, (code, output) = tmp_path / "plain", track(tmp_path / "plain")
+    assert code == 0, output
+    measured = read_shard(plain / "frames" / f"{clip.stem}.parquet").metadata["stats"]["av_offset"]
+    assert measured["confidence"] >= 0.1
+    assert measured["flagged"] is None and measured["aligned_shift_s"] is None
+    aligned = tmp_path / "aligned"
+    code, output = track(aligned, "--max-av-offset", "0", "--av-align")
+    assert code == 0, output
+    stored = read_shard(aligned / "frames" / f"{clip.stem}.parquet").metadata["stats"]["av_offset"]
+    assert stored["offset_frames"] == measured["offset_frames"] and stored["flagged"] is True
+    assert stored["aligned_shift_s"] == pytest.approx(-measured["offset_s"], abs=1e-4)
+    before = _read_wav(plain / "audio" / f"{clip.stem}.wav")
+    after = _read_wav(aligned / "audio" / f"{clip.stem}.wav")
+    np.testing.assert_allclose(after, shift_audio(before, SR, stored["aligned_shift_s"]), atol=2.0 / 32768)
+    entry = json.loads((aligned / "_manifest.json").read_text())["clips"][clip.stem]
+    assert entry["sync"]["flagged"] is True
+    skipped = tmp_path / "skipped"
+    code, output = track(skipped, "--max-av-offset", "0", "--av-offset-action", "skip")
+    assert code == 3 and "beyond --max-av-offset 0" in output and "Traceback" not in output
+    assert not (skipped / "frames" / f"{clip.stem}.parquet").exists()

@@ -17,29 +17,17 @@ import time
 from pathlib import Path
 
 import av
-import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from hdtf3d.cli import main
 from hdtf3d.shards.manifest import load_manifest
 from hdtf3d.shards.validate import validate_dir
+from tests.video_files import encode_rgb_frames
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "demo" / "hdtf_RD_Radio34_000.mp4"
 CLIPS = {"spkA_000": (0, 14), "spkA_001": (60, 10), "spkB_000": (120, 16)}  #: clip -> (first frame, count)
-
-
-def _write_clip(dst: Path, frames: list[np.ndarray], fps: int = 25) -> None:
-    with av.open(str(dst), "w") as out:
-        stream = out.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
-        stream.height, stream.width = frames[0].shape[:2]
-        stream.pix_fmt = "yuv420p"
-        for img in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                out.mux(packet)
-        for packet in stream.encode():
-            out.mux(packet)
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +37,7 @@ def videos(tmp_path_factory: pytest.TempPathFactory) -> Path:
         decoded = zip(range(140), container.decode(video=0), strict=False)
         frames = [f.to_ndarray(format="rgb24") for _, f in decoded]
     for clip, (start, count) in CLIPS.items():
-        _write_clip(folder / f"{clip}.mp4", frames[start : start + count])
+        encode_rgb_frames(folder / f"{clip}.mp4", frames[start : start + count])
     return folder
 
 

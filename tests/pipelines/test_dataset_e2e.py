@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import av
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -17,6 +16,7 @@ from hdtf3d.errors import AssetError
 from hdtf3d.shards.manifest import load_manifest
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_dir
+from tests.video_files import decoded_frames, encode_rgb_frames
 
 
 @pytest.fixture(autouse=True)
@@ -33,29 +33,6 @@ def _need_demo_encoders() -> None:
         pytest.skip(f"demo encoders not built ({missing}): run {build}")
 
 
-def _encode(dst: Path, frames: list[np.ndarray], fps: int = 25) -> Path:
-    with av.open(str(dst), "w") as out:
-        stream = out.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
-        stream.height, stream.width = frames[0].shape[:2]
-        stream.pix_fmt = "yuv420p"
-        for img in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                out.mux(packet)
-        for packet in stream.encode():
-            out.mux(packet)
-    return dst
-
-
-def _demo_frames(src: Path, start: int, count: int) -> list[np.ndarray]:
-    with av.open(str(src)) as container:
-        frames = []
-        for frame in container.decode(video=0):
-            if len(frames) == start + count:
-                break
-            frames.append(frame.to_ndarray(format="rgb24"))
-    return frames[start:]
-
-
 def _invoke(args: list[str]) -> tuple[int, dict]:
     from hdtf3d.cli import main
 
@@ -67,10 +44,11 @@ def _invoke(args: list[str]) -> tuple[int, dict]:
 def test_mixed_folder_real_tracker(tmp_path: Path, demo_clip: Path) -> None:
     videos = tmp_path / "videos"
     (videos / "sub").mkdir(parents=True)
-    _encode(videos / "good_a.mp4", _demo_frames(demo_clip, 0, 20))
-    _encode(videos / "sub" / "good_b.mp4", _demo_frames(demo_clip, 100, 15))
+    encode_rgb_frames(videos / "good_a.mp4", decoded_frames(demo_clip, 0, 20))
+    encode_rgb_frames(videos / "sub" / "good_b.mp4", decoded_frames(demo_clip, 100, 15))
     rng = np.random.default_rng(0)
-    _encode(videos / "noise.mp4", [rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for _ in range(8)])
+    noise = [rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for _ in range(8)]
+    encode_rgb_frames(videos / "noise.mp4", noise)
     data = bytearray(demo_clip.read_bytes())
     data[:4096] = rng.integers(0, 256, 4096, dtype=np.uint8).tobytes()
     (videos / "corrupt.mp4").write_bytes(bytes(data))

@@ -176,14 +176,14 @@ def test_kill9_then_rerun_equals_uninterrupted_on_ray(cluster: Cluster, tmp_path
 
 def test_real_tracker_ray_cli_matches_loky(cluster: Cluster, tmp_path: Path, demo_clip: Path) -> None:
     from click.testing import CliRunner
-    from test_dataset_e2e import _demo_frames, _encode
 
     from hdtf3d.cli import main
+    from tests.video_files import decoded_frames, encode_rgb_frames
 
     videos = tmp_path / "videos"
     videos.mkdir()
-    _encode(videos / "spk_a_000.mp4", _demo_frames(demo_clip, 0, 6))
-    _encode(videos / "spk_b_000.mp4", _demo_frames(demo_clip, 60, 5))
+    encode_rgb_frames(videos / "spk_a_000.mp4", decoded_frames(demo_clip, 0, 6))
+    encode_rgb_frames(videos / "spk_b_000.mp4", decoded_frames(demo_clip, 60, 5))
     (videos / "broken.mp4").write_bytes(b"\x00" * 64)
     outs = {}
     for backend in ("loky", "ray"):

@@ -264,9 +264,11 @@ def emotion_template_cmd(shards: Path, labels: Path, out_path: Path, source: str
 
 @click.command("calibrate", help=(
     "Fit the post-processing of a checkpoint for unseen speakers on its held-out TRAINING speakers "
-    "(train --val-speakers K; never the test split) and write the checkpoint with it to --out. Two "
-    "corrections of the predicted deviation from the style's mean, on the model's 25 fps grid: a "
-    "Gaussian smoothing over time (sigma in frames, picked by the held-out speakers' mouth-opening r) "
+    "(train --val-speakers K; never the test split) and write the checkpoint with it to --out. Three "
+    "corrections of the predicted deviation from the style's mean, on the model's 25 fps grid: an "
+    "advance (frame t takes the network's frame t + k, -3..3, picked by the held-out speakers' "
+    "mouth-opening r at lag 0: a network that lags the audio is put back in sync), a Gaussian "
+    "smoothing over time (sigma in frames, picked by that r) "
     "and a shrink factor (0 = the mean held still, 1 = unchanged; picked by the smallest LDE_mm/still + "
     "LVE_mm/still). evaluate and animate apply what the checkpoint stores; a checkpoint without it is "
     "used unchanged. --json prints the whole grid.\n\n"

@@ -5,9 +5,12 @@ so they stand in for unseen speakers without touching the test split. Their clip
 shard directory) are run with the neutral style, at their own frame rate, and scored on non-overlapping
 windows of T frames like ``evaluate``. Over the grid:
 
-1. smoothing sigma (model frames, :data:`SMOOTH_GRID`): the one with the best mouth-opening r (lag 0,
-   per clip then frame-weighted, as ``evaluate``) at shrink 1 (r barely depends on the shrink);
-2. shrink (:data:`SHRINK_GRID`, at that sigma): the one with the smallest
+1. advance (model frames, :data:`ADVANCE_GRID`): the one with the best mouth-opening r (lag 0, per clip
+   then frame-weighted, as ``evaluate``) without smoothing or shrinkage: a network that lags the audio
+   is put back in sync;
+2. smoothing sigma (model frames, :data:`SMOOTH_GRID`): the one with the best mouth-opening r at that
+   advance and shrink 1 (r barely depends on the shrink);
+3. shrink (:data:`SHRINK_GRID`, at that advance and sigma): the one with the smallest
    ``LDE_mm / LDE_mm(still) + LVE_mm / LVE_mm(still)``, still = the training mean held still (what a
    shrink of 0 gives), so lip distance and velocity errors weigh alike.
 
@@ -39,6 +42,7 @@ from hdtf3d.train.postprocess import STATE_KEY, PostProcess
 
 SMOOTH_GRID: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0)  #: Gaussian sigma candidates, model frames
 SHRINK_GRID: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)  #: shrink candidates (0 = the still mean)
+ADVANCE_GRID: tuple[int, ...] = (-3, -2, -1, 0, 1, 2, 3)  #: advance candidates, model frames
 
 
 class _Clip:
@@ -80,7 +84,8 @@ def _summary(scores: list[tuple[list[dict[str, float]], np.ndarray]], clips: lis
 
 def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
                     smooth_grid: tuple[float, ...] = SMOOTH_GRID,
-                    shrink_grid: tuple[float, ...] = SHRINK_GRID) -> tuple[PostProcess, dict[str, Any]]:
+                    shrink_grid: tuple[float, ...] = SHRINK_GRID,
+                    advance_grid: tuple[int, ...] = ADVANCE_GRID) -> tuple[PostProcess, dict[str, Any]]:
     """The post-processing chosen on the checkpoint's held-out speakers (module doc) and the grid record."""
     val = ckpt.state.get("val_speakers")
     if not val:
@@ -95,10 +100,21 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
     clips = [_Clip(ckpt, geometry, ds, c) for c in range(len(ds.clips))]
     mean_e, mean_j = baseline_mean(ckpt, shard_dir)[:2]
     still = _summary([c.score(*_still(mean_e, mean_j, len(c.scored))) for c in clips], clips)
+
+    def run(post: PostProcess) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [predict_at(ckpt, c.audio.samples, c.audio.sample_rate, c.arrays["timestamp_s"], c.style,
+                           post=post) for c in clips]
+
+    def r_of(post: PostProcess) -> float | None:
+        scores = [c.score(e, j) for c, (e, j) in zip(clips, run(post), strict=True)]
+        return _summary(scores, clips)["mouth_open_r"]
+
+    lags = {k: r_of(PostProcess(advance_frames=k)) for k in advance_grid}
+    ranked = {k: -np.inf if r is None else r for k, r in lags.items()}
+    lag = max(ranked, key=lambda k: ranked[k])
     grid: list[dict[str, Any]] = []
     for sigma in smooth_grid:
-        full = [predict_at(ckpt, c.audio.samples, c.audio.sample_rate, c.arrays["timestamp_s"], c.style,
-                           post=PostProcess(sigma, 1.0)) for c in clips]
+        full = run(PostProcess(sigma, 1.0, lag))
         for s in shrink_grid:  # the shrink is linear after the offset: offset + s * (full - offset)
             scores = []
             for c, (e, j) in zip(clips, full, strict=True):
@@ -106,15 +122,16 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
                 scores.append(c.score(off[:50] + s * (e - off[:50]), off[50:] + s * (j - off[50:])))
             got = _summary(scores, clips)
             got["cost"] = got["LDE_mm"] / still["LDE_mm"] + got["LVE_mm"] / still["LVE_mm"]
-            grid.append({"smooth_frames": sigma, "shrink": s, **got})
+            grid.append({"advance_frames": lag, "smooth_frames": sigma, "shrink": s, **got})
     at_one = [g for g in grid if g["shrink"] == max(shrink_grid)]
     sharpest = max(at_one, key=lambda g: -np.inf if g["mouth_open_r"] is None else g["mouth_open_r"])
     sigma = sharpest["smooth_frames"]
     best = min((g for g in grid if g["smooth_frames"] == sigma), key=lambda g: g["cost"])
-    post = PostProcess(float(sigma), float(best["shrink"]))
+    post = PostProcess(float(sigma), float(best["shrink"]), lag)
     chosen = {**post.to_dict(), **{k: best[k] for k in ("LDE_mm", "LVE_mm", "mouth_open_r")}}
     record = {"val_speakers": list(val), "clips": len(clips), "windows": sum(len(c.starts) for c in clips),
-              "still": still, "grid": grid, "chosen": chosen}
+              "still": still, "r_by_advance": {str(k): v for k, v in lags.items()}, "grid": grid,
+              "chosen": chosen}
     return post, record
 
 

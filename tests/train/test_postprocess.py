@@ -13,7 +13,7 @@ from hdtf3d.train.checkpoints import Checkpoint
 from hdtf3d.train.config import ModelConfig
 from hdtf3d.train.inference import predict_at
 from hdtf3d.train.model import AnimationNet
-from hdtf3d.train.postprocess import STATE_KEY, PostProcess, apply, gaussian_smooth
+from hdtf3d.train.postprocess import STATE_KEY, PostProcess, advance, apply, gaussian_smooth
 
 
 def test_smoothing_keeps_constants_and_ramps_and_damps_noise_by_the_kernel_energy() -> None:
@@ -41,10 +41,18 @@ def test_shrink_scales_the_deviation_and_identity_changes_nothing() -> None:
         PostProcess(0.0, 1.5)
 
 
+def test_advance_moves_rows_earlier_and_repeats_the_edge() -> None:
+    x = np.arange(6, dtype=np.float64)[:, None]
+    np.testing.assert_array_equal(advance(x, 2)[:, 0], [2, 3, 4, 5, 5, 5])
+    np.testing.assert_array_equal(advance(x, -1)[:, 0], [0, 0, 1, 2, 3, 4])
+    np.testing.assert_array_equal(apply(x, PostProcess(advance_frames=1))[:, 0], [1, 2, 3, 4, 5, 5])
+
+
 def test_state_round_trip_and_default() -> None:
     assert PostProcess.from_state({}).identity
-    p = PostProcess(1.5, 0.25)
+    p = PostProcess(1.5, 0.25, -2)
     assert PostProcess.from_state({STATE_KEY: p.to_dict()}) == p
+    assert PostProcess.from_state({STATE_KEY: {"smooth_frames": 1.0, "shrink": 0.5}}).advance_frames == 0
 
 
 def _ckpt(post: PostProcess | None) -> Checkpoint:
@@ -59,11 +67,11 @@ def test_predict_at_applies_the_stored_postprocess_to_the_deviation_only() -> No
     sr, times = 16000, np.arange(60) / 25.0
     audio = np.random.default_rng(3).normal(scale=0.1, size=int(sr * 2.6)).astype(np.float32)
     plain_e, plain_j = predict_at(_ckpt(None), audio, sr, times, 1)
-    post = PostProcess(2.0, 0.5)
+    post = PostProcess(2.0, 0.5, 1)
     got_e, got_j = predict_at(_ckpt(post), audio, sr, times, 1)
     off = _ckpt(None).state["style_offsets"][1].numpy()
     dev = np.concatenate([plain_e, plain_j], 1) - off
-    want = off + 0.5 * gaussian_smooth(dev, 2.0)
+    want = off + 0.5 * gaussian_smooth(advance(dev, 1), 2.0)
     np.testing.assert_allclose(np.concatenate([got_e, got_j], 1), want, atol=1e-4)
 
 

@@ -117,9 +117,11 @@ def render_card(manifest: dict[str, Any], schema: FrameSchema | None = None) -> 
     lines = _front_matter(clips) + ["", CARD_MARKER, "", "# hdtf3d dataset", ""]
     if demo:
         lines += [
-            f"> **DEMO ASSETS** were used for {len(demo)} of {len(clips)} clips: their encoder weights are "
-            "random and the face model is not FLAME, so shape/expression/albedo/light carry NO information. "
-            "Detection, landmarks, head pose and camera are real.",
+            f"> **DEMO ASSETS** were used for {len(demo)} of {len(clips)} clips: the face model is not "
+            "FLAME, so expression/jaw/eyes/shape (fitted to the landmarks) follow the faces in the demo "
+            "model's bases, not FLAME's; the demo encoder weights are random, so albedo/light and the "
+            "encoder columns, where not null, carry NO information. Detection, landmarks, head pose and "
+            "camera are real.",
             "",
         ]
     counts = ", ".join(f"{k}: {len(v)}" for k, v in split_files(clips).items()) or "none"

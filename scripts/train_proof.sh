@@ -3,17 +3,16 @@
 # Usage: scripts/train_proof.sh VIDEOS OUT   (environment: BIN, SPEAKERS, TEST_SPEAKERS, SEED, STEPS1, STEPS2,
 #        THREADS, OTHER = more inputs scored with final.pt (--split all), e.g. "a.mp4 b.mp4",
 #        REFERENCE_S = also score with each clip's first S seconds as its speaker's reference (0: not),
-#        VAL_SPEAKERS = K training speakers held out for early stopping: final.pt = stage 2's best.pt (0: last.pt),
-#        then smoothing + shrinkage fitted on those K speakers (hdtf3d calibrate) and stored in final.pt,
-#        PICK = best.pt or last.pt overrides which checkpoint of each stage is kept)
+#        VAL_SPEAKERS = K training speakers held out (train --val-speakers, best.pt by their raw mouth r) and
+#        the advance + smoothing + shrinkage of final.pt fitted on them (hdtf3d calibrate; default 3, 0: none),
+#        PICK = which checkpoint of each stage is kept: last.pt (default) or best.pt)
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
 STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-2}
-VAL_SPEAKERS=${VAL_SPEAKERS:-0}
-pick=last.pt; val=()
-if [[ "$VAL_SPEAKERS" != 0 ]]; then pick=best.pt; val=(--val-speakers "$VAL_SPEAKERS" --val-every 100); fi
-pick=${PICK:-$pick}
+VAL_SPEAKERS=${VAL_SPEAKERS:-3}
+pick=${PICK:-last.pt}; val=()
+if [[ "$VAL_SPEAKERS" != 0 ]]; then val=(--val-speakers "$VAL_SPEAKERS" --val-every 250); fi
 mkdir -p "$OUT"
 : > "$OUT/commands.txt"
 declare -A T
@@ -37,7 +36,7 @@ run dataset "$BIN/hdtf3d" dataset "$VIDEOS" -o "$OUT/shards" --workers 1 --encod
   --split-test-speakers "$TEST_SPEAKERS" --seed "$SEED" "${spk[@]}" || [[ $? == 1 ]]  # 1: some clips failed
 run stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --threads "$THREADS" --seed "$SEED" \
   "${val[@]}" --json
-[[ "$VAL_SPEAKERS" == 0 ]] || val=(--val-speakers "$VAL_SPEAKERS" --val-every 20)
+[[ "$VAL_SPEAKERS" == 0 ]] || val=(--val-speakers "$VAL_SPEAKERS" --val-every 50)
 run stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/$pick" --steps "$STEPS2" \
   --threads "$THREADS" --seed "$SEED" "${val[@]}" --json
 cp "$OUT/s2/$pick" "$OUT/final.pt"

@@ -24,7 +24,7 @@ MediaPipe landmarks (face-box units, frames with landmarks), which does not depe
 tracker's parameters fit them. ``lip_sync`` / ``lip_sync_detected``: the same correlations at lags
 -5..5 clip frames (:mod:`hdtf3d.train.lipsync`): r at lag 0, the best r and its lag (> 0: the
 prediction is late). None where undefined (the still mean baseline). ``per_clip`` lists every clip's
-figures.
+figures; ``postprocess``: the advance/smoothing/shrinkage the checkpoint applies (``hdtf3d calibrate``).
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_nam
 from hdtf3d.train.lipsync import MAX_LAG, lag_curve, summarise
 from hdtf3d.train.metrics import pearson_r, window_metrics
 from hdtf3d.train.offsets import Offsets, window_frames
+from hdtf3d.train.postprocess import PostProcess
 
 SPLITS = ("test", "train", "all")
 PREDICTORS = ("model", "mean", "shifted")
@@ -250,8 +251,10 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
                               "face_model": geometry.name, "lip_ids": [int(i) for i in geometry.lip_ids],
                               "mean_baseline_train_frames": mean_frames, "mean_baseline_source": mean_source,
                               "unseen_style": style_names(ckpt)[unknown], "max_lag_frames": MAX_LAG,
-                              "reference_s": reference_s, "skipped_clips": [ds.clips[i].clip_id for i, c in
-                                                                           enumerate(scored) if c is None]}
+                              "reference_s": reference_s,
+                              "postprocess": PostProcess.from_state(ckpt.state).to_dict(),
+                              "skipped_clips": [ds.clips[i].clip_id for i, c in enumerate(scored)
+                                                if c is None]}
     per_clip: list[dict[str, Any]] = [{k: c[k] for k in ("clip", "speaker", "style", "fps", "frames",
                                                          "windows")} for c in clips]
     for name in (*PREDICTORS, *(["ref_mean"] if reference_s > 0 else [])):

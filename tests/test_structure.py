@@ -31,6 +31,7 @@ LAYERS: dict[str, int] = {
     "pipelines": 6,
     "hdtf3d.cli": 7,
     "hdtf3d.__main__": 7,
+    "hdtf3d.entry": 7,  # the console script: signal handlers first, then the CLI
 }
 #: the package's __init__ holds only ``__version__`` and lazy re-exports of the shard reader: any
 #: layer may import it, and its own (lazy, TYPE_CHECKING) imports are not layered

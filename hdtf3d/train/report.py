@@ -2,7 +2,8 @@
 
 ``python -m hdtf3d.train.report OUT NAME=EVAL.json ...`` writes OUT/results.json (``{"runs": {NAME: the
 evaluate result}, "timings_s": ..., "commands": ...}``, read from OUT/timings.json and OUT/commands.txt when
-present) and OUT/results.md: per run the overall table (model, still mean, shifted ground truth) and the
+present, and the fit of ``hdtf3d calibrate`` from OUT/calibration.json)
+and OUT/results.md: per run the overall table (model, still mean, shifted ground truth) and the
 per-clip table, plus whether the issue's bar holds (``checks``).
 """
 
@@ -82,7 +83,8 @@ def main(argv: list[str]) -> int:
     out = Path(argv[0])
     runs = {a.split("=", 1)[0]: json.loads(Path(a.split("=", 1)[1]).read_text()) for a in argv[1:]}
     doc: dict[str, Any] = {"runs": runs, "checks": {k: checks(v) for k, v in runs.items()}}
-    for key, name in (("timings_s", "timings.json"), ("commands", "commands.txt")):
+    for key, name in (("timings_s", "timings.json"), ("commands", "commands.txt"),
+                      ("calibration", "calibration.json")):
         path = out / name
         if not path.exists():
             doc[key] = None
@@ -90,6 +92,12 @@ def main(argv: list[str]) -> int:
             text = path.read_text()
             doc[key] = json.loads(text) if name.endswith(".json") else text.splitlines()
     lines = ["# make proof: results", ""]
+    cal = doc["calibration"]
+    if cal:
+        ch = cal["chosen"]
+        lines += [f"final.pt calibrated on held-out training speakers {', '.join(cal['val_speakers'])} "
+                  f"({cal['windows']} windows): advance {ch['advance_frames']} frames, smoothing sigma "
+                  f"{ch['smooth_frames']:g} frames, shrink {ch['shrink']:g}", ""]
     for name, result in runs.items():
         lines += run_markdown(name, result)
     if doc["timings_s"]:

@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from hdtf3d import __version__
+from hdtf3d import __version__, interrupts
 from hdtf3d.cli import assets, dataset, export, hdtf, track, train, validate, viz
 from hdtf3d.cli.common import emit_json
 from hdtf3d.errors import EXIT_CODES_HELP
@@ -28,7 +28,12 @@ class _Main(click.Group):
     ) -> Any:
         argv = list(sys.argv[1:] if args is None else args)
         if "--json" not in argv or not standalone_mode:
-            return super().main(argv, prog_name, complete_var, standalone_mode, **extra)
+            try:
+                return super().main(argv, prog_name, complete_var, standalone_mode, **extra)
+            except SystemExit as exc:  # click's "Aborted!" (exit 1) for a signal before the command ran
+                if exc.code == 1 and interrupts.received() is not None:
+                    sys.exit(interrupts.exit_code())
+                raise
         try:
             rv = super().main(argv, prog_name, complete_var, standalone_mode=False, **extra)
         except click.ClickException as exc:
@@ -38,7 +43,7 @@ class _Main(click.Group):
             sys.exit(exc.exit_code)
         except click.Abort:
             click.echo("Aborted!", err=True)
-            sys.exit(1)
+            sys.exit(interrupts.exit_code() if interrupts.received() is not None else 1)
         sys.exit(rv if isinstance(rv, int) else 0)
 
 

@@ -174,3 +174,25 @@ def test_a_stopped_run_publishes_nothing_more(tmp_path: Path, monkeypatch: pytes
     monkeypatch.delenv(STOP_MARKER_ENV)
     publish_clip(out, "clip", None, write_shard)  # without a marker (or outside a dataset run) it publishes
     assert (out / "frames" / "clip.parquet").is_file()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("delay_s", [0.1, 0.25, 0.5])
+def test_signal_during_start_up(tmp_path: Path, sig: signal.Signals, delay_s: float) -> None:
+    """While the CLI's modules import and click parses the options: still exit 130 / 143, one line, no
+    traceback (hdtf3d.entry installs the handlers first), nothing written."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen([*CLI, "track", str(DEMO_CLIP), "-o", str(out), "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    try:
+        time.sleep(delay_s)
+        proc.send_signal(sig)
+        _, err_bytes = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = err_bytes.decode(errors="replace")
+    assert proc.returncode == CODES[sig], (proc.returncode, err)
+    assert "Traceback" not in err and "SIGTERM received" not in err, err
+    assert not list(out.glob("frames/*.parquet")) and not _leftovers(out)

@@ -1,5 +1,6 @@
 """A folder made by `hdtf3d dataset` opens as it is in polars, pyarrow, pandas, DuckDB and HF `datasets`
-(landmarks (N, 478, 2), the manifest's splits), and every snippet of docs/format.md "Reading the dataset" runs.
+(landmarks (N, 478, 2), the manifest's splits), and every snippet of docs/format.md "Reading the
+dataset" runs.
 
 The folder: two 1-second HDTF intervals of the committed demo clip (with audio), train/test by a split
 file, tracked by the real pipeline with the demo assets (~50 frames). The readers that are not

@@ -80,3 +80,22 @@ def test_calibration_needs_held_out_speakers(tmp_path: Path) -> None:
 
     with pytest.raises(ShardError, match="--val-speakers"):
         fit_postprocess(_ckpt(None), tmp_path, None)  # type: ignore[arg-type]
+
+
+def test_calibrate_cli_refuses_a_checkpoint_without_held_out_speakers(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from hdtf3d.cli import main
+    from hdtf3d.train.checkpoints import save_checkpoint
+    from hdtf3d.train.config import TrainConfig
+    from hdtf3d.train.offsets import Offsets
+
+    ck = _ckpt(None)
+    stats = Offsets(ck.state["style_offsets"].numpy(), np.zeros(53, np.float32), 10)
+    path = tmp_path / "last.pt"
+    save_checkpoint(path, ck.model, torch.optim.Adam(ck.model.parameters()), 1, TrainConfig(), ["a"], stats)
+    (tmp_path / "shards").mkdir()
+    out = CliRunner().invoke(main, ["calibrate", str(path), str(tmp_path / "shards"), "--out",
+                                    str(tmp_path / "cal.pt")])
+    assert out.exit_code != 0 and "--val-speakers" in out.output, out.output
+    assert not (tmp_path / "cal.pt").exists()

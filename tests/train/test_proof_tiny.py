@@ -29,7 +29,8 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
         (videos / name).symlink_to(shared_media(name))
     out = tmp_path / "out"
     env = {**os.environ, "BIN": str(Path(sys.executable).parent), "STEPS1": "20", "STEPS2": "3",
-           "TEST_SPEAKERS": "1", "THREADS": "1", "OTHER": str(DEMO_CLIP)}
+           "TEST_SPEAKERS": "1", "THREADS": "1", "OTHER": str(DEMO_CLIP),
+           "VAL_SPEAKERS": "0"}  # one training speaker: none to hold out (calibration: make proof)
     env.pop("SPEAKERS", None)
     r = subprocess.run(["bash", str(REPO / "scripts" / "train_proof.sh"), str(videos), str(out)], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=1500)

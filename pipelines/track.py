@@ -200,11 +200,7 @@ def track_clip(
 
     fitted = fit_clip(clip, (info.width, info.height), models.face, config.clip_fit(), models.outputs, timer)
     with timer("audio"):
-        audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated is not None)
-    frames_s = frames_duration(float(clip.timestamp_s[-1]), info.fps) if info.fps > 0 else 0.0
-    audio_fit: dict[str, int] = {}
-    if audio is not None:
-        audio, audio_fit = fit_to_duration(audio, frames_s)
+        audio, audio_fit, frames_s = _clip_audio(video, spec, truncated is not None, clip, info.fps)
     wav_path = layout.wav(spec.clip_id) if audio is not None else None
     problems = _input_problems(truncated, decode_stats, audio, audio_fit)
     with timer("sync"):
@@ -242,6 +238,19 @@ def track_clip(
         stage_seconds=dict(timer.seconds),
     )
 
+
+
+def _clip_audio(
+    video: Path, spec: ClipSpec, truncated: bool, clip: ClipMeasurements, fps: float
+) -> tuple[Audio | None, dict[str, int], float]:
+    """The clip's audio fitted to its frames (last timestamp + 1 / fps): the audio (None: no audio
+    track), what was trimmed / padded (metadata ``audio``), and the frames' duration in seconds."""
+    audio = load_audio(video, spec.start_s, spec.end_s, allow_truncated=truncated)
+    frames_s = frames_duration(float(clip.timestamp_s[-1]), fps) if fps > 0 else 0.0
+    audio_fit: dict[str, int] = {}
+    if audio is not None:
+        audio, audio_fit = fit_to_duration(audio, frames_s)
+    return audio, audio_fit, frames_s
 
 def _metadata(
     spec: ClipSpec,

@@ -99,3 +99,44 @@ def test_calibrate_cli_refuses_a_checkpoint_without_held_out_speakers(tmp_path: 
                                     str(tmp_path / "cal.pt")])
     assert out.exit_code != 0 and "--val-speakers" in out.output, out.output
     assert not (tmp_path / "cal.pt").exists()
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.5])
+def test_calibration_recovers_a_known_lag_on_synthetic_held_out_clips(
+        tmp_path: Path, geometry: object, noise: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stand-in network whose output is the clip's true psi/jaw two frames late (+ seeded iid noise of
+    0.5 x each column's std): the fit
+    must choose advance 2; without noise nothing else (sigma 0, shrink 1), with noise a shrink < 1."""
+    import hdtf3d.train.inference as inference
+    from hdtf3d.shards.reader import read_shard
+    from hdtf3d.train.calibrate import fit_postprocess
+    from hdtf3d.train.dataset import manifest_clips
+    from tests.train.conftest import TINY, write_clip
+
+    for seed, clip_id in enumerate(("spkV_000", "spkV_001")):
+        write_clip(tmp_path, clip_id, "train", n=60 + 12 * seed, seed=seed + 10, geometry=geometry)  # type: ignore[arg-type]
+    truth = {}
+    for _clip, shard, _wav, _split, _spk in manifest_clips(tmp_path)[0]:
+        s = read_shard(shard)
+        x = np.concatenate([s.array("expression"), s.array("pose_jaw")], 1)
+        truth[len(x)] = x
+    rng = np.random.default_rng(0)
+
+    def late(model: object, mel: np.ndarray, style: int) -> tuple[np.ndarray, np.ndarray]:
+        x = truth[len(mel)]
+        out = x[np.clip(np.arange(len(x)) - 2, 0, len(x) - 1)] + noise * x.std(0) * rng.normal(size=x.shape)
+        return out[:, :50].astype(np.float32), out[:, 50:].astype(np.float32)
+
+    monkeypatch.setattr(inference, "predict_sequence", late)
+    model = AnimationNet(ModelConfig.from_dict({**TINY.to_dict(), "window": 12, "num_styles": 2}))
+    zeros = torch.zeros(2, 53)
+    ckpt = Checkpoint(model=model, speakers=["spkA"], path=tmp_path / "x.pt",
+                      state={"style_offsets": zeros, "train_mean": zeros[0], "train_frames": 1,
+                             "val_speakers": ["spkV"]})
+    post, record = fit_postprocess(ckpt, tmp_path, geometry)  # type: ignore[arg-type]
+    assert record["clips"] == 2 and post.advance_frames == 2
+    if noise == 0:
+        assert (post.smooth_frames, post.shrink) == (0.0, 1.0)
+        assert record["chosen"]["LDE_mm"] < 1e-3 and record["chosen"]["mouth_open_r"] > 0.999
+    else:
+        assert post.shrink < 1

@@ -5,7 +5,8 @@
 #        REFERENCE_S = also score with each clip's first S seconds as its speaker's reference (0: not),
 #        VAL_SPEAKERS = K training speakers held out (train --val-speakers, best.pt by their raw mouth r) and
 #        the advance + smoothing + shrinkage of final.pt fitted on them (hdtf3d calibrate; default 3, 0: none),
-#        PICK = which checkpoint of each stage is kept: last.pt (default) or best.pt)
+#        PICK = which checkpoint of each stage is kept: last.pt (default) or best.pt,
+#        DATASET_ARGS = more options of both hdtf3d dataset runs, e.g. "--av-align")
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
@@ -33,7 +34,7 @@ if [[ -n "${SPEAKERS:-}" && -f "$SPEAKERS" ]]; then
     echo "proof: $SPEAKERS does not list every clip of $VIDEOS: speakers from the clip ids" >&2; fi
 fi
 run dataset "$BIN/hdtf3d" dataset "$VIDEOS" -o "$OUT/shards" --workers 1 --encoders off \
-  --split-test-speakers "$TEST_SPEAKERS" --seed "$SEED" "${spk[@]}" || [[ $? == 1 ]]  # 1: some clips failed
+  --split-test-speakers "$TEST_SPEAKERS" --seed "$SEED" "${spk[@]}" ${DATASET_ARGS:-} || [[ $? == 1 ]]  # 1: some clips failed
 run stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --threads "$THREADS" --seed "$SEED" \
   "${val[@]}" --json
 [[ "$VAL_SPEAKERS" == 0 ]] || val=(--val-speakers "$VAL_SPEAKERS" --val-every 50)
@@ -59,7 +60,8 @@ score() {  # NAME SHARDS SPLIT: evaluate final.pt with the speaker reference, ad
 [[ "$REFERENCE_S" == 0 ]] || score test_ref "$OUT/shards" test
 if [[ -n "$OTHER" ]]; then
   # shellcheck disable=SC2086
-  run dataset_other "$BIN/hdtf3d" dataset $OTHER -o "$OUT/other_shards" --workers 1 --encoders off || [[ $? == 1 ]]
+  run dataset_other "$BIN/hdtf3d" dataset $OTHER -o "$OUT/other_shards" --workers 1 --encoders off ${DATASET_ARGS:-} \
+    || [[ $? == 1 ]]
   echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/other_shards --split all --json > $OUT/eval_other.json" >> "$OUT/commands.txt"
   t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/other_shards" --split all --json > "$OUT/eval_other.json"
   T[evaluate_other]=$(( $(date +%s) - t0 ))

@@ -21,7 +21,7 @@ setup: $(BIN)/python
 	$(BIN)/hdtf3d assets build-int8
 	$(BIN)/hdtf3d assets parity
 
-# the determinism tests again with numpy / torch on their baseline kernels (README "Determinism")
+# the determinism tests again with numpy / torch on their baseline kernels (docs/determinism.md)
 OLDER_ISA := NPY_DISABLE_CPU_FEATURES="X86_V3 X86_V4 AVX512_ICL AVX512_SPR" ATEN_CPU_CAPABILITY=default
 DETERMINISM_TESTS := tests/test_threads.py tests/face_model/test_demo_model.py \
 	tests/pipelines/test_determinism.py::test_older_isa_settings_in_force_when_asked \
@@ -42,7 +42,7 @@ bench:
 	$(BIN)/python -m benchmarks.run
 	$(BIN)/python -m benchmarks.render_docs  # docs/benchmarks.md from results/latest.json
 
-# track VIDEOS, split by speaker, train stage 1 + 2, evaluate: OUT/results.{json,md}, OUT/final.pt (README "Training")
+# track VIDEOS, split by speaker, train stage 1 + 2, evaluate: OUT/results.{json,md}, OUT/final.pt (docs/training.md)
 SPEAKERS ?= scripts/corpus_speakers.csv
 proof:
 	BIN=$(BIN) SPEAKERS=$(SPEAKERS) OTHER="$(OTHER)" bash scripts/train_proof.sh $(VIDEOS) $(OUT)

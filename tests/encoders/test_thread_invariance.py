@@ -1,4 +1,4 @@
-"""OpenVINO gives the same bits on 1, 2 and 8 threads (README "Determinism"): why the config hash records
+"""OpenVINO gives the same bits on 1, 2 and 8 threads (docs/determinism.md): why the config hash records
 no thread count. f32 and int8 always; bf16 where the CPU has bf16 instructions (AMX / AVX512-BF16).
 oneDNN documents identical bits for a fixed thread count only, so this is measured, not assumed.
 onnxruntime CPU fp32 is covered end to end by tests/pipelines/test_determinism.py (1, 2, 8 threads).
@@ -64,7 +64,7 @@ np.savez(sys.argv[2], *out)
 def test_openvino_older_isa_within_tolerance(tmp_path: Path) -> None:
     """OpenVINO's instruction set is capped by oneDNN's ``ONEDNN_MAX_CPU_ISA`` (SSE4.1 here: other
     kernels, ~5x slower): the f32 outputs differ in the last bits (measured max 1.9e-6 here) and stay
-    within the cross-ISA tolerance, 1e-3 of each output's peak |value| (README "Determinism")."""
+    within the cross-ISA tolerance, 1e-3 of each output's peak |value| (docs/determinism.md)."""
     if not FP32.is_file():
         pytest.skip(f"{FP32.name} not built: run .venv/bin/hdtf3d assets build-demo --encoders-only")
     crops = np.random.default_rng(0).random((1, 3, 224, 224), dtype=np.float32)

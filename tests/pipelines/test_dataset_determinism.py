@@ -1,6 +1,6 @@
 """`hdtf3d dataset` with the real tracker: the shard and wav bytes do not depend on the worker count
 (threads per worker = cores // workers), and a run killed with SIGKILL and resumed with another worker
-count ends with the same bytes (README "Determinism").
+count ends with the same bytes (docs/determinism.md).
 
 Three short clips cut from the committed demo clip (10-16 frames; `--encoders auto` with the demo
 weights: landmarks only, the landmark fit and its float64 footer included; video only, so no wav).

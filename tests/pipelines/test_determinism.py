@@ -1,4 +1,4 @@
-"""Determinism of real tracking (README "Determinism"): shard bytes, footer included, do not depend on the
+"""Determinism of real tracking (docs/determinism.md): shard bytes, footer included, do not depend on the
 thread budget; another instruction set or another reduction order stays within stated tolerances.
 
 The real tracker on the committed demo clip cut to 16 frames (``--end 0.64``), encoders on (onnxruntime

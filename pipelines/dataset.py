@@ -218,6 +218,20 @@ def _write_stop_marker(out_dir: Path) -> None:
         os.close(open_nofollow(out_dir / STOP_MARKER_NAME, os.O_WRONLY | os.O_CREAT))
 
 
+def _stop_run(outcomes: Any, layout: Any) -> None:
+    """After a signal (or an error) in the parent: the stop marker first (clip processes it cannot signal,
+    Ray's, publish nothing more), then workers and clip processes stopped, then their leftovers removed."""
+    from pipelines.dataset_resume import remove_temp_leftovers
+
+    signalled = interrupts.received() is not None
+    if signalled:
+        _write_stop_marker(layout.root)
+    getattr(outcomes, "close", lambda: None)()
+    if signalled:
+        with contextlib.suppress(HDTF3DError, OSError):  # the signal stays the outcome
+            remove_temp_leftovers(layout)
+
+
 class _DirLock:
     """Exclusive non-blocking lock on ``<out>/.dataset.lock``: one dataset run per directory."""
 
@@ -354,12 +368,7 @@ def run_dataset(
                     if on_clip is not None:
                         on_clip(clip_id, outcome)
             except BaseException:  # Interrupted (or an error): workers and clip processes stopped first,
-                if interrupts.received() is not None:  # clips we cannot signal (Ray) publish nothing more
-                    _write_stop_marker(out_dir)
-                getattr(outcomes, "close", lambda: None)()  # then what they were staging is removed
-                if interrupts.received() is not None:
-                    with contextlib.suppress(HDTF3DError, OSError):  # the signal stays the outcome
-                        remove_temp_leftovers(layout)
+                _stop_run(outcomes, layout)  # then what they were staging is removed
                 raise
             interrupts.check()  # a signal whose exception was lost: the run is not finished
         summary.split = consolidate(out_dir, split)["split"]

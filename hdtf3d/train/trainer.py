@@ -140,6 +140,24 @@ class _EarlyStop:
                             {**self.extra, "val_mouth_r": r})
 
 
+def _resumed(ckpt_path: Path, config: TrainConfig, speakers: list[str]
+             ) -> tuple[AnimationNet, torch.optim.Optimizer, int]:
+    """Model, optimizer and step of the run's checkpoint (``--resume``), with the torch RNG restored;
+    ShardError when the checkpoint is missing or was made with another stage, seed, batch or speakers."""
+    if not ckpt_path.exists():
+        raise ShardError(ckpt_path, "--resume given but the run has no checkpoint")
+    ckpt = load_checkpoint(ckpt_path)
+    saved = ckpt.state["train_config"]
+    if any(saved[k] != getattr(config, k) for k in ("stage", "seed", "batch_size")):
+        raise ShardError(ckpt_path, "resume needs the same --stage, --seed and --batch-size as the run")
+    if ckpt.speakers != speakers:
+        raise ShardError(ckpt_path, "the shard directory's training speakers differ from the run's")
+    optimizer = torch.optim.Adam(ckpt.model.parameters(), lr=config.lr)
+    optimizer.load_state_dict(ckpt.state["optimizer"])
+    torch.set_rng_state(ckpt.state["torch_rng"])
+    return ckpt.model, optimizer, int(ckpt.state["step"])
+
+
 def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
           geometry: FaceGeometry | None = None, resume: bool = False, init: Path | None = None,
           progress: bool = False) -> TrainResult:
@@ -160,18 +178,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                            speaker_filter=(False, frozenset(val)) if val else None)
     start = 0
     if resume:
-        if not ckpt_path.exists():
-            raise ShardError(ckpt_path, "--resume given but the run has no checkpoint")
-        ckpt = load_checkpoint(ckpt_path)
-        saved = ckpt.state["train_config"]
-        if any(saved[k] != getattr(config, k) for k in ("stage", "seed", "batch_size")):
-            raise ShardError(ckpt_path, "resume needs the same --stage, --seed and --batch-size as the run")
-        if ckpt.speakers != dataset.speakers:
-            raise ShardError(ckpt_path, "the shard directory's training speakers differ from the run's")
-        model, start = ckpt.model, int(ckpt.state["step"])
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-        optimizer.load_state_dict(ckpt.state["optimizer"])
-        torch.set_rng_state(ckpt.state["torch_rng"])
+        model, optimizer, start = _resumed(ckpt_path, config, dataset.speakers)
         _truncate_log(log_path, start)
     else:
         if ckpt_path.exists():

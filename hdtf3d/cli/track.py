@@ -156,10 +156,12 @@ def run_config(config: TrackConfig, expression_fit: str, encoders: str, assets_d
         "Stages: decode (PyAV) -> face detection + 478 MediaPipe landmarks -> 224x224 crops -> EMOCA "
         "encoders (E_c, E_e) -> landmark fit (expression, jaw, eyes, clip shape, camera) -> RTS "
         "smoothing -> shard. The shard passes `hdtf3d validate OUT_DIR`.\n\n"
-        "Landmarks only (no encoder weights): `hdtf3d track VIDEO --encoders off`. The paper's "
-        "encoder-only expression: `--expression-fit off`.\n\n"
-        "With the bundled demo assets the encoder outputs are NOT meaningful (a loud line says so, and "
-        "so does every shard's metadata); install real ones with `hdtf3d assets`.\n\n"
+        "The encoders run only when real EMOCA weights are installed (`--encoders auto`, the default): the "
+        "bundled demo weights are random and measure nothing, so with them `track` is landmarks only "
+        "(a line says so, and so does every shard's metadata; `--encoders on` runs them anyway). The "
+        "paper's encoder-only expression: `--expression-fit off`. Every shard also stores the clip's "
+        "audio-video offset (`--max-av-offset`, `--av-align`: docs/in-the-wild.md). Install real assets "
+        "with `hdtf3d assets`.\n\n"
         + exit_codes(0, 2, 3, 4, 5, 6)
     ),
 )

@@ -217,12 +217,14 @@ def test_subprocess_png_still_named_mp4_and_option_tracebacks(
 def test_ctrl_c_exits_130_and_leaves_nothing(tmp_path: Path) -> None:
     video = m.write_clip(tmp_path / "long.mp4", m.faces(600))
     out = tmp_path / "out"
-    proc = subprocess.Popen([*CLI, "track", str(video), "-o", str(out)],
+    # --encoders on: slow enough on a CPU that the signal lands mid-track (landmarks-only may finish
+    # before the first progress line of a log, which comes after 5 s)
+    proc = subprocess.Popen([*CLI, "track", str(video), "-o", str(out), "--encoders", "on"],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     assert proc.stderr is not None
     deadline = time.monotonic() + 60
-    for line in iter(proc.stderr.readline, ""):  # the progress bar starts once the models are loaded
-        if "frame" in line or "%" in line or time.monotonic() > deadline:
+    for line in iter(proc.stderr.readline, ""):  # a progress line while frames are still being tracked
+        if ("%" in line and "100%" not in line) or time.monotonic() > deadline:
             break
     os.kill(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)

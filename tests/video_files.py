@@ -32,3 +32,17 @@ def decoded_frames(src: Path, start: int, count: int) -> list[np.ndarray]:
                 break
             frames.append(frame.to_ndarray(format="rgb24"))
     return frames[start:]
+
+
+def cut_packets(src: Path, dst: Path, seconds: float, faststart: bool = False) -> bytes:
+    """The first ``seconds`` of ``src`` (video + audio packets copied, no re-encode) as an mp4."""
+    options = {"movflags": "faststart"} if faststart else {}
+    with av.open(str(src)) as inp, av.open(str(dst), "w", format="mp4", options=options) as out:
+        vin, ain = inp.streams.video[0], inp.streams.audio[0]
+        vout, aout = out.add_stream_from_template(vin), out.add_stream_from_template(ain)
+        for pkt in inp.demux(vin, ain):
+            if pkt.dts is None or pkt.pts is None or float(pkt.pts * pkt.time_base) >= seconds:
+                continue
+            pkt.stream = vout if pkt.stream.type == "video" else aout
+            out.mux(pkt)
+    return dst.read_bytes()

@@ -6,7 +6,6 @@ seconds; the end-to-end run of the real tracker lives in test_dataset_e2e.py.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -20,36 +19,8 @@ from hdtf3d.shards.manifest import load_manifest
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_dir
 from pipelines.dataset import RunOptions, choose_split, plan_dataset, run_dataset
-from pipelines.dataset_journal import FAILURES_NAME, JOURNAL_NAME
-
-HERE = Path(__file__).resolve().parent
-REPO = HERE.parents[1]
-if str(HERE) not in sys.path:
-    sys.path.insert(0, str(HERE))
-os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE), str(REPO), os.environ.get("PYTHONPATH", "")])
-FAKE = "fake_tracker"
-
-
-def _videos(folder: Path, spec: dict[str, str]) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    for name, commands in spec.items():
-        (folder / name).write_text(commands)
-    return folder
-
-
-def _run(videos: Path, out: Path, workers: int = 2, tag: int = 1, **split: object) -> dict:
-    plan = plan_dataset([videos])
-    sp = choose_split(plan, split.get("split_test"), split.get("split_file"), 0)  # type: ignore[arg-type]
-    opts = RunOptions(workers=workers, progress=False, track_module=FAKE)
-    return run_dataset(plan, sp, out, {"tag": tag}, None, opts)
-
-
-def _ledger(out: Path) -> dict[str, dict]:
-    path = out / FAILURES_NAME
-    if not path.exists():
-        return {}
-    return {r["clip"]: r for r in map(json.loads, path.read_text().splitlines())}
-
+from pipelines.dataset_journal import JOURNAL_NAME
+from tests.pipelines.fake_runs import FAKE, folder_files, make_videos, read_ledger, run_fake
 
 MIXED = {
     "spk1_000.mp4": "ok 12",
@@ -61,12 +32,12 @@ MIXED = {
 
 
 def test_mixed_batch_ledger_split_and_resume(tmp_path: Path) -> None:
-    videos = _videos(tmp_path / "v", MIXED)
+    videos = make_videos(tmp_path / "v", MIXED)
     out = tmp_path / "out"
-    summary = _run(videos, out, split_test=1)
+    summary = run_fake(videos, out, split_test=1)
     assert summary["clips"] == {"total": 5, "ok": 3, "failed": 2, "skipped": 0}
     assert summary["frames"] == 49 and summary["video_hours"] == pytest.approx(49 / 25 / 3600)
-    ledger = _ledger(out)
+    ledger = read_ledger(out)
     assert {c: (r["stage"], r["error"]) for c, r in ledger.items()} == {
         "corrupt": ("decode", "MediaError"),
         "faceless": ("perception", "NoFaceError"),
@@ -87,23 +58,23 @@ def test_mixed_batch_ledger_split_and_resume(tmp_path: Path) -> None:
 
     # Rerun: nothing recomputed, same failures. Then fix one clip: it leaves the ledger.
     before = {p.name: p.stat().st_mtime_ns for p in out.glob("frames/*.parquet")}
-    again = _run(videos, out, split_test=1)
+    again = run_fake(videos, out, split_test=1)
     assert again["clips"] == {"total": 5, "ok": 0, "failed": 2, "skipped": 3}
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("frames/*.parquet")} == before
     (videos / "faceless.mp4").write_text("ok 5")
-    fixed = _run(videos, out, split_test=1)
-    assert fixed["clips"]["ok"] == 1 and "faceless" not in _ledger(out)
+    fixed = run_fake(videos, out, split_test=1)
+    assert fixed["clips"]["ok"] == 1 and "faceless" not in read_ledger(out)
     assert validate_dir(out).ok
 
 
 def test_worker_death_is_retried_then_recorded_with_signal_and_stage(tmp_path: Path) -> None:
     marker = tmp_path / "crashed-once"
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 3", "segfault.mp4": "segv", "killed.mp4": "crash",
+    videos = make_videos(tmp_path / "v", {"a.mp4": "ok 3", "segfault.mp4": "segv", "killed.mp4": "crash",
                                       "flaky.mp4": f"crash-once {marker} ok 4", "z.mp4": "ok 2"})  # fmt: skip
     out = tmp_path / "out"
-    res = _run(videos, out, workers=2)
+    res = run_fake(videos, out, workers=2)
     assert res["clips"] == {"total": 5, "ok": 3, "failed": 2, "skipped": 0}
-    ledger = _ledger(out)
+    ledger = read_ledger(out)
     assert {c: (r["signal"], r["stage"], r["error"], r["attempts"]) for c, r in ledger.items()} == {
         "segfault": ("SIGSEGV", "decode", "SIGSEGV", 3),  # default --max-retries 2: 3 attempts
         "killed": ("SIGKILL", "setup", "SIGKILL", 3),
@@ -114,21 +85,15 @@ def test_worker_death_is_retried_then_recorded_with_signal_and_stage(tmp_path: P
 
 
 def test_config_change_recomputes_and_failure_drops_stale_shard(tmp_path: Path) -> None:
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4", "b.mp4": "ok 5"})
+    videos = make_videos(tmp_path / "v", {"a.mp4": "ok 4", "b.mp4": "ok 5"})
     out = tmp_path / "out"
-    assert _run(videos, out, workers=1)["clips"]["ok"] == 2
+    assert run_fake(videos, out, workers=1)["clips"]["ok"] == 2
     (videos / "b.mp4").write_text("media")
-    res = _run(videos, out, workers=1, tag=2)
+    res = run_fake(videos, out, workers=1, tag=2)
     assert res["clips"] == {"total": 2, "ok": 1, "failed": 1, "skipped": 0}
     assert not (out / "frames" / "b.parquet").exists() and not (out / "audio" / "b.wav").exists()
     assert sorted(load_manifest(out)["clips"]) == ["a"]
     assert validate_dir(out).ok
-
-
-def _files(out: Path) -> dict[str, bytes]:
-    """Every file of a dataset folder (subfolders included) by relative path, locks left out."""
-    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*"))
-            if p.is_file() and not p.name.endswith(".lock")}  # fmt: skip
 
 
 _SCRIPT = """
@@ -150,7 +115,7 @@ def _run_like_script(videos: Path, out: Path) -> dict:
 def test_kill9_then_rerun_equals_uninterrupted(tmp_path: Path) -> None:
     spec = {f"s{i}_000.mp4": f"sleep 0.3 ok {10 + i}" for i in range(6)}
     spec["bad.mp4"] = "media"
-    videos = _videos(tmp_path / "v", spec)
+    videos = make_videos(tmp_path / "v", spec)
     ref, killed = tmp_path / "ref", tmp_path / "killed"
     _run_like_script(videos, ref)  # uninterrupted reference (in-process: same code path as the script)
     cmd = [sys.executable, "-c", _SCRIPT, str(videos)]
@@ -164,7 +129,7 @@ def test_kill9_then_rerun_equals_uninterrupted(tmp_path: Path) -> None:
     done_before = {p.name: p.stat().st_mtime_ns for p in killed.glob("frames/*.parquet")}
     assert 1 <= len(done_before) < 6
     _run_like_script(videos, killed)
-    assert _files(killed) == _files(ref)
+    assert folder_files(killed) == folder_files(ref)
     # clips finished before the kill were not recomputed
     assert {n: (killed / "frames" / n).stat().st_mtime_ns for n in done_before} == done_before
     assert validate_dir(killed).ok
@@ -181,7 +146,7 @@ def test_ray_missing_gives_pip_line(tmp_path: Path) -> None:
 
     from hdtf3d.cli import main
 
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    videos = make_videos(tmp_path / "v", {"a.mp4": "ok 4"})
     res = CliRunner().invoke(main, ["dataset", str(videos), "-o", str(tmp_path / "o"), "--backend", "ray"])
     assert res.exit_code == 2
     assert "pip install 'hdtf3d[ray]'" in res.output
@@ -198,7 +163,7 @@ def test_cli_usage_errors(tmp_path: Path, args: list[str]) -> None:
 
     from hdtf3d.cli import main
 
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    videos = make_videos(tmp_path / "v", {"a.mp4": "ok 4"})
     argv = [str(videos) if a == "VIDEOS" else str(tmp_path / a) if a in ("missing_dir", "o") else a
             for a in args]
     res = CliRunner().invoke(main, ["dataset", *argv])
@@ -207,7 +172,7 @@ def test_cli_usage_errors(tmp_path: Path, args: list[str]) -> None:
 
 def test_rerun_without_split_options_keeps_the_recorded_split(tmp_path: Path) -> None:
     spec = {f"s{i}_000.mp4": f"ok {5 + i}" for i in range(5)}
-    videos, out = _videos(tmp_path / "v", spec), tmp_path / "out"
+    videos, out = make_videos(tmp_path / "v", spec), tmp_path / "out"
     plan = plan_dataset([videos])
     opts = RunOptions(workers=1, progress=False, track_module=FAKE)
     run_dataset(plan, choose_split(plan, 2, None, 7), out, {"tag": 1}, None, opts)
@@ -226,8 +191,8 @@ def test_changed_interval_or_replaced_video_is_recomputed(tmp_path: Path) -> Non
     from pipelines.dataset import ClipSpec
     from pipelines.dataset_resume import shard_is_current
 
-    videos, out = _videos(tmp_path / "v", {"s1_000.mp4": "ok 5"}), tmp_path / "out"
-    _run(videos, out, workers=1)
+    videos, out = make_videos(tmp_path / "v", {"s1_000.mp4": "ok 5"}), tmp_path / "out"
+    run_fake(videos, out, workers=1)
     shard = out / "frames" / "s1_000.parquet"
     chash = read_shard(shard).metadata["config_hash"]
     job = ClipSpec("s1_000", videos / "s1_000.mp4")
@@ -258,7 +223,7 @@ def test_cli_fit_mode_options_reach_the_hashed_track_config(tmp_path: Path, monk
         return {"clips": {"failed": 0}}
 
     monkeypatch.setattr(dataset_mod, "run_dataset", capture)
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    videos = make_videos(tmp_path / "v", {"a.mp4": "ok 4"})
     res = CliRunner().invoke(main, ["dataset", str(videos), "-o", str(tmp_path / "o"), "--json",
                                     "--precision", "fp32", *flags])  # fmt: skip
     assert res.exit_code == 0, res.output
@@ -276,7 +241,7 @@ def test_cli_encoders_off_with_expression_fit_off_is_a_usage_error(tmp_path: Pat
 
     from hdtf3d.cli import main
 
-    videos = _videos(tmp_path / "v", {"a.mp4": "ok 4"})
+    videos = make_videos(tmp_path / "v", {"a.mp4": "ok 4"})
     res = CliRunner().invoke(main, ["dataset", str(videos), "-o", str(tmp_path / "o"),
                                     "--encoders", "off", "--expression-fit", "off"])  # fmt: skip
     assert res.exit_code == 2 and "--expression-fit on" in res.output

@@ -30,7 +30,7 @@ REPO = HERE.parents[1]
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE), str(REPO), os.environ.get("PYTHONPATH", "")])
-from test_dataset import _files, _ledger, _videos  # noqa: E402
+from tests.pipelines.fake_runs import folder_files, make_videos, read_ledger  # noqa: E402
 
 _STORE = 80 * 1024 * 1024
 
@@ -68,7 +68,7 @@ def _run_fake(videos: Path, out: Path, address: str, workers: int = 3, retries: 
 
 def test_crashes_retried_then_recorded_with_signal_and_stage(cluster: Cluster, tmp_path: Path) -> None:
     marker = tmp_path / "crashed-once"
-    videos = _videos(tmp_path / "v", {
+    videos = make_videos(tmp_path / "v", {
         "flaky.mp4": f"crash-once {marker} ok 6",  # kills its process once, then works
         "segv.mp4": "segv",  # kills its process every time
         "bad.mp4": "media",  # application error: never retried
@@ -80,7 +80,7 @@ def test_crashes_retried_then_recorded_with_signal_and_stage(cluster: Cluster, t
                     on_clip=lambda c, o: attempts.__setitem__(c, o["attempts"]))  # fmt: skip
     assert res["clips"] == {"total": 4, "ok": 2, "failed": 2, "skipped": 0}
     assert attempts == {"flaky": 2, "segv": 2, "bad": 1, "fine": 1}
-    ledger = _ledger(out)
+    ledger = read_ledger(out)
     assert sorted(ledger) == ["bad", "segv"]
     assert (ledger["segv"]["signal"], ledger["segv"]["stage"], ledger["segv"]["attempts"]) == (
         "SIGSEGV", "decode", 2)  # fmt: skip
@@ -111,7 +111,7 @@ def test_worker_node_killed_mid_run_every_clip_finishes(cluster: Cluster, tmp_pa
     started = tmp_path / "started"
     started.mkdir()
     spec = {f"s{i}_000.mp4": f"started {started} sleep 2 ok {5 + i}" for i in range(5)}
-    videos, out = _videos(tmp_path / "v", spec), tmp_path / "out"
+    videos, out = make_videos(tmp_path / "v", spec), tmp_path / "out"
     killed: list[str] = []
 
     def kill_a_busy_node() -> None:  # the worker node running a clip that has not finished yet
@@ -138,10 +138,10 @@ def test_worker_node_killed_mid_run_every_clip_finishes(cluster: Cluster, tmp_pa
     assert len(killed) == 1, "no clip was seen running on a worker node"
     assert res["clips"] == {"total": 5, "ok": 5, "failed": 0, "skipped": 0}
     assert attempts[killed[0]] >= 2  # the clip on the lost node ran again elsewhere
-    assert not _ledger(out)
+    assert not read_ledger(out)
     report = validate_dir(out)
     assert report.ok, report.to_json()
-    assert _files(out) == _files(_reference(videos, tmp_path / "ref"))
+    assert folder_files(out) == folder_files(_reference(videos, tmp_path / "ref"))
 
 
 _SCRIPT = """
@@ -158,7 +158,7 @@ run_dataset(plan, choose_split(plan, 2, None, 7), Path(sys.argv[2]), {"tag": 1},
 def test_kill9_then_rerun_equals_uninterrupted_on_ray(cluster: Cluster, tmp_path: Path) -> None:
     spec = {f"s{i}_000.mp4": f"sleep 0.3 ok {10 + i}" for i in range(6)}
     spec["bad.mp4"] = "media"
-    videos, killed = _videos(tmp_path / "v", spec), tmp_path / "killed"
+    videos, killed = make_videos(tmp_path / "v", spec), tmp_path / "killed"
     ref = _reference(videos, tmp_path / "ref")
     proc = subprocess.Popen([sys.executable, "-c", _SCRIPT, str(videos), str(killed), cluster.address],
                             env=os.environ, start_new_session=True)  # fmt: skip
@@ -170,7 +170,7 @@ def test_kill9_then_rerun_equals_uninterrupted_on_ray(cluster: Cluster, tmp_path
     assert list(killed.glob("frames/*.parquet"))
     time.sleep(2.0)  # let Ray finish tearing down the dead driver's tasks
     _run_fake(videos, killed, cluster.address)
-    assert _files(killed) == _files(ref)
+    assert folder_files(killed) == folder_files(ref)
     assert validate_dir(killed).ok
 
 
@@ -193,6 +193,6 @@ def test_real_tracker_ray_cli_matches_loky(cluster: Cluster, tmp_path: Path, dem
         args = ["dataset", str(videos), "-o", str(outs[backend]), "--workers", "2", "--backend", backend]
         res = CliRunner().invoke(main, [*args, *extra, "--json"])
         assert res.exit_code == 1, res.output  # the broken clip fails, on both
-    assert _files(outs["ray"]) == _files(outs["loky"])
-    assert sorted(_ledger(outs["ray"])) == ["broken"]
+    assert folder_files(outs["ray"]) == folder_files(outs["loky"])
+    assert sorted(read_ledger(outs["ray"])) == ["broken"]
     assert validate_dir(outs["ray"]).ok

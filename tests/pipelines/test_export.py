@@ -21,7 +21,7 @@ from hdtf3d.face_model.loaded import load_face_assets
 from hdtf3d.shards.reader import read_shard
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_hdtf_download import _cut  # noqa: E402  (the packet-copy clip cutter)
+from tests.video_files import cut_packets  # noqa: E402  (the packet-copy clip cutter)
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "export.md"
 
@@ -40,7 +40,7 @@ def tracked(tmp_path_factory: pytest.TempPathFactory) -> Path:
     demo_clip = Path(__file__).resolve().parents[2] / "demo" / "hdtf_RD_Radio34_000.mp4"
     root = tmp_path_factory.mktemp("export")
     (root / "raw").mkdir()
-    _cut(demo_clip, root / "raw" / "RD_Radio34.mp4", 2.0)
+    cut_packets(demo_clip, root / "raw" / "RD_Radio34.mp4", 2.0)
     code, summary = _cli(["dataset", str(root / "raw"), "-o", str(root / "shards")])
     assert code == 0, summary
     return root / "shards"
@@ -185,7 +185,7 @@ def test_real_30fps_clip(tmp_path: Path) -> None:
     if not src.is_file():
         pytest.skip(f"{src} absent (shared test media)")
     (tmp_path / "raw").mkdir()
-    _cut(src, tmp_path / "raw" / "vrt.mp4", 1.0)
+    cut_packets(src, tmp_path / "raw" / "vrt.mp4", 1.0)
     code, summary = _cli(["dataset", str(tmp_path / "raw"), "-o", str(tmp_path / "shards")])
     assert code == 0, summary
     _check_vertices(tmp_path / "shards", "vrt", 30, 30, tmp_path)

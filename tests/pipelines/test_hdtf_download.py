@@ -13,29 +13,15 @@ from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
-import av
 import pytest
 from click.testing import CliRunner
 
 from pipelines.hdtf_fetch import INTERRUPTED, FetchConfig, classify, fetch_video, format_selector, parse_rate
+from tests.video_files import cut_packets
 
 pytest.importorskip("yt_dlp")
 
 LISTS = Path(os.environ.get("HDTF3D_HDTF_ANNOTATIONS", Path(__file__).parent / "hdtf_dataset"))
-
-
-def _cut(src: Path, dst: Path, seconds: float, faststart: bool = False) -> bytes:
-    """The first ``seconds`` of ``src`` (video + audio packets copied, no re-encode) as an mp4."""
-    options = {"movflags": "faststart"} if faststart else {}
-    with av.open(str(src)) as inp, av.open(str(dst), "w", format="mp4", options=options) as out:
-        vin, ain = inp.streams.video[0], inp.streams.audio[0]
-        vout, aout = out.add_stream_from_template(vin), out.add_stream_from_template(ain)
-        for pkt in inp.demux(vin, ain):
-            if pkt.dts is None or pkt.pts is None or float(pkt.pts * pkt.time_base) >= seconds:
-                continue
-            pkt.stream = vout if pkt.stream.type == "video" else aout
-            out.mux(pkt)
-    return dst.read_bytes()
 
 
 class _Server:
@@ -113,7 +99,7 @@ def _ledger(raw: Path) -> list[dict]:
 def test_download_resume_ledger_then_dataset(tmp_path: Path, demo_clip: Path, server: _Server) -> None:
     names = ("Radio1", "Radio2", "Radio3")
     for name in names:
-        server.files[f"/v/{name}.mp4"] = _cut(demo_clip, tmp_path / f"{name}.mp4", 1.2, faststart=True)
+        server.files[f"/v/{name}.mp4"] = cut_packets(demo_clip, tmp_path / f"{name}.mp4", 1.2, faststart=True)
     server.broken.add("/v/Radio2.mp4")
     ann = tmp_path / "HDTF_dataset"
     ann.mkdir()
@@ -232,7 +218,7 @@ def test_missing_yt_dlp_names_the_extra(tmp_path: Path, monkeypatch: pytest.Monk
 
 def test_stop_event_ends_a_transfer_and_keeps_it_resumable(tmp_path: Path, demo_clip: Path,
                                                            server: _Server) -> None:
-    server.files["/v/slow.mp4"] = _cut(demo_clip, tmp_path / "slow.mp4", 1.2)  # ~2.7 s to send
+    server.files["/v/slow.mp4"] = cut_packets(demo_clip, tmp_path / "slow.mp4", 1.2)  # ~2.7 s to send
     server.slow.add("/v/slow.mp4")
     stop = threading.Event()
     threading.Timer(0.5, stop.set).start()  # what Ctrl-C does in run_download

@@ -18,10 +18,12 @@ WRITE_ROWS = 2048
 
 
 def clip_columns(
-    clip_id: str, meas: ClipMeasurements, fitted: FittedClip, image_size: tuple[int, int]
+    clip_id: str, meas: ClipMeasurements, fitted: FittedClip, image_size: tuple[int, int],
+    extra: dict[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """All schema columns for the clip, shaped (N, *shape): the measurements and encoder outputs
-    stored as they are, the fitted columns, nulls for what was not measured."""
+    stored as they are, the fitted columns, ``extra`` (e.g. the shot columns of
+    :func:`pipelines.track_shots.shot_columns`), nulls for what was not measured."""
     schema = load_schema()
     n = meas.num_frames
     cols: dict[str, Any] = empty_columns(n, schema, include_optional=True)
@@ -32,7 +34,7 @@ def clip_columns(
     }
     for column, value in stored.items():  # flat encoder outputs take the column's shape ((27,) -> (9, 3))
         cols[column] = np.asarray(value).reshape(n, *schema.column(column).shape)
-    for column, value in fitted.columns.items():
+    for column, value in (fitted.columns | (extra or {})).items():
         cols[column] = value
     cols["image_size"] = np.broadcast_to(np.asarray(image_size, np.int32), (n, 2))
     # frames with neither a measurement nor a smoother value: every float parameter is NaN
@@ -54,9 +56,10 @@ def write_clip_shard(
     fitted: FittedClip,
     image_size: tuple[int, int],
     metadata: dict[str, Any],
+    extra: dict[str, np.ndarray] | None = None,
 ) -> None:
-    """Write the clip's shard atomically, WRITE_ROWS rows at a time."""
-    cols = clip_columns(clip_id, meas, fitted, image_size)
+    """Write the clip's shard atomically, WRITE_ROWS rows at a time (``extra``: see :func:`clip_columns`)."""
+    cols = clip_columns(clip_id, meas, fitted, image_size, extra)
     n = len(cols["clip_id"])
     with ShardWriter(path, metadata) as writer:
         for s in range(0, n, WRITE_ROWS):

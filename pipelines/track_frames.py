@@ -13,6 +13,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from hdtf3d import threads as thread_budget
 from hdtf3d.assets.registry import AssetSet
 from hdtf3d.encoders.choice import ENCODER_ASSETS
@@ -24,6 +26,7 @@ from hdtf3d.fitting.clip_stage import EncoderOutputs
 from hdtf3d.media.decode import DecodeConfig, DecodeStats, TruncatedMediaError, iter_frame_batches
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
+from hdtf3d.quality.shots import SIGNATURE_SIZE, frame_signature
 from hdtf3d.stage_timer import StageTimer
 from hdtf3d.types import EncoderCrops, FaceTrack, FrameBatch
 
@@ -101,11 +104,13 @@ class FrameLoopConfig:
 
 @dataclass(frozen=True)
 class MeasuredFrames:
-    """The clip's measurements; ``truncated`` why the source ended early (or None); decode counts."""
+    """The clip's measurements; ``truncated`` why the source ended early (or None); decode counts; the
+    frames' image signatures (N, :data:`hdtf3d.quality.shots.SIGNATURE_SIZE`) float32 for the shot cuts."""
 
     clip: ClipMeasurements
     truncated: str | None
     decode_stats: DecodeStats
+    signatures: np.ndarray
 
 
 def measure_frames(
@@ -124,6 +129,7 @@ def measure_frames(
     truncated: str | None = None
     decode_stats = DecodeStats()
     ahead = StageTimer()  # the producer thread's own timer (merged below)
+    signatures: list[np.ndarray] = []  # (B, SIGNATURE_SIZE) per batch, in decode order
 
     def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops | None]]:
         batches = iter_frame_batches(
@@ -136,6 +142,8 @@ def measure_frames(
                 return
             with ahead("perception"):
                 track = tracker.run(batch)
+            with ahead("shots"):
+                signatures.append(frame_signature(batch.images))
             crops = None
             if models.encoders is not None:
                 with ahead("crop"):
@@ -160,4 +168,5 @@ def measure_frames(
     clip = meas.finish()
     if int(clip.face_found.sum()) < config.min_face_frames:
         raise NoFaceError(video, f"no face tracked in any of {clip.num_frames} frames")
-    return MeasuredFrames(clip, truncated, decode_stats)
+    sig = np.concatenate(signatures)[: clip.num_frames] if signatures else np.zeros((0, SIGNATURE_SIZE))
+    return MeasuredFrames(clip, truncated, decode_stats, sig.astype(np.float32))

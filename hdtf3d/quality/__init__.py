@@ -1,1 +1,1 @@
-"""Per-clip checks of in-the-wild footage (audio-video offset; shots, identity and plausibility to come)."""
+"""Per-clip checks of in-the-wild footage (audio-video offset, shot cuts, identity switches)."""

@@ -131,12 +131,16 @@ def to_record_batch(columns: ColumnBatch, schema: FrameSchema, where: str = "") 
 
 
 def to_numpy(spec: ColumnSpec, column: pa.ChunkedArray | pa.Array) -> np.ndarray:
-    """An Arrow column as numpy ``(N, *spec.shape)``; null float rows become NaN (other nulls: ShardError)."""
+    """An Arrow column as numpy ``(N, *spec.shape)``; null float rows become NaN; an optional integer or
+    boolean column that is null in every row (written by a tool that does not fill it, e.g. ``shot_index``
+    of ``animate``) reads as -1 / False; other nulls: ShardError."""
     arr = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
     n = len(arr)
     if spec.dtype == "string":
         return np.asarray(arr.to_pylist(), dtype=object)
     if arr.null_count and not spec.is_float:
+        if spec.may_be_null and arr.null_count == n and not spec.is_vector:
+            return np.full(n, False if spec.dtype == "bool" else -1, dtype=spec.numpy_dtype)
         raise ShardError(None, f"column '{spec.name}' has {arr.null_count} null rows")
     if not spec.is_vector:
         out = arr.to_numpy(zero_copy_only=False)

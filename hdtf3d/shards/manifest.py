@@ -17,6 +17,9 @@ Version 2 (written now)::
 Every value of an entry is derived from the shard's footer metadata (the complete record) and the files on
 disk by :func:`clip_entry` / :func:`manifest_entry`; a value that was not measured is null. Version 1
 (flat folders, read only) had only rows, duration_s, fps, the two checksums, split and speaker.
+Schema 2.1 entries also repeat ``sync`` (the audio-video offset) and ``shot`` ({``of``: the tracked source
+interval's id, ``index``: k, ``clips``: every clip published from it}: one source interval with cuts is
+published as ``<of>_s<k>`` clips) when the footer has them.
 ``hdtf3d dataset`` adds ``parquet_bytes`` and ``wav_bytes`` (int | null): the sizes its worker published,
 which a resumed run checks instead of re-reading every shard (``pipelines.dataset_resume``).
 
@@ -50,7 +53,7 @@ ENTRY_KEYS_V1 = ("rows", "duration_s", "fps", "parquet_sha256", "wav_sha256", "s
 #: keys of a version-2 entry that come from the shard footer (validate compares them with it)
 FOOTER_KEYS = ("fps", "width", "height", "demo_assets", "assets", "config_hash", "source", "track")
 #: entry keys derived from the footer only when the footer has them (schema 2.1; older shards lack them)
-OPTIONAL_FOOTER_KEYS = ("sync",)
+OPTIONAL_FOOTER_KEYS = ("sync", "shot")
 ENTRY_KEYS = (*ENTRY_KEYS_V1, "speaker", "parquet", "wav", *FOOTER_KEYS[1:])
 
 
@@ -228,6 +231,9 @@ def footer_facts(meta: dict[str, Any]) -> dict[str, Any]:
         optional["sync"] = {"av_offset_frames": _finite_or_none(offset.get("offset_frames")),
                             "av_offset_confidence": _finite_or_none(offset.get("confidence")),
                             "flagged": flagged if isinstance(flagged, bool) else None}
+    shots = stats.get("shots")
+    if isinstance(shots, dict):  # schema 2.1: the segment of its source interval (hdtf3d.quality.segments)
+        optional["shot"] = {"of": shots.get("of"), "index": shots.get("index"), "clips": shots.get("clips")}
     return {
         "fps": meta.get("fps"),
         "width": meta.get("width"),
@@ -266,7 +272,8 @@ def clip_entry(
         parquet, wav: the files' paths relative to the dataset root (``frames/x.parquet``, ``audio/x.wav``).
         parquet_sha256, wav_sha256: SHA-256 of the files as on disk (wav: None when there is no audio).
         split: ``"train"``, ``"test"`` or None.
-        speaker: default :func:`speaker_of` the clip id.
+        speaker: default :func:`speaker_of` the clip id (of its source interval's id for a segment
+            ``<clip>_s<k>``, so that all of a source's segments fall on one side of a speaker split).
     """
     if split not in SPLITS:
         raise ShardError(parquet, f"bad split {split!r} (train, test or None)")
@@ -277,6 +284,9 @@ def clip_entry(
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
         raise ShardError(parquet, f"footer fps {fps!r} is not a positive number")
     clip_id = str(meta.get("clip_id") or Path(parquet).stem)
+    shot = facts.get("shot") or {}
+    of = shot.get("of")
+    source_id = of if isinstance(of, str) and of else clip_id
     return {
         "rows": int(rows),
         "duration_s": round(frames_duration(last_timestamp_s, float(facts["fps"])), 6),
@@ -287,7 +297,7 @@ def clip_entry(
         "wav": wav,
         "wav_sha256": wav_sha256,
         "split": split,
-        "speaker": speaker or speaker_of(clip_id),
+        "speaker": speaker or speaker_of(source_id),  # the segments of one source: one speaker
     }
 
 
@@ -323,7 +333,7 @@ def manifest_entry(
         wav=layout.relative(Path(wav_path)) if wav_path is not None else None,
         wav_sha256=sha256_file(Path(wav_path)) if wav_path is not None else None,
         split=split,
-        speaker=speaker or speaker_of(shard_path.stem),
+        speaker=speaker,
     )
 
 

@@ -2,7 +2,9 @@
 # make proof: track VIDEOS -> speaker-disjoint split -> train stage 1 + 2 -> evaluate -> OUT/results.{json,md}, OUT/final.pt
 # Usage: scripts/train_proof.sh VIDEOS OUT   (environment: BIN, SPEAKERS, TEST_SPEAKERS, SEED, STEPS1, STEPS2,
 #        THREADS, OTHER = more inputs scored with final.pt (--split all), e.g. "a.mp4 b.mp4",
-#        REFERENCE_S = also score with each clip's first S seconds as its speaker's reference (0: not),
+#        REFERENCE_S = the speaker reference of the second scoring of each folder: "auto" (default: evaluate's
+#        own default, each clip's first 2 s when two windows are left after them) or S seconds (0: no second run);
+#        the first scoring always has no reference (--reference-seconds 0, the paper's protocol),
 #        VAL_SPEAKERS = K training speakers held out (train --val-speakers, best.pt by their raw mouth r) and
 #        the advance + smoothing + shrinkage of final.pt fitted on them (hdtf3d calibrate; default 3, 0: none),
 #        PICK = which checkpoint of each stage is kept: last.pt (default) or best.pt,
@@ -10,7 +12,7 @@
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
-STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-2}
+STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-auto}
 VAL_SPEAKERS=${VAL_SPEAKERS:-3}
 pick=${PICK:-last.pt}; val=()
 if [[ "$VAL_SPEAKERS" != 0 ]]; then val=(--val-speakers "$VAL_SPEAKERS" --val-every 250); fi
@@ -45,15 +47,17 @@ if [[ "$VAL_SPEAKERS" != 0 ]]; then
   run calibrate "$BIN/hdtf3d" calibrate "$OUT/final.pt" "$OUT/shards" --out "$OUT/final.pt" --json \
     > "$OUT/calibration.json"
 fi
-echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --json > $OUT/eval_test.json" >> "$OUT/commands.txt"
-t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/shards" --split test --json > "$OUT/eval_test.json"
+echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --reference-seconds 0 --json > $OUT/eval_test.json" \
+  >> "$OUT/commands.txt"
+t0=$(date +%s)
+"$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/shards" --split test --reference-seconds 0 --json > "$OUT/eval_test.json"
 T[evaluate_test]=$(( $(date +%s) - t0 ))
 runs=("test=$OUT/eval_test.json")
 score() {  # NAME SHARDS SPLIT: evaluate final.pt with the speaker reference, add the run
-  echo "$BIN/hdtf3d evaluate $OUT/final.pt $2 --split $3 --reference-seconds $REFERENCE_S --json > $OUT/eval_$1.json" \
-    >> "$OUT/commands.txt"
+  local ref=(); [[ "$REFERENCE_S" == auto ]] || ref=(--reference-seconds "$REFERENCE_S")
+  echo "$BIN/hdtf3d evaluate $OUT/final.pt $2 --split $3 ${ref[*]} --json > $OUT/eval_$1.json" >> "$OUT/commands.txt"
   local t0; t0=$(date +%s)
-  "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$2" --split "$3" --reference-seconds "$REFERENCE_S" --json > "$OUT/eval_$1.json"
+  "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$2" --split "$3" "${ref[@]}" --json > "$OUT/eval_$1.json"
   T[evaluate_$1]=$(( $(date +%s) - t0 ))
   runs+=("$1=$OUT/eval_$1.json")
 }
@@ -62,8 +66,11 @@ if [[ -n "$OTHER" ]]; then
   # shellcheck disable=SC2086
   run dataset_other "$BIN/hdtf3d" dataset $OTHER -o "$OUT/other_shards" --workers 1 --encoders off ${DATASET_ARGS:-} \
     || [[ $? == 1 ]]
-  echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/other_shards --split all --json > $OUT/eval_other.json" >> "$OUT/commands.txt"
-  t0=$(date +%s); "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/other_shards" --split all --json > "$OUT/eval_other.json"
+  echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/other_shards --split all --reference-seconds 0 --json" \
+    "> $OUT/eval_other.json" >> "$OUT/commands.txt"
+  t0=$(date +%s)
+  "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/other_shards" --split all --reference-seconds 0 --json \
+    > "$OUT/eval_other.json"
   T[evaluate_other]=$(( $(date +%s) - t0 ))
   runs+=("other=$OUT/eval_other.json")
   [[ "$REFERENCE_S" == 0 ]] || score other_ref "$OUT/other_shards" all

@@ -84,13 +84,18 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @click.option("--preset", type=click.Choice(["cpu", "paper"]), default="cpu", show_default=True,
               help="Network and batch sizes: the paper's, or a small CPU-friendly network (the network "
                    "size is ignored with --resume/--init, which keep the checkpoint's).")
+@click.option("--align-audio/--no-align-audio", default=None,
+              help="Shift each training clip's audio windows by its measured audio-video offset "
+                   "(hdtf3d.train.sync) [default: the preset's: off in both; ignored with --resume/--init].")
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
 @one_line_errors
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float | None,
               style_dropout: float, val_speakers: int, val_every: int, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
-              preset: str, assets_dir: Path | None, as_json: bool) -> None:
+              preset: str, align_audio: bool | None, assets_dir: Path | None, as_json: bool) -> None:
+    from dataclasses import replace
+
     from hdtf3d.train.config import PRESET_BATCH, PRESET_LR, TrainConfig, preset_model
     from hdtf3d.train.trainer import train
 
@@ -107,6 +112,8 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
                          style_dropout=style_dropout, val_speakers=val_speakers, val_every=val_every)
     geometry = _geometry(assets_dir)[0] if stage == 2 or val_speakers else None
     model_config = preset_model(preset)
+    if align_audio is not None:
+        model_config = replace(model_config, align_audio=align_audio)
     result = train(shards, run_dir, config, model_config, geometry, resume=resume, init=init,
                    progress=not as_json)
     summary = {"step": result.step, **result.losses, "checkpoint": str(result.checkpoint),
@@ -144,14 +151,17 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
               help="Which manifest clips to score (null split counts as train).")
 @click.option("--style", default="neutral", show_default=True,
               help="Style of speakers not seen in training: 'neutral', a style index or a training speaker.")
-@click.option("--reference-seconds", type=click.FloatRange(min=0), default=0.0, show_default=True,
+@click.option("--reference-seconds", type=click.FloatRange(min=0), default=None,
               help="> 0: each clip's first S seconds are its speaker's reference and are not scored; their "
-                   "mean tracked psi/jaw replaces the style's stored mean in the model's output, and a "
-                   "fourth predictor 'ref_mean' holds that mean still (what the reference alone gives).")
+                   "mean tracked psi/jaw replaces the style's stored mean in the model's output (an unseen "
+                   "speaker's resting mouth is identity, which no audio carries), and a fourth predictor "
+                   "'ref_mean' holds that mean still (what the reference alone gives). 0: no reference "
+                   "(the paper's protocol). [default: auto = 2 s for every clip with at least two windows "
+                   "after them, none for shorter clips]")
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 @one_line_errors
-def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: str, reference_seconds: float,
+def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: str, reference_seconds: float | None,
                  assets_dir: Path | None,
                  as_json: bool) -> None:
     from hdtf3d.train.evaluate import evaluate, format_table

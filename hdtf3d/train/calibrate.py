@@ -55,6 +55,7 @@ class _Clip:
             raise ShardError(clip.wav_path, "wav file has no audio samples")
         self.audio, self.style, self.geometry = audio, ds.style_of(clip), geometry
         self.t, self.starts = ckpt.model.config.window, clip.starts
+        self.times = self.arrays["timestamp_s"] + ds.audio_shift_s(c)  # in sync (align_audio) or as is
         self.ident = {k[3:]: v for k, v in self.arrays.items() if k.startswith("id_")}
         self.scored = window_frames(clip.num_frames, clip.starts, self.t)
         with torch.no_grad():
@@ -96,13 +97,14 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
     t = ckpt.model.config.window
     ds = ShardWindows(shard_dir, "train", DataConfig(window=t, stride=t, cache_clips=1),
                       speakers=ckpt.speakers, unknown_style=resolve_style(ckpt, NEUTRAL),
-                      lip_ids=geometry.mouth_ids, speaker_filter=(True, frozenset(val)))
+                      lip_ids=geometry.mouth_ids, speaker_filter=(True, frozenset(val)),
+                      align_audio=ckpt.model.config.align_audio)
     clips = [_Clip(ckpt, geometry, ds, c) for c in range(len(ds.clips))]
     mean_e, mean_j = baseline_mean(ckpt, shard_dir)[:2]
     still = _summary([c.score(*_still(mean_e, mean_j, len(c.scored))) for c in clips], clips)
 
     def run(post: PostProcess) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [predict_at(ckpt, c.audio.samples, c.audio.sample_rate, c.arrays["timestamp_s"], c.style,
+        return [predict_at(ckpt, c.audio.samples, c.audio.sample_rate, c.times, c.style,
                            post=post) for c in clips]
 
     def r_of(post: PostProcess) -> float | None:

@@ -34,6 +34,7 @@ class ModelConfig:
     mel_norm: str = "clip"  #: audio features: "clip" (log-mel normalised per clip) or "none" (Wav2Lip's)
     target: str = "offset"  #: "offset": psi/jaw minus the style's mean (stored per style); "absolute" (paper)
     neutral_style: bool = True  #: last style code "neutral" (unseen speakers; trained by style dropout)
+    align_audio: bool = False  #: training/validation audio windows shifted by each clip's A/V offset (sync.py)
 
     @classmethod
     def paper(cls, num_styles: int) -> ModelConfig:
@@ -57,7 +58,8 @@ class ModelConfig:
 
 
 #: what a checkpoint written before the keys existed meant by them
-LEGACY_MODEL: dict[str, Any] = {"fps": None, "mel_norm": "none", "target": "absolute", "neutral_style": False}
+LEGACY_MODEL: dict[str, Any] = {"fps": None, "mel_norm": "none", "target": "absolute", "neutral_style": False,
+                                "align_audio": False}
 
 
 #: stage -> windows per optimiser step of each preset (paper §4.1: 128 in stage 1, 16 in stage 2)

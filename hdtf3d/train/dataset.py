@@ -20,6 +20,8 @@ Frame rate: with ``fps`` (the model's, 25) a clip at another rate (30 fps) is re
 grid (:mod:`hdtf3d.train.features`): targets, camera, landmarks and box interpolated linearly, a grid frame
 usable when both neighbours are, the mel window taken at the grid time; ``fps=None`` keeps every clip's
 own frames. ``mel_norm`` picks the audio features (``clip``: normalised per clip; ``none``: Wav2Lip's).
+``align_audio`` cuts each clip's mel windows at its frame times plus its measured audio-video offset
+(:mod:`hdtf3d.train.sync`; training and validation only, never evaluation).
 
 Clips are decoded lazily: building the index reads each shard once (keeping only the flags); a window read
 decodes its clip (parameters + audio features) into a small LRU cache of ``DataConfig.cache_clips`` clips,
@@ -46,6 +48,7 @@ from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.features import clip_mel, model_grid, resample_flags, resample_rows
 from hdtf3d.train.geometry import all_lip_ids
+from hdtf3d.train.sync import AudioShift, audio_shift
 
 POSE_IDENTITY = ("pose_neck", "pose_eye_left", "pose_eye_right")  #: from the tracker (always measured)
 APPEARANCE_IDENTITY = ("albedo", "light_sh")  #: from the encoders (null in landmarks-only shards)
@@ -151,8 +154,11 @@ class ShardWindows(Dataset):
     def __init__(self, shard_dir: Path, split: str = "train", config: DataConfig | None = None,
                  speakers: list[str] | None = None, unknown_style: int | None = None,
                  lip_ids: np.ndarray | None = None, fps: float | None = None, mel_norm: str = "none",
-                 speaker_filter: tuple[bool, frozenset[str]] | None = None) -> None:
+                 speaker_filter: tuple[bool, frozenset[str]] | None = None,
+                 align_audio: bool = False) -> None:
         self.shard_dir = Path(shard_dir)
+        self.align_audio = align_audio
+        self.shifts: dict[str, AudioShift] = {}  #: clip id -> its audio shift (align_audio; once decoded)
         self.config = config or DataConfig()
         self.fps, self.mel_norm = fps, mel_norm
         self.lip_ids = all_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
@@ -192,6 +198,13 @@ class ShardWindows(Dataset):
             raise ShardError(clip.shard_path, f"speaker '{clip.speaker}' has no style code (not in training)")
         return self.unknown_style
 
+    def audio_shift_s(self, c: int) -> float:
+        """Seconds added to clip ``c``'s frame times where its audio is read (0 unless ``align_audio``)."""
+        if not self.align_audio:
+            return 0.0
+        self.clip_arrays(c)
+        return self.shifts[self.clips[c].clip_id].shift_s
+
     def __len__(self) -> int:
         return int(self._offsets[-1])
 
@@ -228,7 +241,11 @@ class ShardWindows(Dataset):
         if clip.grid is not None:  # onto the model's frame rate
             arrays = {k: resample_rows(times, v, clip.grid) for k, v in arrays.items()}
             face_found = resample_flags(times, face_found, clip.grid)
-        arrays["mel"] = clip_mel(audio.samples, audio.sample_rate, arrays["timestamp_s"], self.mel_norm)
+        if self.align_audio and clip.clip_id not in self.shifts:
+            self.shifts[clip.clip_id] = audio_shift(s, audio)
+        shift = self.shifts[clip.clip_id].shift_s if self.align_audio else 0.0
+        mel_times = arrays["timestamp_s"] + shift
+        arrays["mel"] = clip_mel(audio.samples, audio.sample_rate, mel_times, self.mel_norm)
         cam_ok = np.ones(clip.num_frames, bool)
         for name in (*CAMERA_COLUMNS, "lips_px", "face_box"):
             cam_ok &= np.isfinite(arrays[name].reshape(clip.num_frames, -1)).all(1)

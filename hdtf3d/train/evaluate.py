@@ -25,6 +25,15 @@ tracker's parameters fit them. ``lip_sync`` / ``lip_sync_detected``: the same co
 -5..5 clip frames (:mod:`hdtf3d.train.lipsync`): r at lag 0, the best r and its lag (> 0: the
 prediction is late). None where undefined (the still mean baseline). ``per_clip`` lists every clip's
 figures; ``postprocess``: the advance/smoothing/shrinkage the checkpoint applies (``hdtf3d calibrate``).
+
+Speaker reference (``reference_s``): a speaker the checkpoint was not trained on has no stored mean
+psi/jaw, and that mean (the resting mouth) is identity, which no audio carries. By default (auto) each
+clip's first :data:`AUTO_REFERENCE_S` seconds are its speaker's reference when at least
+:data:`AUTO_MIN_WINDOWS` windows are left after them: those frames are not scored, their mean tracked
+psi/jaw replaces the style's stored mean in the model's output, and a fourth predictor ``ref_mean`` holds
+that mean still (what the reference alone gives; the audio must add to it). Shorter clips are scored
+without one (per clip ``reference_s`` 0). ``reference_s = 0`` scores every clip without a reference (the
+paper's protocol); ``S > 0`` takes S seconds of every clip and skips clips with nothing left after them.
 """
 
 from __future__ import annotations
@@ -50,6 +59,8 @@ from hdtf3d.train.postprocess import PostProcess
 
 SPLITS = ("test", "train", "all")
 PREDICTORS = ("model", "mean", "shifted")
+AUTO_REFERENCE_S = 2.0  #: auto reference: a clip's first 2 s (50 frames at 25 fps) are its speaker's
+AUTO_MIN_WINDOWS = 2  #: ...when at least this many scored windows are left after it (else none)
 READINGS = {
     "paper": "LDE/LVE/EDE/EVE: the paper's eqs. 17-18, metres of face-model space: per frame the L2 norm "
              "of the whole flattened vertex-set difference (grows with sqrt(vertex count)), velocity "
@@ -162,26 +173,42 @@ def _still(e: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray
     return np.repeat(e[None], n, 0), np.repeat(j[None], n, 0)
 
 
+def _reference(arrays: dict[str, np.ndarray], starts: np.ndarray, n: int, t: int, reference_s: float | None
+               ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None, float] | None:
+    """(scored window starts, the reference's mean (psi (50,), jaw (3,)) or None, seconds used) of one clip.
+
+    ``None`` seconds = auto: :data:`AUTO_REFERENCE_S` when at least :data:`AUTO_MIN_WINDOWS` windows are
+    left after it, else no reference. Returns None when a reference was asked for and cannot be had."""
+    times = arrays["timestamp_s"]
+    want = AUTO_REFERENCE_S if reference_s is None else reference_s
+    if want <= 0:
+        return starts, None, 0.0
+    in_ref = window_frames(n, starts, t) & (times < times[0] + want)
+    after = starts[times[starts] >= times[0] + want]
+    enough = bool(in_ref.any()) and len(after) >= (AUTO_MIN_WINDOWS if reference_s is None else 1)
+    if not enough:
+        return (starts, None, 0.0) if reference_s is None else None
+    return after, (arrays["expression"][in_ref].mean(0), arrays["pose_jaw"][in_ref].mean(0)), want
+
+
 def score_clip(ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: int,
-               mean: tuple[np.ndarray, np.ndarray], reference_s: float = 0.0) -> dict[str, Any] | None:
+               mean: tuple[np.ndarray, np.ndarray], reference_s: float | None = 0.0) -> dict[str, Any] | None:
     """Windows' metrics and opening series of every predictor on clip ``c`` of ``ds`` (its own rate).
 
     reference_s > 0: the clip's first ``reference_s`` seconds are its speaker's reference, not scored:
-    their mean tracked psi/jaw is the model's offset and the ``ref_mean`` baseline. None when the clip
-    has no usable reference frame or no window after it."""
+    their mean tracked psi/jaw is the model's offset and the ``ref_mean`` baseline; None: auto (see
+    :func:`_reference`). None when a reference was asked for and the clip has no usable reference frame
+    or no window after it."""
     clip, arrays, t = ds.clips[c], ds.clip_arrays(c), ckpt.model.config.window
     audio = load_audio(clip.wav_path)
     if audio is None:
         raise ShardError(clip.wav_path, "wav file has no audio samples")
     style, n, times = ds.style_of(clip), clip.num_frames, arrays["timestamp_s"]
-    starts, offset = clip.starts, None
-    if reference_s > 0:
-        in_ref = window_frames(n, clip.starts, t) & (times < times[0] + reference_s)
-        starts = clip.starts[times[clip.starts] >= times[0] + reference_s]
-        if not in_ref.any() or not len(starts):
-            return None
-        offset = (arrays["expression"][in_ref].mean(0), arrays["pose_jaw"][in_ref].mean(0))
-    pe, pj = predict_at(ckpt, audio.samples, audio.sample_rate, times, style, offset)
+    got = _reference(arrays, clip.starts, n, t, reference_s)
+    if got is None:
+        return None
+    starts, offset, used_s = got
+    pe, pj = predict_at(ckpt, audio.samples, audio.sample_rate, times + ds.audio_shift_s(c), style, offset)
     preds = {"model": (pe, pj), "mean": _still(*mean, n)}
     if offset is not None:
         preds["ref_mean"] = _still(*offset, n)
@@ -193,7 +220,7 @@ def score_clip(ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: in
         scored = window_frames(n, starts, t)
         gt_open = _openings(gl, geometry.opening_pairs())
         det_open, det_ok = _detected_openings(arrays, geometry.opening_pairs(geometry.mouth_ids))
-        out: dict[str, Any] = {"clip": clip.clip_id, "speaker": clip.speaker,
+        out: dict[str, Any] = {"clip": clip.clip_id, "speaker": clip.speaker, "reference_s": used_s,
                                "style": style_names(ckpt)[style],
                                "fps": round(1.0 / float(np.median(np.diff(arrays["timestamp_s"]))), 3),
                                "frames": int(scored.sum()), "windows": len(starts), "scored": scored,
@@ -225,10 +252,10 @@ def _clip_summary(clip: dict[str, Any], name: str) -> dict[str, Any]:
 
 
 def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: str = "test",
-             style: str | int = NEUTRAL, reference_s: float = 0.0) -> dict[str, Any]:
+             style: str | int = NEUTRAL, reference_s: float | None = None) -> dict[str, Any]:
     """Metrics of the model and both baselines on ``split`` (test, train or all) of ``shard_dir``, overall
     and per clip, scored on every clip's own frames (see the module doc); ``reference_s``: see
-    :func:`score_clip`."""
+    :func:`score_clip` (None: auto; 0: no reference, the paper's protocol)."""
     if split not in SPLITS:
         raise ValueError(f"split {split!r} not one of {SPLITS}")
     ckpt = load_checkpoint(checkpoint)
@@ -244,20 +271,22 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
     scored = [score_clip(ckpt, geometry, ds, c, (mean_e, mean_j), reference_s) for c in range(len(ds.clips))]
     clips = [c for c in scored if c is not None]
     if not clips:
-        raise ShardError(shard_dir, f"no clip has a window after its {reference_s:g} s reference")
+        raise ShardError(shard_dir, f"no clip has a window after its {reference_s or 0:g} s reference")
+    referenced = [c for c in clips if c["reference_s"] > 0]
     result: dict[str, Any] = {"split": split, "clips": len(clips),
                               "windows": sum(c["windows"] for c in clips),
                               "frames": sum(c["frames"] for c in clips), "window": t, "readings": READINGS,
                               "face_model": geometry.name, "lip_ids": [int(i) for i in geometry.lip_ids],
                               "mean_baseline_train_frames": mean_frames, "mean_baseline_source": mean_source,
                               "unseen_style": style_names(ckpt)[unknown], "max_lag_frames": MAX_LAG,
-                              "reference_s": reference_s,
+                              "reference_s": "auto" if reference_s is None else reference_s,
+                              "referenced_clips": len(referenced),
                               "postprocess": PostProcess.from_state(ckpt.state).to_dict(),
                               "skipped_clips": [ds.clips[i].clip_id for i, c in enumerate(scored)
                                                 if c is None]}
     per_clip: list[dict[str, Any]] = [{k: c[k] for k in ("clip", "speaker", "style", "fps", "frames",
-                                                         "windows")} for c in clips]
-    for name in (*PREDICTORS, *(["ref_mean"] if reference_s > 0 else [])):
+                                                         "windows", "reference_s")} for c in clips]
+    for name in (*PREDICTORS, *(["ref_mean"] if any("ref_mean" in c for c in clips) else [])):
         having = [(i, c) for i, c in enumerate(clips) if name in c]
         for i, c in having:
             per_clip[i][name] = _clip_summary(c, name)

@@ -49,13 +49,22 @@ def checks(result: dict[str, Any]) -> dict[str, bool | None]:
     return out
 
 
+def _reference_note(result: dict[str, Any]) -> str:
+    """How the run used speaker references (``evaluate --reference-seconds``), for its heading."""
+    ref = result.get("reference_s") or 0
+    if ref == "auto":
+        used = result.get("referenced_clips", 0)
+        return (f"; reference auto: {used} of {result['clips']} clips' first 2 s = their speaker's reference "
+                "(model offset, `ref_mean`), not scored")
+    return (f"; each clip's first {ref:g} s = its speaker's reference (model offset, `ref_mean`), not scored"
+            if ref else "; no speaker reference")
+
+
 def run_markdown(name: str, result: dict[str, Any]) -> list[str]:
     """The overall and per-clip tables of one evaluate result."""
-    ref = result.get("reference_s") or 0
     lines = [f"### {name}: split {result['split']}, {result['clips']} clips, {result['windows']} windows "
              f"of {result['window']} frames, unseen speakers style '{result['unseen_style']}'"
-             + (f"; each clip's first {ref:g} s = its speaker's reference (model offset, `ref_mean`), not "
-                "scored" if ref else ""), "",
+             + _reference_note(result), "",
              "| predictor | " + " | ".join(f"`{k}`" for k in OVERALL)
              + " | sync vs tracked (r0 / best @ lag) | sync vs detected |", "|---" * (len(OVERALL) + 3) + "|"]
     for p in (p for p in PREDICTORS if p in result):

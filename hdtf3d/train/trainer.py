@@ -117,7 +117,7 @@ class _EarlyStop:
     """Validation on held-out speakers (:mod:`hdtf3d.train.validation`): writes ``best.pt``."""
 
     def __init__(self, shard_dir: Path, run_dir: Path, speakers: list[str], val: list[str] | None,
-                 geometry: FaceGeometry | None, window: int) -> None:
+                 geometry: FaceGeometry | None, window: int, align_audio: bool = False) -> None:
         self.speakers, self.path, self.best = speakers, run_dir / BEST_NAME, -np.inf
         self.extra: dict[str, Any] = {"val_speakers": list(val)} if val else {}
         self.validator = None
@@ -126,7 +126,7 @@ class _EarlyStop:
                 raise ValueError("validation speakers need the face-model geometry")
             from hdtf3d.train.validation import Validator
 
-            self.validator = Validator(shard_dir, speakers, list(val), geometry, window)
+            self.validator = Validator(shard_dir, speakers, list(val), geometry, window, align_audio)
 
     def check(self, step: int, model: AnimationNet, optimizer: torch.optim.Optimizer, config: TrainConfig,
               stats: Offsets, log: Any) -> None:
@@ -175,7 +175,8 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     mc = base.model.config if base is not None else (model_config or ModelConfig())
     val = _held_out(shard_dir, config, base)
     dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids, fps=mc.fps, mel_norm=mc.mel_norm,
-                           speaker_filter=(False, frozenset(val)) if val else None)
+                           speaker_filter=(False, frozenset(val)) if val else None,
+                           align_audio=mc.align_audio)
     start = 0
     if resume:
         model, optimizer, start = _resumed(ckpt_path, config, dataset.speakers)
@@ -202,7 +203,8 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
              "shards": str(shard_dir), "init": str(init) if init else None}, indent=2).encode())
     stats = compute_offsets(dataset, model.config.neutral_style)
     offsets = torch.from_numpy(stats.style_offsets) if model.config.target == "offset" else None
-    early = _EarlyStop(shard_dir, run_dir, dataset.speakers, val, geometry, model.config.window)
+    early = _EarlyStop(shard_dir, run_dir, dataset.speakers, val, geometry, model.config.window,
+                       model.config.align_audio)
     model.train()
     last: dict[str, float] = {}
     bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress,

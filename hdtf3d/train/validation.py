@@ -38,11 +38,11 @@ class Validator:
     """Scores a model in training on the held-out speakers' clips (neutral style)."""
 
     def __init__(self, shard_dir: Path, speakers: list[str], val_speakers: list[str], geometry: FaceGeometry,
-                 window: int) -> None:
+                 window: int, align_audio: bool = False) -> None:
         self.geometry = geometry
         self.ds = ShardWindows(shard_dir, "train", DataConfig(window=window, stride=window, cache_clips=64),
                                speakers=speakers, unknown_style=len(speakers), lip_ids=geometry.mouth_ids,
-                               speaker_filter=(True, frozenset(val_speakers)))
+                               speaker_filter=(True, frozenset(val_speakers)), align_audio=align_audio)
 
     def score(self, model: AnimationNet, speakers: list[str], stats: Offsets) -> float:
         """Frame-weighted mean per-clip mouth-opening r (NaN when no clip defines one)."""

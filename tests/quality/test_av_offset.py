@@ -19,41 +19,12 @@ from hdtf3d.quality.av_offset import (
     mouth_opening,
     shift_audio,
 )
-
-SR = 16000
-
-
-def _synthetic_clip(lag_frames: int, n: int = 250, fps: float = 25.0, seed: int = 0
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A 'speaker' whose voice is noise modulated by a syllable envelope and whose inner lips open with
-    that envelope, ``lag_frames`` frames BEFORE the sound (the audio late by that lag).
-
-    Returns (landmarks (n, 478, 2), face_found (n,), samples (S,), timestamps (n,))."""
-    rng = np.random.default_rng(seed)
-    # syllables: random bursts of 3-8 frames, pauses of 2-10 frames
-    env = np.zeros(n + 40)
-    t = 0
-    while t < len(env):
-        length = int(rng.integers(3, 9))
-        burst = np.hanning(length + 2)[1:-1] * rng.uniform(0.5, 1.0)
-        env[t:t + length] = burst[: len(env[t:t + length])]
-        t += length + int(rng.integers(2, 11))
-    lips = env[20:20 + n]  # opening at frame i follows the envelope at i
-    sound_env = np.repeat(env[20 - lag_frames:20 - lag_frames + n], SR // int(fps))  # sound lags the lips
-    noise = rng.standard_normal(sound_env.size + 64)
-    band = np.convolve(noise, np.hanning(64) / 32, "valid")[: sound_env.size]
-    samples = 0.3 * sound_env * band + 1e-3 * rng.standard_normal(sound_env.size)
-    lm = np.tile(rng.uniform(100, 400, (1, 478, 2)), (n, 1, 1))
-    lm[:, 234], lm[:, 454] = (150.0, 250.0), (350.0, 250.0)  # face width 200 px
-    lm[:, INNER_LIP[0]] = (250.0, 300.0)
-    lm[:, INNER_LIP[1], 0] = 250.0
-    lm[:, INNER_LIP[1], 1] = 300.0 + 30.0 * lips + rng.normal(0, 0.3, n)
-    return lm, np.ones(n, bool), samples, np.arange(n) / fps
+from tests.synthetic_speech import SR, synthetic_talking_clip
 
 
 @pytest.mark.parametrize("lag", [-6, -3, 0, 2, 5, 9])
 def test_known_lag_is_recovered_within_half_a_frame(lag: int) -> None:
-    lm, ff, samples, ts = _synthetic_clip(lag, seed=lag + 10)
+    lm, ff, samples, ts = synthetic_talking_clip(lag, seed=lag + 10)
     est = estimate_av_offset(lm, ff, samples, SR, ts, 25.0)
     assert est.reason is None and est.raw_lag_frames is not None and est.offset_frames is not None
     assert abs(est.raw_lag_frames - lag) <= 0.5, est
@@ -62,7 +33,7 @@ def test_known_lag_is_recovered_within_half_a_frame(lag: int) -> None:
 
 
 def test_shifting_the_audio_moves_the_estimate_by_the_shift() -> None:
-    lm, ff, samples, ts = _synthetic_clip(1, seed=3)
+    lm, ff, samples, ts = synthetic_talking_clip(1, seed=3)
     base = estimate_av_offset(lm, ff, samples, SR, ts, 25.0).raw_lag_frames
     for shift in (-6, -3, 3, 6):
         moved = estimate_av_offset(lm, ff, shift_audio(samples, SR, shift / 25.0), SR, ts, 25.0)
@@ -71,7 +42,7 @@ def test_shifting_the_audio_moves_the_estimate_by_the_shift() -> None:
 
 
 def test_missing_faces_are_left_out_not_invented() -> None:
-    lm, ff, samples, ts = _synthetic_clip(2, seed=5)
+    lm, ff, samples, ts = synthetic_talking_clip(2, seed=5)
     lm[40:60] = np.nan
     ff[40:60] = False
     est = estimate_av_offset(lm, ff, samples, SR, ts, 25.0)
@@ -85,7 +56,7 @@ def test_missing_faces_are_left_out_not_invented() -> None:
     ("noface", "usable frames"),
 ])
 def test_what_cannot_be_measured_is_none_with_the_reason(change: str, reason: str) -> None:
-    lm, ff, samples, ts = _synthetic_clip(0, seed=7)
+    lm, ff, samples, ts = synthetic_talking_clip(0, seed=7)
     if change == "silent":
         samples = np.zeros_like(samples)
     elif change == "short":
@@ -101,10 +72,10 @@ def test_what_cannot_be_measured_is_none_with_the_reason(change: str, reason: st
 
 
 def test_unrelated_sound_gives_a_low_confidence() -> None:
-    lm, ff, _, ts = _synthetic_clip(0, seed=11)
-    _, _, other, _ = _synthetic_clip(0, seed=12)  # another 'speaker's voice
+    lm, ff, _, ts = synthetic_talking_clip(0, seed=11)
+    _, _, other, _ = synthetic_talking_clip(0, seed=12)  # another 'speaker's voice
     est = estimate_av_offset(lm, ff, other, SR, ts, 25.0)
-    matched = estimate_av_offset(*_synthetic_clip(0, seed=11)[:3], SR, ts, 25.0)
+    matched = estimate_av_offset(*synthetic_talking_clip(0, seed=11)[:3], SR, ts, 25.0)
     assert matched.confidence is not None
     assert est.confidence is None or est.confidence < matched.confidence
 

@@ -77,3 +77,22 @@ def test_mouth_r_is_per_clip() -> None:
     pred = np.r_[np.arange(5.0), -np.arange(5.0)]  # clip 0: r = 1, clip 1: r = -1
     assert clip_mean_r(pred, ref, clip) == pytest.approx(0.0)
     assert clip_mean_r(pred[:5], ref[:5], clip[:5]) == pytest.approx(1.0)
+
+
+def test_auto_reference_takes_one_only_where_windows_are_left(shard_dir: Path, trained_run: Path,
+                                                              geometry: FaceGeometry,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from hdtf3d.train import evaluate as evaluate_module
+
+    ckpt = trained_run / "last.pt"
+    none = evaluate(ckpt, shard_dir, geometry, reference_s=0)
+    auto = evaluate(ckpt, shard_dir, geometry)  # 40-frame clips (1.6 s): too short for a 2 s reference
+    assert auto["reference_s"] == "auto" and auto["referenced_clips"] == 0 and "ref_mean" not in auto
+    assert auto["per_clip"][0]["reference_s"] == 0.0
+    assert auto["model"] == none["model"] and auto["windows"] == none["windows"]
+    monkeypatch.setattr(evaluate_module, "AUTO_REFERENCE_S", 0.4)  # 10 frames: 4 windows of 6 left after
+    auto = evaluate(ckpt, shard_dir, geometry)
+    fixed = evaluate(ckpt, shard_dir, geometry, reference_s=0.4)
+    assert auto["referenced_clips"] == 1 and auto["per_clip"][0]["reference_s"] == 0.4
+    assert auto["windows"] == fixed["windows"] == 4 and auto["model"] == fixed["model"]
+    assert auto["ref_mean"] == fixed["ref_mean"]

@@ -39,7 +39,9 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
     assert set(doc["runs"]) == {"test", "other", "test_ref", "other_ref"}
     assert (out / "final.pt").stat().st_size > 0
     test, other = doc["runs"]["test"], doc["runs"]["other"]
-    assert doc["runs"]["test_ref"]["reference_s"] == 2 and "ref_mean" in doc["runs"]["other_ref"]
+    assert test["reference_s"] == 0 and "ref_mean" not in test  # the first scoring: no reference
+    assert doc["runs"]["test_ref"]["reference_s"] == "auto" and "ref_mean" in doc["runs"]["other_ref"]
+    assert doc["runs"]["other_ref"]["per_clip"][0]["reference_s"] == 2.0  # the 8 s demo clip: 2 s taken
     assert "LDE_mm below the reference mean's" in doc["checks"]["other_ref"]
     assert test["clips"] == 1 and test["split"] == "test" and other["clips"] == 1
     assert other["mean_baseline_source"] == "checkpoint" and other["per_clip"][0]["style"] == "neutral"

@@ -179,10 +179,11 @@ def failure_row(
 
 
 def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
-    """Worker body: unpickle (importing runtimes only now, after the thread budget), track, record the
-    published files' entry, report as data."""
+    """Worker body: unpickle (importing runtimes only now, after the thread budget), track, report the
+    published clip's manifest entry (checked before publishing, handed over by ``on_published``; plus
+    the files' sizes) as data: the parent records it (journal, then one manifest write)."""
     from hdtf3d.shards.layout import STOP_MARKER_ENV, STOP_MARKER_NAME
-    from pipelines.dataset_resume import published_entry
+    from pipelines.dataset_resume import with_sizes
 
     job, out_dir, track_module = pickle.loads(payload)
     config, assets = pickle.loads(shared)
@@ -192,10 +193,12 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
         mod = importlib.import_module(track_module)
         spec = mod.ClipSpec(video=job.video, clip_id=job.clip_id, start_s=job.start_s, end_s=job.end_s,
                             extra=job.extra)
-        res = mod.track_clip(spec, out_dir, config, assets)
+        published: dict[str, dict[str, Any]] = {}
+        res = mod.track_clip(spec, out_dir, config, assets, on_published=published.__setitem__)
         stage_timer.enter("record")
         wav = Path(res.wav_path) if res.wav_path else None
-        entry = published_entry(Path(res.shard_path), wav, None, job.speaker)
+        entry = with_sizes(published[job.clip_id], Path(res.shard_path), wav)
+        entry["speaker"] = job.speaker or entry["speaker"]
     except Exception as err:  # one bad clip must never stop the batch: report it as data
         return {"ok": False, "row": failure_row(job, stage_of(err), type(err).__name__, str(err))}
     return {

@@ -23,13 +23,17 @@ if TYPE_CHECKING:
 
 
 def published_entry(shard: Path, wav: Path | None, split: str | None, speaker: str) -> dict[str, Any]:
-    """Manifest entry of a published clip plus the file sizes the next start checks."""
+    """Manifest entry of a shard found in the folder (read and hashed now) plus the file sizes the next
+    start checks."""
     from hdtf3d.shards.manifest import manifest_entry
 
-    entry = manifest_entry(shard, wav, split, speaker)
-    entry["parquet_bytes"] = shard.stat().st_size
-    entry["wav_bytes"] = wav.stat().st_size if wav is not None else None
-    return entry
+    return with_sizes(manifest_entry(shard, wav, split, speaker), shard, wav)
+
+
+def with_sizes(entry: dict[str, Any], shard: Path, wav: Path | None) -> dict[str, Any]:
+    """``entry`` plus the sizes of its published files (``parquet_bytes``, ``wav_bytes``)."""
+    return {**entry, "parquet_bytes": shard.stat().st_size,
+            "wav_bytes": wav.stat().st_size if wav is not None else None}  # fmt: skip
 
 
 def same_source(source: dict[str, Any], job: ClipSpec) -> bool:

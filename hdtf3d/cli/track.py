@@ -250,8 +250,7 @@ def track_command(
     from hdtf3d.encoders.choice import demo_closing_line
     from hdtf3d.media.decode import probe_video
     from hdtf3d.shards.card import write_card
-    from hdtf3d.shards.layout import ShardLayout
-    from hdtf3d.shards.manifest import load_manifest, manifest_entry, update_manifest
+    from hdtf3d.shards.manifest import load_manifest, update_manifest
     from pipelines.track import ClipSpec, TrackConfig, track_clip
 
     if threads is not None:
@@ -268,13 +267,10 @@ def track_command(
     span = (end_s if end_s is not None else info.duration_s) - (start_s or 0.0)
     total = max(1, round(span * info.fps)) if info.fps > 0 else None
 
-    def record() -> None:  # right after the files are in place, in the block no signal cuts short
-        kept = load_manifest(out_dir, missing_ok=True)["clips"].get(spec.clip_id, {}).get("split")
-        layout = ShardLayout.for_writing(out_dir, create=False)
-        wav = layout.wav(spec.clip_id)
-        entry = manifest_entry(layout.shard(spec.clip_id), wav if wav.is_file() else None,
-                               split if split is not None else kept)  # fmt: skip
-        update_manifest(out_dir, {spec.clip_id: entry})
+    def record(clip: str, entry: dict[str, Any]) -> None:  # the published clip's checked entry, right
+        # after its files are in place, in the block no signal cuts short: one manifest and card write
+        kept = load_manifest(out_dir, missing_ok=True)["clips"].get(clip, {}).get("split")
+        update_manifest(out_dir, {clip: {**entry, "split": split if split is not None else kept}})
         write_card(out_dir)
 
     with Progress(total, spec.clip_id, enabled=not (no_progress or as_json)) as bar:

@@ -1,24 +1,29 @@
 """Publishing a clip into a dataset folder: stage, validate as a dataset folder, then move into place.
 
-The clip is staged in its own hidden folder ``<out>/.incoming-<clip_id>/`` as a complete one-clip v2
-dataset folder (``frames/`` shard, ``audio/`` wav, manifest, card).
-:func:`hdtf3d.shards.validate.validate_dir` — the checks of ``hdtf3d validate`` — must accept that folder
-before anything is moved into ``<out>``; so a published clip always passes ``hdtf3d validate`` (audio vs
-frames, checksums, metadata, every frame).
+The clip is staged in its own hidden folder ``<out>/.incoming-<clip_id>/`` (a v2 layout: ``frames/``
+shard, ``audio/`` wav). Its manifest entry is built from the staged files and held in memory, and the
+per-clip checks of ``hdtf3d validate`` (:func:`hdtf3d.shards.validate.validate_clip`: audio vs frames,
+checksums, footer facts vs the entry, every frame) must accept the clip with that entry, as the manifest
+will hold it (strict JSON), and the entry must make a dataset card, before anything is moved into
+``<out>``. The entry is handed to the caller (``after``), which writes the manifest and the card once per
+published clip (``hdtf3d track``), or returns it as data (a ``dataset`` worker; its parent records it). So
+a published clip always passes ``hdtf3d validate``, and nothing is written twice.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from hdtf3d import interrupts
 from hdtf3d.errors import ShardError
 from hdtf3d.safe_paths import real_dir_inside
-from hdtf3d.shards.card import write_card
+from hdtf3d.shards.card import render_card, unusable_entry
 from hdtf3d.shards.layout import (
     AUDIO_DIR,
     CARD_NAME,
@@ -28,11 +33,13 @@ from hdtf3d.shards.layout import (
     ShardLayout,
     is_temp_name,
 )
-from hdtf3d.shards.manifest import LOCK_NAME, manifest_entry, update_manifest
-from hdtf3d.shards.validate import validate_dir
+from hdtf3d.shards.manifest import LOCK_NAME, MANIFEST_VERSION, dump_manifest, entry_problems, manifest_entry
+from hdtf3d.shards.validate import validate_clip
 from hdtf3d.shards.writer import atomic_write_bytes, fsync_path
 
 STAGING_PREFIX = ".incoming-"  #: per-clip staging folder ``<out>/.incoming-<clip_id>/`` (hidden)
+#: ``after(clip_id, entry)``: the published clip's manifest entry (split null, speaker from the clip id)
+PublishedHook = Callable[[str, dict[str, Any]], None]
 
 
 def staging_dir(out_dir: Path, clip_id: str) -> Path:
@@ -111,25 +118,50 @@ def run_stopped() -> bool:
     return marker is not None and marker != "" and os.path.lexists(marker)
 
 
+def checked_entry(stage: ShardLayout, clip_id: str, has_wav: bool, final_shard: Path) -> dict[str, Any]:
+    """The staged clip's manifest entry as the manifest will hold it (through strict JSON), once the
+    per-clip checks of ``hdtf3d validate`` accept the clip with it and it can make a dataset card;
+    ShardError naming the first problem otherwise (``final_shard``: where the clip was to go)."""
+    entry = manifest_entry(stage.shard(clip_id), stage.wav(clip_id) if has_wav else None, None)
+    refused = "refusing to publish an invalid shard"
+    unsafe = entry_problems(clip_id, entry)
+    if unsafe:
+        raise ShardError(final_shard, f"{refused}: {unsafe[0][0]}: {unsafe[0][1]}")
+    try:
+        doc = json.loads(dump_manifest({"schema_version": MANIFEST_VERSION, "clips": {clip_id: entry}}))
+    except ValueError as exc:  # a value strict JSON cannot hold (NaN, inf)
+        raise ShardError(final_shard, f"{refused}: manifest entry is not strict JSON: {exc}") from exc
+    problem = unusable_entry(doc)
+    if problem is not None:
+        raise ShardError(final_shard, f"{refused}: it cannot make a dataset card: {problem}")
+    render_card(doc)
+    problems = validate_clip(stage, clip_id, doc["clips"][clip_id])
+    if problems:
+        raise ShardError(final_shard, f"{refused}: {problems[0]}")
+    return dict(doc["clips"][clip_id])
+
+
 def publish_clip(
     out_dir: Path,
     clip_id: str,
     wav: bytes | None,
     write_shard: Callable[[Path], None],
     layout: ShardLayout | None = None,
-    after: Callable[[], None] | None = None,
-) -> None:
-    """Write a clip's wav + shard into its staging folder, validate that folder as a dataset folder
-    (the checks of ``hdtf3d validate``), then move them into the dataset folder ``out_dir`` (``audio/``
-    first, ``frames/`` last: a present shard means a complete clip).
+    after: PublishedHook | None = None,
+) -> dict[str, Any]:
+    """Write a clip's wav + shard into its staging folder, check them (:func:`checked_entry`: the per-clip
+    checks of ``hdtf3d validate`` with the manifest entry held in memory), then move them into the dataset
+    folder ``out_dir`` (``audio/`` first, ``frames/`` last: a present shard means a complete clip); returns
+    the checked manifest entry (split null, speaker from the clip id).
 
     An invalid result raises ShardError naming the first problem and leaves nothing in ``out_dir``
     (``out_dir`` and its ``frames/``/``audio/`` are removed again when this call created them). ``layout``
     overrides where the files go (default: the v2 layout of ``out_dir``; ``hdtf3d animate`` writes a lone
-    shard and its wav side by side with ``ShardLayout(dir, 1)``). ``after`` runs right after the
-    renames, in the same block a signal cannot cut short (the ``track`` command updates the manifest
-    and card there). A SIGINT/SIGTERM before the renames (:mod:`hdtf3d.interrupts`) publishes nothing;
-    the staging folder and every temp file are removed whatever happens.
+    shard and its wav side by side with ``ShardLayout(dir, 1)``). ``after(clip_id, entry)`` runs right
+    after the renames, in the same block a signal cannot cut short: the ``track`` command writes the
+    manifest and card there, once. Nothing here writes a manifest or a card. A SIGINT/SIGTERM before the
+    renames (:mod:`hdtf3d.interrupts`) publishes nothing; the staging folder and every temp file are
+    removed whatever happens.
     """
     target = layout or ShardLayout.for_writing(out_dir, create=False)
     final_shard, final_wav = target.shard(clip_id), target.wav(clip_id)
@@ -144,12 +176,7 @@ def publish_clip(
         if wav is not None:
             atomic_write_bytes(wav_path, wav)
         write_shard(shard)
-        entry = manifest_entry(shard, wav_path if wav is not None else None, None)
-        update_manifest(stage.root, {clip_id: entry})
-        write_card(stage.root)
-        report = validate_dir(stage.root)
-        if not report.ok:
-            raise ShardError(final_shard, f"refusing to publish an invalid shard: {report.problems[0]}")
+        entry = checked_entry(stage, clip_id, wav is not None, final_shard)
         interrupts.check()  # nothing is published after Ctrl-C / SIGTERM
         with interrupts.deferred():  # the renames are not cut in half; a signal is raised after them
             if run_stopped():  # the dataset run this clip belongs to got a signal (its parent)
@@ -165,7 +192,7 @@ def publish_clip(
             fsync_path(final_shard.parent)
             published = True
             if after is not None:  # e.g. the caller's manifest entry and card, in the same block
-                after()
+                after(clip_id, entry)
     except OSError as exc:
         raise ShardError(final_shard, f"cannot publish the clip: {exc.strerror or exc}") from exc
     finally:
@@ -173,3 +200,4 @@ def publish_clip(
             clear_staging(out_dir, stage.root)  # full disk); a folder holding foreign files is kept
         if not published:
             _remove_empty(*reversed(created))
+    return entry

@@ -38,7 +38,7 @@ from hdtf3d.shards.manifest import (
 from hdtf3d.shards.problems import MAX_FRAMES_PER_CHECK, Problem, Problems
 from hdtf3d.shards.shard_checks import ShardInfo, check_shard, validate_shard
 
-__all__ = ["Problem", "ValidationReport", "validate_dir", "validate_shard"]
+__all__ = ["Problem", "ValidationReport", "validate_clip", "validate_dir", "validate_shard"]
 
 WAV_RATE = 16000
 WAV_WIDTH = 2  # bytes per sample (16-bit PCM)
@@ -338,6 +338,18 @@ def validate_dir(directory: Path, max_frames: int = MAX_FRAMES_PER_CHECK) -> Val
         )
     report.problems = problems
     return report
+
+
+def validate_clip(layout: ShardLayout, clip_id: str, entry: dict[str, Any],
+                  max_frames: int = MAX_FRAMES_PER_CHECK) -> list[Problem]:
+    """The per-clip checks of :func:`validate_dir` for one clip of ``layout`` (its entry's keys and paths,
+    the shard and every frame, the wav, checksums, footer facts) against ``entry`` held in memory, as the
+    manifest will hold it; what a clip is checked with before it is published (``shards.publish``)."""
+    shard, wav = layout.shard(clip_id), layout.wav(clip_id)
+    wavs = {clip_id: wav} if wav.is_file() else {}
+    report = ValidationReport(layout.root)
+    found = shard if shard.is_file() else None
+    return _validate_clip(clip_id, entry, found, wavs, layout, max_frames, report, True)
 
 
 def _validate_clip(

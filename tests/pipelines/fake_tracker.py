@@ -15,6 +15,7 @@ import hashlib
 import os
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ import numpy as np
 from hdtf3d import stage_timer
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.shards.layout import ShardLayout
+from hdtf3d.shards.manifest import manifest_entry
 from hdtf3d.shards.schema import load_schema
 from hdtf3d.shards.writer import ShardWriter, atomic_write_bytes
 from pipelines.dataset_plan import ClipSpec
@@ -83,7 +85,8 @@ def _wav(n: int) -> bytes:
     return buf.getvalue()
 
 
-def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: Any) -> TrackResult:
+def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: Any,
+               on_published: Callable[[str, dict[str, Any]], None] | None = None) -> TrackResult:
     words = Path(spec.video).read_text().split()
     if not words:
         raise MediaError(spec.video, "empty file")
@@ -122,4 +125,6 @@ def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: An
     shard_path = layout.shard(spec.clip_id)
     with ShardWriter(shard_path, meta) as writer:
         writer.write_batch(_columns(n, spec.clip_id))
+    if on_published is not None:  # as publish_clip hands the real tracker's caller the clip's entry
+        on_published(spec.clip_id, manifest_entry(shard_path, wav_path, None))
     return TrackResult(spec.clip_id, shard_path, wav_path, n, n / FPS)

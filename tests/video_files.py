@@ -46,3 +46,29 @@ def cut_packets(src: Path, dst: Path, seconds: float, faststart: bool = False) -
             pkt.stream = vout if pkt.stream.type == "video" else aout
             out.mux(pkt)
     return dst.read_bytes()
+
+
+def encode_av(dst: Path, frames: list[np.ndarray], audio: np.ndarray, sample_rate: int = 16000,
+              fps: int = 25) -> Path:
+    """``frames`` ((H, W, 3) uint8 RGB each) as H.264 (MPEG-4 Part 2 where PyAV has no libx264) and the
+    mono float ``audio`` ((S,) in [-1, 1]) as 16-bit PCM, both starting at 0, in Matroska (PCM: no
+    encoder delay, so sound and pictures stay as given); returns ``dst``."""
+    pcm = (np.clip(np.asarray(audio, np.float64), -1.0, 1.0) * 32767.0).round().astype("<i2")
+    with av.open(str(dst), "w", format="matroska") as out:
+        stream = out.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
+        stream.height, stream.width = frames[0].shape[:2]
+        stream.pix_fmt = "yuv420p"
+        sound = out.add_stream("pcm_s16le", rate=sample_rate, layout="mono")
+        for img in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+        for start in range(0, len(pcm), 1024):
+            chunk = av.AudioFrame.from_ndarray(pcm[None, start : start + 1024], format="s16", layout="mono")
+            chunk.sample_rate, chunk.pts = sample_rate, start
+            for packet in sound.encode(chunk):
+                out.mux(packet)
+        for packet in sound.encode():
+            out.mux(packet)
+    return dst

@@ -23,6 +23,7 @@ SOURCES = ("image", "face", "identity")  #: what found a cut
 class SegmentConfig:
     """Shot cuts and identity switches (both hashed into every shard through ``TrackConfig``)."""
 
+    enabled: bool = True  #: split at all (False: one segment, as before schema 2.1)
     shots: ShotConfig = field(default_factory=ShotConfig)
     identity: IdentitySwitchConfig = field(default_factory=IdentitySwitchConfig)
 
@@ -63,6 +64,8 @@ def segment_clip(signatures: np.ndarray, landmarks_px: np.ndarray, face_found: n
                  config: SegmentConfig | None = None) -> Segments:
     """Cuts of a clip. signatures: (N, shots.SIGNATURE_SIZE); landmarks_px: (N, 478, 2); face_found: (N,)."""
     config = config or SegmentConfig()
+    if not config.enabled:
+        return Segments(len(face_found), ())
     shots = find_cuts(signatures, landmarks_px, face_found, config.shots)
     jump = face_jumps(landmarks_px, face_found)
     cuts = []

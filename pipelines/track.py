@@ -12,7 +12,6 @@ whole sequence.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -21,11 +20,10 @@ from typing import Any
 
 import hdtf3d
 from hdtf3d.assets.registry import AssetSet
-from hdtf3d.checksums import sha256_file
 from hdtf3d.clip_ids import check_clip_id
-from hdtf3d.encoders.choice import ENCODER_ASSETS, demo_warning
+from hdtf3d.encoders.choice import ENCODER_ASSETS
 from hdtf3d.encoders.runtime import EncoderConfig, PrecisionPlan, plan_precision
-from hdtf3d.errors import MediaError
+from hdtf3d.errors import NoFaceError
 from hdtf3d.fitting.clip_measurements import ClipMeasurements
 from hdtf3d.fitting.clip_stage import ClipFitConfig, fit_clip
 from hdtf3d.fitting.clip_tail import FittedClip
@@ -33,10 +31,11 @@ from hdtf3d.fitting.config import CameraConfig, ExpressionFitConfig, IdentityCon
 from hdtf3d.fitting.kalman import default_group_configs
 from hdtf3d.json_values import json_ready
 from hdtf3d.media.audio import Audio, fit_to_duration, load_audio, wav_bytes
-from hdtf3d.media.decode import DecodeConfig, DecodeStats, VideoInfo, probe_video
+from hdtf3d.media.decode import DecodeConfig, VideoInfo, probe_video
 from hdtf3d.perception.crop import CropConfig
 from hdtf3d.perception.tracker import PerceptionConfig
-from hdtf3d.quality.av_offset import AvOffset, AvOffsetConfig, decide, estimate_av_offset, shift_audio
+from hdtf3d.quality.av_offset import AvOffsetConfig
+from hdtf3d.quality.segments import SegmentConfig, Segments, segment_clip
 from hdtf3d.shards.config_hash import config_hash_of
 from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import frames_duration
@@ -45,7 +44,16 @@ from hdtf3d.shards.schema import load_schema
 from hdtf3d.stage_timer import StageTimer, enter
 from pipelines.dataset_plan import ClipSpec
 from pipelines.shard_out import write_clip_shard
-from pipelines.track_frames import FrameLoopConfig, MeasuredFrames, ProgressFn, loaded_models, measure_frames
+from pipelines.track_footer import act_on_av_offset, footer_metadata, input_problems, measure_av_offset
+from pipelines.track_frames import (
+    FrameLoopConfig,
+    LoadedModels,
+    MeasuredFrames,
+    ProgressFn,
+    loaded_models,
+    measure_frames,
+)
+from pipelines.track_shots import Shot, shot_audio, shot_columns, shot_measurements, shot_stats, shots_of
 
 
 @dataclass(frozen=True)
@@ -68,6 +76,8 @@ class TrackConfig:
     #: are null and psi/jaw/eyes/shape come from the landmark fit alone (needs expression_fit.enabled)
     encoders: bool = True
     av_offset: AvOffsetConfig = field(default_factory=AvOffsetConfig)  #: audio-video offset measure
+    #: shot cuts and identity switches: where the interval is split into clips <clip>_s<k>
+    segments: SegmentConfig = field(default_factory=SegmentConfig)
 
     def frame_loop(self) -> FrameLoopConfig:
         """The frame loop's part of this config."""
@@ -104,12 +114,17 @@ class TrackResult:
     #: wall time per stage; decode/perception/crop run in a second thread while encode runs, so the
     #: stages' sum can exceed wall_s
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    shot: dict[str, Any] = field(default_factory=dict)  #: footer ``stats.shots`` of this clip
+    #: every clip published from the interval, in order, when it was split at cuts (else empty); the
+    #: TrackResult itself is the first of them
+    shots: list[TrackResult] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         """Strict-JSON dict (a value not measured, NaN, is null)."""
-        out = json_ready(asdict(self))
+        out = json_ready(asdict(replace(self, shots=[])))
         out["shard_path"] = str(self.shard_path)
         out["wav_path"] = str(self.wav_path) if self.wav_path else None
+        out["shots"] = [s.to_json() for s in self.shots]
         return out
 
 
@@ -167,7 +182,10 @@ def track_clip(
     on_published: PublishedHook | None = None,
 ) -> TrackResult:
     """Track one clip and write ``frames/<clip_id>.parquet`` (+ ``audio/<clip_id>.wav``) atomically into the
-    dataset folder ``out_dir`` (paths from :class:`hdtf3d.shards.layout.ShardLayout`).
+    dataset folder ``out_dir`` (paths from :class:`hdtf3d.shards.layout.ShardLayout`). An interval with
+    shot cuts or identity switches (:mod:`hdtf3d.quality.segments`) is published as one clip per segment,
+    ``<clip_id>_s<k>`` (:mod:`pipelines.track_shots`), each fitted on its own; the result is the first
+    one's, with all of them in ``shots``.
 
     ``progress(n)`` is called with the number of frames finished after every batch, ``on_stage(name)``
     when a stage after the frame loop starts (fit, smooth, write). Raises MediaError for
@@ -198,47 +216,109 @@ def track_clip(
     frames = measure_frames(video, spec.start_s, spec.end_s, config.frame_loop(), models, timer, progress)
     clip, truncated, decode_stats = frames.clip, frames.truncated, frames.decode_stats
     timer.on_stage = on_stage  # the stages after the frame loop are named to the caller
-
-    fitted = fit_clip(clip, (info.width, info.height), models.face, config.clip_fit(), models.outputs, timer)
+    with timer("shots"):  # cuts and identity switches: neither the smoother nor the clip shape spans one
+        segments = segment_clip(frames.signatures, clip.landmarks_px, clip.face_found, config.segments)
+        shots = shots_of(spec.clip_id, segments, clip.face_found, config.min_face_frames)
+    if not shots:
+        raise NoFaceError(video, f"no shot with {max(1, config.min_face_frames)} frames with a face")
+    for shot in shots:
+        check_clip_id(shot.clip_id, video, stem_hint)
     with timer("audio"):
-        audio, audio_fit, frames_s = _clip_audio(video, spec, truncated is not None, clip, info.fps)
-    wav_path = layout.wav(spec.clip_id) if audio is not None else None
-    problems = _input_problems(truncated, decode_stats, audio, audio_fit)
-    with timer("sync"):
-        offset = measure_av_offset(clip, audio, info.fps, config.av_offset)
-        audio, offset_json = act_on_av_offset(video, offset, audio, config.av_offset)
-    metadata = _metadata(spec, video, info, frames, audio, audio_fit, wav_path, assets, resolved, chash,
-                         models.encoders.plan.describe() if models.encoders is not None else None, fitted)
-    metadata["stats"]["av_offset"] = offset_json
-    shard_path = layout.shard(spec.clip_id)
-    with timer("write"):
-        wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
-        publish_clip(out_dir, spec.clip_id, wav, lambda path: write_clip_shard(
-            path, spec.clip_id, clip, fitted, (info.width, info.height), metadata
-        ), after=on_published)  # fmt: skip
+        audio, audio_fit, _ = _clip_audio(video, spec, truncated is not None, clip, info.fps)
+    problems = input_problems(truncated, decode_stats, audio, audio_fit)
+    run = _Run(spec, video, info, frames, audio, audio_fit, assets, resolved, chash, models, timer, segments,
+               shots, problems, layout)  # fmt: skip
+    fitted = [_fit_shot(run, shot, config) for shot in shots]  # all fitted before any is published
+    results = [_publish_shot(run, out_dir, part, on_published) for part in fitted]
     wall = time.perf_counter() - t0
+    results = [replace(r, wall_s=wall, fps=clip.num_frames / wall if wall > 0 else float("nan"),
+                       stage_seconds=dict(timer.seconds)) for r in results]  # fmt: skip
+    return replace(results[0], shots=results if len(results) > 1 else [])
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What every shot of one tracked interval shares."""
+
+    spec: ClipSpec
+    video: Path
+    info: VideoInfo
+    frames: MeasuredFrames
+    audio: Audio | None
+    audio_fit: dict[str, int]
+    assets: AssetSet
+    resolved: TrackConfig
+    chash: str
+    models: LoadedModels
+    timer: StageTimer
+    segments: Segments
+    shots: list[Shot]
+    problems: list[str]
+    layout: ShardLayout
+
+
+@dataclass(frozen=True)
+class _FittedShot:
+    shot: Shot
+    meas: ClipMeasurements
+    fitted: FittedClip
+    audio: Audio | None
+    metadata: dict[str, Any]
+
+
+def _fit_shot(run: _Run, shot: Shot, config: TrackConfig) -> _FittedShot:
+    """One shot's whole-clip stage, audio slice, audio-video offset and footer metadata."""
+    info, models, timer = run.info, run.models, run.timer
+    clip = run.frames.clip
+    meas = shot_measurements(clip, shot)
+    fitted = fit_clip(meas, (info.width, info.height), models.face, config.clip_fit(), models.outputs, timer)
+    audio = shot_audio(run.audio, clip, shot, info.fps)
+    with timer("sync"):
+        offset = measure_av_offset(meas, audio, info.fps, config.av_offset)
+        audio, offset_json = act_on_av_offset(run.video, offset, audio, config.av_offset)
+    wav_path = run.layout.wav(shot.clip_id) if audio is not None else None
+    encoder_runtime = models.encoders.plan.describe() if models.encoders is not None else None
+    spec, frames = replace(run.spec, clip_id=shot.clip_id), replace(run.frames, clip=meas)
+    metadata = footer_metadata(spec, run.video, info, frames, audio, run.audio_fit, wav_path, run.assets,
+                               run.resolved, run.chash, encoder_runtime, fitted)  # fmt: skip
+    metadata["stats"]["av_offset"] = offset_json
+    metadata["stats"]["shots"] = shot_stats(run.spec.clip_id, run.segments, shot, run.shots, clip.timestamp_s)
+    return _FittedShot(shot, meas, fitted, audio, metadata)
+
+
+def _publish_shot(run: _Run, out_dir: Path, part: _FittedShot,
+                  on_published: PublishedHook | None) -> TrackResult:
+    """Write and publish one fitted shot; its TrackResult (wall time and stage seconds set by the caller)."""
+    cid, meas, fitted, audio = part.shot.clip_id, part.meas, part.fitted, part.audio
+    size = (run.info.width, run.info.height)
+    extra = shot_columns(part.shot, meas.num_frames)
+    with run.timer("write"):
+        wav = wav_bytes(audio.samples, audio.sample_rate) if audio is not None else None
+        publish_clip(out_dir, cid, wav, lambda path: write_clip_shard(
+            path, cid, meas, fitted, size, part.metadata, extra
+        ), after=on_published)  # fmt: skip
+    encoders = run.models.encoders
     return TrackResult(
-        clip_id=spec.clip_id,
-        shard_path=shard_path,
-        wav_path=wav_path,
-        num_frames=clip.num_frames,
-        face_ratio=float(clip.face_found.mean()),
+        clip_id=cid,
+        shard_path=run.layout.shard(cid),
+        wav_path=run.layout.wav(cid) if audio is not None else None,
+        num_frames=meas.num_frames,
+        face_ratio=float(meas.face_found.mean()),
         residual_median_px=fitted.stats["residual_median_px"],
         residual_p95_px=fitted.stats["residual_p95_px"],
         jitter_raw=fitted.stats["jitter_raw"],
         jitter_smoothed=fitted.stats["jitter_smoothed"],
         jitter_source=fitted.stats["jitter_source"],
-        wall_s=wall,
-        fps=clip.num_frames / wall if wall > 0 else float("nan"),
-        demo_assets=bool(assets.any_demo),
-        config_hash=chash,
-        duration_s=frames_s,
-        truncated="; ".join(problems) or None,
-        warnings=[f"{video}: warning: {p}" for p in problems],
-        encoder_runtime=models.encoders.plan.label if models.encoders is not None else "off (landmarks only)",
-        stage_seconds=dict(timer.seconds),
+        wall_s=0.0,
+        fps=float("nan"),
+        demo_assets=bool(run.assets.any_demo),
+        config_hash=run.chash,
+        duration_s=frames_duration(float(meas.timestamp_s[-1]), run.info.fps) if run.info.fps > 0 else 0.0,
+        truncated="; ".join(run.problems) or None,
+        warnings=[f"{run.video}: warning: {p}" for p in run.problems],
+        encoder_runtime=encoders.plan.label if encoders is not None else "off (landmarks only)",
+        shot=part.metadata["stats"]["shots"],
     )
-
 
 
 def _clip_audio(
@@ -252,102 +332,3 @@ def _clip_audio(
     if audio is not None:
         audio, audio_fit = fit_to_duration(audio, frames_s)
     return audio, audio_fit, frames_s
-
-def _metadata(
-    spec: ClipSpec,
-    video: Path,
-    info: VideoInfo,
-    frames: MeasuredFrames,
-    audio: Audio | None,
-    audio_fit: dict[str, int],
-    wav_path: Path | None,
-    assets: AssetSet,
-    config: TrackConfig,
-    chash: str,
-    encoder_runtime: dict[str, Any] | None,
-    fitted: FittedClip,
-) -> dict[str, Any]:
-    """The shard footer's ``hdtf3d`` metadata (schemas/frame.v2.json ``file_metadata``); ``config`` is the
-    resolved one (``resolved_config``), as hashed into ``chash``."""
-    metadata = {
-        "clip_id": spec.clip_id,
-        "hdtf3d_version": hdtf3d.__version__,
-        "source": {
-            "path": str(video),
-            "sha256": sha256_file(video),
-            "size_bytes": video.stat().st_size,
-            "start_s": spec.start_s,
-            "end_s": spec.end_s,
-            "codec": info.codec,
-            "rotation_deg": info.rotation_deg,
-            **({"truncated": frames.truncated} if frames.truncated else {}),
-            "decode": {
-                "skipped_video_packets": frames.decode_stats.skipped_packets,
-                "skipped_audio_packets": audio.skipped_packets if audio is not None else 0,
-            },
-            **spec.extra,
-        },
-        "fps": float(info.fps),
-        "width": int(info.width),
-        "height": int(info.height),
-        "num_frames": frames.clip.num_frames,
-        "assets": assets.describe(),
-        "demo_assets": bool(assets.any_demo),
-        "config_hash": chash,
-        "config": json.loads(json.dumps(asdict(config), default=str)),
-        "encoder_runtime": encoder_runtime,
-        "identity": fitted.identity,
-        "expression_fit": fitted.fit_info,
-        "encoders": "on" if config.encoders else "off",
-        "audio": {
-            "present": audio is not None,
-            "file": wav_path.name if wav_path else None,
-            "sample_rate": audio.sample_rate if audio is not None else None,
-            "num_samples": int(audio.samples.shape[0]) if audio is not None else 0,
-            **audio_fit,
-        },
-        "stats": json_ready(fitted.stats),
-    }
-    if assets.any_demo:
-        metadata["demo_warning"] = demo_warning(config.encoders)
-    return metadata
-
-
-def measure_av_offset(clip: ClipMeasurements, audio: Audio | None, fps: float,
-                      config: AvOffsetConfig) -> AvOffset:
-    """The clip's audio-video offset from its detected lips and its (fitted-to-frames) audio, or why
-    it is not measured (footer ``stats.av_offset``; docs/in-the-wild.md)."""
-    if audio is None:
-        return AvOffset(None, None, None, None, fps, "no audio track")
-    return estimate_av_offset(clip.landmarks_px, clip.face_found, audio.samples, audio.sample_rate,
-                              clip.timestamp_s, fps, config)
-
-
-def act_on_av_offset(video: Path, offset: AvOffset, audio: Audio | None, config: AvOffsetConfig
-                     ) -> tuple[Audio | None, dict[str, Any]]:
-    """Flag, skip (MediaError, exit 3: nothing published) or align the audio on the measured offset
-    (``--max-av-offset``, ``--av-offset-action``, ``--av-align``); returns the audio to store and the footer's
-    ``stats.av_offset`` (the measurement, then what was done with it)."""
-    decision = decide(offset, config)
-    if decision.skip:
-        raise MediaError(video, f"audio-video offset {offset.offset_frames:+.2f} frames (confidence "
-                         f"{offset.confidence:.2f}) is beyond --max-av-offset {config.max_offset_frames:g}: "
-                         "not published (--av-offset-action skip)")
-    if decision.shift_s is not None and audio is not None:
-        audio = replace(audio, samples=shift_audio(audio.samples, audio.sample_rate, decision.shift_s))
-    return audio, {**offset.to_json(), **decision.to_json()}
-
-
-def _input_problems(truncated: str | None, stats: DecodeStats, audio: Audio | None,
-                    audio_fit: dict[str, int]) -> list[str]:
-    """What is missing or made up in the published clip (one line each), for stderr and the ledger."""
-    problems = [truncated] if truncated else []
-    if stats.skipped_packets:
-        problems.append(f"decode {stats.summary()}; their frames are missing")
-    if audio is not None and audio.skipped_packets:
-        problems.append(f"skipped {audio.skipped_packets} undecodable audio packet(s); silence instead")
-    padded = audio_fit.get("padded_samples", 0)
-    if audio is not None and padded > audio.sample_rate // 10:
-        gap = padded / audio.sample_rate
-        problems.append(f"audio ends {gap:.2f} s before the frames; padded with silence")
-    return problems

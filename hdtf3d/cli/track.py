@@ -53,6 +53,10 @@ def _summary_lines(r: TrackResult) -> list[str]:
         f"wall time       {r.wall_s:.1f} s ({r.fps:.1f} fps)",
         f"encoders        {r.encoder_runtime}",
     ]
+    if r.shot.get("segments", 1) > 1:  # the interval was split at cuts / identity switches
+        after = f" (cut: {r.shot['cut']})" if r.shot.get("cut") else ""
+        lines.append(f"shot            {r.shot['index']} of {r.shot['of']}, frames {r.shot['first_frame']}-"
+                     f"{r.shot['first_frame'] + r.shot['num_frames'] - 1}{after}")
     if r.truncated:
         lines.append(f"INCOMPLETE INPUT {r.truncated}")
     return lines
@@ -281,8 +285,9 @@ def track_command(
     if as_json:
         emit_json(result.to_json())
     else:
-        for line in _summary_lines(result):
-            click.echo(line)
+        for part in result.shots or [result]:  # one clip per shot when the interval has cuts
+            for line in _summary_lines(part):
+                click.echo(line)
         if assets.any_demo:
             closing = demo_closing_line(config.encoders, config.expression_fit.enabled)
             click.secho(closing, fg="yellow", bold=True)

@@ -39,6 +39,9 @@ class FaceTrack:
     landmarks: (B, 478, 2) float32 full-frame pixels (NaN where not found).
     landmarks_z: (B, 478) float32 relative depth from the mesh model, pixels (NaN where not found).
     confidence: (B,) float32 face-presence score of the mesh model.
+    presence_logit: (B,) float32 the mesh's face-presence logit (NaN where not found), or None.
+    implausible_reason: (B,) object str: why this frame's face was rejected as not a plausible human
+        face (not found) or kept as doubtful (found), '' if neither; or None (nothing checked).
     """
 
     found: np.ndarray
@@ -48,6 +51,8 @@ class FaceTrack:
     landmarks: np.ndarray
     landmarks_z: np.ndarray
     confidence: np.ndarray
+    presence_logit: np.ndarray | None = None
+    implausible_reason: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from hdtf3d.fitting.clip_measurements import ClipMeasurements, MeasurementsBuild
 from hdtf3d.fitting.clip_stage import EncoderOutputs
 from hdtf3d.media.decode import DecodeConfig, DecodeStats, TruncatedMediaError, iter_frame_batches
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
+from hdtf3d.perception.plausibility import rejection_note
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
 from hdtf3d.quality.shots import SIGNATURE_SIZE, frame_signature
 from hdtf3d.stage_timer import StageTimer
@@ -167,6 +168,7 @@ def measure_frames(
         raise MediaError(video, f"no frames decoded in the requested interval ({truncated or 'empty'})")
     clip = meas.finish()
     if int(clip.face_found.sum()) < config.min_face_frames:
-        raise NoFaceError(video, f"no face tracked in any of {clip.num_frames} frames")
+        note = rejection_note(clip.face_found, clip.implausible_reason)
+        raise NoFaceError(video, f"no face tracked in any of {clip.num_frames} frames{note}")
     sig = np.concatenate(signatures)[: clip.num_frames] if signatures else np.zeros((0, SIGNATURE_SIZE))
     return MeasuredFrames(clip, truncated, decode_stats, sig.astype(np.float32))

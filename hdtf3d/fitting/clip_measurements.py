@@ -31,6 +31,9 @@ class ClipMeasurements:
     det_box_xyxy: (N, 4) float32 box, pixels; det_score: (N,) float32 (NaN where not found).
     landmarks_px: (N, 478, 2) float32 full-frame pixels (NaN where not found).
     landmark_confidence: (N,) float32 face-presence score of the mesh model.
+    presence_logit: (N,) float32 its logit (NaN where not found or not measured).
+    implausible_reason: (N,) object str why a face was rejected as not human (face_found False) or kept
+        as doubtful (True), '' if neither (:mod:`hdtf3d.perception.plausibility`).
     crop_affine: (N, 2, 3) float64 full frame -> encoder crop (NaN when the encoders did not run).
     codes: the encoder outputs, :class:`hdtf3d.types.FlameCodes` with B = N, float32 (NaN when the
         encoders did not run).
@@ -43,6 +46,8 @@ class ClipMeasurements:
     det_score: np.ndarray
     landmarks_px: np.ndarray
     landmark_confidence: np.ndarray
+    presence_logit: np.ndarray
+    implausible_reason: np.ndarray
     crop_affine: np.ndarray
     codes: FlameCodes
 
@@ -54,7 +59,7 @@ class ClipMeasurements:
 #: ClipMeasurements fields that are shard columns as they are (the rest: crop_affine, codes)
 MEASURED_COLUMNS = (
     "timestamp_s", "face_found", "num_faces", "det_box_xyxy", "det_score", "landmarks_px",
-    "landmark_confidence",
+    "landmark_confidence", "presence_logit", "implausible_reason",
 )  # fmt: skip
 #: encoder outputs stored as they are (column = FlameCodes field)
 STORED_CODES = ("shape", "pose_global", "albedo", "light_sh", "cam_weak")
@@ -82,6 +87,10 @@ class MeasurementsBuilder:
         self._add("det_score", track.det_scores.astype(np.float32))
         self._add("landmarks_px", track.landmarks.astype(np.float32))
         self._add("landmark_confidence", track.confidence.astype(np.float32))
+        logit = track.presence_logit if track.presence_logit is not None else np.full(b, np.nan)
+        self._add("presence_logit", np.asarray(logit, np.float32))
+        reason = track.implausible_reason if track.implausible_reason is not None else np.full(b, "", object)
+        self._add("implausible_reason", np.asarray(reason, object))
         affine = crops.affine.astype(np.float64) if crops is not None else np.full((b, 2, 3), np.nan)
         self._add("crop_affine", affine)
         for name in CODE_FIELDS:

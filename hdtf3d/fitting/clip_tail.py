@@ -132,7 +132,8 @@ def finish_clip(
     # a frame without a face is usable (interpolated) only when every smoothed group bridged it
     interpolated = ~found & _defined(path.expression) & _defined(path.jaw) & camera_defined
     gated = path.gated[0] | path.gated[1] | path.gated[2] | path.gated[3]
-    low_conf = found & (gated | ~cam.ok | (meas.landmark_confidence < min_presence))
+    doubtful = meas.implausible_reason != ""  # kept by the tracker but not a confident human face
+    low_conf = found & (gated | ~cam.ok | (meas.landmark_confidence < min_presence) | doubtful)
     posed = found | interpolated
     zeros3 = np.where(posed[:, None], np.zeros((n, 3)), np.nan)  # EMOCA predicts no neck pose
     cam_rows = camera_defined & posed
@@ -195,7 +196,18 @@ def _stats(
         "focal_px": float(cam.focal_px),
         "focal_source": cam.focal_source,
         "max_faces_seen": int(meas.num_faces.max(initial=0)),
+        "plausibility": plausibility_stats(meas.face_found, meas.implausible_reason),
     }  # fmt: skip
+
+
+def plausibility_stats(face_found: np.ndarray, reasons: np.ndarray) -> dict[str, dict[str, int]]:
+    """Footer ``stats.plausibility``: frames per reason, ``rejected`` (no face stored: not a plausible
+    human face) and ``low_confidence`` (kept as doubtful). face_found (N,) bool, reasons (N,) str."""
+    out: dict[str, dict[str, int]] = {"rejected": {}, "low_confidence": {}}
+    for key, rows in (("rejected", ~face_found), ("low_confidence", face_found)):
+        names, counts = np.unique(reasons[rows & (reasons != "")].astype(str), return_counts=True)
+        out[key] = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
+    return out
 
 
 def _identity(

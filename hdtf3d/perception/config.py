@@ -22,13 +22,17 @@ class DetectorConfig:
 
 @dataclass(frozen=True)
 class PlausibilityConfig:
-    """Geometric checks on the 478 landmarks that reject non-human 'faces' (see plausibility.py).
+    """Checks that reject non-human 'faces' (see plausibility.py): the mesh's face-presence logit,
+    then the geometry of the 478 landmarks.
 
     Distances are in units of the inter-ocular distance (between the two eye centres), in the
-    face's own frame (x along the eye axis, y down the face).
+    face's own frame (x along the eye axis, y down the face).  The two logit thresholds were set
+    from the corpus's human frames alone (docs/in-the-wild.md); both are part of the hashed config.
     """
 
     enabled: bool = True  #: run the check at all
+    min_presence_logit: float = 2.0  #: mesh face-presence logit below this: not a human face (lost)
+    confident_presence_logit: float = 16.0  #: below this (and >= the minimum): kept, low_confidence
     face_width_range: tuple[float, float] = (1.3, 3.6)  #: cheek-to-cheek width / eye distance
     nose_drop_range: tuple[float, float] = (0.25, 1.4)  #: nose-tip drop below the eye line
     mouth_drop_range: tuple[float, float] = (0.6, 2.0)  #: mouth-centre drop below the eye line

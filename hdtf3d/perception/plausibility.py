@@ -1,17 +1,26 @@
-"""Is this mesh a human face?  Geometric checks on the 478 landmarks.
+"""Is this mesh a human face?  The mesh's face-presence logit, then geometric checks on the 478 landmarks.
 
-The detector and the mesh's face-presence flag both accept animal faces (a dog photo: detector
-0.78, presence 1.0).  The mesh model always regresses a face-like topology, but on a non-human face
-its proportions break: the eye line, nose and mouth no longer sit at human distances, one eye
-collapses, or the iris model (run on its own eye crops) puts the iris outside the eye opening.
-All distances are measured in the face's own frame (x along the eye axis, y perpendicular, down
-the face) in units of the inter-ocular distance, so the check is invariant to in-plane rotation and
-scale.
+**Face-presence logit.**  MediaPipe's mesh model has a face-presence head; the tracker's
+``min_presence`` (0.5, MediaPipe's) is on its sigmoid, which saturates: a frontal Shiba photo scores
+0.99989 (logit 9.1), a human 1.0.  The logit does not saturate.  On the corpus's human frames it has
+a median of 25, a 1 % quantile of 15.6 and a minimum of 4.0 (a grimace, eyes shut); on the 11
+animal photos the detector finds (dogs, cats, a capuchin) it is 0.1 to 14.0.  Confidence needs
+``confident_presence_logit`` (16, about the corpus's 1 % quantile): a face below it is kept but
+doubtful (``low_confidence``, reason :data:`REASON_DOUBTFUL`), and one below ``min_presence_logit``
+(2, under every corpus frame) is rejected (face lost, reason :data:`REASON_PRESENCE`).  Both were
+set from the corpus alone and checked on held-out clips and photos (docs/in-the-wild.md).
+
+**Geometry.**  The mesh model always regresses a face-like topology, and on most non-human faces
+its proportions stay human (it projects onto what it knows), so these checks catch gross failures
+only: the eye line, nose and mouth not at human distances, one eye collapsed, or the iris model (run
+on its own eye crops) putting the iris outside the eye opening.  All distances are measured in the
+face's own frame (x along the eye axis, y perpendicular, down the face) in units of the inter-ocular
+distance, so the check is invariant to in-plane rotation and scale.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -27,11 +36,25 @@ MOUTH = (13, 14)  # inner-lip centres, upper and lower
 EYE_RING_A = (33, 246, 161, 160, 159, 158, 157, 173, 133, 155, 154, 153, 145, 144, 163, 7)
 EYE_RING_B = (362, 398, 384, 385, 386, 387, 388, 466, 263, 249, 390, 373, 374, 380, 381, 382)
 IRIS_CENTRES = (468, 473)
+#: reason of a face rejected for its face-presence logit
+REASON_PRESENCE = "face-presence logit"
+#: reason of a face kept as doubtful (low_confidence): logit between the two thresholds
+REASON_DOUBTFUL = "low face-presence logit"
+#: every reason a face can be rejected or doubted for, in the order the checks run
+REASONS = (
+    REASON_PRESENCE, "eyes coincide", "face width / eye distance", "nose below the eyes",
+    "mouth below the eyes", "mouth below the nose", "mouth centred under the eyes", "eye widths",
+    "iris inside the eye opening", REASON_DOUBTFUL,
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
 class PlausibilityReport:
-    """Measured ratios and the verdict (``reason`` names the first failed check, '' if ok)."""
+    """Measured ratios and the verdict.
+
+    ``reason`` names the first failed check ('' if ok); ``doubt`` is :data:`REASON_DOUBTFUL` when an
+    accepted face's logit is below ``confident_presence_logit`` ('' otherwise).
+    """
 
     ok: bool
     reason: str
@@ -41,6 +64,8 @@ class PlausibilityReport:
     mouth_offset: float
     eye_asymmetry: float
     iris_inside: int
+    presence_logit: float = float("nan")
+    doubt: str = ""
 
 
 def _point_in_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
@@ -53,8 +78,21 @@ def _point_in_polygon(p: np.ndarray, poly: np.ndarray) -> bool:
     return inside
 
 
-def check_face(points: np.ndarray, config: PlausibilityConfig) -> PlausibilityReport:
-    """Check ``points (478, 2)`` frame pixels (iris points may be NaN: that check is then skipped)."""
+def check_face(
+    points: np.ndarray, config: PlausibilityConfig, presence_logit: float = float("nan")
+) -> PlausibilityReport:
+    """Check ``points (478, 2)`` frame pixels (iris points may be NaN: that check is then skipped) and
+    the mesh's face-presence logit (NaN: not checked)."""
+    report = _check_geometry(points, config)
+    logit = float(presence_logit)
+    if np.isfinite(logit) and logit < config.min_presence_logit:
+        return replace(report, ok=False, reason=REASON_PRESENCE, presence_logit=logit)
+    doubt = REASON_DOUBTFUL if report.ok and logit < config.confident_presence_logit else ""
+    return replace(report, presence_logit=logit, doubt=doubt)
+
+
+def _check_geometry(points: np.ndarray, config: PlausibilityConfig) -> PlausibilityReport:
+    """The geometric checks of ``check_face``."""
     eye_a = points[list(EYE_A)].mean(0)
     eye_b = points[list(EYE_B)].mean(0)
     axis = eye_b - eye_a
@@ -96,3 +134,14 @@ def check_face(points: np.ndarray, config: PlausibilityConfig) -> PlausibilityRe
     return PlausibilityReport(
         reason == "", reason, face_width, float(nose[1]), float(mouth[1]), float(mouth[0]), asym, iris_inside
     )
+
+
+def rejection_note(face_found: np.ndarray, reasons: np.ndarray) -> str:
+    """'' or '; K frames rejected as not a plausible human face (reason: n, ...)' for an error message
+    (face_found (N,) bool, reasons (N,) str: ``FaceTrack.implausible_reason``)."""
+    rejected = reasons[~face_found & (reasons != "")].astype(str)
+    if rejected.size == 0:
+        return ""
+    names, counts = np.unique(rejected, return_counts=True)
+    detail = ", ".join(f"{n}: {c}" for n, c in zip(names, counts, strict=True))
+    return f"; {rejected.size} frame(s) rejected as not a plausible human face ({detail})"

@@ -6,6 +6,8 @@ drops below ``min_presence``, the landmark box collapses or the plausibility che
 detector (full-range, short-range as fallback) and start from the detection ROI.  Among several
 detections the primary face is the largest/most central one at the start of the clip and, after
 that, the one overlapping the last tracked box (continuity), so a clip keeps one identity.
+Every frame says why a face was rejected as not human or kept as doubtful
+(``FaceTrack.implausible_reason``, :mod:`hdtf3d.perception.plausibility`).
 
 Upside-down faces: BlazeFace gives the roll of a face turned by up to ~90 deg, but on a face turned
 180 deg it returns upright eye keypoints, so the mesh would be laid upright over it (and accepted).
@@ -77,6 +79,7 @@ class _Face:
     presence: float
     box: np.ndarray  # (4,) xyxy of the 468 mesh points
     logit: float  # face-presence logit of the mesh
+    doubt: str = ""  # why the face is kept but doubtful ('' if not: hdtf3d.perception.plausibility)
 
 
 class FaceTracker:
@@ -96,6 +99,7 @@ class FaceTracker:
         self._last_box: np.ndarray | None = None  # last tracked box, kept after a loss
         self._det_score = float("nan")  # score of the detection that started the track
         self._since_detect = 0
+        self._rejected = ""  # why this frame's first implausible mesh was rejected ('' if none)
 
     def detect(self, image: np.ndarray) -> Detections:
         """All faces in ``image (H, W, 3)`` uint8: full-range, then short-range if it found none."""
@@ -114,18 +118,22 @@ class FaceTracker:
         points = np.full((b, NUM_LANDMARKS, 2), np.nan, np.float32)
         depth = np.full((b, NUM_LANDMARKS), np.nan, np.float32)
         conf = np.full(b, np.nan, np.float32)
+        logits = np.full(b, np.nan, np.float32)
+        reasons = np.full(b, "", object)
         for i in range(b):
             face, num_faces[i] = self._frame(frames.images[i])
             if face is not None:
                 found[i] = True
-                boxes[i], scores[i], points[i], depth[i], conf[i] = (
-                    face.box, self._det_score, face.points, face.z, face.presence)
-        return FaceTrack(found, boxes, scores, num_faces, points, depth, conf)
+                boxes[i], scores[i], points[i], depth[i], conf[i], logits[i] = (
+                    face.box, self._det_score, face.points, face.z, face.presence, face.logit)
+            reasons[i] = face.doubt if face is not None else self._rejected
+        return FaceTrack(found, boxes, scores, num_faces, points, depth, conf, logits, reasons)
 
     def _frame(self, image: np.ndarray) -> tuple[_Face | None, int]:
         cfg = self.config
         face: _Face | None = None
         num_faces = -1
+        self._rejected = ""
         if self._prev is not None:
             self._since_detect += 1
             if cfg.detect_every > 0 and self._since_detect >= cfg.detect_every:
@@ -176,9 +184,14 @@ class FaceTracker:
         else:
             iris_pts, iris_z = np.full((2, 5, 2), np.nan), np.full((2, 5), np.nan)
         points, z = assemble_478(mesh.points, mesh.z, iris_pts, iris_z)
-        if cfg.plausibility.enabled and not check_face(points, cfg.plausibility).ok:
-            return None
-        return _Face(points, z, float(mesh.presence), np.concatenate([lo, hi]), float(mesh.logit))
+        doubt = ""
+        if cfg.plausibility.enabled:
+            report = check_face(points, cfg.plausibility, mesh.logit)
+            if not report.ok:
+                self._rejected = self._rejected or report.reason
+                return None
+            doubt = report.doubt
+        return _Face(points, z, float(mesh.presence), np.concatenate([lo, hi]), float(mesh.logit), doubt)
 
     def _preference(self, dets: Detections, width: int, height: int) -> list[int]:
         """Detection indices, most likely primary face first."""

@@ -100,5 +100,6 @@ def measurements_of(t: np.ndarray, found: np.ndarray, landmarks: np.ndarray, aff
         timestamp_s=t, face_found=found, num_faces=np.ones(n, np.int16),
         det_box_xyxy=np.column_stack([lo, hi]).astype(np.float32), det_score=np.full(n, 0.9, np.float32),
         landmarks_px=landmarks.astype(np.float32), landmark_confidence=np.full(n, 0.95, np.float32),
+        presence_logit=np.full(n, 20.0, np.float32), implausible_reason=np.full(n, "", object),
         crop_affine=affine, codes=codes,
     )  # fmt: skip

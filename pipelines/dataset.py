@@ -35,6 +35,7 @@ from typing import Any
 from hdtf3d import interrupts, stage_timer
 from hdtf3d.errors import AssetError, HDTF3DError, MediaError, NoFaceError, ShardError
 from hdtf3d.shards.manifest import speaker_of
+from pipelines import dataset_shots as shots
 from pipelines.dataset_plan import ClipSpec, DatasetPlan
 from pipelines.hdtf import match_videos, parse_annotations
 from pipelines.inputs import expand_inputs
@@ -136,7 +137,7 @@ def choose_split(
         from hdtf3d.shards.manifest import load_manifest
 
         doc = load_manifest(out_dir, missing_ok=True)
-        known = {c: e.get("split") for c, e in doc["clips"].items() if e.get("split")}
+        known = {shots.source_of(c, e): e.get("split") for c, e in doc["clips"].items() if e.get("split")}
         if known and isinstance(doc.get("split"), dict):
             assignment = {c: known.get(c, "train") for c in sorted(ids)}
             new = sorted(c for c in ids if c not in known)
@@ -196,17 +197,20 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
         published: dict[str, dict[str, Any]] = {}
         res = mod.track_clip(spec, out_dir, config, assets, on_published=published.__setitem__)
         stage_timer.enter("record")
-        wav = Path(res.wav_path) if res.wav_path else None
-        entry = with_sizes(published[job.clip_id], Path(res.shard_path), wav)
-        entry["speaker"] = job.speaker or entry["speaker"]
+        parts = getattr(res, "shots", None) or [res]  # one clip per shot when the interval has cuts
+        entries = {p.clip_id: with_sizes(published[p.clip_id], Path(p.shard_path),
+                                         Path(p.wav_path) if p.wav_path else None)
+                   for p in parts}  # fmt: skip
+        entries = {c: {**e, "speaker": job.speaker or e["speaker"]} for c, e in entries.items()}
     except Exception as err:  # one bad clip must never stop the batch: report it as data
         return {"ok": False, "row": failure_row(job, stage_of(err), type(err).__name__, str(err))}
     return {
         "ok": True,
         "clip": job.clip_id,
-        "entry": entry,
-        "frames": int(res.num_frames),
-        "duration_s": float(res.duration_s),
+        "entry": entries[parts[0].clip_id],
+        "entries": entries,
+        "frames": sum(int(p.num_frames) for p in parts),
+        "duration_s": sum(float(p.duration_s) for p in parts),
         "truncated": res.truncated,
     }
 
@@ -269,14 +273,23 @@ def _crash_row(job: ClipSpec, outcome: dict[str, Any]) -> dict[str, Any]:
 
 def _partition(
     plan: DatasetPlan, layout: Any, clips: dict[str, dict[str, Any]], chash: str, journal: Any
-) -> tuple[list[ClipSpec], dict[str, dict[str, Any]]]:
-    """(jobs to run, entries of clips already done). Done = recorded entry still matches (cheap check);
-    a shard without such an entry is checked in full once and adopted into the journal when current."""
+) -> tuple[list[ClipSpec], dict[str, dict[str, dict[str, Any]]]]:
+    """(jobs to run, ``{job: {clip: entry}}`` of the jobs done). Done = every recorded entry of the job (one
+    per shot: ``dataset_shots``) still matches (cheap check); a shard without such an entry is checked in
+    full once and adopted into the journal when current."""
     from pipelines.dataset_resume import entry_is_current, published_entry, shard_is_current
 
     todo: list[ClipSpec] = []
-    done: dict[str, dict[str, Any]] = {}
+    done: dict[str, dict[str, dict[str, Any]]] = {}
+    by_source = shots.published_by_source(clips)
     for job in plan.jobs:
+        ids = by_source.get(job.clip_id, [])
+        if ids and ids != [job.clip_id]:  # published as shots
+            if shots.shots_current(layout, job, ids, clips, chash):
+                done[job.clip_id] = {c: clips[c] for c in ids}
+            else:
+                todo.append(job)
+            continue
         entry = clips.get(job.clip_id)
         verdict = entry_is_current(layout, entry, job, chash) if entry is not None else None
         if verdict is None and shard_is_current(layout.shard(job.clip_id), chash, job):
@@ -290,7 +303,7 @@ def _partition(
             if job.speaker and entry.get("speaker") != job.speaker:  # --speakers changed: record the new one
                 entry = {**entry, "speaker": job.speaker}
                 journal.ok(job.clip_id, entry)
-            done[job.clip_id] = entry
+            done[job.clip_id] = {job.clip_id: entry}
         else:
             todo.append(job)
     return todo, done
@@ -341,10 +354,12 @@ def run_dataset(
         state = consolidate(out_dir, split)  # replays the journal of a killed run
         with Journal(out_dir) as journal:
             todo, done = _partition(plan, layout, state["clips"], chash, journal)
-            for entry in done.values():
-                summary.add_skipped(entry)
+            before = shots.published_by_source(state["clips"])  # what each job had published (stale ones go)
+            for entries in done.values():
+                summary.add_skipped(shots.merged_entry(entries))
             for clip_id in sorted(done.keys() & state["failures"].keys()):  # done now: leaves the ledger
-                journal.ok(clip_id, done[clip_id])
+                for cid, entry in sorted(done[clip_id].items()):
+                    journal.ok(cid, entry)
             by_id = {j.clip_id: j for j in todo}
             tasks = [Task(j.clip_id, pickle.dumps((j, out_dir, options.track_module))) for j in todo]
             exec_opts = ExecOptions(backend=options.backend, workers=options.workers,
@@ -359,13 +374,15 @@ def run_dataset(
                     interrupts.check()  # after Ctrl-C / SIGTERM nothing more is recorded
                     job = by_id[clip_id]
                     if outcome["ok"]:
-                        entry = {**outcome["entry"], "split": split.assignment[clip_id]}
-                        journal.ok(clip_id, entry)
-                        summary.add_ok(outcome, entry)
+                        entries = {c: {**e, "split": split.assignment[clip_id]}
+                                   for c, e in sorted(shots.outcome_entries(outcome).items())}  # fmt: skip
+                        shots.record_published(layout, journal, before.get(clip_id, []), entries)
+                        summary.add_ok(outcome, shots.merged_entry(entries))
                     else:
                         row = outcome["row"] if "crash" not in outcome else _crash_row(job, outcome)
                         row["attempts"] = int(outcome.get("attempts", 1))
                         _drop_stale(layout, clip_id)
+                        shots.drop_replaced(layout, journal, before.get(clip_id, []), {clip_id: {}})
                         journal.failed(clip_id, row)
                         summary.add_failed(row)
                     if on_clip is not None:

@@ -4,6 +4,7 @@ While a run goes, the parent appends one line per finished clip to ``DIR/_journa
 
     {"clip": "<id>", "ok": true, "entry": {...manifest entry...}}
     {"clip": "<id>", "ok": false, "row": {...failure row...}}
+    {"clip": "<id>", "ok": false, "removed": true}   (its job now publishes other shot clips)
 
 (one ``write`` of a few hundred bytes on an ``O_APPEND`` descriptor: constant cost per clip, whatever the
 size of the dataset). :func:`consolidate` folds the journal into ``_manifest.json`` and
@@ -25,6 +26,7 @@ from hdtf3d.bounded_json import read_json_lines
 from hdtf3d.errors import HDTF3DError, ShardError
 from hdtf3d.safe_paths import open_nofollow
 from hdtf3d.shards.manifest import entry_problems, load_manifest, update_manifest
+from pipelines.dataset_shots import source_of
 from pipelines.split import SplitResult
 
 JOURNAL_NAME = "_journal.jsonl"
@@ -45,6 +47,10 @@ class Journal:
     def ok(self, clip_id: str, entry: dict[str, Any]) -> None:
         """``clip_id`` is in the directory with manifest entry ``entry``."""
         self._append({"clip": clip_id, "ok": True, "entry": entry})
+
+    def removed(self, clip_id: str) -> None:
+        """``clip_id`` left the directory without failing (its job now publishes other shot clips)."""
+        self._append({"clip": clip_id, "ok": False, "removed": True})
 
     def failed(self, clip_id: str, row: dict[str, Any]) -> None:
         """``clip_id`` failed (``row`` is its ledger row); its old shard, if any, is already removed."""
@@ -90,7 +96,8 @@ def read_journal(out_dir: Path) -> list[dict[str, Any]]:
         if not isinstance(rec, dict) or not isinstance(rec.get("clip"), str):
             continue
         ok_entry = rec.get("ok") is True and isinstance(rec.get("entry"), dict)
-        if ok_entry or (rec.get("ok") is False and isinstance(rec.get("row"), dict)):
+        gone = rec.get("ok") is False and (isinstance(rec.get("row"), dict) or rec.get("removed") is True)
+        if ok_entry or gone:
             _check_record(path, number, rec)
             records.append(rec)
     return records
@@ -143,13 +150,15 @@ def consolidate(out_dir: Path, split: SplitResult) -> dict[str, Any]:
         if rec["ok"]:
             clips[clip] = changed[clip] = rec["entry"]
             failures.pop(clip, None)
+            failures.pop(source_of(clip, rec["entry"]), None)  # a job published as shots: done now
         else:
             if clips.pop(clip, None) is not None:
                 changed[clip] = None
-            failures[clip] = rec["row"]
-    for clip, side in split.assignment.items():
-        entry = clips.get(clip)
-        if entry is not None and entry.get("split") != side:
+            if not rec.get("removed"):
+                failures[clip] = rec["row"]
+    for clip, entry in sorted(clips.items()):  # a shot clip is on its job's side
+        side = split.assignment.get(clip, split.assignment.get(source_of(clip, entry)))
+        if side is not None and entry.get("split") != side:
             clips[clip] = changed[clip] = {**entry, "split": side}
     info = counted_split(split.info, clips)
     if changed or doc.get("split") != info:

@@ -50,6 +50,8 @@ def clip_numbers(shard: Shard) -> dict[str, Any]:
         "lip": stats.get("lip"),  # the landmark fit's lip figures (hdtf3d.fitting.lip_metrics), if any
         #: audio-video offset (hdtf3d.quality.av_offset; shards before schema 2.1 have none: null)
         "av_offset": stats.get("av_offset") if isinstance(stats.get("av_offset"), dict) else None,
+        #: which segment of its source interval the clip is (hdtf3d.quality.segments; before 2.1: null)
+        "shot": stats.get("shots") if isinstance(stats.get("shots"), dict) else None,
         "demo_assets": bool(shard.metadata.get("demo_assets")),
         "jitter_before_after": {
             "raw": stats.get("jitter_raw"),
@@ -181,6 +183,19 @@ def _av_offset_cell(offset: dict[str, Any] | None) -> str:
     return f"{offset['offset_frames']:+.2f} ({_fmt(offset.get('confidence'))})"
 
 
+def _shot_cell(shot: dict[str, Any] | None) -> str:
+    """'1 of 2 from frame 100 (image 0.36)' for a clip split from its source interval, 'whole' for an
+    interval without cut, 'n/a' before schema 2.1."""
+    if shot is None:
+        return "n/a"
+    if shot.get("segments", 1) == 1:
+        return "whole"
+    cut = next((c for c in shot.get("cuts", []) if c.get("frame") == shot.get("first_frame")), None)
+    why = f" ({cut.get('source')} {_fmt(cut.get('score'))})" if cut else ""
+    where = f"{shot.get('index')} of {shot.get('segments')} from frame {shot.get('first_frame')}"
+    return html.escape(where) + why
+
+
 def _html(report: dict[str, Any]) -> str:
     ov = report["overall"]
     rows = "".join(
@@ -189,7 +204,8 @@ def _html(report: dict[str, Any]) -> str:
         f"<td>{_fmt(c['residual_median_px'])}</td><td>{_fmt(c['residual_p95_px'])}</td>"
         f"<td>{c['low_confidence_frames']}</td><td>{c['interpolated_frames']}</td>"
         f"<td>{_fmt(c['jitter_before_after']['raw'])} → "
-        f"{_fmt(c['jitter_before_after']['smoothed'])}</td><td>{_av_offset_cell(c['av_offset'])}</td></tr>"
+        f"{_fmt(c['jitter_before_after']['smoothed'])}</td><td>{_av_offset_cell(c['av_offset'])}</td>"
+        f"<td>{_shot_cell(c['shot'])}</td></tr>"
         for c in report["clips"]
     )
     clips = "".join(
@@ -217,6 +233,7 @@ def _html(report: dict[str, Any]) -> str:
         f"{_failures_html(report['failures'])}"
         "<h2>Clips</h2><table border='1' cellpadding='4'><tr><th>clip</th><th>frames</th><th>face ratio</th>"
         "<th>residual median px</th><th>p95 px</th><th>low confidence</th><th>interpolated</th>"
-        "<th>jitter raw → smoothed</th><th>audio-video offset, frames (confidence)</th></tr>"
+        "<th>jitter raw → smoothed</th><th>audio-video offset, frames (confidence)</th>"
+        "<th>shot (cut: source, score)</th></tr>"
         f"{rows}</table>{clips}</body></html>"
     )

@@ -165,3 +165,9 @@ def test_track_command_publishes_and_validates_every_shot(videos: dict[str, Path
     assert wav_s == pytest.approx(2 * CUT / FPS, abs=1e-6)
     check = CliRunner().invoke(main, ["validate", str(out)])
     assert check.exit_code == 0, check.output
+    shown = CliRunner().invoke(main, ["report", str(out), "-o", str(tmp_path / "report")])
+    assert shown.exit_code == 0, shown.output
+    clips = json.loads((tmp_path / "report" / "report.json").read_text())["clips"]
+    assert [(c["clip_id"], c["shot"]["index"], c["shot"]["cut"]) for c in clips] == [
+        ("two_s0", 0, None), ("two_s1", 1, "image")]
+    assert "1 of 2 from frame" in (tmp_path / "report" / "index.html").read_text()

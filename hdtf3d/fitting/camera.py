@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hdtf3d.fitting.batch_pose import affine_init, refine_poses
 from hdtf3d.fitting.config import CameraConfig
@@ -36,6 +35,7 @@ from hdtf3d.fitting.projection import (
     seed_from_weak_perspective,
     weak_perspective_full,
 )
+from hdtf3d.fitting.rotations import matrix_to_rotvec
 from hdtf3d.fitting.weights import replication_counts
 
 __all__ = [
@@ -160,7 +160,7 @@ def fit_camera(
     fitted = np.isfinite(residual)
     rotation = np.full((n, 3), np.nan)
     if fitted.any():
-        rotation[fitted] = Rotation.from_matrix(FLIP @ rot[fitted]).as_rotvec()
+        rotation[fitted] = matrix_to_rotvec(FLIP @ rot[fitted])
     trans[~fitted] = np.nan
     residual[~fitted] = np.nan
     ok = fitted & (np.nan_to_num(residual, nan=np.inf) <= gate)
@@ -199,6 +199,8 @@ def _recover(fit_frames: np.ndarray, gate: np.ndarray, model: np.ndarray, uv: np
         src = good[pos[near]]
         _update(bad[near], rot[src], trans[src], model, uv, w, focal, pp, config, rot, trans, residual)
     bad = bad[~(residual[bad] <= gate[bad])]
+    if bad.size == 0:
+        return
     solver = PoseSolver(image_size, focal, pp, config)
     found, inits = [], []
     for i in bad:

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hdtf3d import threads
 from hdtf3d.face_model import lbs
@@ -32,6 +31,7 @@ from hdtf3d.fitting.landmark_problem import (
 )
 from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import FLIP
+from hdtf3d.fitting.rotations import matrix_to_rotvec, rotvec_to_matrix
 from hdtf3d.fitting.weights import IRIS_IDS, mediapipe_landmark_weights
 
 
@@ -165,7 +165,7 @@ def refit_local(
         usable = np.isfinite(uv[idx]).all(-1) & (weights > 0)[None]
         joints = (fit.pose_jaw, fit.pose_eye_left, fit.pose_eye_right)
         st = FrameState(
-            FLIP @ Rotation.from_rotvec(rotation[idx]).as_matrix(),
+            FLIP @ rotvec_to_matrix(rotation[idx]),
             np.asarray(translation[idx], np.float64).copy(),
             fit.expression[idx].copy(),
             np.stack([lbs.rodrigues(x[idx]) for x in joints], 1),
@@ -235,7 +235,7 @@ def fit_expression(
     uvi = np.where(usable[idx][..., None], uv[idx], 0.0)
     eye = np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy()
     st = FrameState(
-        FLIP @ Rotation.from_rotvec(rotation[idx]).as_matrix(),
+        FLIP @ rotvec_to_matrix(rotation[idx]),
         np.asarray(translation[idx], np.float64).copy(),
         np.asarray(psi0[idx], np.float64).copy(),
         np.stack([lbs.rodrigues(jaw0[idx]), eye, eye.copy()], 1),
@@ -271,6 +271,6 @@ def fit_expression(
     return ExpressionFit(
         shape=beta, expression=put(st.psi, e), pose_jaw=put(theta[:, 0], 3),
         pose_eye_left=put(theta[:, 1], 3), pose_eye_right=put(theta[:, 2], 3),
-        cam_rotation=put(Rotation.from_matrix(FLIP @ st.rc).as_rotvec(), 3),
+        cam_rotation=put(matrix_to_rotvec(FLIP @ st.rc), 3),
         cam_translation=put(st.t, 3), ok=ok, cost=cost_full,
     )  # fmt: skip

@@ -19,7 +19,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special  # not scipy.stats: the same two functions, without ~1 s of import
 
 from hdtf3d.fitting.config import KalmanGroupConfig
 from hdtf3d.fitting.kalman_steps import RiccatiSteps
@@ -128,9 +127,21 @@ def _per_dim(value: float | tuple[float, ...], d: int, name: str) -> np.ndarray:
     return arr.astype(np.float64)
 
 
+#: ``_gate_threshold`` of the default gate (5 sigma) for the group widths a track uses, as scipy computes
+#: them (exact, checked against scipy by tests/fitting/test_kalman.py): a track needs no scipy import
+_GATE_THRESHOLDS = {(5.0, d): float.fromhex(x) for d, x in (
+    (1, "0x1.9000000000001p+4"), (2, "0x1.cbe6348414f20p+4"), (3, "0x1.fcfe6552e0e93p+4"),
+    (6, "0x1.3bee6669f1047p+5"), (50, "0x1.c9fd072b06da2p+6"), (100, "0x1.70ebb74300fb9p+7"))}  # fmt: skip
+
+
 def _gate_threshold(gate_sigma: float, d: int) -> float:
     if gate_sigma <= 0:
         return math.inf
+    known = _GATE_THRESHOLDS.get((float(gate_sigma), int(d)))
+    if known is not None:
+        return known
+    from scipy import special  # here: ~0.3 s of import; not scipy.stats: the same two functions, ~1 s
+
     # chi2.isf(2 norm.sf(g), d), through the special functions scipy.stats itself calls (bit-identical)
     return float(special.chdtri(d, 2.0 * special.ndtr(-gate_sigma)))
 

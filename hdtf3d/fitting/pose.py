@@ -1,14 +1,23 @@
-"""RANSAC PnP of one frame with pycolmap (initialisation and tracking-loss recovery)."""
+"""RANSAC PnP of one frame with pycolmap (initialisation and tracking-loss recovery).
+
+pycolmap is imported when the first solver is made (~0.12 s): a clip whose frames the batched solver
+fits needs none."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
-import pycolmap
 
 from hdtf3d import interrupts
 from hdtf3d.fitting.config import CameraConfig
 
-interrupts.reassert()  # pycolmap (glog) installs a SIGTERM handler that dumps a native stack trace
+
+def _pycolmap() -> Any:
+    import pycolmap
+
+    interrupts.reassert()  # pycolmap (glog) installs a SIGTERM handler that dumps a native stack trace
+    return pycolmap
 
 
 class PoseSolver:
@@ -22,6 +31,7 @@ class PoseSolver:
     def __init__(self, image_size: tuple[int, int], focal_px: float, principal_point: np.ndarray,
                  config: CameraConfig) -> None:
         width, height = image_size
+        self.pycolmap = pycolmap = _pycolmap()
         self.camera = pycolmap.Camera(
             model="SIMPLE_PINHOLE", width=int(width), height=int(height),
             params=[float(focal_px), float(principal_point[0]), float(principal_point[1])],
@@ -35,7 +45,7 @@ class PoseSolver:
 
     def ransac(self, points2d: np.ndarray, points3d: np.ndarray) -> np.ndarray | None:
         """``cam_from_world`` as a ``(3, 4)`` matrix [Rc | t], or None when PnP fails."""
-        res = pycolmap.estimate_and_refine_absolute_pose(
+        res = self.pycolmap.estimate_and_refine_absolute_pose(
             np.ascontiguousarray(points2d), np.ascontiguousarray(points3d), self.camera, self.estimation,
             self.refinement,
         )

@@ -10,14 +10,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from hdtf3d.fitting.rotations import rotvec_to_matrix
 
 FLIP = np.diag([1.0, -1.0, -1.0])
 
 
 def rotation_matrices(rotation: np.ndarray) -> np.ndarray:
     """Axis-angle ``(N, 3)`` -> rotation matrices ``(N, 3, 3)``."""
-    return Rotation.from_rotvec(np.asarray(rotation, np.float64).reshape(-1, 3)).as_matrix()
+    return rotvec_to_matrix(rotation)
 
 
 def project_points(

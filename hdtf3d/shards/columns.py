@@ -82,6 +82,30 @@ def _numeric(spec: ColumnSpec, value: Any, n: int, where: str) -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=target)
 
 
+# Arrow arrays are made from their buffers, without pa.array: any pa.array call makes pyarrow import
+# pandas (~0.3 s of every `hdtf3d track`); the values, and so the Parquet bytes, are the same.
+
+
+def _flat(arr: np.ndarray, typ: pa.DataType) -> pa.Array:
+    """A 1-D numpy array (no nulls; NaN stays a value) as an Arrow array of ``typ``, its own dtype."""
+    if pa.types.is_boolean(typ):
+        data = np.packbits(arr.astype(bool), bitorder="little")  # Arrow's bit order, zero padding
+    elif pa.from_numpy_dtype(arr.dtype) == typ:
+        data = np.ascontiguousarray(arr)
+    else:
+        raise ValueError(f"numpy {arr.dtype} is not Arrow {typ}")
+    return pa.Array.from_buffers(typ, len(arr), [None, pa.py_buffer(data)])
+
+
+def _strings(items: Sequence[str]) -> pa.Array:
+    """Python strings as an Arrow ``string`` array (int32 offsets, UTF-8 data, no nulls)."""
+    encoded = [s.encode("utf-8") for s in items]
+    offsets = np.zeros(len(encoded) + 1, dtype=np.int32)
+    np.cumsum([len(b) for b in encoded], out=offsets[1:])
+    return pa.Array.from_buffers(pa.string(), len(encoded), [None, pa.py_buffer(offsets),
+                                                             pa.py_buffer(b"".join(encoded))])  # fmt: skip
+
+
 def to_arrow(spec: ColumnSpec, value: Any, n: int, where: str = "") -> pa.Array:
     """One column of B rows as an Arrow array of the schema's type (``None``: nulls, optional only)."""
     field = spec.arrow_field()
@@ -95,12 +119,12 @@ def to_arrow(spec: ColumnSpec, value: Any, n: int, where: str = "") -> pa.Array:
         )
         if len(items) != n or not all(isinstance(s, str) for s in items):
             raise ShardError(where, f"column '{spec.name}': expected {n} strings")
-        return pa.array(list(items), type=pa.string())
+        return _strings(items)
     arr = _numeric(spec, value, n, where)
     if not spec.is_vector:
-        return pa.array(arr, type=field.type)
+        return _flat(arr, field.type)
     sizes = spec.shape if spec.nested else (spec.size,)
-    out: pa.Array = pa.array(arr.reshape(-1), type=pa.from_numpy_dtype(arr.dtype))
+    out: pa.Array = _flat(arr.reshape(-1), pa.from_numpy_dtype(arr.dtype))
     for size in reversed(sizes):
         out = pa.FixedSizeListArray.from_arrays(out, size)
     return out
@@ -130,6 +154,45 @@ def to_record_batch(columns: ColumnBatch, schema: FrameSchema, where: str = "") 
     return pa.RecordBatch.from_arrays(arrays, schema=schema.arrow_schema)
 
 
+_NUMPY_OF = {str(pa.from_numpy_dtype(np.dtype(t))): np.dtype(t) for t in
+             ("float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "uint16",
+              "uint32", "uint64")}  # fmt: skip
+
+
+def _bits(buffer: pa.Buffer | None, offset: int, n: int, fill: bool) -> np.ndarray:
+    """``n`` bits of an Arrow bitmap from bit ``offset`` as bools (``fill`` where there is no bitmap)."""
+    if buffer is None:
+        return np.full(n, fill)
+    bits = np.unpackbits(np.frombuffer(buffer, dtype=np.uint8), bitorder="little", count=offset + n)
+    return bits[offset:].astype(bool)
+
+
+def null_mask(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """``(N,)`` bool: True where the column is null."""
+    arr = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    if arr.null_count == 0:
+        return np.zeros(len(arr), dtype=bool)
+    if pa.types.is_null(arr.type):
+        return np.ones(len(arr), dtype=bool)
+    return ~_bits(arr.buffers()[0], arr.offset, len(arr), True)
+
+
+def _values(arr: pa.Array) -> np.ndarray:
+    """A numeric or boolean Arrow array as numpy in its own dtype (a float's null rows: NaN), read from
+    its buffers: ``Array.to_numpy`` would import pandas."""
+    data = arr.buffers()[1]
+    if pa.types.is_boolean(arr.type):
+        out = _bits(data, arr.offset, len(arr), False)
+    elif data is None or len(arr) == 0:
+        out = np.zeros(len(arr), dtype=_NUMPY_OF[str(arr.type)])
+    else:
+        dtype = _NUMPY_OF[str(arr.type)]
+        out = np.frombuffer(data, dtype=dtype, count=len(arr), offset=arr.offset * dtype.itemsize)
+    if arr.null_count and out.dtype.kind == "f":
+        out = np.where(null_mask(arr), np.nan, out)
+    return out
+
+
 def to_numpy(spec: ColumnSpec, column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     """An Arrow column as numpy ``(N, *spec.shape)``; null float rows become NaN; an optional integer or
     boolean column that is null in every row (written by a tool that does not fill it, e.g. ``shot_index``
@@ -143,13 +206,12 @@ def to_numpy(spec: ColumnSpec, column: pa.ChunkedArray | pa.Array) -> np.ndarray
             return np.full(n, False if spec.dtype == "bool" else -1, dtype=spec.numpy_dtype)
         raise ShardError(None, f"column '{spec.name}' has {arr.null_count} null rows")
     if not spec.is_vector:
-        out = arr.to_numpy(zero_copy_only=False)
-        return out.astype(spec.numpy_dtype, copy=False)
+        return _values(arr).astype(spec.numpy_dtype, copy=False)
     values = leaf_values(arr)
     if len(values) != n * spec.size:
         raise ShardError(None, f"column '{spec.name}': {len(values)} values, expected {n} x {spec.size}")
-    out = values.to_numpy(zero_copy_only=False).astype(spec.numpy_dtype, copy=False).reshape(n, *spec.shape)
+    out = _values(values).astype(spec.numpy_dtype, copy=False).reshape(n, *spec.shape)
     if arr.null_count:
         out = out.copy()
-        out[arr.is_null().to_numpy(zero_copy_only=False)] = np.nan
+        out[null_mask(arr)] = np.nan
     return out

@@ -20,7 +20,7 @@ import numpy as np
 import pyarrow as pa
 
 from hdtf3d.errors import ShardError
-from hdtf3d.shards.columns import to_numpy
+from hdtf3d.shards.columns import null_mask, to_numpy
 from hdtf3d.shards.problems import MAX_FRAMES_PER_CHECK, Problem, Problems
 from hdtf3d.shards.reader import file_metadata, open_parquet, schema_of
 from hdtf3d.shards.schema import FrameSchema
@@ -186,11 +186,9 @@ def _read_columns(
         column = table.column(name)
         if column.null_count:
             if not spec.may_be_null:
-                out.add_mask(
-                    name, column.is_null().to_numpy(zero_copy_only=False), "null in a required column"
-                )
+                out.add_mask(name, null_mask(column), "null in a required column")
                 continue
-            nulls[name] = column.is_null().to_numpy(zero_copy_only=False)
+            nulls[name] = null_mask(column)
         try:
             cols[name] = to_numpy(spec, column)
         except ShardError as exc:

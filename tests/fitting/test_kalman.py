@@ -228,3 +228,16 @@ def test_benchmark_10k_frames_300_dims() -> None:
     print(f"rts_smooth 10k frames x 300 dims: {elapsed * 1e3:.0f} ms")
     assert np.isfinite(res.mean).all()
     assert elapsed < 2.0  # generous: shared CI machines; the typical figure is printed above
+
+
+def test_stored_gate_thresholds_are_scipys() -> None:
+    """The default gate's thresholds are stored (a track then imports no scipy); they must be exactly what
+    scipy computes, and any other gate is computed by scipy."""
+    from scipy import special
+
+    from hdtf3d.fitting.kalman import _GATE_THRESHOLDS, _gate_threshold
+
+    for (sigma, d), value in _GATE_THRESHOLDS.items():
+        assert value == float(special.chdtri(d, 2.0 * special.ndtr(-sigma))), (sigma, d)
+    assert _gate_threshold(3.0, 7) == float(special.chdtri(7, 2.0 * special.ndtr(-3.0)))
+    assert _gate_threshold(0.0, 3) == float("inf")

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from hdtf3d.media.decode import DecodeConfig, DecodeStats, TruncatedMediaError, 
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.plausibility import rejection_note
 from hdtf3d.perception.tracker import FaceTracker, PerceptionConfig, PerceptionModels
-from hdtf3d.quality.shots import SIGNATURE_SIZE, frame_signature
+from hdtf3d.quality.shots import SIGNATURE_SIZE, CutWatch, ShotConfig, frame_signature
 from hdtf3d.stage_timer import StageTimer
 from hdtf3d.types import EncoderCrops, FaceTrack, FrameBatch
 
@@ -94,13 +95,16 @@ def loaded_models(
 
 @dataclass(frozen=True)
 class FrameLoopConfig:
-    """The frame loop's part of ``TrackConfig`` (batch size, decode, perception, crop, min_face_frames)."""
+    """The frame loop's part of ``TrackConfig`` (batch size, decode, perception, crop, min_face_frames,
+    the shot config of the tracker resets at likely cuts)."""
 
     batch_size: int
     decode: DecodeConfig
     perception: PerceptionConfig
     crop: CropConfig
     min_face_frames: int
+    #: reset the tracker at a likely cut (:class:`hdtf3d.quality.shots.CutWatch`); None: never
+    cut_watch: ShotConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -131,6 +135,7 @@ def measure_frames(
     decode_stats = DecodeStats()
     ahead = StageTimer()  # the producer thread's own timer (merged below)
     signatures: list[np.ndarray] = []  # (B, SIGNATURE_SIZE) per batch, in decode order
+    watch = CutWatch(config.cut_watch) if config.cut_watch is not None else None
 
     def perceived() -> Iterator[tuple[FrameBatch, FaceTrack, EncoderCrops | None]]:
         batches = iter_frame_batches(
@@ -141,10 +146,11 @@ def measure_frames(
                 batch = next(batches, None)
             if batch is None:
                 return
-            with ahead("perception"):
-                track = tracker.run(batch)
             with ahead("shots"):
                 signatures.append(frame_signature(batch.images))
+                resets = watch.update(signatures[-1]) if watch is not None else []
+            with ahead("perception"):
+                track = _track(tracker, batch, resets)
             crops = None
             if models.encoders is not None:
                 with ahead("crop"):
@@ -172,3 +178,22 @@ def measure_frames(
         raise NoFaceError(video, f"no face tracked in any of {clip.num_frames} frames{note}")
     sig = np.concatenate(signatures)[: clip.num_frames] if signatures else np.zeros((0, SIGNATURE_SIZE))
     return MeasuredFrames(clip, truncated, decode_stats, sig.astype(np.float32))
+
+
+def _track(tracker: FaceTracker, batch: FrameBatch, resets: list[int]) -> FaceTrack:
+    """``tracker.run(batch)``, the tracker reset right before each frame index in ``resets`` (a likely
+    cut: the new shot's face is detected, not tracked on from the old one's landmarks)."""
+    if not resets:
+        return tracker.run(batch)
+    parts = []
+    edges = [0, *(i for i in resets if i > 0), len(batch)]
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        if lo in resets:
+            tracker.reset()
+        part = FrameBatch(batch.images[lo:hi], batch.timestamps_s[lo:hi], batch.frame_indices[lo:hi])
+        parts.append(tracker.run(part))
+    joined: dict[str, Any] = {}
+    for f in fields(FaceTrack):
+        values = [getattr(p, f.name) for p in parts]
+        joined[f.name] = None if any(v is None for v in values) else np.concatenate(values)
+    return FaceTrack(**joined)

@@ -24,6 +24,9 @@ class SegmentConfig:
     """Shot cuts and identity switches (both hashed into every shard through ``TrackConfig``)."""
 
     enabled: bool = True  #: split at all (False: one segment, as before schema 2.1)
+    #: reset the face tracker at a likely cut (:class:`hdtf3d.quality.shots.CutWatch`), so the new shot's
+    #: face is detected rather than tracked on from the old shot's landmarks
+    redetect: bool = True
     shots: ShotConfig = field(default_factory=ShotConfig)
     identity: IdentitySwitchConfig = field(default_factory=IdentitySwitchConfig)
 

@@ -54,6 +54,34 @@ class Shots:
         return list(zip(edges[:-1], edges[1:], strict=True))
 
 
+class CutWatch:
+    """The frame loop's causal guess of a cut, so that the tracker detects the new shot's face afresh
+    instead of tracking it on from the old shot's landmarks (``pipelines.track_frames``).
+
+    :meth:`update` takes each batch's signatures in order and returns the indices (in the batch) of frames
+    whose image change from the previous frame is at least ``min_change`` and ``ratio`` times the median
+    of the ``window`` changes before it (only those: the future is not seen yet). :func:`find_cuts`, run
+    on the whole clip afterwards, decides the cuts; a guess it does not confirm costs one detection."""
+
+    def __init__(self, config: ShotConfig | None = None) -> None:
+        self.config = config or ShotConfig()
+        self._last: np.ndarray | None = None  # the previous frame's signature
+        self._history: list[float] = []  # the last `window` changes
+
+    def update(self, signatures: np.ndarray) -> list[int]:
+        """signatures: (B, SIGNATURE_SIZE) of the next B frames -> indices of likely cuts among them."""
+        cfg, out = self.config, []
+        for i, sig in enumerate(np.asarray(signatures, np.float32)):
+            if self._last is not None:
+                change = float(image_change(np.stack([self._last, sig]))[1])
+                typical = float(np.median(self._history)) if self._history else 0.0
+                if change >= cfg.min_change and change >= cfg.ratio * typical:
+                    out.append(i)
+                self._history = [*self._history, change][-cfg.window :]
+            self._last = sig
+        return out
+
+
 def frame_signature(images: np.ndarray) -> np.ndarray:
     """Per-frame signature. images: (B, H, W, 3) uint8 RGB -> (B, SIGNATURE_SIZE) float32.
 

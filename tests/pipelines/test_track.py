@@ -128,8 +128,9 @@ def test_face_gaps_are_interpolated_or_left_empty(tmp_path: Path) -> None:
             if i >= 50:
                 break
             img = frame.to_ndarray(format="rgb24")
-            if i in short_gap or i in long_gap:
-                img = np.zeros_like(img)
+            if i in short_gap or i in long_gap:  # the face unrecognisable in 32-px blocks, the picture kept
+                img = np.repeat(np.repeat(img.reshape(16, 32, 16, 32, 3).mean(axis=(1, 3)), 32, 0), 32, 1)
+                img = img.astype(np.uint8)  # (black frames would be shot cuts: each side its own clip)
             for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
                 dst.mux(p)
         for p in s.encode():

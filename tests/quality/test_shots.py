@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hdtf3d.quality.shots import SIGNATURE_SIZE, ShotConfig, find_cuts, frame_signature
+from hdtf3d.quality.shots import SIGNATURE_SIZE, CutWatch, ShotConfig, find_cuts, frame_signature
 
 
 def _scene(seed: int, n: int, size: int = 96, drift: float = 0.0) -> np.ndarray:
@@ -96,3 +96,13 @@ def test_two_real_clips_concatenated_cut_within_one_frame() -> None:
     lm, ff = _faces(80, (256.0, 256.0), 200.0)  # faces held still: only the image decides
     assert find_cuts(sig, lm, ff).cuts == (40,)
     assert find_cuts(frame_signature(a), lm[:40], ff[:40]).cuts == ()
+
+
+def test_cut_watch_guesses_the_cut_frame_across_batches_and_nothing_in_one_shot() -> None:
+    """The frame loop's causal guess: batches of 16, the cut at frame 30 (inside the second batch)."""
+    sig = frame_signature(np.concatenate([_scene(1, 30), _scene(2, 30)]))
+    watch = CutWatch()
+    assert [s + i for s in range(0, 60, 16) for i in watch.update(sig[s : s + 16])] == [30]
+    calm = CutWatch()
+    steady = frame_signature(_scene(3, 80, drift=0.004))
+    assert [i for s in range(0, 80, 16) for i in calm.update(steady[s : s + 16])] == []

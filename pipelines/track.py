@@ -81,7 +81,9 @@ class TrackConfig:
 
     def frame_loop(self) -> FrameLoopConfig:
         """The frame loop's part of this config."""
-        return FrameLoopConfig(self.batch_size, self.decode, self.perception, self.crop, self.min_face_frames)
+        watch = self.segments.shots if self.segments.enabled and self.segments.redetect else None
+        return FrameLoopConfig(self.batch_size, self.decode, self.perception, self.crop, self.min_face_frames,
+                               watch)  # fmt: skip
 
     def clip_fit(self) -> ClipFitConfig:
         """The whole-clip stage's part of this config."""

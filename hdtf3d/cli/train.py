@@ -203,6 +203,11 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: str, referen
               help="Head pose followed frame by frame: a shard, or a video tracked on the fly.")
 @click.option("--reference-seconds", type=click.FloatRange(min=0, min_open=True), default=4.0,
               show_default=True, help="Seconds of a --reference video tracked for the identity.")
+@click.option("--speaker-mean", type=click.Choice(["style", "reference"]), default="style", show_default=True,
+              help="The resting psi/jaw the predicted motion is added to: the style's stored mean (a "
+                   "training speaker's own; the training mean for 'neutral'), or the --reference's own "
+                   "mean over its face frames (an unseen speaker's resting mouth, as evaluate's speaker "
+                   "reference; best with a reference video of the speaker talking).")
 @click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output shard (.parquet); its stem is the clip id.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=25.0, show_default=True,
@@ -215,8 +220,8 @@ def evaluate_cmd(checkpoint: Path, shards: Path, split: str, style: str, referen
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 @one_line_errors
 def animate_cmd(audio: Path, checkpoint: Path, style: str, reference: Path, camera_from: Path,
-                reference_seconds: float, out_path: Path, fps: float, emotion: str | None,
-                emotion_weight: float, templates: Path | None, assets_dir: Path | None,
+                reference_seconds: float, speaker_mean: str, out_path: Path, fps: float,
+                emotion: str | None, emotion_weight: float, templates: Path | None, assets_dir: Path | None,
                 as_json: bool) -> None:
     import tempfile
 
@@ -230,7 +235,8 @@ def animate_cmd(audio: Path, checkpoint: Path, style: str, reference: Path, came
             raise click.UsageError("--emotion needs --templates")
         template = load_templates(templates).template(emotion, templates)
     geometry, assets = _geometry(assets_dir)
-    config = AnimateConfig(fps=fps, style=style, emotion=emotion, emotion_weight=emotion_weight)
+    config = AnimateConfig(fps=fps, style=style, emotion=emotion, emotion_weight=emotion_weight,
+                           speaker_mean=speaker_mean)
     with tempfile.TemporaryDirectory(prefix="hdtf3d-animate-") as tmp:
         ref_shard = shard_for(reference, "reference", assets, Path(tmp), reference_seconds)
         cam_shard = shard_for(camera_from, "camera", assets, Path(tmp))

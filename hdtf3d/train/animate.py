@@ -50,6 +50,8 @@ from hdtf3d.train.emotion import apply_emotion
 from hdtf3d.train.geometry import FaceGeometry, project
 from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_names
 
+SPEAKER_MEANS = ("style", "reference")  #: where an animation's mean psi/jaw comes from (AnimateConfig)
+
 
 @dataclass(frozen=True)
 class AnimateConfig:
@@ -59,6 +61,10 @@ class AnimateConfig:
     style: str | int = NEUTRAL  #: style code: index, training speaker, or "neutral" (unseen speakers)
     emotion: str | None = None  #: emotion template name (None: no manipulation)
     emotion_weight: float = 0.0  #: w in [0, 1] of eq. 16
+    #: the speaker's mean psi/jaw the network's output is added to: "style" (the style's stored mean; the
+    #: training mean for "neutral") or "reference" (the mean over the --reference's face frames: an unseen
+    #: speaker's own resting mouth, as ``evaluate``'s speaker reference)
+    speaker_mean: str = "style"
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,16 @@ def synth_columns(clip_id: str, timestamps: np.ndarray, expr: np.ndarray, jaw: n
     return out
 
 
+def reference_mean(ref: Shard, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Mean psi (50,) and jaw (3,) over the reference shard's face frames with finite values."""
+    expr, jaw = ref.array("expression"), ref.array("pose_jaw")
+    ok = ref.array("face_found") & np.isfinite(expr).all(1) & np.isfinite(jaw).all(1)
+    if not ok.any():
+        raise ShardError(path, "the reference has no face frame with an expression and jaw to take the "
+                               "speaker's mean from (--speaker-mean style does not need one)")
+    return expr[ok].mean(0).astype(np.float32), jaw[ok].mean(0).astype(np.float32)
+
+
 def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Path, out_path: Path,
             geometry: FaceGeometry, config: AnimateConfig, templates: np.ndarray | None = None,
             assets: dict[str, Any] | None = None, demo_assets: bool = False,
@@ -180,13 +196,16 @@ def animate(audio_path: Path, checkpoint: Path, reference: Path, camera_from: Pa
     if n < 1:
         raise MediaError(audio_path, f"audio of {audio.duration_s:.3f} s is shorter than one frame")
     timestamps = np.arange(n, dtype=np.float64) / config.fps
-    expr, jaw = predict_at(ckpt, audio.samples, audio.sample_rate, timestamps, style)
+    if config.speaker_mean not in SPEAKER_MEANS:
+        raise ValueError(f"speaker_mean must be one of {SPEAKER_MEANS}, not {config.speaker_mean!r}")
+    ref = read_shard(reference)
+    own = reference_mean(ref, reference) if config.speaker_mean == "reference" else None
+    expr, jaw = predict_at(ckpt, audio.samples, audio.sample_rate, timestamps, style, offset=own)
     if config.emotion is not None:
         if templates is None:
             raise ValueError("an emotion needs its template")
         expr = apply_emotion(expr, templates, config.emotion_weight)
 
-    ref = read_shard(reference)
     cols = {name: ref.array(name) for name in ("shape", *IDENTITY_COLUMNS)}
     ident = clip_identity(ref.metadata, cols, ref.array("face_found"), reference)
     track = camera_track(read_shard(camera_from))

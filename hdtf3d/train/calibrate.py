@@ -5,11 +5,12 @@ so they stand in for unseen speakers without touching the test split. Their clip
 shard directory) are run with the neutral style, at their own frame rate, and scored on non-overlapping
 windows of T frames like ``evaluate``. Over the grid:
 
-1. advance (model frames, :data:`ADVANCE_GRID`): the one with the best mouth-opening r (lag 0, per clip
-   then frame-weighted, as ``evaluate``) without smoothing or shrinkage: a network that lags the audio
-   is put back in sync;
-2. smoothing sigma (model frames, :data:`SMOOTH_GRID`): the one with the best mouth-opening r at that
-   advance and shrink 1 (r barely depends on the shrink);
+1. advance (model frames, :data:`ADVANCE_GRID`): the one with the best mouth-opening r (lag 0, per clip,
+   then averaged with each held-out clip counting once, :data:`CHOOSE_BY`: the aim is every unseen
+   speaker, and frame weights let one long clip's own audio-video offset pick the advance for all)
+   without smoothing or shrinkage: a network that lags the audio is put back in sync;
+2. smoothing sigma (model frames, :data:`SMOOTH_GRID`): the one with the best mouth-opening r (the same
+   per-clip mean) at that advance and shrink 1 (r barely depends on the shrink);
 3. shrink (:data:`SHRINK_GRID`, at that advance and sigma): the one with the smallest
    ``LDE_mm / LDE_mm(still) + LVE_mm / LVE_mm(still)``, still = the training mean held still (what a
    shrink of 0 gives), so lip distance and velocity errors weigh alike.
@@ -43,6 +44,7 @@ from hdtf3d.train.postprocess import STATE_KEY, PostProcess
 SMOOTH_GRID: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0)  #: Gaussian sigma candidates, model frames
 SHRINK_GRID: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)  #: shrink candidates (0 = the still mean)
 ADVANCE_GRID: tuple[int, ...] = (-3, -2, -1, 0, 1, 2, 3)  #: advance candidates, model frames
+CHOOSE_BY = "mouth_open_r_per_speaker"  #: the r that picks advance and sigma: per clip, each clip once
 
 
 class _Clip:
@@ -78,9 +80,10 @@ def _summary(scores: list[tuple[list[dict[str, float]], np.ndarray]], clips: lis
     opened = np.concatenate([o for _, o in scores])
     tracked = np.concatenate([c.gt_open[c.scored] for c in clips])
     which = np.concatenate([np.full(int(c.scored.sum()), i) for i, c in enumerate(clips)])
-    r = clip_mean_r(opened, tracked, which)
     return {"LDE_mm": float(np.mean([w["LDE_mm"] for w in rows])),
-            "LVE_mm": float(np.mean([w["LVE_mm"] for w in rows])), "mouth_open_r": r}
+            "LVE_mm": float(np.mean([w["LVE_mm"] for w in rows])),
+            "mouth_open_r": clip_mean_r(opened, tracked, which),
+            "mouth_open_r_per_speaker": clip_mean_r(opened, tracked, which, by_frames=False)}
 
 
 def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
@@ -109,7 +112,7 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
 
     def r_of(post: PostProcess) -> float | None:
         scores = [c.score(e, j) for c, (e, j) in zip(clips, run(post), strict=True)]
-        return _summary(scores, clips)["mouth_open_r"]
+        return _summary(scores, clips)["mouth_open_r_per_speaker"]
 
     lags = {k: r_of(PostProcess(advance_frames=k)) for k in advance_grid}
     ranked = {k: -np.inf if r is None else r for k, r in lags.items()}
@@ -126,13 +129,14 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
             got["cost"] = got["LDE_mm"] / still["LDE_mm"] + got["LVE_mm"] / still["LVE_mm"]
             grid.append({"advance_frames": lag, "smooth_frames": sigma, "shrink": s, **got})
     at_one = [g for g in grid if g["shrink"] == max(shrink_grid)]
-    sharpest = max(at_one, key=lambda g: -np.inf if g["mouth_open_r"] is None else g["mouth_open_r"])
+    sharpest = max(at_one, key=lambda g: -np.inf if g[CHOOSE_BY] is None else g[CHOOSE_BY])
     sigma = sharpest["smooth_frames"]
     best = min((g for g in grid if g["smooth_frames"] == sigma), key=lambda g: g["cost"])
     post = PostProcess(float(sigma), float(best["shrink"]), lag)
-    chosen = {**post.to_dict(), **{k: best[k] for k in ("LDE_mm", "LVE_mm", "mouth_open_r")}}
+    chosen = {**post.to_dict(), **{k: best[k] for k in ("LDE_mm", "LVE_mm", "mouth_open_r", CHOOSE_BY)}}
     record = {"val_speakers": list(val), "clips": len(clips), "windows": sum(len(c.starts) for c in clips),
-              "still": still, "r_by_advance": {str(k): v for k, v in lags.items()}, "grid": grid,
+              "still": still, "r_by_advance": {str(k): v for k, v in lags.items()},
+              "r_by_advance_is": CHOOSE_BY, "grid": grid,
               "chosen": chosen}
     return post, record
 

@@ -34,7 +34,7 @@ class ModelConfig:
     mel_norm: str = "clip"  #: audio features: "clip" (log-mel normalised per clip) or "none" (Wav2Lip's)
     target: str = "offset"  #: "offset": psi/jaw minus the style's mean (stored per style); "absolute" (paper)
     neutral_style: bool = True  #: last style code "neutral" (unseen speakers; trained by style dropout)
-    align_audio: bool = False  #: training/validation audio windows shifted by each clip's A/V offset (sync.py)
+    align_audio: bool = False  #: train on audio windows shifted by each clip's measured A/V offset (sync.py)
 
     @classmethod
     def paper(cls, num_styles: int) -> ModelConfig:

@@ -111,8 +111,9 @@ def _detected_openings(arrays: dict[str, np.ndarray], pairs: np.ndarray) -> tupl
     return _openings(lips, pairs) / side, ok
 
 
-def clip_mean_r(pred: np.ndarray, ref: np.ndarray, clip: np.ndarray) -> float | None:
-    """Pearson r per clip (N,) series, averaged over the clips where it is defined, weighted by frames.
+def clip_mean_r(pred: np.ndarray, ref: np.ndarray, clip: np.ndarray, by_frames: bool = True) -> float | None:
+    """Pearson r per clip (N,) series, averaged over the clips where it is defined, weighted by frames
+    (``by_frames``) or each clip once.
 
     Per clip, not pooled: a prediction that is constant within each clip (the mean baseline posed with
     each clip's identity) must not earn a correlation from differences between clips. None when no
@@ -124,7 +125,7 @@ def clip_mean_r(pred: np.ndarray, ref: np.ndarray, clip: np.ndarray) -> float | 
         r = pearson_r(pred[sel], ref[sel])
         if np.isfinite(r):
             rs.append(r)
-            weights.append(int(sel.sum()))
+            weights.append(int(sel.sum()) if by_frames else 1)
     return float(np.average(rs, weights=weights)) if rs else None
 
 

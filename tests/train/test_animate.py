@@ -239,3 +239,30 @@ def test_cli_evaluate_and_animate(shard_dir: Path, trained_run: Path, face_asset
     assert read_shard(out).metadata["source"]["style_speaker"] == "neutral"
     r = CliRunner().invoke(main, ["evaluate", ckpt, str(shard_dir), "--assets", str(demo), "--style", "9"])
     assert r.exit_code == 6 and "style 9" in r.output
+
+
+def test_speaker_mean_from_the_reference_moves_the_rest_position(
+        shard_dir: Path, trained_run: Path, geometry: FaceGeometry, tmp_path: Path) -> None:
+    from hdtf3d.train.animate import reference_mean
+    from hdtf3d.train.checkpoints import load_checkpoint
+    from hdtf3d.train.inference import resolve_style, style_offset
+
+    audio, ref, cam = _wav(shard_dir, "spkA_002"), _pq(shard_dir, "spkB_000"), _pq(shard_dir, "spkA_000")
+    runs = {}
+    for how in ("style", "reference"):
+        out = tmp_path / f"{how}.parquet"
+        animate(audio, trained_run / "last.pt", ref, cam, out, geometry,
+                AnimateConfig(style="neutral", speaker_mean=how))
+        runs[how] = read_shard(out)
+        assert runs[how].metadata["source"]["speaker_mean"] == how
+    ckpt = load_checkpoint(trained_run / "last.pt")
+    stored_e, stored_j = style_offset(ckpt, resolve_style(ckpt, "neutral"))
+    own_e, own_j = reference_mean(read_shard(ref), ref)
+    # the same predicted motion, added to another rest position: the difference is the means' difference
+    diff_e = runs["reference"].array("expression") - runs["style"].array("expression")
+    diff_j = runs["reference"].array("pose_jaw") - runs["style"].array("pose_jaw")
+    np.testing.assert_allclose(diff_e, np.broadcast_to(own_e - stored_e, diff_e.shape), atol=1e-5)
+    np.testing.assert_allclose(diff_j, np.broadcast_to(own_j - stored_j, diff_j.shape), atol=1e-5)
+    with pytest.raises(ValueError, match="speaker_mean"):
+        animate(audio, trained_run / "last.pt", ref, cam, tmp_path / "x.parquet", geometry,
+                AnimateConfig(speaker_mean="mine"))

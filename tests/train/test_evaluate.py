@@ -77,6 +77,10 @@ def test_mouth_r_is_per_clip() -> None:
     pred = np.r_[np.arange(5.0), -np.arange(5.0)]  # clip 0: r = 1, clip 1: r = -1
     assert clip_mean_r(pred, ref, clip) == pytest.approx(0.0)
     assert clip_mean_r(pred[:5], ref[:5], clip[:5]) == pytest.approx(1.0)
+    long_clip = np.r_[np.zeros(15), np.ones(5)]  # clip 0 (15 frames): r = 1; clip 1 (5 frames): r = -1
+    pred, ref = np.r_[np.arange(15.0), -np.arange(5.0)], np.r_[np.arange(15.0), np.arange(5.0)]
+    assert clip_mean_r(pred, ref, long_clip) == pytest.approx((15 - 5) / 20)  # weighted by frames
+    assert clip_mean_r(pred, ref, long_clip, by_frames=False) == pytest.approx(0.0)  # each clip once
 
 
 def test_auto_reference_takes_one_only_where_windows_are_left(shard_dir: Path, trained_run: Path,

@@ -84,6 +84,9 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @click.option("--preset", type=click.Choice(["cpu", "paper"]), default="cpu", show_default=True,
               help="Network and batch sizes: the paper's, or a small CPU-friendly network (the network "
                    "size is ignored with --resume/--init, which keep the checkpoint's).")
+@click.option("--balance", type=click.Choice(["window", "speaker"]), default="window", show_default=True,
+              help="Data order: every window once per epoch, or the same number of windows from each "
+                   "speaker (drawn with replacement), so long clips do not outweigh short ones.")
 @click.option("--align-audio/--no-align-audio", default=None,
               help="Shift each training clip's audio windows by its measured audio-video offset "
                    "(hdtf3d.train.sync) [default: the preset's: off in both; ignored with --resume/--init].")
@@ -93,10 +96,11 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float | None,
               style_dropout: float, val_speakers: int, val_every: int, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
-              preset: str, align_audio: bool | None, assets_dir: Path | None, as_json: bool) -> None:
+              preset: str, balance: str, align_audio: bool | None, assets_dir: Path | None,
+              as_json: bool) -> None:
     from dataclasses import replace
 
-    from hdtf3d.train.config import PRESET_BATCH, PRESET_LR, TrainConfig, preset_model
+    from hdtf3d.train.config import PRESET_BATCH, PRESET_LR, DataConfig, TrainConfig, preset_model
     from hdtf3d.train.trainer import train
 
     if resume and init is not None:
@@ -109,7 +113,8 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
     config = TrainConfig(steps=steps, batch_size=batch_size, lr=PRESET_LR[preset] if lr is None else lr,
                          stage=stage, seed=seed, checkpoint_every=checkpoint_every,
-                         style_dropout=style_dropout, val_speakers=val_speakers, val_every=val_every)
+                         style_dropout=style_dropout, val_speakers=val_speakers, val_every=val_every,
+                         data=DataConfig(balance=balance))
     geometry = _geometry(assets_dir)[0] if stage == 2 or val_speakers else None
     model_config = preset_model(preset)
     if align_audio is not None:

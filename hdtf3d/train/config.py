@@ -82,6 +82,7 @@ class DataConfig:
     window: int = 12  #: frames per training window T (paper: 12)
     stride: int = 1  #: frame step between consecutive training windows of a clip
     cache_clips: int = 64  #: clips kept decoded in memory (the data order visits clips in blocks of it)
+    balance: str = "window"  #: "window": every window once per epoch; "speaker": each speaker alike
 
 
 @dataclass(frozen=True)

@@ -270,25 +270,47 @@ class ShardWindows(Dataset):
 
 @functools.lru_cache(maxsize=4)
 def epoch_order(dataset: ShardWindows, seed: int, epoch: int) -> np.ndarray:
-    """A deterministic permutation of the dataset's windows for one epoch (W,).
+    """A deterministic permutation of the dataset's windows for one epoch (about W,).
 
     Clips are shuffled, then grouped into blocks of ``cache_clips`` clips; the windows of a block are
-    shuffled among themselves, so a block is decoded once per epoch.
+    shuffled among themselves, so a block is decoded once per epoch. ``DataConfig.balance`` picks the
+    windows (:func:`_clip_windows`).
     """
     rng = np.random.default_rng([seed, epoch])
     clip_order = rng.permutation(len(dataset.clips))
     block = max(1, dataset.config.cache_clips)
+    windows = _clip_windows(dataset, rng)
     out = []
     for b in range(0, len(clip_order), block):
-        idx = np.concatenate([np.arange(dataset._offsets[c], dataset._offsets[c + 1])
-                              for c in clip_order[b:b + block]])
+        idx = np.concatenate([windows[c] for c in clip_order[b:b + block]])
         out.append(rng.permutation(idx))
     return np.concatenate(out)
 
 
+def _clip_windows(dataset: ShardWindows, rng: np.random.Generator) -> list[np.ndarray]:
+    """Per clip, the window indices one epoch visits: all of them (``balance = "window"``), or, with
+    ``"speaker"``, W / S draws per speaker (W windows, S speakers; with replacement, spread over the
+    speaker's clips by their window counts), so that every speaker weighs alike whatever its minutes."""
+    ranges = [np.arange(dataset._offsets[c], dataset._offsets[c + 1]) for c in range(len(dataset.clips))]
+    if dataset.config.balance == "window":
+        return ranges
+    if dataset.config.balance != "speaker":
+        raise ValueError(f"balance must be 'window' or 'speaker', not {dataset.config.balance!r}")
+    speakers = sorted({c.speaker for c in dataset.clips})
+    per_speaker = max(1, len(dataset) // len(speakers))
+    out: list[np.ndarray] = [np.zeros(0, np.int64)] * len(ranges)
+    for name in speakers:
+        mine = [c for c, clip in enumerate(dataset.clips) if clip.speaker == name]
+        pool = np.concatenate([ranges[c] for c in mine])
+        drawn = np.sort(rng.choice(pool, per_speaker, replace=True))
+        for c in mine:
+            out[c] = drawn[(drawn >= dataset._offsets[c]) & (drawn < dataset._offsets[c + 1])]
+    return out
+
+
 def step_indices(dataset: ShardWindows, seed: int, step: int, batch_size: int) -> np.ndarray:
     """Window indices of optimiser step ``step`` (B,): a pure function of (seed, step), so resume is exact."""
-    n = len(dataset)
+    n = len(epoch_order(dataset, seed, 0))  # the epoch length (W, or S * (W // S) when balanced by speaker)
     pos = np.arange(step * batch_size, (step + 1) * batch_size)
     epochs, rows = np.divmod(pos, n)
     orders = {int(e): epoch_order(dataset, seed, int(e)) for e in np.unique(epochs)}

@@ -50,6 +50,23 @@ def test_data_order_is_deterministic_and_covers_epoch(shard_dir: Path) -> None:
     assert np.array_equal(a, flat[35:42])
 
 
+def test_speaker_balance_gives_every_speaker_the_same_share(shard_dir: Path) -> None:
+    ds = ShardWindows(shard_dir, "train", DataConfig(window=12, stride=1, balance="speaker"))
+    assert [len(c.starts) for c in ds.clips] == [29, 25, 29]  # spkA: 2 clips, 54 windows; spkB: 1, 29
+    speaker_of_window = np.repeat([c.speaker for c in ds.clips], [len(c.starts) for c in ds.clips])
+    for epoch in (0, 1):
+        order = epoch_order(ds, 0, epoch)
+        assert len(order) == 2 * (len(ds) // 2)  # W // S draws per speaker
+        names, counts = np.unique(speaker_of_window[order], return_counts=True)
+        assert names.tolist() == ["spkA", "spkB"] and counts.tolist() == [41, 41]
+        assert set(order.tolist()) <= set(range(len(ds)))
+    assert np.array_equal(epoch_order(ds, 3, 0), epoch_order(ds, 3, 0))
+    flat = np.concatenate([epoch_order(ds, 0, 0), epoch_order(ds, 0, 1)])
+    assert np.array_equal(step_indices(ds, seed=0, step=11, batch_size=8), flat[88:96])  # across epochs
+    plain = ShardWindows(shard_dir, "train", DataConfig(window=12, stride=1))
+    assert sorted(epoch_order(plain, 0, 0).tolist()) == list(range(len(plain)))  # the default: each once
+
+
 def test_all_lip_ids_are_mediapipe_lips_outer_and_inner() -> None:
     from hdtf3d.train.geometry import all_lip_ids, inner_lip_ids
 

@@ -187,7 +187,7 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
     from pipelines.dataset_resume import with_sizes
 
     job, out_dir, track_module = pickle.loads(payload)
-    config, assets = pickle.loads(shared)
+    config, assets, precision = pickle.loads(shared)  # the parent's one precision decision
     os.environ[STOP_MARKER_ENV] = str(Path(out_dir) / STOP_MARKER_NAME)  # publish nothing once it exists
     try:
         stage_timer.enter("setup")
@@ -195,7 +195,8 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
         spec = mod.ClipSpec(video=job.video, clip_id=job.clip_id, start_s=job.start_s, end_s=job.end_s,
                             extra=job.extra)
         published: dict[str, dict[str, Any]] = {}
-        res = mod.track_clip(spec, out_dir, config, assets, on_published=published.__setitem__)
+        res = mod.track_clip(spec, out_dir, config, assets, on_published=published.__setitem__,
+                             plan=precision)  # fmt: skip
         stage_timer.enter("record")
         parts = getattr(res, "shots", None) or [res]  # one clip per shot when the interval has cuts
         entries = {p.clip_id: with_sizes(published[p.clip_id], Path(p.shard_path),
@@ -346,7 +347,9 @@ def run_dataset(
         raise HDTF3DError(None, f"unknown backend '{options.backend}' (choose: {', '.join(BACKENDS)})")
     out_dir.mkdir(parents=True, exist_ok=True)
     layout = ShardLayout.for_writing(out_dir)
-    chash = importlib.import_module(options.track_module).config_hash(config, assets)
+    track_mod = importlib.import_module(options.track_module)
+    precision = track_mod.precision_plan(config, assets)  # decided once: the hash here and every clip
+    chash = track_mod.config_hash(config, assets, precision)
     summary = Summary(total=len(plan.jobs), plan=plan, split=split.info, config_hash=chash,
                       workers=options.workers, backend=options.backend)
     with _DirLock(out_dir):
@@ -367,7 +370,7 @@ def run_dataset(
                                     gpus_per_worker=options.gpus_per_worker,
                                     preload=(options.track_module,))  # fmt: skip
             summary.start(len(todo), progress=options.progress)
-            shared = pickle.dumps((config, assets))  # once, not per clip (~5 KB with the real ones)
+            shared = pickle.dumps((config, assets, precision))  # once, not per clip (~5 KB with real ones)
             outcomes = run_tasks(tasks, task or track_task, exec_opts, shared)
             try:
                 for clip_id, outcome in outcomes:

@@ -160,12 +160,19 @@ def resolved_config(config: TrackConfig, assets: AssetSet, plan: PrecisionPlan |
     return replace(config, encoder_session=replace(config.encoder_session, precision=precision))
 
 
-def config_hash(config: TrackConfig, assets: AssetSet) -> str:
-    """sha256 over the config with the precision as resolved here (``resolved_config``), the asset
-    checksums, the schema version and the hdtf3d version (:func:`hdtf3d.shards.config_hash.config_hash_of`,
-    which ``hdtf3d migrate`` uses too, on the footer's ``config``: the resolved one)."""
+def precision_plan(config: TrackConfig, assets: AssetSet) -> PrecisionPlan | None:
+    """A run's one precision decision (None with the encoders off): ``track_clip`` makes it for its clip;
+    a dataset run's parent makes it once, hashes with it and hands it to every clip (``plan``)."""
+    return encoder_plan(config, assets) if config.encoders else None
+
+
+def config_hash(config: TrackConfig, assets: AssetSet, plan: PrecisionPlan | None = None) -> str:
+    """sha256 over the config with the precision resolved (``plan``'s, else resolved here:
+    ``resolved_config``), the asset checksums, the schema version and the hdtf3d version
+    (:func:`hdtf3d.shards.config_hash.config_hash_of`, which ``hdtf3d migrate`` uses too, on the footer's
+    ``config``: the resolved one)."""
     assets = used_assets(config, assets)
-    return _hash_resolved(resolved_config(config, assets), assets)
+    return _hash_resolved(resolved_config(config, assets, plan), assets)
 
 
 def _hash_resolved(resolved: TrackConfig, assets: AssetSet) -> str:
@@ -182,6 +189,7 @@ def track_clip(
     progress: ProgressFn | None = None,
     on_stage: Callable[[str], None] | None = None,
     on_published: PublishedHook | None = None,
+    plan: PrecisionPlan | None = None,
 ) -> TrackResult:
     """Track one clip and write ``frames/<clip_id>.parquet`` (+ ``audio/<clip_id>.wav``) atomically into the
     dataset folder ``out_dir`` (paths from :class:`hdtf3d.shards.layout.ShardLayout`). An interval with
@@ -195,7 +203,8 @@ def track_clip(
     The manifest is not touched: ``on_published(clip_id, entry)`` gets each published clip's checked
     manifest entry right after its files are moved into place, in the same block a SIGINT/SIGTERM cannot
     cut short (:func:`hdtf3d.shards.publish.publish_clip`), and the caller (CLI or dataset worker)
-    records it: the one manifest/card write per published clip.
+    records it: the one manifest/card write per published clip. ``plan``: the encoders' precision as the
+    caller decided it (:func:`precision_plan`; the dataset run's parent), else decided here.
     """
     t0 = time.perf_counter()
     if not config.encoders and not config.expression_fit.enabled:
@@ -209,7 +218,7 @@ def track_clip(
     info = probe_video(video)
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
     # the precision is decided once here: the hash, the footer's config and the encoder sessions use it
-    plan = encoder_plan(config, assets) if config.encoders else None
+    plan = (plan or precision_plan(config, assets)) if config.encoders else None
     resolved = resolved_config(config, assets, plan)
     chash = _hash_resolved(resolved, assets)
     enter("load")

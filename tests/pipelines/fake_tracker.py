@@ -43,7 +43,11 @@ class TrackResult:
     truncated: str | None = None
 
 
-def config_hash(config: dict[str, Any], assets: Any) -> str:
+def precision_plan(config: dict[str, Any], assets: Any) -> None:
+    return None  # no encoders
+
+
+def config_hash(config: dict[str, Any], assets: Any, plan: None = None) -> str:
     return hashlib.sha256(repr(sorted(config.items())).encode()).hexdigest()[:16]
 
 
@@ -86,7 +90,8 @@ def _wav(n: int) -> bytes:
 
 
 def track_clip(spec: ClipSpec, out_dir: Path, config: dict[str, Any], assets: Any,
-               on_published: Callable[[str, dict[str, Any]], None] | None = None) -> TrackResult:
+               on_published: Callable[[str, dict[str, Any]], None] | None = None,
+               plan: None = None) -> TrackResult:
     words = Path(spec.video).read_text().split()
     if not words:
         raise MediaError(spec.video, "empty file")

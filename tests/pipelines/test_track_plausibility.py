@@ -1,5 +1,5 @@
-"""End to end: `hdtf3d track` never publishes an animal face as a confident human face, and a real
-photo of a person stays tracked (issue 23).
+"""End to end: `hdtf3d track` never publishes an animal face as a confident human face, a real photo of a
+person stays tracked, and doubtful or rejected faces carry their reason into the shard (issue 23).
 
 The animal photos are not committed (their licences do not allow it): put them in the folder named by
 ``HDTF3D_ANIMAL_MEDIA`` or ``../shared/media/animals/`` (``scripts/animal_faces.py`` copies the ones
@@ -18,11 +18,16 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from hdtf3d.assets.registry import resolve_assets
 from hdtf3d.cli import main
-from hdtf3d.perception.plausibility import REASONS
+from hdtf3d.errors import NoFaceError
+from hdtf3d.perception import PerceptionConfig, PlausibilityConfig
+from hdtf3d.perception.plausibility import REASON_DOUBTFUL, REASON_PRESENCE, REASONS
+from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.shards.validate import validate_dir
-from tests.conftest import SHARED_MEDIA, shared_media
+from pipelines.track import ClipSpec, TrackConfig, TrackResult, track_clip, used_assets
+from tests.conftest import DEMO_CLIP, SHARED_MEDIA, shared_media
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
@@ -73,7 +78,8 @@ def test_animal_photo_is_never_a_confident_human_face(image: Path, tmp_path: Pat
 
 def _pan_video(image: Path, path: Path, frames: int = 12) -> None:
     """A short 25 fps video from one photo: a slow zoom and pan (each frame a similarity warp)."""
-    rgb = cv2.cvtColor(cv2.imread(str(image)), cv2.COLOR_BGR2RGB)
+    with av.open(str(image)) as src:
+        rgb = next(src.decode(video=0)).to_ndarray(format="rgb24")
     h, w = rgb.shape[:2]
     size = (w // 2 * 2, h // 2 * 2)
     with av.open(str(path), "w") as container:
@@ -84,7 +90,8 @@ def _pan_video(image: Path, path: Path, frames: int = 12) -> None:
             m = cv2.getRotationMatrix2D((w / 2, h / 2), 1.5 * np.sin(k / 3), 1.0 + 0.01 * k)
             m[0, 2] += 2.0 * k
             frame = cv2.warpAffine(rgb, m, (w, h), borderMode=cv2.BORDER_REFLECT)[: size[1], : size[0]]
-            container.mux(stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), "rgb24")))
+            pixels = np.ascontiguousarray(frame, dtype=np.uint8)
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(pixels, "rgb24")))
         container.mux(stream.encode())
 
 
@@ -106,3 +113,30 @@ def test_photo_of_a_person_stays_tracked(tmp_path: Path) -> None:
     assert list(shard.array("implausible_reason")) == [""]
     assert float(shard.array("presence_logit")[0]) > 16.0
     assert shard.metadata["stats"]["plausibility"] == {"rejected": {}, "low_confidence": {}}
+
+
+def _track_demo(out: Path, plausibility: PlausibilityConfig) -> TrackResult:
+    """The committed demo clip's first second (25 frames), landmarks only, under ``plausibility``."""
+    config = TrackConfig(encoders=False, perception=PerceptionConfig(plausibility=plausibility))
+    ShardLayout.for_writing(out)
+    spec = ClipSpec(DEMO_CLIP.stem, DEMO_CLIP, 0.0, 1.0)
+    return track_clip(spec, out, config, used_assets(config, resolve_assets(None)))
+
+
+def test_doubtful_and_rejected_faces_end_to_end(tmp_path: Path) -> None:
+    """Known answers on the committed real clip (its face's logit is about 20-25): a confidence bar above
+    it keeps every face but flags every row with the reason, counted in the footer; a rejection bar above
+    it loses every face and the error says why; the defaults leave it confident."""
+    plain = read_shard(_track_demo(tmp_path / "plain", PlausibilityConfig()).shard_path)
+    assert plain.array("face_found").all() and not plain.array("low_confidence").any()
+    assert (plain.array("presence_logit") > PlausibilityConfig().confident_presence_logit).all()
+    assert plain.metadata["stats"]["plausibility"] == {"rejected": {}, "low_confidence": {}}
+    wary_config = PlausibilityConfig(confident_presence_logit=1e3)
+    wary = read_shard(_track_demo(tmp_path / "wary", wary_config).shard_path)
+    n = wary.num_frames
+    assert n == 25 and wary.array("face_found").all() and wary.array("low_confidence").all()
+    assert list(wary.array("implausible_reason")) == [REASON_DOUBTFUL] * n
+    assert wary.metadata["stats"]["plausibility"] == {"rejected": {}, "low_confidence": {REASON_DOUBTFUL: n}}
+    np.testing.assert_array_equal(wary.array("landmarks_px"), plain.array("landmarks_px"))
+    with pytest.raises(NoFaceError, match=f"25 frame\\(s\\) rejected .*{REASON_PRESENCE}: 25"):
+        _track_demo(tmp_path / "strict", PlausibilityConfig(min_presence_logit=1e3))

@@ -119,17 +119,25 @@ def geometry_descriptor(landmarks_px: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def step_scores(desc: np.ndarray, pose: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
     """(score, step in cm) at every position of ``desc`` (M, D) with ``pose`` (M, 2) (module doc), each
-    (M,) float64; 0 where either side has fewer than ``window`` rows."""
+    (M,) float64; 0 where either side has fewer than ``window`` rows. All positions at once: (M', 2w, ...)
+    sliding windows and a batched solve of the normal equations."""
     m = len(desc)
     score, dist = np.zeros(m), np.zeros(m)
-    side = (np.arange(2 * window) >= window).astype(np.float64)
-    for t in range(window, m - window + 1):
-        d, p = desc[t - window:t + window], pose[t - window:t + window]
-        x = np.column_stack([np.ones(2 * window), p - p.mean(axis=0), side])
-        b = np.linalg.lstsq(x, d, rcond=None)[0]
-        spread = float(np.median(np.abs(d - x @ b)))
-        dist[t] = float(np.sqrt(np.mean(b[-1] ** 2)))
-        score[t] = dist[t] / max(spread, 1e-9)
+    if m < 2 * window:
+        return score, dist
+    w2 = 2 * window
+    d = np.lib.stride_tricks.sliding_window_view(np.asarray(desc, np.float64), w2, axis=0)  # (M', D, 2w)
+    d = np.moveaxis(d, 2, 1)  # (M', 2w, D): rows t - window .. t + window - 1
+    p = np.moveaxis(np.lib.stride_tricks.sliding_window_view(np.asarray(pose, np.float64), w2, axis=0), 2, 1)
+    side = np.broadcast_to((np.arange(w2) >= window).astype(np.float64), p.shape[:2])
+    x = np.concatenate([np.ones(p.shape[:2] + (1,)), p - p.mean(axis=1, keepdims=True), side[..., None]],
+                       axis=2)  # (M', 2w, 4)  # fmt: skip
+    xtx = np.einsum("tki,tkj->tij", x, x) + 1e-12 * np.eye(x.shape[2])
+    b = np.linalg.solve(xtx, np.einsum("tki,tkd->tid", x, d))  # (M', 4, D)
+    spread = np.median(np.abs(d - np.einsum("tki,tid->tkd", x, b)).reshape(len(d), -1), axis=1)
+    step = np.sqrt(np.mean(b[:, -1] ** 2, axis=1))
+    dist[window : m - window + 1] = step
+    score[window : m - window + 1] = step / np.maximum(spread, 1e-9)
     return score, dist
 
 

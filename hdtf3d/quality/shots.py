@@ -35,7 +35,7 @@ class ShotConfig:
     ratio: float = 4.0  #: a cut's change over the median change around it
     window: int = 12  #: transitions on each side for that median
     suppress: int = 2  #: a cut is the largest change within ± this many transitions
-    face_jump: float = 0.5  #: face box centre/size jump, in face widths, that marks a cut...
+    face_jump: float = 0.3  #: face box centre/size jump, in face widths, that marks a cut...
     min_change_face: float = 0.05  #: ...when the image changes at least this much as well
     min_shot_frames: int = 1  #: shots shorter than this are merged into the previous one
 

@@ -54,6 +54,39 @@ def _fp16_model_bytes(path: Path) -> bytes:
     return bytes(model.SerializeToString())
 
 
+def _cached_session(ort: Any, path: Path, options: Any, providers: list[str]) -> Any:
+    """A session of ``path`` through onnxruntime's optimised-model cache (:mod:`hdtf3d.encoders.ort_cache`):
+    the cached optimised graph loaded with optimisation off, else optimised now and saved for next time
+    (the same outputs bit for bit); without a usable cache folder, a plain session."""
+    from hdtf3d.assets.registry import cache_root
+    from hdtf3d.encoders import ort_cache
+    from hdtf3d.encoders.int8 import file_sha256
+
+    folder = ort_cache.private_dir(cache_root())
+    if folder is None:
+        return ort.InferenceSession(str(path), sess_options=options(), providers=providers)
+    key = ort_cache.cache_key(file_sha256(path), ort.__version__, "as stored", providers)
+    final = folder / f"{key}.onnx"
+    if ort_cache.usable_file(final):
+        opts = options()
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        try:
+            return ort.InferenceSession(str(final), sess_options=opts, providers=providers)
+        except Exception:  # noqa: BLE001 - a damaged cached file: removed, remade below
+            final.unlink(missing_ok=True)
+    temp = ort_cache.temp_path(folder, key)
+    opts = options()
+    opts.optimized_model_filepath = str(temp)
+    opts.log_severity_level = 3  # not its warning that the saved graph is for this machine (the key says so)
+    try:
+        session = ort.InferenceSession(str(path), sess_options=opts, providers=providers)
+    except BaseException:
+        temp.unlink(missing_ok=True)
+        raise
+    ort_cache.publish(temp, final)
+    return session
+
+
 def open_onnxruntime(
     path: Path, providers: list[str], threads: int, required: set[str], fp16: bool = False
 ) -> EncoderSession:
@@ -64,13 +97,20 @@ def open_onnxruntime(
         raise AssetError(path, "encoder ONNX file is missing; fix: hdtf3d assets check")
     if fp16 and "CUDAExecutionProvider" not in ort.get_available_providers():
         raise MissingDependencyError(None, f"--precision fp16 needs onnxruntime's CUDA provider: {CUDA_PIP}")
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+
+    def options() -> Any:
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        return opts
+
     try:
-        source: str | bytes = _fp16_model_bytes(path) if fp16 else str(path)
-        session = ort.InferenceSession(source, sess_options=options, providers=providers)
+        if fp16:
+            model = _fp16_model_bytes(path)
+            session = ort.InferenceSession(model, sess_options=options(), providers=providers)
+        else:
+            session = _cached_session(ort, Path(path), options, providers)
     except Exception as exc:  # noqa: BLE001 - onnxruntime raises several unrelated types
         raise AssetError(path, f"not a loadable ONNX encoder ({type(exc).__name__}: {exc})") from exc
     outputs = [o.name for o in session.get_outputs()]

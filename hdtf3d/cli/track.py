@@ -280,6 +280,7 @@ def track_command(
     with Progress(total, spec.clip_id, enabled=not (no_progress or as_json)) as bar:
         result = track_clip(spec, out_dir, config, assets, progress=bar.update, on_stage=bar.stage,
                             on_published=record)  # fmt: skip
+    _drop_replaced(out_dir, spec.clip_id, {r.clip_id for r in result.shots or [result]})
     for warning in result.warnings:  # partial input: said on stderr, recorded in the metadata
         click.secho(warning, err=True, fg="yellow")
     if as_json:
@@ -291,6 +292,26 @@ def track_command(
         if assets.any_demo:
             closing = demo_closing_line(config.encoders, config.expression_fit.enabled)
             click.secho(closing, fg="yellow", bold=True)
+
+
+def _drop_replaced(out_dir: Path, source: str, published: set[str]) -> None:
+    """Clips an earlier ``track`` of the same interval published and this one did not (another shot split,
+    e.g. ``<clip>`` before a cut was found): their files and manifest entries go, the card is rewritten."""
+    from hdtf3d.shards.card import write_card
+    from hdtf3d.shards.layout import ShardLayout
+    from hdtf3d.shards.manifest import load_manifest, update_manifest
+    from pipelines.dataset_shots import source_of
+
+    clips = load_manifest(out_dir, missing_ok=True)["clips"]
+    stale = sorted(c for c, e in clips.items() if source_of(c, e) == source and c not in published)
+    if not stale:
+        return
+    layout = ShardLayout.for_writing(out_dir, create=False)
+    for clip_id in stale:
+        layout.shard(clip_id).unlink(missing_ok=True)
+        layout.wav(clip_id).unlink(missing_ok=True)
+    update_manifest(out_dir, dict.fromkeys(stale))
+    write_card(out_dir)
 
 
 COMMANDS: list[click.Command] = [track_command]

@@ -150,12 +150,15 @@ def test_residual_next_to_the_cut_is_that_of_its_shot(tracked: dict[str, TrackRe
 
 def test_track_command_publishes_and_validates_every_shot(videos: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "out"
+    earlier = ["track", str(videos["alone"]), "--clip-id", "two", "-o", str(out), "--no-progress"]
+    assert CliRunner().invoke(main, earlier).exit_code == 0  # a clip 'two' of an earlier, other split
     run = CliRunner().invoke(main, ["track", str(videos["two"]), "-o", str(out), "--no-progress", "--json"])
     assert run.exit_code == 0, run.output
     result = json.loads(run.stdout)
     assert [s["clip_id"] for s in result["shots"]] == ["two_s0", "two_s1"]
     manifest = json.loads((out / "_manifest.json").read_text())["clips"]
-    assert sorted(manifest) == ["two_s0", "two_s1"]
+    assert sorted(manifest) == ["two_s0", "two_s1"]  # the earlier 'two' replaced
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["two_s0.parquet", "two_s1.parquet"]
     for k, cid in enumerate(("two_s0", "two_s1")):
         assert manifest[cid]["shot"] == {"of": "two", "index": k, "clips": ["two_s0", "two_s1"]}
         assert manifest[cid]["speaker"] == "two"  # one source, one speaker: never split across train/test

@@ -44,7 +44,13 @@ from hdtf3d.shards.schema import load_schema
 from hdtf3d.stage_timer import StageTimer, enter
 from pipelines.dataset_plan import ClipSpec
 from pipelines.shard_out import write_clip_shard
-from pipelines.track_footer import act_on_av_offset, footer_metadata, input_problems, measure_av_offset
+from pipelines.track_footer import (
+    AvOffsetSkipped,
+    act_on_av_offset,
+    footer_metadata,
+    input_problems,
+    measure_av_offset,
+)
 from pipelines.track_frames import (
     FrameLoopConfig,
     LoadedModels,
@@ -239,8 +245,9 @@ def track_clip(
     problems = input_problems(truncated, decode_stats, audio, audio_fit)
     run = _Run(spec, video, info, frames, audio, audio_fit, assets, resolved, chash, models, timer, segments,
                shots, problems, layout)  # fmt: skip
-    fitted = [_fit_shot(run, shot, config) for shot in shots]  # all fitted before any is published
+    fitted, skipped = _fit_shots(run, shots, config)  # all fitted before any is published
     results = [_publish_shot(run, out_dir, part, on_published) for part in fitted]
+    results = [replace(r, warnings=r.warnings + skipped) for r in results]
     wall = time.perf_counter() - t0
     results = [replace(r, wall_s=wall, fps=clip.num_frames / wall if wall > 0 else float("nan"),
                        stage_seconds=dict(timer.seconds)) for r in results]  # fmt: skip
@@ -275,6 +282,24 @@ class _FittedShot:
     fitted: FittedClip
     audio: Audio | None
     metadata: dict[str, Any]
+
+
+def _fit_shots(run: _Run, shots: list[Shot], config: TrackConfig) -> tuple[list[_FittedShot], list[str]]:
+    """Every shot fitted (:func:`_fit_shot`), less those ``--av-offset-action skip`` leaves out (one
+    warning line each; when that is every shot, its AvOffsetSkipped is raised: nothing is published);
+    each footer's ``stats.shots.clips`` then lists the clips that are published."""
+    fitted, skipped, errors = [], [], []
+    for shot in shots:
+        try:
+            fitted.append(_fit_shot(run, shot, config))
+        except AvOffsetSkipped as err:
+            errors.append(err)
+            skipped.append(f"{run.video}: warning: shot {shot.clip_id} {err.reason}")
+    if not fitted:
+        raise errors[0]
+    for part in fitted:
+        part.metadata["stats"]["shots"]["clips"] = [p.shot.clip_id for p in fitted]
+    return fitted, skipped
 
 
 def _fit_shot(run: _Run, shot: Shot, config: TrackConfig) -> _FittedShot:

@@ -93,16 +93,21 @@ def measure_av_offset(clip: ClipMeasurements, audio: Audio | None, fps: float,
                               clip.timestamp_s, fps, config)
 
 
+class AvOffsetSkipped(MediaError):
+    """A clip (or one shot of it) left unpublished by ``--av-offset-action skip`` (exit 3 when nothing of
+    the interval is published)."""
+
+
 def act_on_av_offset(video: Path, offset: AvOffset, audio: Audio | None, config: AvOffsetConfig
                      ) -> tuple[Audio | None, dict[str, Any]]:
-    """Flag, skip (MediaError, exit 3: nothing published) or align the audio on the measured offset
+    """Flag, skip (:class:`AvOffsetSkipped`: not published) or align the audio on the measured offset
     (``--max-av-offset``, ``--av-offset-action``, ``--av-align``); returns the audio to store and the footer's
     ``stats.av_offset`` (the measurement, then what was done with it)."""
     decision = decide(offset, config)
     if decision.skip:
-        raise MediaError(video, f"audio-video offset {offset.offset_frames:+.2f} frames (confidence "
-                         f"{offset.confidence:.2f}) is beyond --max-av-offset {config.max_offset_frames:g}: "
-                         "not published (--av-offset-action skip)")
+        raise AvOffsetSkipped(video, f"audio-video offset {offset.offset_frames:+.2f} frames (confidence "
+                              f"{offset.confidence:.2f}) is beyond --max-av-offset "
+                              f"{config.max_offset_frames:g}: not published (--av-offset-action skip)")
     if decision.shift_s is not None and audio is not None:
         audio = replace(audio, samples=shift_audio(audio.samples, audio.sample_rate, decision.shift_s))
     return audio, {**offset.to_json(), **decision.to_json()}

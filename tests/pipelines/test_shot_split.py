@@ -174,3 +174,23 @@ def test_track_command_publishes_and_validates_every_shot(videos: dict[str, Path
     assert [(c["clip_id"], c["shot"]["index"], c["shot"]["cut"]) for c in clips] == [
         ("two_s0", 0, None), ("two_s1", 1, "image")]
     assert "1 of 2 from frame" in (tmp_path / "report" / "index.html").read_text()
+
+
+def test_skip_beyond_max_av_offset_leaves_out_that_shot_only(tmp_path: Path) -> None:
+    """--av-offset-action skip on a split interval: the shot whose audio is 8 frames late is not
+    published, the other one is, and its footer lists only itself."""
+    from hdtf3d.quality.av_offset import AvOffsetConfig
+
+    first, second = shared_media("corpus/mimictalk_german_20s.mp4"), \
+        shared_media("corpus/sadtalker_wda_bobmenendez_000.mp4")  # fmt: skip
+    a, b = _part(first, 0, CUT), _part(second, 0, CUT)
+    late = np.concatenate([np.zeros(8 * RATE // FPS, np.float32), b[1]])[: len(b[1])]
+    video = encode_av(tmp_path / "late.mkv", a[0] + b[0], np.concatenate([a[1], late]))
+    config = replace(CONFIG, av_offset=AvOffsetConfig(max_offset_frames=3.0, beyond_max="skip"))
+    res = _track(video, tmp_path / "out", config)
+    assert res.clip_id == "late_s0" and res.shots == []
+    assert any("late_s1" in w and "not published" in w for w in res.warnings)
+    stats = read_shard(res.shard_path).metadata["stats"]
+    assert stats["shots"]["clips"] == ["late_s0"] and stats["shots"]["segments"] == 2
+    assert abs(stats["av_offset"]["offset_frames"]) <= 3.0
+    assert sorted(p.name for p in (tmp_path / "out" / "frames").iterdir()) == ["late_s0.parquet"]

@@ -8,12 +8,15 @@
 #        VAL_SPEAKERS = K training speakers held out (train --val-speakers, best.pt by their raw mouth r) and
 #        the advance + smoothing + shrinkage of final.pt fitted on them (hdtf3d calibrate; default 3, 0: none),
 #        PICK = which checkpoint of each stage is kept: last.pt (default) or best.pt,
+#        REFIT = 1 (default): after calibrating, train the same recipe again on every training speaker (none
+#        held out) and give that model the calibration (hdtf3d calibrate --from): final.pt; 0: final.pt is
+#        the calibrated held-out run (OUT/calibrated.pt either way),
 #        DATASET_ARGS = more options of both hdtf3d dataset runs, e.g. "--av-align")
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
 STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-auto}
-VAL_SPEAKERS=${VAL_SPEAKERS:-3}
+VAL_SPEAKERS=${VAL_SPEAKERS:-3}; REFIT=${REFIT:-1}
 pick=${PICK:-last.pt}; val=()
 if [[ "$VAL_SPEAKERS" != 0 ]]; then val=(--val-speakers "$VAL_SPEAKERS" --val-every 250); fi
 mkdir -p "$OUT"
@@ -44,8 +47,17 @@ run stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$
   --threads "$THREADS" --seed "$SEED" "${val[@]}" --json
 cp "$OUT/s2/$pick" "$OUT/final.pt"
 if [[ "$VAL_SPEAKERS" != 0 ]]; then
-  run calibrate "$BIN/hdtf3d" calibrate "$OUT/final.pt" "$OUT/shards" --out "$OUT/final.pt" --json \
+  run calibrate "$BIN/hdtf3d" calibrate "$OUT/final.pt" "$OUT/shards" --out "$OUT/calibrated.pt" --json \
     > "$OUT/calibration.json"
+  cp "$OUT/calibrated.pt" "$OUT/final.pt"
+  if [[ "$REFIT" != 0 ]]; then  # the same recipe on every training speaker, with the held-out run's calibration
+    run refit1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all1" --steps "$STEPS1" --threads "$THREADS" \
+      --seed "$SEED" --json
+    run refit2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all2" --stage 2 --init "$OUT/all1/last.pt" \
+      --steps "$STEPS2" --threads "$THREADS" --seed "$SEED" --json
+    run copy_calibration "$BIN/hdtf3d" calibrate "$OUT/all2/last.pt" --from "$OUT/calibrated.pt" \
+      --out "$OUT/final.pt" --json > "$OUT/refit.json"
+  fi
 fi
 echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --reference-seconds 0 --json > $OUT/eval_test.json" \
   >> "$OUT/commands.txt"

@@ -288,23 +288,38 @@ def emotion_template_cmd(shards: Path, labels: Path, out_path: Path, source: str
     "(train --val-speakers K; never the test split) and write the checkpoint with it to --out. Three "
     "corrections of the predicted deviation from the style's mean, on the model's 25 fps grid: an "
     "advance (frame t takes the network's frame t + k, -3..3, picked by the held-out speakers' "
-    "mouth-opening r at lag 0: a network that lags the audio is put back in sync), a Gaussian "
-    "smoothing over time (sigma in frames, picked by that r) "
+    "mouth-opening r at lag 0, per clip, each clip once: a network that lags the audio is put back in "
+    "sync), a Gaussian smoothing over time (sigma in frames, picked by that r) "
     "and a shrink factor (0 = the mean held still, 1 = unchanged; picked by the smallest LDE_mm/still + "
     "LVE_mm/still). evaluate and animate apply what the checkpoint stores; a checkpoint without it is "
     "used unchanged. --json prints the whole grid.\n\n"
-    "Example: hdtf3d calibrate runs/s2/last.pt shards --out runs/final.pt\n\n" + _EXIT))
+    "Example: hdtf3d calibrate runs/s2/last.pt shards --out runs/final.pt\n\n"
+    "--from CALIBRATED.pt (no SHARDS): copy the post-processing of a run of the same recipe that was "
+    "calibrated with speakers held out, onto a model refitted on all of them (make proof does this).\n\n"
+    + _EXIT))
 @click.argument("checkpoint", type=_FILE)
-@click.argument("shards", type=_DIR)
+@click.argument("shards", type=_DIR, required=False)
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Where the calibrated checkpoint is written (may be CHECKPOINT itself).")
+@click.option("--from", "source", type=_FILE, default=None,
+              help="Copy the post-processing of this calibrated checkpoint instead of fitting it.")
 @assets_option
 @click.option("--json", "as_json", is_flag=True, help="Print the chosen values and the grid as JSON.")
 @one_line_errors
-def calibrate_cmd(checkpoint: Path, shards: Path, out_path: Path, assets_dir: Path | None,
-                  as_json: bool) -> None:
-    from hdtf3d.train.calibrate import calibrate
+def calibrate_cmd(checkpoint: Path, shards: Path | None, out_path: Path, source: Path | None,
+                  assets_dir: Path | None, as_json: bool) -> None:
+    from hdtf3d.train.calibrate import calibrate, copy_postprocess
 
+    if (shards is None) == (source is None):
+        raise click.UsageError("give SHARDS (fit on the held-out speakers) or --from CALIBRATED.pt, not both")
+    if source is not None:
+        copied = copy_postprocess(checkpoint, source, out_path)
+        if as_json:
+            emit_json(copied)
+        else:
+            click.echo(f"wrote {out_path}: post-processing {copied['postprocess']} from {source}")
+        return
+    assert shards is not None
     result = calibrate(checkpoint, shards, _geometry(assets_dir)[0], out_path)
     if as_json:
         emit_json(result)

@@ -150,3 +150,28 @@ def calibrate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, out: Pa
     torch.save(state, buf)
     atomic_write_bytes(out, buf.getvalue())
     return {"out": str(out), STATE_KEY: post.to_dict(), **record}
+
+
+def copy_postprocess(checkpoint: Path, source: Path, out: Path) -> dict[str, Any]:
+    """Write ``checkpoint`` to ``out`` with the post-processing ``source`` was calibrated with.
+
+    For a model refitted on every training speaker after calibrating an identical recipe with some of
+    them held out (``make proof``): its own training speakers can no longer stand in for unseen ones, so
+    it takes the held-out run's advance, smoothing and shrink. The record says where they came from."""
+    ckpt, src = load_checkpoint(checkpoint), load_checkpoint(source)
+    if STATE_KEY not in src.state:
+        raise ShardError(source, "has no post-processing to copy: calibrate it first (hdtf3d calibrate)")
+    mine, theirs = ckpt.model.config, src.model.config
+    for field in ("target", "fps", "mel_norm", "window"):
+        if getattr(mine, field) != getattr(theirs, field):
+            raise ShardError(source, f"was trained with {field} {getattr(theirs, field)!r}, the checkpoint "
+                                     f"with {getattr(mine, field)!r}: its post-processing does not apply")
+    fit = dict(src.state.get("postprocess_fit") or {})
+    fit["copied_from"] = {"checkpoint": str(source), "step": int(src.state.get("step", 0)),
+                          "speakers": list(src.speakers)}
+    state = {**ckpt.state, STATE_KEY: dict(src.state[STATE_KEY]), "postprocess_fit": fit}
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(out, buf.getvalue())
+    return {"out": str(out), STATE_KEY: dict(src.state[STATE_KEY]), **fit}
+

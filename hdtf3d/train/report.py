@@ -93,7 +93,7 @@ def main(argv: list[str]) -> int:
     runs = {a.split("=", 1)[0]: json.loads(Path(a.split("=", 1)[1]).read_text()) for a in argv[1:]}
     doc: dict[str, Any] = {"runs": runs, "checks": {k: checks(v) for k, v in runs.items()}}
     for key, name in (("timings_s", "timings.json"), ("commands", "commands.txt"),
-                      ("calibration", "calibration.json")):
+                      ("calibration", "calibration.json"), ("refit", "refit.json")):
         path = out / name
         if not path.exists():
             doc[key] = None
@@ -104,7 +104,9 @@ def main(argv: list[str]) -> int:
     cal = doc["calibration"]
     if cal:
         ch = cal["chosen"]
-        lines += [f"final.pt calibrated on held-out training speakers {', '.join(cal['val_speakers'])} "
+        model = ("final.pt: the same recipe refitted on every training speaker, with the calibration of the "
+                 "run that held out" if doc["refit"] else "final.pt calibrated on held-out training speakers")
+        lines += [f"{model} {', '.join(cal['val_speakers'])} "
                   f"({cal['windows']} windows): advance {ch['advance_frames']} frames, smoothing sigma "
                   f"{ch['smooth_frames']:g} frames, shrink {ch['shrink']:g}", ""]
     for name, result in runs.items():

@@ -140,3 +140,36 @@ def test_calibration_recovers_a_known_lag_on_synthetic_held_out_clips(
         assert record["chosen"]["LDE_mm"] < 1e-3 and record["chosen"]["mouth_open_r"] > 0.999
     else:
         assert post.shrink < 1
+
+
+def test_calibrate_from_copies_the_held_out_runs_postprocess_onto_a_refit(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from hdtf3d.cli import main
+    from hdtf3d.train.checkpoints import load_checkpoint, save_checkpoint
+    from hdtf3d.train.config import TrainConfig
+    from hdtf3d.train.offsets import Offsets
+
+    ck = _ckpt(None)
+    stats = Offsets(ck.state["style_offsets"].numpy(), np.zeros(53, np.float32), 10)
+    refit, held_out = tmp_path / "refit.pt", tmp_path / "held_out.pt"
+    for path in (refit, held_out):
+        save_checkpoint(path, ck.model, torch.optim.Adam(ck.model.parameters()), 3, TrainConfig(), ["a"],
+                        stats)
+    runner = CliRunner()
+    copy = ["calibrate", str(refit), "--from", str(held_out), "--out", str(tmp_path / "f.pt")]
+    out = runner.invoke(main, copy)
+    assert out.exit_code != 0 and "calibrate it first" in out.output  # nothing to copy yet
+    state = torch.load(held_out, weights_only=True)
+    state[STATE_KEY] = PostProcess(1.0, 0.25, 1).to_dict()
+    state["postprocess_fit"] = {"val_speakers": ["v"]}
+    torch.save(state, held_out)
+    out = runner.invoke(main, copy)
+    assert out.exit_code == 0, out.output
+    final = load_checkpoint(tmp_path / "f.pt")
+    assert PostProcess.from_state(final.state) == PostProcess(1.0, 0.25, 1)
+    assert final.state["postprocess_fit"]["copied_from"]["checkpoint"] == str(held_out)
+    assert final.state["postprocess_fit"]["val_speakers"] == ["v"]
+    both = runner.invoke(main, ["calibrate", str(refit), str(tmp_path), "--from", str(held_out), "--out",
+                                str(tmp_path / "g.pt")])
+    assert both.exit_code == 2 and not (tmp_path / "g.pt").exists()  # SHARDS or --from, not both

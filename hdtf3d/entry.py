@@ -17,4 +17,7 @@ def run() -> None:
         code = interrupts.exit_code(err)
         sys.stderr.write(f"hdtf3d: {'terminated (SIGTERM)' if code == 143 else 'interrupted'}\n")
         sys.exit(code)
-    main(prog_name="hdtf3d")
+    try:
+        main(prog_name="hdtf3d")
+    finally:  # the command is over (its files in place, its exit code set): a signal during Python's
+        interrupts.ignore()  # shutdown must not kill the process by the default action (exit -2/-15)

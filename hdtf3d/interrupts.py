@@ -19,6 +19,7 @@ Python's handlers back after such an import; :func:`kept` around a call that rep
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import threading
 from collections.abc import Iterator
@@ -150,3 +151,51 @@ def exit_code(err: BaseException | None = None) -> int:
     if _state.received is not None:
         return Interrupted(_state.received).exit_code
     return EXIT_INTERRUPTED
+
+
+@contextlib.contextmanager
+def on_signal(callback: Any, undo: Any = None) -> Iterator[None]:
+    """Inside the block, ``callback()`` runs in a thread the moment a SIGINT/SIGTERM arrives, once, even
+    while the main thread is blocked in a C call (``ray.wait``), where Python's own handler runs only
+    when that call returns: the signal's wakeup fd (``signal.set_wakeup_fd``) wakes the thread; ``undo()``
+    runs when the block ends if ``callback`` ran. Used to write the ``dataset`` run's stop marker at once
+    (its clip processes check it before publishing) and remove it when the run is over. Outside the main
+    thread, or if the wakeup fd cannot be set, the block runs without it."""
+    if not _main_thread():
+        yield
+        return
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+    try:
+        previous = signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    except ValueError:
+        os.close(read_fd)
+        os.close(write_fd)
+        yield
+        return
+    done, called = threading.Event(), threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            data = os.read(read_fd, 64)
+            if not data or done.is_set():
+                return
+            if any(b in (signal.SIGINT, signal.SIGTERM) for b in data):
+                called.set()
+                with contextlib.suppress(Exception):
+                    callback()
+                return
+
+    watcher = threading.Thread(target=watch, name="hdtf3d-signal-watch", daemon=True)
+    watcher.start()
+    try:
+        yield
+    finally:
+        done.set()
+        signal.set_wakeup_fd(previous)
+        os.write(write_fd, b"\0")  # wakes the thread if it still waits
+        watcher.join(timeout=5)
+        os.close(write_fd)
+        os.close(read_fd)
+        if called.is_set() and undo is not None:
+            undo()

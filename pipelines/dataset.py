@@ -219,11 +219,9 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
 def _write_stop_marker(out_dir: Path) -> None:
     """The stop marker every clip process of this run checks right before publishing (never through a
     link; the next run's clean-up removes it with the other temp names)."""
-    from hdtf3d.safe_paths import open_nofollow
-    from hdtf3d.shards.layout import STOP_MARKER_NAME
+    from hdtf3d.shards.publish import stop_marker_hooks
 
-    with contextlib.suppress(HDTF3DError, OSError):
-        os.close(open_nofollow(out_dir / STOP_MARKER_NAME, os.O_WRONLY | os.O_CREAT))
+    stop_marker_hooks(out_dir)[0]()
 
 
 def _stop_run(outcomes: Any, layout: Any) -> None:
@@ -334,6 +332,7 @@ def run_dataset(
     """
     from hdtf3d.shards.card import write_card
     from hdtf3d.shards.layout import ShardLayout
+    from hdtf3d.shards.publish import stop_marker_hooks
     from pipelines.dataset_exec import ExecOptions, Task, run_tasks
     from pipelines.dataset_journal import Journal, consolidate
     from pipelines.dataset_resume import remove_temp_leftovers
@@ -352,7 +351,7 @@ def run_dataset(
     chash = track_mod.config_hash(config, assets, precision)
     summary = Summary(total=len(plan.jobs), plan=plan, split=split.info, config_hash=chash,
                       workers=options.workers, backend=options.backend)
-    with _DirLock(out_dir):
+    with _DirLock(out_dir), interrupts.on_signal(*stop_marker_hooks(out_dir)):  # at once, on a signal
         remove_temp_leftovers(layout)
         state = consolidate(out_dir, split)  # replays the journal of a killed run
         with Journal(out_dir) as journal:

@@ -56,3 +56,26 @@ def test_no_signal_no_effect() -> None:
         pass
     interrupts.check()
     assert interrupts.received() is None and interrupts.exit_code() == EXIT_INTERRUPTED
+
+
+def test_on_signal_runs_its_callback_while_the_main_thread_is_blocked() -> None:
+    """The callback runs from the signal's wakeup fd, not when the main thread next runs Python (as in
+    ``ray.wait``): here the main thread sits in a deferred block, blocked on a lock the callback frees."""
+    import threading
+
+    calls: list[str] = []
+    freed = threading.Lock()
+    freed.acquire()
+
+    def callback() -> None:
+        calls.append("written")
+        freed.release()
+
+    with pytest.raises(interrupts.Interrupted):
+        with interrupts.on_signal(callback, lambda: calls.append("removed")):
+            with interrupts.deferred():  # the Python handler records the signal and raises at the end
+                threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM)).start()
+                assert freed.acquire(timeout=10), "the callback never ran"
+                assert calls == ["written"]
+    assert calls == ["written", "removed"]  # the undo ran when the block ended
+    assert signal.set_wakeup_fd(-1) == -1  # the wakeup fd was given back

@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from hdtf3d import interrupts
-from hdtf3d.errors import ShardError
-from hdtf3d.safe_paths import real_dir_inside
+from hdtf3d.errors import HDTF3DError, ShardError
+from hdtf3d.safe_paths import open_nofollow, real_dir_inside
 from hdtf3d.shards.card import render_card, unusable_entry
 from hdtf3d.shards.layout import (
     AUDIO_DIR,
@@ -30,6 +30,7 @@ from hdtf3d.shards.layout import (
     FRAMES_DIR,
     MANIFEST_NAME,
     STOP_MARKER_ENV,
+    STOP_MARKER_NAME,
     ShardLayout,
     is_temp_name,
 )
@@ -139,6 +140,19 @@ def checked_entry(stage: ShardLayout, clip_id: str, has_wav: bool, final_shard: 
     if problems:
         raise ShardError(final_shard, f"{refused}: {problems[0]}")
     return dict(doc["clips"][clip_id])
+
+
+def stop_marker_hooks(out_dir: Path) -> tuple[Callable[[], None], Callable[[], None]]:
+    """(write, remove) the stop marker of the ``dataset`` run writing ``out_dir`` (never through a link):
+    the parent writes it the moment it gets a signal (:func:`hdtf3d.interrupts.on_signal`), so its clip
+    processes publish nothing more (:func:`run_stopped`), and removes it when the run is over."""
+    marker = Path(out_dir) / STOP_MARKER_NAME
+
+    def write() -> None:
+        with contextlib.suppress(HDTF3DError, OSError):
+            os.close(open_nofollow(marker, os.O_WRONLY | os.O_CREAT))
+
+    return write, lambda: marker.unlink(missing_ok=True)
 
 
 def publish_clip(

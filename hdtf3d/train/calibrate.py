@@ -44,7 +44,7 @@ from hdtf3d.train.postprocess import STATE_KEY, PostProcess
 SMOOTH_GRID: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0)  #: Gaussian sigma candidates, model frames
 SHRINK_GRID: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)  #: shrink candidates (0 = the still mean)
 ADVANCE_GRID: tuple[int, ...] = (-3, -2, -1, 0, 1, 2, 3)  #: advance candidates, model frames
-CHOOSE_BY = "mouth_open_r_per_speaker"  #: the r that picks advance and sigma: per clip, each clip once
+CHOOSE_BY = "mouth_open_r_clip_mean"  #: the r that picks advance and sigma: per clip, each clip once
 
 
 class _Clip:
@@ -83,7 +83,7 @@ def _summary(scores: list[tuple[list[dict[str, float]], np.ndarray]], clips: lis
     return {"LDE_mm": float(np.mean([w["LDE_mm"] for w in rows])),
             "LVE_mm": float(np.mean([w["LVE_mm"] for w in rows])),
             "mouth_open_r": clip_mean_r(opened, tracked, which),
-            "mouth_open_r_per_speaker": clip_mean_r(opened, tracked, which, by_frames=False)}
+            "mouth_open_r_clip_mean": clip_mean_r(opened, tracked, which, by_frames=False)}
 
 
 def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
@@ -112,7 +112,7 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
 
     def r_of(post: PostProcess) -> float | None:
         scores = [c.score(e, j) for c, (e, j) in zip(clips, run(post), strict=True)]
-        return _summary(scores, clips)["mouth_open_r_per_speaker"]
+        return _summary(scores, clips)[CHOOSE_BY]
 
     lags = {k: r_of(PostProcess(advance_frames=k)) for k in advance_grid}
     ranked = {k: -np.inf if r is None else r for k, r in lags.items()}
@@ -162,7 +162,7 @@ def copy_postprocess(checkpoint: Path, source: Path, out: Path) -> dict[str, Any
     if STATE_KEY not in src.state:
         raise ShardError(source, "has no post-processing to copy: calibrate it first (hdtf3d calibrate)")
     mine, theirs = ckpt.model.config, src.model.config
-    for field in ("target", "fps", "mel_norm", "window"):
+    for field in ("target", "fps", "mel_norm", "window", "align_audio"):
         if getattr(mine, field) != getattr(theirs, field):
             raise ShardError(source, f"was trained with {field} {getattr(theirs, field)!r}, the checkpoint "
                                      f"with {getattr(mine, field)!r}: its post-processing does not apply")

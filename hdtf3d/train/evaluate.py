@@ -31,9 +31,11 @@ psi/jaw, and that mean (the resting mouth) is identity, which no audio carries. 
 clip's first :data:`AUTO_REFERENCE_S` seconds are its speaker's reference when at least
 :data:`AUTO_MIN_WINDOWS` windows are left after them: those frames are not scored, their mean tracked
 psi/jaw replaces the style's stored mean in the model's output, and a fourth predictor ``ref_mean`` holds
-that mean still (what the reference alone gives; the audio must add to it). Shorter clips are scored
-without one (per clip ``reference_s`` 0). ``reference_s = 0`` scores every clip without a reference (the
-paper's protocol); ``S > 0`` takes S seconds of every clip and skips clips with nothing left after them.
+that mean still (what the reference alone gives; the audio must add to it). Shorter clips, and every
+clip of a model of absolute psi/jaw (``--preset paper``, which has no speaker mean to replace), are
+scored without one (per clip ``reference_s`` 0). ``reference_s = 0`` scores every clip without a
+reference (the paper's protocol); ``S > 0`` takes S seconds of every clip and skips clips with nothing
+left after them.
 """
 
 from __future__ import annotations
@@ -205,6 +207,8 @@ def score_clip(ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: in
     if audio is None:
         raise ShardError(clip.wav_path, "wav file has no audio samples")
     style, n, times = ds.style_of(clip), clip.num_frames, arrays["timestamp_s"]
+    if reference_s is None and ckpt.model.config.target != "offset":
+        reference_s = 0.0  # auto: a model of absolute psi/jaw has no speaker mean to replace
     got = _reference(arrays, clip.starts, n, t, reference_s)
     if got is None:
         return None

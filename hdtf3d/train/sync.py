@@ -1,9 +1,11 @@
 """Training pairs in sync: each clip's audio-video offset taken out of the audio windows it teaches with.
 
 Web clips carry their audio a few frames early or late (issue 23; the corpus's clips measure from -3 to
-+9 frames of raw lag). A network trained on such pairs learns a blur of their shifts: on held-out
-speakers it is late by about two frames, and the lag differs from clip to clip. With ``align_audio``
-(:class:`~hdtf3d.train.config.ModelConfig`, on in the default preset) every training and validation clip
++9 frames of raw lag). A network trained on such pairs may learn a blur of their shifts (on held-out
+speakers the default model is late by one to two frames, and the lag differs from clip to clip). With
+``align_audio``
+(:class:`~hdtf3d.train.config.ModelConfig`, ``train --align-audio``; off by default: measured, it did not
+help on the corpus, docs/training.md) every training and validation clip
 cuts its mel windows at ``t + shift`` instead of ``t``, where ``shift`` is the clip's measured offset
 (:mod:`hdtf3d.quality.av_offset`; audio late by d seconds: shift +d), so every pair carries only the
 natural lead of the lips over the sound.

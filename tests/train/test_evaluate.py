@@ -100,3 +100,21 @@ def test_auto_reference_takes_one_only_where_windows_are_left(shard_dir: Path, t
     assert auto["referenced_clips"] == 1 and auto["per_clip"][0]["reference_s"] == 0.4
     assert auto["windows"] == fixed["windows"] == 4 and auto["model"] == fixed["model"]
     assert auto["ref_mean"] == fixed["ref_mean"]
+
+
+def test_auto_reference_is_off_for_a_model_of_absolute_values(trained_run: Path, shard_dir: Path,
+                                                              geometry: FaceGeometry, tmp_path: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    from hdtf3d.train import evaluate as evaluate_module
+
+    state = torch.load(trained_run / "last.pt", weights_only=True)
+    state["model_config"] = {**state["model_config"], "target": "absolute"}  # as --preset paper trains
+    torch.save(state, tmp_path / "absolute.pt")
+    monkeypatch.setattr(evaluate_module, "AUTO_REFERENCE_S", 0.4)  # long enough clips for a reference
+    auto = evaluate(tmp_path / "absolute.pt", shard_dir, geometry)
+    assert auto["referenced_clips"] == 0 and "ref_mean" not in auto  # no speaker mean to replace
+    assert auto["model"] == evaluate(tmp_path / "absolute.pt", shard_dir, geometry, reference_s=0)["model"]
+    with pytest.raises(ShardError, match="offset"):  # asked for explicitly: refused, as before
+        evaluate(tmp_path / "absolute.pt", shard_dir, geometry, reference_s=0.4)

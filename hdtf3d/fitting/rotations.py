@@ -2,9 +2,10 @@
 
 The same arithmetic as ``scipy.spatial.transform.Rotation`` (``from_rotvec(...).as_matrix()`` and
 ``from_matrix(...).as_rotvec()``, scipy 1.17), operation for operation and through unit quaternions, so
-the fitted values, and the shards' bytes, are those scipy gives: importing ``scipy.spatial`` cost
-~0.37 s of every ``hdtf3d track`` process for four conversions per clip. Tested against known rotations
-and against scipy itself (``tests/fitting/test_rotations.py``).
+the fitted values, and the shards' bytes, are those scipy gives where numpy's sin/cos/arctan2 are the C
+library's (to ~1 ulp on CPUs where numpy uses its own AVX-512 routines, numpy#23523). Importing
+``scipy.spatial`` cost ~0.37 s of every ``hdtf3d track`` process for four conversions per clip. Tested
+against known rotations and against scipy itself (``tests/fitting/test_rotations.py``).
 """
 
 from __future__ import annotations

@@ -58,8 +58,12 @@ def test_a_nearly_orthogonal_matrix_becomes_its_nearest_rotation() -> None:
         matrix_to_rotvec(np.diag([1.0, 1, -1])[None])
 
 
-def test_same_values_as_scipy_bit_for_bit() -> None:
+def test_same_values_as_scipy_to_a_few_ulp() -> None:
+    """Bit-equal where numpy's and the C library's sin/cos/arctan2 agree (AVX2 here); numpy's AVX-512
+    routines differ from libm by about 1 ulp (numpy#23523), so the bar is 4 ulp of 1, not bits."""
     from scipy.spatial.transform import Rotation
+
+    tol = 4 * np.finfo(np.float64).eps
 
     rng = np.random.default_rng(1)
     parts = []
@@ -68,7 +72,8 @@ def test_same_values_as_scipy_bit_for_bit() -> None:
         parts.append(axes / np.linalg.norm(axes, axis=1, keepdims=True) * rng.uniform(0, scale, (5000, 1)))
     rotvec = np.concatenate(parts)
     mats = Rotation.from_rotvec(rotvec).as_matrix()
-    assert np.array_equal(rotvec_to_matrix(rotvec), mats)
+    np.testing.assert_allclose(rotvec_to_matrix(rotvec), mats, rtol=tol, atol=tol)
     flip = np.diag([1.0, -1, -1])  # as the camera fit calls it: F @ R
     for m in (mats, flip @ mats @ flip, mats + rng.normal(scale=1e-9, size=mats.shape)):
-        assert np.array_equal(matrix_to_rotvec(m), Rotation.from_matrix(m).as_rotvec())
+        want = Rotation.from_matrix(m).as_rotvec()
+        np.testing.assert_allclose(matrix_to_rotvec(m), want, rtol=tol, atol=tol)

@@ -57,7 +57,8 @@ def _fp16_model_bytes(path: Path) -> bytes:
 def _cached_session(ort: Any, path: Path, options: Any, providers: list[str]) -> Any:
     """A session of ``path`` through onnxruntime's optimised-model cache (:mod:`hdtf3d.encoders.ort_cache`):
     the cached optimised graph loaded with optimisation off, else optimised now and saved for next time
-    (the same outputs bit for bit); without a usable cache folder, a plain session."""
+    (the same outputs bit for bit); without a usable cache folder, or when the optimised graph cannot be
+    written there, a plain session (a model that does not load fails there, with its own error)."""
     from hdtf3d.assets.registry import cache_root
     from hdtf3d.encoders import ort_cache
     from hdtf3d.encoders.int8 import file_sha256
@@ -80,6 +81,9 @@ def _cached_session(ort: Any, path: Path, options: Any, providers: list[str]) ->
     opts.log_severity_level = 3  # not its warning that the saved graph is for this machine (the key says so)
     try:
         session = ort.InferenceSession(str(path), sess_options=opts, providers=providers)
+    except Exception:  # noqa: BLE001 - e.g. the optimised graph cannot be written (full disk): no cache
+        temp.unlink(missing_ok=True)
+        return ort.InferenceSession(str(path), sess_options=options(), providers=providers)
     except BaseException:
         temp.unlink(missing_ok=True)
         raise

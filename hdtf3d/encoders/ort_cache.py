@@ -30,11 +30,13 @@ MAX_MODEL_BYTES = 2 << 30  #: larger cached files are not read (an encoder is ~1
 
 @lru_cache(maxsize=1)
 def cpu_signature() -> str:
-    """This CPU's model name and instruction-set flags (Linux ``/proc/cpuinfo``), hashed."""
+    """This CPU's model name and instruction-set flags (Linux ``/proc/cpuinfo``: x86 ``model name`` /
+    ``flags``, ARM ``Features`` / ``CPU part``; every distinct line once), hashed."""
     text = ""
     with contextlib.suppress(OSError):
         text = Path("/proc/cpuinfo").read_text(errors="replace")
-    keep = [ln for ln in text.splitlines() if ln.split(":")[0].strip() in ("model name", "flags")][:2]
+    names = ("model name", "flags", "Features", "CPU part")  # x86, then ARM's names for the same facts
+    keep = sorted({ln for ln in text.splitlines() if ln.split(":")[0].strip() in names})
     return hashlib.sha256("\n".join([platform.machine(), *keep]).encode()).hexdigest()[:16]
 
 

@@ -97,10 +97,25 @@ def test_a_hostile_cache_folder_or_file_is_never_used(tmp_path: Path,
     assert secret.read_bytes() == b"x" * 10 and not (root / "ort" / f"{key}.onnx").is_symlink()
 
 
-def test_the_key_names_model_runtime_precision_providers_and_cpu() -> None:
+def test_the_key_names_model_runtime_precision_providers_and_cpu(monkeypatch: pytest.MonkeyPatch) -> None:
     base = ort_cache.cache_key("a" * 64, "1.20.0", "as stored", CPU)
     assert len({base, ort_cache.cache_key("b" * 64, "1.20.0", "as stored", CPU),
                 ort_cache.cache_key("a" * 64, "1.21.0", "as stored", CPU),
                 ort_cache.cache_key("a" * 64, "1.20.0", "fp16", CPU),
                 ort_cache.cache_key("a" * 64, "1.20.0", "as stored", ["CUDAExecutionProvider", *CPU])}) == 5
-    assert ort_cache.cpu_signature() in ort_cache.cpu_signature()
+    monkeypatch.setattr(ort_cache, "cpu_signature", lambda: "another cpu")
+    assert ort_cache.cache_key("a" * 64, "1.20.0", "as stored", CPU) != base  # another CPU: another file
+
+
+def test_an_unwritable_cache_gives_a_plain_session(cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    model = _models()[0]
+    images = np.random.default_rng(2).random((1, 3, 224, 224), dtype=np.float32)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(cache.parent.parent / "unused"))
+    plain = _outputs(model, images)  # a fresh cache folder, as the reference
+    monkeypatch.setenv("XDG_CACHE_HOME", str(cache.parent.parent))
+    # the optimised graph cannot be written (as on a full disk): onnxruntime refuses the session
+    monkeypatch.setattr(ort_cache, "temp_path", lambda folder, key: folder / "no-such-dir" / f"{key}.tmp")
+    got = _outputs(model, images)
+    assert not list(cache.rglob("*.onnx")) and not list(cache.rglob("*.tmp"))  # nothing cached, nothing left
+    for name in plain:
+        assert np.array_equal(plain[name], got[name])

@@ -86,15 +86,15 @@ def plan_dataset(inputs: Sequence[str | Path], hdtf_annotations: Path | None = N
                 raise HDTF3DError(path, f"clip id '{path.stem}' also used by {by_id[path.stem]}; rename one")
             by_id[path.stem] = path
         jobs = [ClipSpec(cid, p, speaker=speaker_of(cid)) for cid, p in sorted(by_id.items())]
+        shots.refuse_shot_id_clashes(jobs)
         return DatasetPlan(jobs=jobs)
     ann = parse_annotations(hdtf_annotations)
     match = match_videos(ann, files)
     if not match.clips:
-        given = f"{len(files)} files given"
-        raise HDTF3DError(hdtf_annotations, f"no input file matches the annotations ({given})")
-    jobs = [
-        ClipSpec(c.clip_id, c.video, c.start_s, c.end_s, c.speaker, {"hdtf": c.metadata}) for c in match.clips
-    ]
+        raise HDTF3DError(hdtf_annotations, f"no input file matches the annotations ({len(files)} given)")
+    jobs = [ClipSpec(c.clip_id, c.video, c.start_s, c.end_s, c.speaker, {"hdtf": c.metadata})
+            for c in match.clips]
+    shots.refuse_shot_id_clashes(jobs)
     return DatasetPlan(
         jobs=jobs,
         missing_videos=match.missing,
@@ -189,12 +189,12 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
     job, out_dir, track_module = pickle.loads(payload)
     config, assets, precision = pickle.loads(shared)  # the parent's one precision decision
     os.environ[STOP_MARKER_ENV] = str(Path(out_dir) / STOP_MARKER_NAME)  # publish nothing once it exists
+    published: dict[str, dict[str, Any]] = {}
     try:
         stage_timer.enter("setup")
         mod = importlib.import_module(track_module)
         spec = mod.ClipSpec(video=job.video, clip_id=job.clip_id, start_s=job.start_s, end_s=job.end_s,
                             extra=job.extra)
-        published: dict[str, dict[str, Any]] = {}
         res = mod.track_clip(spec, out_dir, config, assets, on_published=published.__setitem__,
                              plan=precision)  # fmt: skip
         stage_timer.enter("record")
@@ -204,7 +204,8 @@ def track_task(payload: bytes, shared: bytes) -> dict[str, Any]:
                    for p in parts}  # fmt: skip
         entries = {c: {**e, "speaker": job.speaker or e["speaker"]} for c, e in entries.items()}
     except Exception as err:  # one bad clip must never stop the batch: report it as data
-        return {"ok": False, "row": failure_row(job, stage_of(err), type(err).__name__, str(err))}
+        return {"ok": False, "row": failure_row(job, stage_of(err), type(err).__name__, str(err)),
+                "published": sorted(published)}  # shots published before the failure: removed by the parent
     return {
         "ok": True,
         "clip": job.clip_id,
@@ -384,6 +385,7 @@ def run_dataset(
                         row = outcome["row"] if "crash" not in outcome else _crash_row(job, outcome)
                         row["attempts"] = int(outcome.get("attempts", 1))
                         _drop_stale(layout, clip_id)
+                        shots.drop_partial(layout, clip_id, outcome.get("published", []))
                         shots.drop_replaced(layout, journal, before.get(clip_id, []), {clip_id: {}})
                         journal.failed(clip_id, row)
                         summary.add_failed(row)

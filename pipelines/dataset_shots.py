@@ -10,12 +10,38 @@ after a config change merged two shots).
 
 from __future__ import annotations
 
+import re
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
+
+from hdtf3d.errors import HDTF3DError
 
 if TYPE_CHECKING:
     from hdtf3d.shards.layout import ShardLayout
     from pipelines.dataset_plan import ClipSpec
+
+SHOT_ID = re.compile(r"(.+)_s(\d+)")  #: a shot clip's id, <job>_s<k> (pipelines.track_shots.SHOT_SUFFIX)
+
+
+def refuse_shot_id_clashes(jobs: Sequence[ClipSpec]) -> None:
+    """A plan where one job's id is another job's shot clip id (``a`` and ``a_s1``) is refused (exit 2):
+    their files and manifest entries would overwrite each other whenever ``a`` has a cut."""
+    by_id = {j.clip_id: j for j in jobs}
+    for job in jobs:
+        m = SHOT_ID.fullmatch(job.clip_id)
+        if m and m.group(1) in by_id:
+            raise HDTF3DError(job.video, f"clip id '{job.clip_id}' is also the id of shot {m.group(2)} of "
+                                         f"clip '{m.group(1)}' ({by_id[m.group(1)].video}); rename one")
+
+
+def drop_partial(layout: ShardLayout, job_id: str, published: Sequence[str]) -> None:
+    """The shot clips a job published before it failed (no manifest entry) leave the folder."""
+    for clip_id in published:
+        m = SHOT_ID.fullmatch(clip_id)
+        if clip_id == job_id or (m is not None and m.group(1) == job_id):  # only this job's own clips
+            layout.shard(clip_id).unlink(missing_ok=True)
+            layout.wav(clip_id).unlink(missing_ok=True)
 
 
 def source_of(clip_id: str, entry: dict[str, Any]) -> str:

@@ -11,12 +11,13 @@
 #        REFIT = 1 (default): after calibrating, train the same recipe again on every training speaker (none
 #        held out) and give that model the calibration (hdtf3d calibrate --from): final.pt; 0: final.pt is
 #        the calibrated held-out run (OUT/calibrated.pt either way),
+#        SEEDS = how many seeds (SEED, SEED+1, ...) of that refit final.pt averages (hdtf3d ensemble; default 3),
 #        DATASET_ARGS = more options of both hdtf3d dataset runs, e.g. "--av-align")
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
 STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-auto}
-VAL_SPEAKERS=${VAL_SPEAKERS:-3}; REFIT=${REFIT:-1}
+VAL_SPEAKERS=${VAL_SPEAKERS:-3}; REFIT=${REFIT:-1}; SEEDS=${SEEDS:-3}
 pick=${PICK:-last.pt}; val=()
 if [[ "$VAL_SPEAKERS" != 0 ]]; then val=(--val-speakers "$VAL_SPEAKERS" --val-every 250); fi
 mkdir -p "$OUT"
@@ -51,11 +52,21 @@ if [[ "$VAL_SPEAKERS" != 0 ]]; then
     > "$OUT/calibration.json"
   cp "$OUT/calibrated.pt" "$OUT/final.pt"
   if [[ "$REFIT" != 0 ]]; then  # the same recipe on every training speaker, with the held-out run's calibration
-    run refit1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all1" --steps "$STEPS1" --threads "$THREADS" \
-      --seed "$SEED" --json
-    run refit2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all2" --stage 2 --init "$OUT/all1/last.pt" \
-      --steps "$STEPS2" --threads "$THREADS" --seed "$SEED" --json
-    run copy_calibration "$BIN/hdtf3d" calibrate "$OUT/all2/last.pt" --from "$OUT/calibrated.pt" \
+    members=()
+    for ((k = 0; k < SEEDS; k++)); do
+      s=$((SEED + k))
+      run "refit${k}_stage1" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$s/s1" --steps "$STEPS1" \
+        --threads "$THREADS" --seed "$s" --json
+      run "refit${k}_stage2" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$s/s2" --stage 2 \
+        --init "$OUT/all_seed$s/s1/last.pt" --steps "$STEPS2" --threads "$THREADS" --seed "$s" --json
+      members+=("$OUT/all_seed$s/s2/last.pt")
+    done
+    model=${members[0]}
+    if (( SEEDS > 1 )); then
+      run ensemble "$BIN/hdtf3d" ensemble "${members[@]}" --out "$OUT/ensemble.pt" --json > "$OUT/ensemble.json"
+      model=$OUT/ensemble.pt
+    fi
+    run copy_calibration "$BIN/hdtf3d" calibrate "$model" --from "$OUT/calibrated.pt" \
       --out "$OUT/final.pt" --json > "$OUT/refit.json"
   fi
 fi

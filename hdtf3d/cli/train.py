@@ -331,4 +331,28 @@ def calibrate_cmd(checkpoint: Path, shards: Path | None, out_path: Path, source:
                    f"mouth r {got['mouth_open_r']})")
 
 
-COMMANDS: list[click.Command] = [train_cmd, evaluate_cmd, animate_cmd, emotion_template_cmd, calibrate_cmd]
+@click.command("ensemble", help=(
+    "Write one checkpoint whose output is the mean of several trainings of the same recipe on the same "
+    "data (other --seed), e.g. three seeds of stage 2. Seeds trained on a few minutes of video differ a lot "
+    "on unseen speakers; their mean is steadier (docs/training.md). The members must share the speakers, "
+    "their stored means and the network configuration. evaluate, animate and calibrate read the result "
+    "like any checkpoint; it cannot start or continue a training run.\n\n"
+    "Example: hdtf3d ensemble runs/s2_seed0/last.pt runs/s2_seed1/last.pt runs/s2_seed2/last.pt "
+    "--out runs/mean.pt\n\n" + _EXIT))
+@click.argument("checkpoints", nargs=-1, required=True, type=_FILE)
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Where the ensemble checkpoint is written.")
+@click.option("--json", "as_json", is_flag=True, help="Print the members as JSON.")
+@one_line_errors
+def ensemble_cmd(checkpoints: tuple[Path, ...], out_path: Path, as_json: bool) -> None:
+    from hdtf3d.train.ensemble import ensemble
+
+    result = ensemble(list(checkpoints), out_path)
+    if as_json:
+        emit_json(result)
+    else:
+        click.echo(f"wrote {out_path}: the mean of {len(result['members'])} networks")
+
+
+COMMANDS: list[click.Command] = [train_cmd, evaluate_cmd, animate_cmd, emotion_template_cmd, calibrate_cmd,
+                                 ensemble_cmd]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import io
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,12 +24,21 @@ CHECKPOINT_FORMAT = "hdtf3d.train.checkpoint.v1"
 @dataclass
 class Checkpoint:
     """A loaded checkpoint: the network (eval mode), its style speakers and the raw state dict
-    (``style_offsets`` (S, 53), ``train_mean`` (53,), ``train_frames``: see :mod:`hdtf3d.train.offsets`)."""
+    (``style_offsets`` (S, 53), ``train_mean`` (53,), ``train_frames``: see :mod:`hdtf3d.train.offsets`).
+
+    ``members``: more networks of the same recipe (other seeds, :mod:`hdtf3d.train.ensemble`); inference
+    averages the outputs of :attr:`networks`."""
 
     model: AnimationNet
     speakers: list[str]
     state: dict[str, Any]
     path: Path | None = None
+    members: list[AnimationNet] = field(default_factory=list)
+
+    @property
+    def networks(self) -> list[AnimationNet]:
+        """Every network whose outputs inference averages: the model, then the members."""
+        return [self.model, *self.members]
 
 
 def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Optimizer, step: int,
@@ -60,7 +69,11 @@ def load_checkpoint(path: Path) -> Checkpoint:
         raise ShardError(path, f"cannot read checkpoint: {type(exc).__name__}: {reason}") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ShardError(path, f"not an hdtf3d training checkpoint (expected format {CHECKPOINT_FORMAT})")
-    model = AnimationNet(ModelConfig.from_dict(state["model_config"]))
-    model.load_state_dict(state["model"])
-    model.eval()
-    return Checkpoint(model=model, speakers=list(state["speakers"]), state=state, path=Path(path))
+    config = ModelConfig.from_dict(state["model_config"])
+    nets = []
+    for weights in [state["model"], *state.get("members", [])]:
+        net = AnimationNet(config)
+        net.load_state_dict(weights)
+        nets.append(net.eval())
+    return Checkpoint(model=nets[0], speakers=list(state["speakers"]), state=state, path=Path(path),
+                      members=nets[1:])

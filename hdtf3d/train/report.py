@@ -93,7 +93,8 @@ def main(argv: list[str]) -> int:
     runs = {a.split("=", 1)[0]: json.loads(Path(a.split("=", 1)[1]).read_text()) for a in argv[1:]}
     doc: dict[str, Any] = {"runs": runs, "checks": {k: checks(v) for k, v in runs.items()}}
     for key, name in (("timings_s", "timings.json"), ("commands", "commands.txt"),
-                      ("calibration", "calibration.json"), ("refit", "refit.json")):
+                      ("calibration", "calibration.json"), ("refit", "refit.json"),
+                      ("ensemble", "ensemble.json")):
         path = out / name
         if not path.exists():
             doc[key] = None
@@ -104,8 +105,10 @@ def main(argv: list[str]) -> int:
     cal = doc["calibration"]
     if cal:
         ch = cal["chosen"]
-        model = ("final.pt: the same recipe refitted on every training speaker, with the calibration of the "
-                 "run that held out" if doc["refit"] else "final.pt calibrated on held-out training speakers")
+        seeds = f" (the mean of {len(doc['ensemble']['members'])} seeds)" if doc["ensemble"] else ""
+        refit = (f"final.pt: the same recipe refitted on every training speaker{seeds}, with the calibration "
+                 "of the run that held out")
+        model = refit if doc["refit"] else "final.pt calibrated on held-out training speakers"
         lines += [f"{model} {', '.join(cal['val_speakers'])} "
                   f"({cal['windows']} windows): advance {ch['advance_frames']} frames, smoothing sigma "
                   f"{ch['smooth_frames']:g} frames, shrink {ch['shrink']:g}", ""]

@@ -172,6 +172,9 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     lip_ids = geometry.mouth_ids if geometry is not None else None
     source = ckpt_path if resume and ckpt_path.exists() else None if resume else init
     base = load_checkpoint(source) if source is not None else None
+    if base is not None and base.members:
+        raise ShardError(source, "an ensemble (hdtf3d ensemble) cannot start or continue a training run: "
+                                 "use one of its members")
     mc = base.model.config if base is not None else (model_config or ModelConfig())
     val = _held_out(shard_dir, config, base)
     dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids, fps=mc.fps, mel_norm=mc.mel_norm,

@@ -180,13 +180,15 @@ def publish_clip(
     target = layout or ShardLayout.for_writing(out_dir, create=False)
     final_shard, final_wav = target.shard(clip_id), target.wav(clip_id)
     created = [p for p in (out_dir, target.frames_dir, target.audio_dir) if not p.exists()]
-    try:
-        stage = _fresh_staging(out_dir, clip_id)
-    except OSError as exc:
-        raise ShardError(out_dir, f"cannot create the staging folder: {exc.strerror or exc}") from exc
-    shard, wav_path = stage.shard(clip_id), stage.wav(clip_id)
+    stage: ShardLayout | None = None
     published = False
     try:
+        with interrupts.deferred():  # a signal now is raised once ``stage`` is set: the finally clears it
+            try:
+                stage = _fresh_staging(out_dir, clip_id)
+            except OSError as exc:
+                raise ShardError(out_dir, f"cannot create the staging folder: {exc.strerror or exc}") from exc
+        shard, wav_path = stage.shard(clip_id), stage.wav(clip_id)
         if wav is not None:
             atomic_write_bytes(wav_path, wav)
         write_shard(shard)
@@ -209,9 +211,10 @@ def publish_clip(
                 after(clip_id, entry)
     except OSError as exc:
         raise ShardError(final_shard, f"cannot publish the clip: {exc.strerror or exc}") from exc
-    finally:
-        with contextlib.suppress(ShardError, OSError):  # also temp files of writes cut short (signal,
-            clear_staging(out_dir, stage.root)  # full disk); a folder holding foreign files is kept
-        if not published:
-            _remove_empty(*reversed(created))
+    finally:  # a signal arriving during the clean-up is raised after it, not in the middle of it
+        with interrupts.deferred(), contextlib.suppress(ShardError, OSError):  # also temp files of writes
+            if stage is not None:  # cut short (signal, full disk); foreign files are kept
+                clear_staging(out_dir, stage.root)
+            if not published:
+                _remove_empty(*reversed(created))
     return entry

@@ -182,6 +182,11 @@ def test_signal_during_start_up(tmp_path: Path, sig: signal.Signals, delay_s: fl
     """While the CLI's modules import and click parses the options: still exit 130 / 143, one line, no
     traceback (hdtf3d.entry installs the handlers first), nothing written."""
     out = tmp_path / "out"
+    t0 = time.monotonic()  # how long this machine, now, takes to reach the point where the handlers go in
+    subprocess.run([sys.executable, "-c", "import hdtf3d.entry"], check=True, timeout=60)
+    reach_s = time.monotonic() - t0
+    if delay_s < 1.5 * reach_s:  # the signal would land in the interpreter's start-up, before hdtf3d's code
+        pytest.skip(f"the interpreter takes {reach_s:.2f} s to import hdtf3d.entry here now (machine load)")
     proc = subprocess.Popen([*CLI, "track", str(DEMO_CLIP), "-o", str(out), "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:

@@ -35,7 +35,7 @@ def test_default_trainer_overfits_one_real_speaker(tmp_path: Path, geometry: Fac
     torch.set_num_threads(1)
     config = TrainConfig(steps=200, batch_size=16, lr=1e-3, style_dropout=0.0, checkpoint_every=1000)
     train(shards, tmp_path / "run", config, ModelConfig())
-    m = evaluate(tmp_path / "run" / "last.pt", shards, geometry, split="train")
+    m = evaluate(tmp_path / "run" / "last.pt", shards, geometry, split="train", reference_s=0)  # all frames
     assert m["clips"] == 1 and m["frames"] >= 288
     assert m["model"]["mouth_open_r"] >= 0.8, json.dumps(m["model"])
     assert m["model"]["LDE_mm"] < m["mean"]["LDE_mm"] and m["model"]["LVE_mm"] < m["mean"]["LVE_mm"]

@@ -71,6 +71,15 @@ class RunOptions:
     progress: bool = True  #: tqdm bar on stderr
     track_module: str = DEFAULT_TRACK_MODULE  #: module with ClipSpec, track_clip, config_hash (tests: a fake)
 
+    def check(self) -> None:
+        """Refuse impossible options (HDTF3DError, exit 2)."""
+        for bad, why in ((self.workers < 1, f"--workers must be >= 1, got {self.workers}"),
+                         (self.max_retries < 0, f"--max-retries must be >= 0, got {self.max_retries}"),
+                         (self.backend not in (*BACKENDS, "inline"),
+                          f"unknown backend '{self.backend}' (choose: {', '.join(BACKENDS)})")):
+            if bad:
+                raise HDTF3DError(None, why)
+
 
 def plan_dataset(inputs: Sequence[str | Path], hdtf_annotations: Path | None = None) -> DatasetPlan:
     """Turn INPUT arguments (and optional HDTF annotations) into sorted clip jobs.
@@ -309,12 +318,6 @@ def _partition(
     return todo, done
 
 
-def _drop_stale(layout: Any, clip_id: str) -> None:
-    """A clip that failed now must not keep an older shard (other config) in the directory."""
-    layout.shard(clip_id).unlink(missing_ok=True)
-    layout.wav(clip_id).unlink(missing_ok=True)
-
-
 def run_dataset(
     plan: DatasetPlan,
     split: SplitResult,
@@ -339,12 +342,7 @@ def run_dataset(
     from pipelines.dataset_resume import remove_temp_leftovers
     from pipelines.dataset_summary import Summary
 
-    if options.workers < 1:
-        raise HDTF3DError(None, f"--workers must be >= 1, got {options.workers}")
-    if options.max_retries < 0:
-        raise HDTF3DError(None, f"--max-retries must be >= 0, got {options.max_retries}")
-    if options.backend not in (*BACKENDS, "inline"):
-        raise HDTF3DError(None, f"unknown backend '{options.backend}' (choose: {', '.join(BACKENDS)})")
+    options.check()
     out_dir.mkdir(parents=True, exist_ok=True)
     layout = ShardLayout.for_writing(out_dir)
     track_mod = importlib.import_module(options.track_module)
@@ -384,8 +382,8 @@ def run_dataset(
                     else:
                         row = outcome["row"] if "crash" not in outcome else _crash_row(job, outcome)
                         row["attempts"] = int(outcome.get("attempts", 1))
-                        _drop_stale(layout, clip_id)
-                        shots.drop_partial(layout, clip_id, outcome.get("published", []))
+                        # no older shard (other config) and no shot it published before failing stays
+                        shots.drop_partial(layout, clip_id, [clip_id, *outcome.get("published", [])])
                         shots.drop_replaced(layout, journal, before.get(clip_id, []), {clip_id: {}})
                         journal.failed(clip_id, row)
                         summary.add_failed(row)

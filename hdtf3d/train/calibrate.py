@@ -21,7 +21,6 @@ written into a copy of the checkpoint.
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +29,7 @@ import torch
 
 from hdtf3d.errors import ShardError
 from hdtf3d.media.audio import load_audio
-from hdtf3d.shards.writer import atomic_write_bytes
-from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint
+from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint, write_state
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows
 from hdtf3d.train.evaluate import _openings, _posed, _still, baseline_mean, clip_mean_r
@@ -146,9 +144,7 @@ def calibrate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, out: Pa
     ckpt = load_checkpoint(checkpoint)
     post, record = fit_postprocess(ckpt, shard_dir, geometry)
     state = {**ckpt.state, STATE_KEY: post.to_dict(), "postprocess_fit": record}
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(out, buf.getvalue())
+    write_state(out, state)
     return {"out": str(out), STATE_KEY: post.to_dict(), **record}
 
 
@@ -170,8 +166,6 @@ def copy_postprocess(checkpoint: Path, source: Path, out: Path) -> dict[str, Any
     fit["copied_from"] = {"checkpoint": str(source), "step": int(src.state.get("step", 0)),
                           "speakers": list(src.speakers)}
     state = {**ckpt.state, STATE_KEY: dict(src.state[STATE_KEY]), "postprocess_fit": fit}
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(out, buf.getvalue())
+    write_state(out, state)
     return {"out": str(out), STATE_KEY: dict(src.state[STATE_KEY]), **fit}
 

@@ -51,6 +51,11 @@ def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Opti
         "train_config": config.to_dict(), "speakers": speakers, "torch_rng": torch.get_rng_state(),
         **stats.to_state(), **(extra or {}),
     }
+    write_state(path, state)
+
+
+def write_state(path: Path, state: dict[str, Any]) -> None:
+    """Write a checkpoint's state dict atomically (temp file + fsync + rename)."""
     buf = io.BytesIO()
     torch.save(state, buf)
     atomic_write_bytes(path, buf.getvalue())

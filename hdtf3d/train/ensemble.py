@@ -10,7 +10,6 @@ evaluate, animate and calibrate read like any other; it is not resumable (no opt
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +17,7 @@ import torch
 
 from hdtf3d.checksums import sha256_file
 from hdtf3d.errors import ShardError
-from hdtf3d.shards.writer import atomic_write_bytes
-from hdtf3d.train.checkpoints import load_checkpoint
+from hdtf3d.train.checkpoints import load_checkpoint, write_state
 from hdtf3d.train.postprocess import STATE_KEY
 
 SHARED_STATE = ("style_offsets", "train_mean", "train_frames")  #: must be equal in every member
@@ -52,7 +50,5 @@ def ensemble(paths: list[Path], out: Path) -> dict[str, Any]:
     state["ensemble_of"] = [{"checkpoint": str(p), "sha256": sha256_file(p), "step": int(ck.state["step"]),
                              "seed": int((ck.state.get("train_config") or {}).get("seed", -1))}
                             for p, ck in zip(paths, ckpts, strict=True)]
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(out, buf.getvalue())
+    write_state(out, state)
     return {"out": str(out), "members": state["ensemble_of"]}

@@ -111,9 +111,8 @@ def predict_at(ckpt: Checkpoint, samples: np.ndarray, sample_rate: int, times: n
     grid = model_grid(times, config.fps)
     run_times = times if grid is None else grid
     mel = clip_mel(samples, sample_rate, run_times, config.mel_norm)
-    outs = [predict_sequence(net, mel, style) for net in ckpt.networks]  # one, or an ensemble's mean
-    expr = outs[0][0] if len(outs) == 1 else np.mean([e for e, _ in outs], axis=0).astype(np.float32)
-    jaw = outs[0][1] if len(outs) == 1 else np.mean([j for _, j in outs], axis=0).astype(np.float32)
+    outs = [predict_sequence(net, mel, style) for net in ckpt.networks]  # one, or an ensemble's members
+    expr, jaw = (np.mean(part, axis=0).astype(np.float32) for part in zip(*outs, strict=True))
     post = PostProcess.from_state(ckpt.state) if post is None else post
     if not post.identity:
         if post.shrink != 1 and config.target != "offset":

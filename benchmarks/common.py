@@ -31,8 +31,8 @@ class BenchSettings:
     frames_720p: int = 64  #: frames of the 720p clip in the stage table
     short_s: float = 10.0  #: short input of the memory benchmark, seconds
     long_s: float = 60.0  #: long input of the memory benchmark, seconds
-    dataset_clips: int = 4  #: clips of the dataset benchmark
-    dataset_clip_frames: int = 30  #: frames per dataset clip
+    dataset_clips: int = 8  #: clips of the dataset benchmark (divisible by its 1, 2 and 4 workers)
+    dataset_clip_frames: int = 125  #: frames per dataset clip (5 s: the start-up does not dominate)
     rts_frames: int = 10_000  #: RTS smoother benchmark size (frames)
     rts_dims: int = 300  #: RTS smoother benchmark size (dimensions)
     repeats: int = 3  #: repetitions of the sub-second micro-benchmarks (median reported)
@@ -190,3 +190,16 @@ def render_markdown(machine: dict[str, Any], families: list[FamilyResult], setti
             out += ["", markdown_table(*fam.table)]
         out += [""] + [f"- {n}" for n in fam.notes] + [""]
     return "\n".join(out)
+
+
+def auto_config(assets: Any) -> tuple[Any, Any, Any]:
+    """What ``hdtf3d track`` runs by default (``--encoders auto``) with ``assets`` (an ``AssetSet``):
+    ``(TrackConfig, the AssetSet it uses, EncoderChoice)``; with the demo assets, landmarks only."""
+    from dataclasses import replace
+
+    from hdtf3d.encoders.choice import choose_encoders
+    from pipelines.track import TrackConfig, used_assets
+
+    choice = choose_encoders("auto", assets, expression_fit=True)
+    config = replace(TrackConfig(), encoders=choice.run)
+    return config, used_assets(config, assets), choice

@@ -4,7 +4,8 @@
 ``<!-- bench:begin -->`` and ``<!-- bench:end -->`` markers: the machine line and one table per
 family, every value as the run recorded it (a value not measured is "not measured"). The prose around
 the markers (how the figures are made) is written by hand; the figures never are.
-``--check`` exits 1 when the page is not the rendering of the current results (tests run it).
+``--check`` exits 1 when the page is not the rendering of the current results (tests run it). A family
+kept from an earlier run by a partial one (``benchmarks.run --only``) says which run measured it.
 """
 
 from __future__ import annotations
@@ -57,6 +58,11 @@ def render(results: dict[str, Any]) -> str:
         lines += ["", f"Note recorded with the run: {results['note']}."]
     for name, family in results.get("families", {}).items():
         lines += ["", f"### {family.get('title', name)} (`--only {name}`)", ""]
+        run = family.get("run") or {}
+        if run.get("date") not in (None, m.get("date")):  # kept from an earlier run by a partial one
+            lines += [f"Measured in the earlier run of {run['date']} (commit `{run.get('git_commit', '?')}`, "
+                      f"mode {run.get('mode', '?')}); load average {run.get('load_avg_start', '?')} at that "
+                      f"run's start, {run.get('load_avg_end', '?')} at its end.", ""]  # fmt: skip
         if family.get("error"):
             lines += [f"The family failed in this run: {family['error']}", ""]
         lines += ["| figure | value | unit | goal | goal met |", "|---|---|---|---|---|"]

@@ -3,6 +3,8 @@
 Runs the benchmark families in one process (the memory family spawns one child per input, the
 dataset family its worker pool), prints a Markdown report on stdout and writes the JSON record to
 ``benchmarks/results/latest.json`` (``--output`` elsewhere; smoke runs write only with ``--output``).
+With ``--only``, the families not run keep their figures from the file written to (each family records
+the run that measured it: ``run``), so a partial run never drops the others' results.
 Exit status 1 when any family failed (its error is in the report).
 """
 
@@ -18,6 +20,7 @@ import traceback
 from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Any
 
 from benchmarks import (
     dataset_scale,
@@ -25,6 +28,7 @@ from benchmarks import (
     end_to_end,
     fitting,
     landmark_fit,
+    landmarks_only,
     memory,
     precision,
     stages,
@@ -50,6 +54,7 @@ FAMILIES: dict[str, Callable[[Workbench], FamilyResult]] = {
     "dataset_scale": dataset_scale.run,
     "memory": memory.run,
     "precision": precision.run,
+    "landmarks_only": landmarks_only.run,
 }
 
 
@@ -108,6 +113,20 @@ def run_families(names: list[str], bench: Workbench) -> list[FamilyResult]:
     return results
 
 
+def merged(record: dict[str, Any], previous: dict[str, Any]) -> dict[str, Any]:
+    """``record`` (a partial run) with the families of ``previous`` it did not run, in FAMILIES order.
+
+    A kept family keeps its own ``run`` (the earlier run's date, commit, load, mode and settings; taken
+    from ``previous``'s machine when it has none)."""
+    machine = previous.get("machine", {})
+    earlier = {k: machine.get(k) for k in ("date", "git_commit", "load_avg_start", "load_avg_end")}
+    earlier |= {"mode": previous.get("mode"), "settings": previous.get("settings")}
+    families = {n: f if "run" in f else f | {"run": earlier} for n, f in previous.get("families", {}).items()}
+    families |= record["families"]
+    order = [n for n in FAMILIES if n in families] + [n for n in families if n not in FAMILIES]
+    return record | {"families": {n: families[n] for n in order}}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     names = selected(args.only)
@@ -118,17 +137,22 @@ def main(argv: list[str] | None = None) -> int:
         results = run_families(names, Workbench(settings, Path(tmp)))
     machine["load_avg_end"] = [round(x, 2) for x in os.getloadavg()]
     print(render_markdown(machine, results, settings))
+    mode = "smoke" if settings.smoke else "full"
+    run_info = {k: machine.get(k) for k in ("date", "git_commit", "load_avg_start", "load_avg_end")}
+    run_info |= {"mode": mode, "settings": asdict(settings)}
     record = {
         "format": "hdtf3d-bench/1",
         "machine": machine,
-        "mode": "smoke" if settings.smoke else "full",
+        "mode": mode,
         "settings": asdict(settings),
         "note": NOISE_NOTE,
         "wall_s": time.perf_counter() - t0,
-        "families": {r.name: r.to_json() for r in results},
+        "families": {r.name: r.to_json() | {"run": run_info} for r in results},
     }
     output = args.output or (None if settings.smoke else RESULTS_JSON)
     if output is not None:
+        if len(names) < len(FAMILIES) and output.is_file():
+            record = merged(record, json.loads(output.read_text()))
         output.parent.mkdir(parents=True, exist_ok=True)
         text = json.dumps(json_ready(record), indent=2, default=str, allow_nan=False)
         output.write_text(text + "\n")

@@ -13,7 +13,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 FAMILIES = (
     "fitting", "landmark_fit", "stages", "encoder_ratio", "baseline", "dataset", "dataset_scale", "memory",
-    "precision",
+    "precision", "landmarks_only",
 )
 GOALS = {  # family -> goal strings its summary rows must carry
     "fitting": {"<= 1", "<= 0.1"},
@@ -23,6 +23,7 @@ GOALS = {  # family -> goal strings its summary rows must carry
     "dataset_scale": {"<= 1.5", "<= 30"},
     "memory": {"<= 1.2"},
     "precision": {">= 3"},
+    "landmarks_only": {">= 60", ">= 45", ">= 2", "<= 0.5"},
 }
 
 
@@ -74,7 +75,29 @@ def test_memory_and_dataset_measured_what_they_say(smoke_run: tuple[dict, str]) 
     assert mem["long"]["frames"] > mem["short"]["frames"] > 0
     assert mem["short"]["peak_rss_mb"] > 10
     ds = record["families"]["dataset"]["details"]
-    assert ds["workers_1"]["frames"] == ds["workers_2"]["frames"] > 0
+    assert ds["workers_1"]["frames"] == ds["workers_2"]["frames"] == ds["workers_4"]["frames"] > 0
+    assert ds["files_compared"] > 0 and ds["files_differing"] == []
+
+
+def test_landmarks_only_measured_each_figure_and_its_floor(smoke_run: tuple[dict, str]) -> None:
+    fam = smoke_run[0]["families"]["landmarks_only"]
+    details = fam["details"]
+    assert details["encoders"].startswith("encoders: auto -> off")  # demo assets: landmarks only
+    loop = details["stage_loop"]
+    assert "perception" in loop["stage_seconds"] and "encode" not in loop["stage_seconds"]
+    calls = loop["model_calls"]
+    assert calls["face_mesh"] >= loop["frames"] > 0 and calls["iris"] > 0 and calls["detector_full"] > 0
+    floors = details["floors"]
+    assert set(floors["model_ms"]) == set(calls) and all(v > 0 for v in floors["model_ms"].values())
+    assert floors["decode_frames"] == loop["frames"] and details["stage_floor_ms"] > 0
+    procs = details["processes"]
+    assert procs["landmarks"]["frames"] == loop["frames"]
+    assert all(r["cpu_s"] > 0 for r in procs["one_frame"]) and procs["imports"]["cpu_s"] > 0
+    headers, rows = fam["table"]["headers"], fam["table"]["rows"]
+    assert headers[2].startswith("floor") and rows[-1][0] == "total"
+    assert {"decode", "fit", "write"} <= {r[0] for r in rows}
+    metrics = [r["metric"] for r in fam["rows"]]
+    assert any("import floor" in m for m in metrics) and any("its floor" in m for m in metrics)
 
 
 def test_markdown_report_on_stdout(smoke_run: tuple[dict, str]) -> None:

@@ -28,3 +28,18 @@ def test_every_recorded_figure_appears_and_a_missing_one_is_not_measured() -> No
     assert "| b | not measured | s | — | — |" in block
     with pytest.raises(ValueError, match="markers"):
         render_docs.rendered_page("no markers here", results)
+
+
+def test_a_family_kept_from_an_earlier_run_says_which_run_measured_it() -> None:
+    results = {
+        "machine": {"date": "today", "git_commit": "new"}, "mode": "full", "wall_s": 1.0,
+        "families": {
+            "old": {"title": "Old", "rows": [], "run": {
+                "date": "yesterday", "git_commit": "abc", "mode": "full", "load_avg_start": [1.0],
+                "load_avg_end": [2.0]}},
+            "new": {"title": "New", "rows": [], "run": {"date": "today", "git_commit": "new"}},
+        },
+    }  # fmt: skip
+    block = render_docs.render(results)
+    assert block.count("Measured in the earlier run") == 1
+    assert "earlier run of yesterday (commit `abc`, mode full); load average [1.0]" in block

@@ -87,6 +87,11 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @click.option("--balance", type=click.Choice(["window", "speaker"]), default="window", show_default=True,
               help="Data order: every window once per epoch, or the same number of windows from each "
                    "speaker (drawn with replacement), so long clips do not outweigh short ones.")
+@click.option("--speeds", default="1", show_default=True,
+              help="Speed perturbation: comma-separated speeds each training clip is also read at, audio "
+                   "resampled and motion re-timed together (e.g. 0.9,1,1.1).")
+@click.option("--freq-mask", type=click.IntRange(0, 40), default=0, show_default=True,
+              help="Frequency masking: per training window up to this many adjacent mel bins zeroed.")
 @click.option("--align-audio/--no-align-audio", default=None,
               help="Shift each training clip's audio windows by its measured audio-video offset "
                    "(hdtf3d.train.sync) [default: the preset's: off in both; ignored with --resume/--init].")
@@ -96,7 +101,8 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float | None,
               style_dropout: float, val_speakers: int, val_every: int, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
-              preset: str, balance: str, align_audio: bool | None, assets_dir: Path | None,
+              preset: str, balance: str, speeds: str, freq_mask: int, align_audio: bool | None,
+              assets_dir: Path | None,
               as_json: bool) -> None:
     from dataclasses import replace
 
@@ -114,7 +120,7 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
     config = TrainConfig(steps=steps, batch_size=batch_size, lr=PRESET_LR[preset] if lr is None else lr,
                          stage=stage, seed=seed, checkpoint_every=checkpoint_every,
                          style_dropout=style_dropout, val_speakers=val_speakers, val_every=val_every,
-                         data=DataConfig(balance=balance))
+                         data=DataConfig(balance=balance, speeds=_speeds(speeds), freq_mask=freq_mask))
     geometry = _geometry(assets_dir)[0] if stage == 2 or val_speakers else None
     model_config = preset_model(preset)
     if align_audio is not None:
@@ -132,6 +138,18 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
         if skipped:
             more = " ..." if len(skipped) > 10 else ""
             click.echo(f"skipped {len(skipped)} clips without audio: {', '.join(skipped[:10])}{more}")
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    """'0.9,1,1.1' -> (0.9, 1.0, 1.1): distinct positive speeds in the order given."""
+    try:
+        values = tuple(dict.fromkeys(float(v) for v in text.split(",") if v.strip()))
+    except ValueError:
+        raise click.BadParameter(f"{text!r}: comma-separated numbers, e.g. 0.9,1,1.1",
+                                 param_hint="--speeds") from None
+    if not values or any(not 0.5 <= v <= 2.0 for v in values):
+        raise click.BadParameter(f"{text!r}: speeds between 0.5 and 2", param_hint="--speeds")
+    return values
 
 
 @click.command("evaluate", help=(

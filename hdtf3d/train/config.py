@@ -83,6 +83,8 @@ class DataConfig:
     stride: int = 1  #: frame step between consecutive training windows of a clip
     cache_clips: int = 64  #: clips kept decoded in memory (the data order visits clips in blocks of it)
     balance: str = "window"  #: "window": every window once per epoch; "speaker": each speaker alike
+    speeds: tuple[float, ...] = (1.0,)  #: speed perturbation: each clip also at these speeds (audio + motion)
+    freq_mask: int = 0  #: SpecAugment-style: up to this many adjacent mel bins of a window zeroed (0: off)
 
 
 @dataclass(frozen=True)

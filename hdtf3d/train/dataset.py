@@ -46,7 +46,7 @@ from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import load_manifest, speaker_of
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
-from hdtf3d.train.features import clip_mel, model_grid, resample_flags, resample_rows
+from hdtf3d.train.features import clip_mel, model_grid, resample_flags, resample_rows, speed_grid, speed_up
 from hdtf3d.train.geometry import all_lip_ids
 from hdtf3d.train.sync import AudioShift, audio_shift
 
@@ -68,6 +68,12 @@ class ClipInfo:
     num_frames: int  #: frames on the model's time base (the grid when resampled)
     starts: np.ndarray
     grid: np.ndarray | None = None  #: (num_frames,) model-rate frame times when the clip is resampled
+    speed: float = 1.0  #: speed perturbation (DataConfig.speeds): grid spaced speed / fps in clip time
+
+    @property
+    def key(self) -> str:
+        """The clip's cache key: its id, and its speed when perturbed."""
+        return self.clip_id if self.speed == 1.0 else f"{self.clip_id}@{self.speed:g}"
 
 
 def usable_frames(face_found: np.ndarray, interpolated: np.ndarray, expression: np.ndarray,
@@ -170,7 +176,8 @@ class ShardWindows(Dataset):
             speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
         self.speakers = list(speakers)
         self.unknown_style = unknown_style
-        self.clips = [self._index(*c) for c in all_clips if split == "all" or c[3] == split]
+        self.clips = [self._index(*c, speed=v) for c in all_clips if split == "all" or c[3] == split
+                      for v in self.config.speeds]
         self.clips = [c for c in self.clips if len(c.starts)]
         if not self.clips:
             raise ShardError(self.shard_dir,
@@ -179,16 +186,17 @@ class ShardWindows(Dataset):
         self._offsets = np.concatenate([[0], np.cumsum(counts)])
         self._cache: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
 
-    def _index(self, clip_id: str, shard: Path, wav: Path, split: str, speaker: str) -> ClipInfo:
+    def _index(self, clip_id: str, shard: Path, wav: Path, split: str, speaker: str,
+               speed: float = 1.0) -> ClipInfo:
         s = read_shard(shard)
         usable = usable_frames(s.array("face_found"), s.array("interpolated"), s.array("expression"),
                                s.array("pose_jaw"))
         times = s.array("timestamp_s")
-        grid = model_grid(times, self.fps)
+        grid = model_grid(times, self.fps) if speed == 1.0 else speed_grid(times, self.fps, speed)
         if grid is not None:
             usable = resample_flags(times, usable, grid)
         starts = window_starts(usable, self.config.window, self.config.stride)
-        return ClipInfo(clip_id, shard, wav, split, speaker, len(usable), starts, grid)
+        return ClipInfo(clip_id, shard, wav, split, speaker, len(usable), starts, grid, speed)
 
     def style_of(self, clip: ClipInfo) -> int:
         """Style index of a clip's speaker (``unknown_style`` for speakers not trained on)."""
@@ -217,9 +225,9 @@ class ShardWindows(Dataset):
         """Decoded arrays of clip ``c`` (cached): mel (N, 16, 80), targets, camera, lips_px, face_box,
         identity."""
         clip = self.clips[c]
-        if clip.clip_id in self._cache:
-            self._cache.move_to_end(clip.clip_id)
-            return self._cache[clip.clip_id]
+        if clip.key in self._cache:
+            self._cache.move_to_end(clip.key)
+            return self._cache[clip.key]
         s = read_shard(clip.shard_path)
         audio = load_audio(clip.wav_path)
         if audio is None:
@@ -244,8 +252,9 @@ class ShardWindows(Dataset):
         if self.align_audio and clip.clip_id not in self.shifts:
             self.shifts[clip.clip_id] = audio_shift(s, audio)
         shift = self.shifts[clip.clip_id].shift_s if self.align_audio else 0.0
-        mel_times = arrays["timestamp_s"] + shift
-        arrays["mel"] = clip_mel(audio.samples, audio.sample_rate, mel_times, self.mel_norm)
+        mel_times = (arrays["timestamp_s"] + shift) / clip.speed  # sped-up audio: time divided by the speed
+        arrays["mel"] = clip_mel(speed_up(audio.samples, clip.speed), audio.sample_rate, mel_times,
+                                 self.mel_norm)
         cam_ok = np.ones(clip.num_frames, bool)
         for name in (*CAMERA_COLUMNS, "lips_px", "face_box"):
             cam_ok &= np.isfinite(arrays[name].reshape(clip.num_frames, -1)).all(1)
@@ -253,7 +262,7 @@ class ShardWindows(Dataset):
         cam_ok &= np.nan_to_num(np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])) > 0
         arrays["lip_mask"] = face_found & cam_ok
         arrays.update({f"id_{k}": v for k, v in identity.items()})
-        self._cache[clip.clip_id] = arrays
+        self._cache[clip.key] = arrays
         while len(self._cache) > self.config.cache_clips:
             self._cache.popitem(last=False)
         return arrays

@@ -12,6 +12,10 @@
   (microphone, room, codec, level), which differs far more between speakers of a small corpus than
   between clips the network could learn from, and it makes gain augmentation unnecessary.
   ``"none"`` keeps Wav2Lip's raw [-4, 4] features (the paper preset).
+- :func:`speed_grid` and :func:`speed_up`: speed perturbation (Ko et al., "Audio augmentation for speech
+  recognition", 2015), a training augmentation: the clip played ``speed`` times faster, audio resampled
+  (tempo and pitch scaled together) and the motion read on a grid spaced ``speed / fps`` in the clip's
+  time, so the lips keep moving with their sounds.
 """
 
 from __future__ import annotations
@@ -34,6 +38,32 @@ def model_grid(timestamps: np.ndarray, fps: float | None) -> np.ndarray | None:
         return None
     count = int(np.floor((t[-1] - t[0]) * fps + 1e-6)) + 1
     return t[0] + np.arange(count, dtype=np.float64) / fps
+
+
+def speed_grid(timestamps: np.ndarray, fps: float | None, speed: float) -> np.ndarray:
+    """Clip timestamps (N,) s -> the clip times (M,) of a ``speed``-times faster clip's frames at ``fps``
+    (None: the clip's own rate): ``t0 + k * speed / fps`` over the clip's span."""
+    t = np.asarray(timestamps, np.float64)
+    rate = fps if fps is not None else 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else 25.0
+    step = speed / rate
+    count = int(np.floor((t[-1] - t[0]) / step + 1e-6)) + 1
+    return t[0] + np.arange(count, dtype=np.float64) * step
+
+
+def speed_up(samples: np.ndarray, speed: float) -> np.ndarray:
+    """Audio (S,) -> (about S / speed,) at the same sample rate, played ``speed`` times faster
+    (polyphase resampling: ``speed`` as a fraction p/q with q <= 20, anti-aliased)."""
+    if speed == 1.0:
+        return samples
+    if speed <= 0:
+        raise ValueError(f"speed must be positive, not {speed}")
+    from fractions import Fraction
+
+    from scipy.signal import resample_poly
+
+    ratio = Fraction(speed).limit_denominator(20)
+    out = resample_poly(np.asarray(samples, np.float64), ratio.denominator, ratio.numerator)
+    return out.astype(np.float32)
 
 
 def _neighbours(times: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,8 @@ def compute_offsets(dataset: ShardWindows, neutral: bool) -> Offsets:
     sums = np.zeros((len(dataset.speakers), 53))
     counts = np.zeros(len(dataset.speakers))
     for c, clip in enumerate(dataset.clips):
+        if clip.speed != 1.0:  # a perturbed copy: the clip's own frames count once
+            continue
         a = dataset.clip_arrays(c)
         keep = window_frames(clip.num_frames, clip.starts, dataset.config.window)
         rows = np.concatenate([a["expression"][keep], a["pose_jaw"][keep]], 1).astype(np.float64)

@@ -106,6 +106,22 @@ def _codes(style: torch.Tensor, model: ModelConfig, config: TrainConfig, step: i
     return torch.where(torch.from_numpy(drop), model.num_styles - 1, style)
 
 
+def _masked_mel(mel: torch.Tensor, config: TrainConfig, step: int) -> torch.Tensor:
+    """mel (B, T, 16, 80) -> the same with, per window, a band of up to ``data.freq_mask`` adjacent mel
+    bins set to 0 (the clip mean of normalised features) over all its frames: SpecAugment's frequency
+    masking (Park et al., 2019), so no single band carries the prediction. A pure function of (seed, step)."""
+    width_max = config.data.freq_mask
+    if width_max <= 0:
+        return mel
+    rng = np.random.default_rng([config.seed, step, 11])
+    bins = mel.shape[-1]
+    widths = rng.integers(0, width_max + 1, len(mel))
+    starts = rng.integers(0, bins - widths + 1)
+    band = np.arange(bins)[None, :]
+    keep = ~((band >= starts[:, None]) & (band < (starts + widths)[:, None]))  # (B, bins)
+    return mel * torch.from_numpy(keep.astype(np.float32))[:, None, None, :]
+
+
 def _held_out(shard_dir: Path, config: TrainConfig, base: Checkpoint | None) -> list[str] | None:
     """Validation speakers: the resumed / --init checkpoint's, else chosen when val_speakers > 0."""
     if base is not None and base.state.get("val_speakers") is not None:
@@ -215,6 +231,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     with open(log_path, "a") as log:
         for step in bar:
             batch = _batch(dataset, step_indices(dataset, config.seed, step, config.batch_size))
+            batch["mel"] = _masked_mel(batch["mel"], config, step)
             losses = batch_losses(model, batch, config, geometry, offsets,
                                   _codes(batch["style"], model.config, config, step))
             optimizer.zero_grad(set_to_none=True)

@@ -11,15 +11,16 @@
 #        REFIT = 1 (default): after calibrating, train the same recipe again on every training speaker (none
 #        held out) and give that model the calibration (hdtf3d calibrate --from): final.pt; 0: final.pt is
 #        the calibrated held-out run (OUT/calibrated.pt either way),
-#        SEEDS = how many seeds (SEED, SEED+1, ...) of that refit final.pt averages (hdtf3d ensemble; default 3),
+#        SEEDS = how many seeds (SEED, SEED+1, ...) of that refit final.pt averages (hdtf3d ensemble; default 5),
+#        JOBS = training jobs run at once (the held-out run and each refit seed; default: usable cores / THREADS),
 #        DATASET_ARGS = more options of both hdtf3d dataset runs, e.g. "--av-align")
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
 STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-auto}
-VAL_SPEAKERS=${VAL_SPEAKERS:-3}; REFIT=${REFIT:-1}; SEEDS=${SEEDS:-3}
-pick=${PICK:-last.pt}; val=()
-if [[ "$VAL_SPEAKERS" != 0 ]]; then val=(--val-speakers "$VAL_SPEAKERS" --val-every 250); fi
+VAL_SPEAKERS=${VAL_SPEAKERS:-3}; REFIT=${REFIT:-1}; SEEDS=${SEEDS:-5}
+JOBS=${JOBS:-$(( $(nproc 2>/dev/null || echo 1) / THREADS ))}; (( JOBS >= 1 )) || JOBS=1
+pick=${PICK:-last.pt}
 mkdir -p "$OUT"
 : > "$OUT/commands.txt"
 declare -A T
@@ -41,34 +42,67 @@ if [[ -n "${SPEAKERS:-}" && -f "$SPEAKERS" ]]; then
 fi
 run dataset "$BIN/hdtf3d" dataset "$VIDEOS" -o "$OUT/shards" --workers 1 --encoders off \
   --split-test-speakers "$TEST_SPEAKERS" --seed "$SEED" "${spk[@]}" ${DATASET_ARGS:-} || [[ $? == 1 ]]  # 1: some clips failed
-run stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --threads "$THREADS" --seed "$SEED" \
-  "${val[@]}" --json
-[[ "$VAL_SPEAKERS" == 0 ]] || val=(--val-speakers "$VAL_SPEAKERS" --val-every 50)
-run stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/$pick" --steps "$STEPS2" \
-  --threads "$THREADS" --seed "$SEED" "${val[@]}" --json
-cp "$OUT/s2/$pick" "$OUT/final.pt"
-if [[ "$VAL_SPEAKERS" != 0 ]]; then
-  run calibrate "$BIN/hdtf3d" calibrate "$OUT/final.pt" "$OUT/shards" --out "$OUT/calibrated.pt" --json \
-    > "$OUT/calibration.json"
-  cp "$OUT/calibrated.pt" "$OUT/final.pt"
-  if [[ "$REFIT" != 0 ]]; then  # the same recipe on every training speaker, with the held-out run's calibration
-    members=()
-    for ((k = 0; k < SEEDS; k++)); do
-      s=$((SEED + k))
-      run "refit${k}_stage1" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$s/s1" --steps "$STEPS1" \
-        --threads "$THREADS" --seed "$s" --json
-      run "refit${k}_stage2" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$s/s2" --stage 2 \
-        --init "$OUT/all_seed$s/s1/last.pt" --steps "$STEPS2" --threads "$THREADS" --seed "$s" --json
-      members+=("$OUT/all_seed$s/s2/last.pt")
-    done
-    model=${members[0]}
-    if (( SEEDS > 1 )); then
-      run ensemble "$BIN/hdtf3d" ensemble "${members[@]}" --out "$OUT/ensemble.pt" --json > "$OUT/ensemble.json"
-      model=$OUT/ensemble.pt
-    fi
-    run copy_calibration "$BIN/hdtf3d" calibrate "$model" --from "$OUT/calibrated.pt" \
-      --out "$OUT/final.pt" --json > "$OUT/refit.json"
+# Training: the held-out run (+ its calibration) and the REFIT seeds are independent single-threaded jobs,
+# run JOBS at a time (default: the usable cores); each job's output in OUT/logs/NAME.log.
+mkdir -p "$OUT/logs" "$OUT/.times" "$OUT/.status"
+rm -f "$OUT"/.times/* "$OUT"/.status/*
+step() {  # NAME CMD...: one timed, logged step of a background job (its status returned, never exits)
+  local name=$1 t0 rc=0; shift
+  echo "$*" >> "$OUT/commands.txt"
+  t0=$(date +%s)
+  "$@" || rc=$?
+  echo $(( $(date +%s) - t0 )) > "$OUT/.times/$name"
+  return $rc
+}
+heldout() {  # stage 1 + 2 with VAL_SPEAKERS held out, then calibrate on them
+  local v1=() v2=()
+  if [[ "$VAL_SPEAKERS" != 0 ]]; then
+    v1=(--val-speakers "$VAL_SPEAKERS" --val-every 250); v2=(--val-speakers "$VAL_SPEAKERS" --val-every 50); fi
+  step stage1 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s1" --steps "$STEPS1" --threads "$THREADS" \
+      --seed "$SEED" "${v1[@]}" --json &&
+    step stage2 "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/s2" --stage 2 --init "$OUT/s1/$pick" \
+      --steps "$STEPS2" --threads "$THREADS" --seed "$SEED" "${v2[@]}" --json &&
+    cp "$OUT/s2/$pick" "$OUT/final.pt" || return 1
+  if [[ "$VAL_SPEAKERS" != 0 ]]; then
+    step calibrate "$BIN/hdtf3d" calibrate "$OUT/final.pt" "$OUT/shards" --out "$OUT/calibrated.pt" --json \
+      > "$OUT/calibration.json" && cp "$OUT/calibrated.pt" "$OUT/final.pt"
   fi
+}
+refit() {  # K SEED: the same recipe on every training speaker (none held out)
+  step "refit$1_stage1" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$2/s1" --steps "$STEPS1" \
+      --threads "$THREADS" --seed "$2" --json &&
+    step "refit$1_stage2" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$2/s2" --stage 2 \
+      --init "$OUT/all_seed$2/s1/last.pt" --steps "$STEPS2" --threads "$THREADS" --seed "$2" --json
+}
+spawn() {  # NAME FUNC ARGS...: FUNC in the background once fewer than JOBS jobs run; its status in OUT/.status
+  while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n || true; done
+  ( rc=0; "${@:2}" > "$OUT/logs/$1.log" 2>&1 || rc=$?; echo "$rc" > "$OUT/.status/$1" ) &
+}
+t0=$(date +%s)
+jobs_run=(heldout)
+spawn heldout heldout
+members=()
+if [[ "$VAL_SPEAKERS" != 0 && "$REFIT" != 0 ]]; then
+  for ((k = 0; k < SEEDS; k++)); do
+    spawn "refit$k" refit "$k" $((SEED + k)); jobs_run+=("refit$k"); members+=("$OUT/all_seed$((SEED + k))/s2/last.pt")
+  done
+fi
+wait
+T[training_wall]=$(( $(date +%s) - t0 ))
+for name in "${jobs_run[@]}"; do
+  if [[ "$(cat "$OUT/.status/$name" 2>/dev/null)" != 0 ]]; then
+    echo "proof: $name failed (its output: $OUT/logs/$name.log)" >&2; tail -n 20 "$OUT/logs/$name.log" >&2; exit 1
+  fi
+done
+for f in "$OUT"/.times/*; do T[$(basename "$f")]=$(cat "$f"); done
+if (( ${#members[@]} )); then  # the refit (mean of its seeds) with the held-out run's calibration: final.pt
+  model=${members[0]}
+  if (( ${#members[@]} > 1 )); then
+    run ensemble "$BIN/hdtf3d" ensemble "${members[@]}" --out "$OUT/ensemble.pt" --json > "$OUT/ensemble.json"
+    model=$OUT/ensemble.pt
+  fi
+  run copy_calibration "$BIN/hdtf3d" calibrate "$model" --from "$OUT/calibrated.pt" \
+    --out "$OUT/final.pt" --json > "$OUT/refit.json"
 fi
 echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --reference-seconds 0 --json > $OUT/eval_test.json" \
   >> "$OUT/commands.txt"

@@ -54,3 +54,36 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
     assert {"dataset", "stage1", "stage2", "evaluate_test", "evaluate_other_ref"} <= set(doc["timings_s"])
     md = (out / "results.md").read_text()
     assert "| model |" in md and "| mean |" in md and "| shifted |" in md and "Checks:" in md
+
+
+@pytest.mark.slow
+def test_make_proof_tiny_refit_runs_its_jobs_in_parallel_and_averages_the_seeds(tmp_path: Path) -> None:
+    """The default path: a held-out run + calibration and two refit seeds as parallel jobs, their mean
+    given the held-out calibration (final.pt); a failing job stops the proof with its log named."""
+    from tests.conftest import shared_media
+
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    for name in ("pcavs_00015.mp4", "pcavs_00373.mp4", "real3d_may_5s.mp4"):  # 3 speakers, ~5 s each
+        (videos / name).symlink_to(shared_media(f"corpus/{name}"))
+    env = {**os.environ, "BIN": str(Path(sys.executable).parent), "STEPS1": "10", "STEPS2": "2",
+           "TEST_SPEAKERS": "1", "THREADS": "1", "VAL_SPEAKERS": "1", "SEEDS": "2", "JOBS": "2",
+           "REFERENCE_S": "0", "SPEAKERS": str(REPO / "scripts" / "corpus_speakers.csv")}  # one per clip
+    out = tmp_path / "out"
+    r = subprocess.run(["bash", str(REPO / "scripts" / "train_proof.sh"), str(videos), str(out)], cwd=REPO,
+                       env=env, capture_output=True, text=True, timeout=1500)
+    assert r.returncode == 0, r.stderr[-3000:]
+    import torch
+
+    final = torch.load(out / "final.pt", weights_only=True)
+    assert len(final["members"]) == 1 and len(final["ensemble_of"]) == 2  # the mean of the two refit seeds
+    assert final["postprocess"] == torch.load(out / "calibrated.pt", weights_only=True)["postprocess"]
+    doc = json.loads((out / "results.json").read_text())
+    assert {"stage1", "calibrate", "refit0_stage1", "refit1_stage2", "ensemble", "training_wall"} <= set(
+        doc["timings_s"])
+    for name in ("heldout", "refit0", "refit1"):
+        assert (out / "logs" / f"{name}.log").exists()
+    script = str(REPO / "scripts" / "train_proof.sh")
+    bad = subprocess.run(["bash", script, str(videos), str(tmp_path / "bad")], cwd=REPO,
+                         env={**env, "VAL_SPEAKERS": "5"}, capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 1 and "proof: heldout failed" in bad.stderr and "heldout.log" in bad.stderr

@@ -111,16 +111,50 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], workers: int | None = 
             return list(pool.map(fn, items))
 
 
-_blas: dict[int, object] = {}  # threadpoolctl controller by len(sys.modules) (a scan costs ~2.5 ms)
+_blas: dict[int, object] = {}  # threadpoolctl controller by _loaded_objects() (a scan costs ~2-8 ms)
+_counter: list[Callable[[], int]] = []  # the shared-object counter, made on first use
+
+
+def _loaded_objects() -> int:
+    """How many shared objects the dynamic linker has loaded (``dl_iterate_phdr``, ~50 us): a BLAS comes
+    into the process as one (numpy's, scipy's and OpenCV's OpenBLAS each bring their own), however it is
+    loaded (an extension module's dependency, ctypes). Where the C library has no ``dl_iterate_phdr``,
+    ``len(sys.modules)`` (any import may have brought one)."""
+    if not _counter:
+        _counter.append(_make_counter())
+    return _counter[0]()
+
+
+def _make_counter() -> Callable[[], int]:
+    import ctypes
+
+    try:
+        iterate = ctypes.CDLL(None).dl_iterate_phdr
+    except (AttributeError, OSError):  # pragma: no cover - not glibc / musl (macOS, Windows)
+        return lambda: len(sys.modules)
+    seen = [0]
+
+    def count(info: object, size: int, data: object) -> int:
+        seen[0] += 1
+        return 0
+
+    callback = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)(count)
+
+    def loaded() -> int:
+        seen[0] = 0
+        iterate(callback, None)
+        return seen[0]
+
+    return loaded
 
 
 def _controller() -> ThreadpoolController:
-    """A threadpoolctl controller of the BLAS libraries loaded now; rescanned when modules were imported
-    since (numpy, scipy and OpenCV each bring their own OpenBLAS: one made before scipy was imported
-    would not limit scipy's)."""
+    """A threadpoolctl controller of the BLAS libraries loaded now; rescanned when shared objects were
+    loaded since (numpy, scipy and OpenCV each bring their own OpenBLAS: one made before scipy was
+    imported would not limit scipy's), not when only Python modules were imported."""
     from threadpoolctl import ThreadpoolController
 
-    key = len(sys.modules)
+    key = _loaded_objects()
     if key not in _blas:
         _blas.clear()
         _blas[key] = ThreadpoolController()

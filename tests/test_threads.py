@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,3 +41,28 @@ def test_single_thread_blas_limits_every_library_and_restores(restore_budget: No
         a = np.ones((64, 64))
         assert (a @ a == 64.0).all()
     assert set(_blas_threads().values()) == {2}
+
+
+def _unloaded_extension() -> str:
+    """A standard-library extension module (a shared object of its own) not imported yet."""
+    import importlib.util
+
+    for name in ("_bz2", "_lzma", "_curses", "mmap", "_dbm", "_gdbm", "_tkinter", "xxlimited", "_testbuffer"):
+        spec = None if name in sys.modules else importlib.util.find_spec(name)
+        if spec is not None and str(spec.origin).endswith(".so"):
+            return name
+    pytest.skip("no unloaded standard-library extension module to load")
+
+
+def test_the_blas_controller_is_rescanned_only_when_a_shared_object_was_loaded(tmp_path: Path,
+                                                                               monkeypatch: pytest.MonkeyPatch
+                                                                               ) -> None:  # fmt: skip
+    first = threads._controller()
+    (tmp_path / "hdtf3d_pure_probe.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.import_module("hdtf3d_pure_probe")  # a Python module only: no new library, no rescan
+    assert threads._controller() is first
+    before = threads._loaded_objects()
+    importlib.import_module(_unloaded_extension())  # one more shared object: a BLAS could have come
+    assert threads._loaded_objects() > before
+    assert threads._controller() is not first

@@ -16,7 +16,7 @@ import numpy as np
 from hdtf3d import threads
 from hdtf3d.face_model import lbs
 from hdtf3d.fitting.config import ExpressionFitConfig
-from hdtf3d.fitting.landmark_basis import LandmarkBases, apply_shape, group_order, grouped_basis, permuted
+from hdtf3d.fitting.landmark_basis import LandmarkBases, apply_shape
 from hdtf3d.fitting.landmark_jacobian import linearise, system
 from hdtf3d.fitting.landmark_lm import frame_chunks, refine_frames
 from hdtf3d.fitting.landmark_problem import (
@@ -73,8 +73,8 @@ class FitData:
 def _fit_order(bases: LandmarkBases, data: FitData) -> tuple[LandmarkBases, np.ndarray, np.ndarray]:
     """Bases, landmarks ``uv (N, K, 2)`` and ``weights (K,)`` in ``group_order`` (the fit's results do
     not depend on the landmark order; contiguous groups save copies)."""
-    order = group_order(bases.rows, bases.lbar.shape[0])
-    return permuted(bases, order), data.uv[:, order], np.asarray(data.weights)[order]
+    order, ordered = bases.group_ordered
+    return ordered, data.uv[:, order], np.asarray(data.weights)[order]
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ def shape_step(
     ``(S,)``. The frames' unknowns are eliminated (Schur complement); the step is halved until the
     joint cost (with the frames' predicted updates) decreases, at most 4 times (else beta stays)."""
     s = bases.n_shape
-    shape = grouped_basis(bases.lbar[..., 1 : 1 + s], bases.q[..., 1 : 1 + s], bases.rows)
+    shape = bases.shape_groups
 
     def part(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         sub, sst = pb.take(idx), st.take(idx)

@@ -17,6 +17,7 @@ exactly ``FaceModel.forward`` + ``vertices_to_landmarks`` (checked in tests), fo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -37,6 +38,10 @@ class LandmarkBases:
     pl: (K, 3, 27) and pm: (3, K, 3, 27) pose-corrective bases (None when the model has none).
     rows: per rotated joint, the landmark rows it moves (indices into K).
     n_shape, n_expr: S, E.
+
+    The grouped bases of the expression and the shape columns (``grouped_basis``) and the bases in
+    ``group_order`` depend on nothing else: each is made once per object, on first use (the arrays are
+    treated as read-only), not once per ``apply_shape`` / shape step / fit.
     """
 
     lbar: np.ndarray
@@ -46,6 +51,24 @@ class LandmarkBases:
     rows: tuple[np.ndarray, ...]
     n_shape: int
     n_expr: int
+
+    @cached_property
+    def expression_groups(self) -> tuple[BasisGroup, ...]:
+        """``grouped_basis`` of the expression columns (``apply_shape``'s ``FrameBases.e_groups``)."""
+        s = self.n_shape
+        return grouped_basis(self.lbar[..., 1 + s :], self.q[..., 1 + s :], self.rows)
+
+    @cached_property
+    def shape_groups(self) -> tuple[BasisGroup, ...]:
+        """``grouped_basis`` of the shape columns (the extra unknowns of the fit's shape step)."""
+        s = self.n_shape
+        return grouped_basis(self.lbar[..., 1 : 1 + s], self.q[..., 1 : 1 + s], self.rows)
+
+    @cached_property
+    def group_ordered(self) -> tuple[np.ndarray, LandmarkBases]:
+        """``(order, permuted(self, order))`` for ``order = group_order(self.rows, K)``."""
+        order = group_order(self.rows, self.lbar.shape[0])
+        return order, permuted(self, order)
 
 
 @dataclass(frozen=True)
@@ -127,7 +150,7 @@ def apply_shape(b: LandmarkBases, beta: np.ndarray) -> FrameBases:
     l0 = b.lbar[..., 0] + b.lbar[..., 1 : 1 + s] @ beta
     q0 = b.q[..., 0] + b.q[..., 1 : 1 + s] @ beta
     le, qe = b.lbar[..., 1 + s :], b.q[..., 1 + s :]
-    return FrameBases(l0, le, q0, qe, b.pl, b.pm, b.rows, grouped_basis(le, qe, b.rows))
+    return FrameBases(l0, le, q0, qe, b.pl, b.pm, b.rows, b.expression_groups)
 
 
 @dataclass(frozen=True)

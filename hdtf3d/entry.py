@@ -3,6 +3,7 @@ modules import and click parses the options), then the command line runs (:mod:`
 
 from __future__ import annotations
 
+import os
 import sys
 
 from hdtf3d import interrupts
@@ -12,6 +13,7 @@ def run() -> None:
     """Entry point of the ``hdtf3d`` script and ``python -m hdtf3d``."""
     interrupts.install()  # a signal from here on: exit 130 / 143 and one line, never a traceback
     try:
+        _cache_compiled_dataclasses()
         from hdtf3d.cli import main
     except KeyboardInterrupt as err:
         code = interrupts.exit_code(err)
@@ -21,3 +23,14 @@ def run() -> None:
         main(prog_name="hdtf3d")
     finally:  # the command is over (its files in place, its exit code set): a signal during Python's
         interrupts.ignore()  # shutdown must not kill the process by the default action (exit -2/-15)
+
+
+def _cache_compiled_dataclasses() -> None:
+    """The dataclasses' generated methods from the user cache dir (:mod:`hdtf3d.code_cache`), before the
+    CLI's modules (and the command's, imported when it runs) define theirs."""
+    from hdtf3d import code_cache
+    from hdtf3d.assets.registry import cache_root
+    from hdtf3d.encoders.ort_cache import private_dir
+
+    if not os.environ.get("HDTF3D_NO_CODE_CACHE"):
+        code_cache.install(private_dir(cache_root(), "code"))

@@ -58,11 +58,12 @@ def _safe(path: Path, own: bool) -> bool:
     return stat.S_ISDIR(st.st_mode) and st.st_uid in owners and not shared
 
 
-def private_dir(root: Path) -> Path | None:
-    """``root/ort``, created (0700) when absent; None when it is not a real directory owned by this user
+def private_dir(root: Path, name: str = "ort") -> Path | None:
+    """``root/name``, created (0700) when absent; None when it is not a real directory owned by this user
     and writable only by them, or ``root`` or its parent could let another user swap it (a link, another
-    owner, group or world write without the sticky bit): then nothing is cached."""
-    folder = Path(root) / "ort"
+    owner, group or world write without the sticky bit): then nothing is cached. (Also the folder of
+    :mod:`hdtf3d.code_cache`, ``name="code"``.)"""
+    folder = Path(root) / name
     with contextlib.suppress(OSError):
         Path(root).mkdir(parents=True, exist_ok=True, mode=0o700)
         folder.mkdir(mode=0o700, exist_ok=True)

@@ -11,13 +11,15 @@ compiles it only when it is new, exactly as ``exec`` would (``compile(source, "<
 dont_inherit=True)``: the dataclasses module uses no ``__future__`` flags). At exit the cache is saved
 when something new was compiled.
 
-- Key: the full source text (no hash: two sources never share an entry); the file is one per
+- Key: the full source text (no hash: two sources never share an entry); the file is one per command and
   interpreter (``sys.implementation.cache_tag``, optimisation level) and holds ``sys.version`` and the
   bytecode magic number, which must match, else it is ignored (and rewritten).
-- Where: ``<user cache dir>/code/<tag>.marshal`` in a folder :func:`hdtf3d.encoders.ort_cache.private_dir`
-  accepted (a real directory of this user that nobody else can write to, in parents nobody else can
-  swap it in); None there: nothing is cached. The file is read only when it is a regular file of this
-  user (not a link) of bounded size, written under a temp name and renamed into place.
+- Where: ``<user cache dir>/code/<command>-<tag>.marshal`` (one file per CLI command: ``track`` loads
+  only the ~500 entries its classes need, not ``train``'s torch ones), in a folder that
+  :func:`hdtf3d.encoders.ort_cache.private_dir` accepted (a real directory of this user that nobody
+  else can write to, in parents nobody else can swap it in); None there: nothing is cached. The file
+  is read only when it is a regular file of this user (not a link) of bounded size, and written under
+  a temp name, then renamed into place.
 - Anything unexpected (a corrupt, truncated or foreign file, an entry that is not a code object)
   loads nothing: every class is then compiled as before. ``HDTF3D_NO_CODE_CACHE=1`` turns it off.
 """
@@ -29,6 +31,7 @@ import builtins
 import dataclasses
 import marshal
 import os
+import re
 import stat
 import sys
 from importlib.util import MAGIC_NUMBER
@@ -41,9 +44,11 @@ MAX_ENTRIES = 8192  #: above this, a save keeps only the entries this process us
 FORMAT = "hdtf3d-code-cache-1"
 
 
-def file_name() -> str:
-    """This interpreter's cache file name: its bytecode tag and optimisation level."""
-    return f"{sys.implementation.cache_tag}-O{sys.flags.optimize}.marshal"
+def file_name(command: str = "") -> str:
+    """The cache file of ``command`` (a CLI command name: each loads only the classes it defines; other
+    text: ``other``) under this interpreter: its bytecode tag and optimisation level."""
+    name = command if re.fullmatch(r"[a-z][a-z0-9_-]{0,31}", command) else "other"
+    return f"{name}-{sys.implementation.cache_tag}-O{sys.flags.optimize}.marshal"
 
 
 def _header() -> tuple[str, str, bytes]:
@@ -114,12 +119,13 @@ def load(path: Path) -> dict[str, CodeType]:
     return codes
 
 
-def install(folder: Path | None) -> CodeCache | None:
-    """Cache the dataclasses' compilations in ``folder`` (a private cache folder; None: no cache) for
-    the rest of this process, saved at exit; None when not installed (no folder, or turned off)."""
+def install(folder: Path | None, command: str = "") -> CodeCache | None:
+    """Cache the dataclasses' compilations in ``folder`` (a private cache folder; None: no cache), in
+    the file of ``command`` (:func:`file_name`), for the rest of this process, saved at exit; None when
+    not installed (no folder, or turned off)."""
     if folder is None or os.environ.get("HDTF3D_NO_CODE_CACHE"):
         return None
-    cache = CodeCache(Path(folder) / file_name())
+    cache = CodeCache(Path(folder) / file_name(command))
     dataclasses.exec = cache.exec  # type: ignore[attr-defined]  # the module's global, not builtins'
     atexit.register(cache.save)
     return cache

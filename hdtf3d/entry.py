@@ -33,4 +33,4 @@ def _cache_compiled_dataclasses() -> None:
     from hdtf3d.encoders.ort_cache import private_dir
 
     if not os.environ.get("HDTF3D_NO_CODE_CACHE"):
-        code_cache.install(private_dir(cache_root(), "code"))
+        code_cache.install(private_dir(cache_root(), "code"), sys.argv[1] if len(sys.argv) > 1 else "")

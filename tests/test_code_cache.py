@@ -123,6 +123,13 @@ def test_a_link_or_oversized_file_is_not_read(tmp_path: Path) -> None:
     assert code_cache.load(big) == {}
 
 
+def test_one_file_per_command() -> None:
+    assert code_cache.file_name("track") != code_cache.file_name("train")
+    assert code_cache.file_name("track").startswith("track-")
+    for odd in ("../x", "Track", "a" * 40, "", "--help", "x/y"):
+        assert code_cache.file_name(odd).startswith("other-")
+
+
 def test_an_unsafe_folder_gives_no_cache(tmp_path: Path) -> None:
     root = tmp_path / "cache"
     root.mkdir(mode=0o700)
@@ -140,8 +147,8 @@ def test_the_console_script_uses_the_cache_and_can_be_turned_off(tmp_path: Path)
     argv = [sys.executable, "-m", "hdtf3d", "--help"]
     res = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    path = tmp_path / "xdg" / "hdtf3d" / "code" / code_cache.file_name()
-    assert code_cache.load(path)  # the CLI's classes, compiled once
+    path = tmp_path / "xdg" / "hdtf3d" / "code" / code_cache.file_name("--help")
+    assert path.name.startswith("other-") and code_cache.load(path)  # the CLI's classes, compiled once
     off = {**env, "XDG_CACHE_HOME": str(tmp_path / "xdg2"), "HDTF3D_NO_CODE_CACHE": "1"}
     res = subprocess.run(argv, cwd=REPO, env=off, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr

@@ -196,6 +196,7 @@ def track_clip(
     on_stage: Callable[[str], None] | None = None,
     on_published: PublishedHook | None = None,
     plan: PrecisionPlan | None = None,
+    probed: VideoInfo | None = None,
 ) -> TrackResult:
     """Track one clip and write ``frames/<clip_id>.parquet`` (+ ``audio/<clip_id>.wav``) atomically into the
     dataset folder ``out_dir`` (paths from :class:`hdtf3d.shards.layout.ShardLayout`). An interval with
@@ -210,7 +211,8 @@ def track_clip(
     manifest entry right after its files are moved into place, in the same block a SIGINT/SIGTERM cannot
     cut short (:func:`hdtf3d.shards.publish.publish_clip`), and the caller (CLI or dataset worker)
     records it: the one manifest/card write per published clip. ``plan``: the encoders' precision as the
-    caller decided it (:func:`precision_plan`; the dataset run's parent), else decided here.
+    caller decided it (:func:`precision_plan`; the dataset run's parent), else decided here. ``probed``:
+    the caller's ``probe_video`` of ``spec.video`` (the CLI probes before loading anything), else probed here.
     """
     t0 = time.perf_counter()
     if not config.encoders and not config.expression_fit.enabled:
@@ -221,7 +223,7 @@ def track_clip(
     stem_hint = "rename the video or give it another id" if spec.clip_id == video.stem else ""
     check_clip_id(spec.clip_id, video, stem_hint)
     enter("probe")  # stages before the timed ones, for the dataset run's crash records
-    info = probe_video(video)
+    info = probed if probed is not None and probed.path == video else probe_video(video)
     layout = ShardLayout.for_writing(out_dir, create=False)  # a v1 folder fails here; publish creates folders
     # the precision is decided once here: the hash, the footer's config and the encoder sessions use it
     plan = (plan or precision_plan(config, assets)) if config.encoders else None

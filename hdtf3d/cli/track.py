@@ -279,7 +279,7 @@ def track_command(
 
     with Progress(total, spec.clip_id, enabled=not (no_progress or as_json)) as bar:
         result = track_clip(spec, out_dir, config, assets, progress=bar.update, on_stage=bar.stage,
-                            on_published=record)  # fmt: skip
+                            on_published=record, probed=info)  # fmt: skip
     _drop_replaced(out_dir, spec.clip_id, {r.clip_id for r in result.shots or [result]})
     for warning in result.warnings:  # partial input: said on stderr, recorded in the metadata
         click.secho(warning, err=True, fg="yellow")

@@ -22,18 +22,27 @@ when something new was compiled.
   a temp name, then renamed into place.
 - Anything unexpected (a corrupt, truncated or foreign file, an entry that is not a code object)
   loads nothing: every class is then compiled as before. ``HDTF3D_NO_CODE_CACHE=1`` turns it off.
+
+The other start-up cost here: the cyclic garbage collector runs ~100 times while a 1-frame ``track``
+imports its modules (14–22 ms; the ~50 000 objects the imports make are nearly all alive: a full
+collection at their end finds ~500). :func:`imports_without_gc` pauses it over the CLI's and the
+command's imports and then freezes their objects (``gc.freeze``: later collections skip them), in the
+console script only (:func:`console_started`); GC decides no stored value.
 """
 
 from __future__ import annotations
 
 import atexit
 import builtins
+import contextlib
 import dataclasses
+import gc
 import marshal
 import os
 import re
 import stat
 import sys
+from collections.abc import Iterator
 from importlib.util import MAGIC_NUMBER
 from pathlib import Path
 from types import CodeType
@@ -42,6 +51,7 @@ from typing import Any
 MAX_FILE_BYTES = 16 << 20  #: larger files are not read (a track's ~500 entries are ~0.6 MB)
 MAX_ENTRIES = 8192  #: above this, a save keeps only the entries this process used
 FORMAT = "hdtf3d-code-cache-1"
+_console = [False]  # set by console_started(): this process runs the hdtf3d console script
 
 
 def file_name(command: str = "") -> str:
@@ -137,3 +147,25 @@ def uninstall(cache: CodeCache) -> None:
     atexit.unregister(cache.save)
     if getattr(dataclasses, "exec", None) == cache.exec:
         del dataclasses.exec  # type: ignore[attr-defined]
+
+
+def console_started() -> None:
+    """This process runs the ``hdtf3d`` console script (:mod:`hdtf3d.entry`): :func:`imports_without_gc`
+    acts from now on (never in a process that imported hdtf3d as a library, a test runner's say)."""
+    _console[0] = True
+
+
+@contextlib.contextmanager
+def imports_without_gc() -> Iterator[None]:
+    """In the console script, the block (a command's imports) runs with the cyclic garbage collector
+    paused, and every object alive after it is frozen (``gc.freeze``: modules, classes and functions,
+    which live as long as the process, are not traversed by later collections); elsewhere a no-op."""
+    if not _console[0] or not gc.isenabled():
+        yield
+        return
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        gc.enable()

@@ -13,8 +13,12 @@ def run() -> None:
     """Entry point of the ``hdtf3d`` script and ``python -m hdtf3d``."""
     interrupts.install()  # a signal from here on: exit 130 / 143 and one line, never a traceback
     try:
-        _cache_compiled_dataclasses()
-        from hdtf3d.cli import main
+        from hdtf3d import code_cache
+
+        code_cache.console_started()
+        with code_cache.imports_without_gc():
+            _cache_compiled_dataclasses()
+            from hdtf3d.cli import main
     except KeyboardInterrupt as err:
         code = interrupts.exit_code(err)
         sys.stderr.write(f"hdtf3d: {'terminated (SIGTERM)' if code == 143 else 'interrupted'}\n")

@@ -153,3 +153,22 @@ def test_the_console_script_uses_the_cache_and_can_be_turned_off(tmp_path: Path)
     res = subprocess.run(argv, cwd=REPO, env=off, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert not (tmp_path / "xdg2" / "hdtf3d" / "code").exists()
+
+
+def test_imports_without_gc_acts_only_in_the_console_script(monkeypatch: pytest.MonkeyPatch) -> None:
+    import gc
+
+    assert gc.isenabled()
+    frozen = gc.get_freeze_count()
+    with code_cache.imports_without_gc():  # a library user / test runner: nothing changes
+        assert gc.isenabled()
+    assert gc.get_freeze_count() == frozen
+    monkeypatch.setattr(code_cache, "_console", [True])  # as hdtf3d.entry sets it
+    try:
+        with pytest.raises(RuntimeError), code_cache.imports_without_gc():
+            assert not gc.isenabled()  # paused over the imports
+            raise RuntimeError("an import failed")
+        assert gc.isenabled()  # back on, also after an error
+        assert gc.get_freeze_count() > frozen  # what the block left alive is frozen
+    finally:
+        gc.unfreeze()

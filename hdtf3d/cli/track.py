@@ -250,12 +250,15 @@ def track_command(
     as_json: bool,
     no_progress: bool,
 ) -> None:
-    from hdtf3d import threads as thread_budget
-    from hdtf3d.encoders.choice import demo_closing_line
-    from hdtf3d.media.decode import probe_video
-    from hdtf3d.shards.card import write_card
-    from hdtf3d.shards.manifest import load_manifest, update_manifest
-    from pipelines.track import ClipSpec, TrackConfig, track_clip
+    from hdtf3d.code_cache import imports_without_gc
+
+    with imports_without_gc():  # the console script's start-up (hdtf3d/code_cache.py)
+        from hdtf3d import threads as thread_budget
+        from hdtf3d.encoders.choice import demo_closing_line
+        from hdtf3d.media.decode import probe_video
+        from hdtf3d.shards.card import write_card
+        from hdtf3d.shards.manifest import load_manifest, update_manifest
+        from pipelines.track import ClipSpec, TrackConfig, track_clip
 
     if threads is not None:
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))

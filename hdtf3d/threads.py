@@ -133,6 +133,7 @@ def _make_counter() -> Callable[[], int]:
     except (AttributeError, OSError):  # pragma: no cover - not glibc / musl (macOS, Windows)
         return lambda: len(sys.modules)
     seen = [0]
+    lock = threading.Lock()  # ctypes drops the GIL during the call: one count at a time
 
     def count(info: object, size: int, data: object) -> int:
         seen[0] += 1
@@ -141,9 +142,10 @@ def _make_counter() -> Callable[[], int]:
     callback = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)(count)
 
     def loaded() -> int:
-        seen[0] = 0
-        iterate(callback, None)
-        return seen[0]
+        with lock:
+            seen[0] = 0
+            iterate(callback, None)
+            return seen[0]
 
     return loaded
 

@@ -87,6 +87,8 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @click.option("--balance", type=click.Choice(["window", "speaker"]), default="window", show_default=True,
               help="Data order: every window once per epoch, or the same number of windows from each "
                    "speaker (drawn with replacement), so long clips do not outweigh short ones.")
+@click.option("--lr-schedule", type=click.Choice(["constant", "cosine"]), default="constant",
+              show_default=True, help="Learning rate per step: constant, or cosine-decayed to 0 at --steps.")
 @click.option("--speeds", default="1", show_default=True,
               help="Speed perturbation: comma-separated speeds each training clip is also read at, audio "
                    "resampled and motion re-timed together (e.g. 0.9,1,1.1).")
@@ -101,7 +103,8 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float | None,
               style_dropout: float, val_speakers: int, val_every: int, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
-              preset: str, balance: str, speeds: str, freq_mask: int, align_audio: bool | None,
+              preset: str, balance: str, lr_schedule: str, speeds: str, freq_mask: int,
+              align_audio: bool | None,
               assets_dir: Path | None,
               as_json: bool) -> None:
     from dataclasses import replace
@@ -118,6 +121,7 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
 
         thread_budget.apply(thread_budget.ThreadBudget(intra_op=threads))
     config = TrainConfig(steps=steps, batch_size=batch_size, lr=PRESET_LR[preset] if lr is None else lr,
+                         lr_schedule=lr_schedule,
                          stage=stage, seed=seed, checkpoint_every=checkpoint_every,
                          style_dropout=style_dropout, val_speakers=val_speakers, val_every=val_every,
                          data=DataConfig(balance=balance, speeds=_speeds(speeds), freq_mask=freq_mask))

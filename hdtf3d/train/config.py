@@ -102,6 +102,7 @@ class TrainConfig:
     steps: int = 1000  #: total optimiser steps (a resumed run continues up to this number)
     batch_size: int = 16  #: windows per step (paper: 128 in stage 1, 16 in stage 2)
     lr: float = 1e-4  #: Adam learning rate (paper: 1e-4)
+    lr_schedule: str = "constant"  #: "constant", or "cosine": lr * (1 + cos(pi * step / steps)) / 2
     stage: int = 1  #: 1 = regression only; 2 = regression + mouth closure
     style_dropout: float = 0.1  #: probability that a window's style code is replaced by the neutral one
     val_speakers: int = 0  #: training speakers held out (seeded) to pick the best step by their mouth r

@@ -14,6 +14,7 @@ and ``evaluate``'s still-mean baseline needs no train split.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -120,6 +121,16 @@ def _masked_mel(mel: torch.Tensor, config: TrainConfig, step: int) -> torch.Tens
     band = np.arange(bins)[None, :]
     keep = ~((band >= starts[:, None]) & (band < (starts + widths)[:, None]))  # (B, bins)
     return mel * torch.from_numpy(keep.astype(np.float32))[:, None, None, :]
+
+
+def step_lr(config: TrainConfig, step: int) -> float:
+    """The learning rate of optimiser step ``step`` (0-based): constant, or cosine-decayed to 0 at
+    ``config.steps`` (a pure function of the step, so a resumed run continues the same schedule)."""
+    if config.lr_schedule == "constant":
+        return config.lr
+    if config.lr_schedule != "cosine":
+        raise ValueError(f"lr_schedule must be 'constant' or 'cosine', not {config.lr_schedule!r}")
+    return config.lr * 0.5 * (1.0 + math.cos(math.pi * step / max(1, config.steps)))
 
 
 def _held_out(shard_dir: Path, config: TrainConfig, base: Checkpoint | None) -> list[str] | None:
@@ -234,6 +245,8 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
             batch["mel"] = _masked_mel(batch["mel"], config, step)
             losses = batch_losses(model, batch, config, geometry, offsets,
                                   _codes(batch["style"], model.config, config, step))
+            for group in optimizer.param_groups:
+                group["lr"] = step_lr(config, step)
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
             optimizer.step()

@@ -138,3 +138,18 @@ def test_paper_preset_sizes() -> None:
     assert PRESET_BATCH["paper"] == {1: 128, 2: 16}  # paper §4.1
     assert preset_model("cpu") == ModelConfig() and TrainConfig().lr == 1e-4
     assert TrainConfig().loss.mc_weight == 0.1
+
+
+def test_learning_rate_schedules_known_values() -> None:
+    from hdtf3d.train.trainer import step_lr
+
+    constant = TrainConfig(steps=100, lr=1e-3)
+    assert [step_lr(constant, s) for s in (0, 50, 99)] == [1e-3] * 3
+    cosine = TrainConfig(steps=100, lr=1e-3, lr_schedule="cosine")
+    assert step_lr(cosine, 0) == pytest.approx(1e-3, rel=1e-12)
+    assert step_lr(cosine, 50) == pytest.approx(5e-4, rel=1e-12)  # half way: half the rate
+    assert step_lr(cosine, 99) == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 0.99)), rel=1e-12)
+    rates = [step_lr(cosine, s) for s in range(100)]
+    assert all(a > b for a, b in zip(rates, rates[1:], strict=False)) and rates[-1] < 1e-6
+    with pytest.raises(ValueError):
+        step_lr(TrainConfig(lr_schedule="step"), 0)

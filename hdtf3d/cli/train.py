@@ -104,9 +104,7 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
               style_dropout: float, val_speakers: int, val_every: int, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
               preset: str, balance: str, lr_schedule: str, speeds: str, freq_mask: int,
-              align_audio: bool | None,
-              assets_dir: Path | None,
-              as_json: bool) -> None:
+              align_audio: bool | None, assets_dir: Path | None, as_json: bool) -> None:
     from dataclasses import replace
 
     from hdtf3d.train.config import PRESET_BATCH, PRESET_LR, DataConfig, TrainConfig, preset_model

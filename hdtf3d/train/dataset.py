@@ -176,8 +176,9 @@ class ShardWindows(Dataset):
             speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
         self.speakers = list(speakers)
         self.unknown_style = unknown_style
+        speeds = tuple(dict.fromkeys((1.0, *self.config.speeds)))  # the clip as it is, always, first
         self.clips = [self._index(*c, speed=v) for c in all_clips if split == "all" or c[3] == split
-                      for v in self.config.speeds]
+                      for v in speeds]
         self.clips = [c for c in self.clips if len(c.starts)]
         if not self.clips:
             raise ShardError(self.shard_dir,

@@ -54,7 +54,7 @@ def test_speed_perturbed_clips_keep_each_sound_with_its_motion(geometry: FaceGeo
     """Every frame of a perturbed copy reads the tone (pitch times ``speed``) that belongs to its target."""
     d = tmp_path / "shards"
     write_clip(d, "spkA_000", "train", n=96, seed=4, geometry=geometry)
-    ds = ShardWindows(d, "train", DataConfig(window=6, stride=1, speeds=(1.0, speed)), fps=25.0,
+    ds = ShardWindows(d, "train", DataConfig(window=6, stride=1, speeds=(speed,)), fps=25.0,  # + 1 always
                       mel_norm="none", lip_ids=geometry.mouth_ids)
     assert [c.speed for c in ds.clips] == [1.0, speed] and ds.clips[1].key == f"spkA_000@{speed:g}"
     plain, fast = ds.clip_arrays(0), ds.clip_arrays(1)

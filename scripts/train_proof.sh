@@ -44,8 +44,8 @@ run dataset "$BIN/hdtf3d" dataset "$VIDEOS" -o "$OUT/shards" --workers 1 --encod
   --split-test-speakers "$TEST_SPEAKERS" --seed "$SEED" "${spk[@]}" ${DATASET_ARGS:-} || [[ $? == 1 ]]  # 1: some clips failed
 # Training: the held-out run (+ its calibration) and the REFIT seeds are independent single-threaded jobs,
 # run JOBS at a time (default: the usable cores); each job's output in OUT/logs/NAME.log.
-mkdir -p "$OUT/logs" "$OUT/.times" "$OUT/.status"
-rm -f "$OUT"/.times/* "$OUT"/.status/*
+mkdir -p "$OUT/logs" "$OUT/.times" "$OUT/.status" "$OUT/.span"
+rm -f "$OUT"/.times/* "$OUT"/.status/* "$OUT"/.span/*
 step() {  # NAME CMD...: one timed, logged step of a background job (its status returned, never exits)
   local name=$1 t0 rc=0; shift
   echo "$*" >> "$OUT/commands.txt"
@@ -74,9 +74,26 @@ refit() {  # K SEED: the same recipe on every training speaker (none held out)
     step "refit$1_stage2" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$2/s2" --stage 2 \
       --init "$OUT/all_seed$2/s1/last.pt" --steps "$STEPS2" --threads "$THREADS" --seed "$2" --json
 }
-spawn() {  # NAME FUNC ARGS...: FUNC in the background once fewer than JOBS jobs run; its status in OUT/.status
+first_failed() {  # the first finished job whose status is not 0 (none: status 1)
+  local f
+  for f in "$OUT"/.status/*; do
+    if [[ -e "$f" && "$(cat "$f")" != 0 ]]; then basename "$f"; return 0; fi
+  done
+  return 1
+}
+stop_jobs() {  # every running job and the command it runs (its child): on a failure, a signal or exit
+  local p
+  for p in $(jobs -pr); do pkill -TERM -P "$p" 2>/dev/null || true; kill -TERM "$p" 2>/dev/null || true; done
+}
+trap stop_jobs EXIT
+trap 'stop_jobs; exit 143' TERM
+trap 'stop_jobs; exit 130' INT
+spawn() {  # NAME FUNC ARGS...: FUNC in the background once fewer than JOBS jobs run (none after a failure);
+  #          its status in OUT/.status/NAME, its start and end times in OUT/.span/NAME
   while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n || true; done
-  ( rc=0; "${@:2}" > "$OUT/logs/$1.log" 2>&1 || rc=$?; echo "$rc" > "$OUT/.status/$1" ) &
+  if first_failed > /dev/null; then return 0; fi
+  ( start=$(date +%s.%N); rc=0; "${@:2}" > "$OUT/logs/$1.log" 2>&1 || rc=$?
+    echo "$start $(date +%s.%N)" > "$OUT/.span/$1"; echo "$rc" > "$OUT/.status/$1" ) &
 }
 t0=$(date +%s)
 jobs_run=(heldout)
@@ -87,11 +104,15 @@ if [[ "$VAL_SPEAKERS" != 0 && "$REFIT" != 0 ]]; then
     spawn "refit$k" refit "$k" $((SEED + k)); jobs_run+=("refit$k"); members+=("$OUT/all_seed$((SEED + k))/s2/last.pt")
   done
 fi
-wait
+while (( $(jobs -rp | wc -l) > 0 )) && ! first_failed > /dev/null; do wait -n || true; done
 T[training_wall]=$(( $(date +%s) - t0 ))
+if failed=$(first_failed); then  # stop the others now, not after they finish
+  stop_jobs; wait
+  echo "proof: $failed failed (its output: $OUT/logs/$failed.log)" >&2; tail -n 20 "$OUT/logs/$failed.log" >&2; exit 1
+fi
 for name in "${jobs_run[@]}"; do
   if [[ "$(cat "$OUT/.status/$name" 2>/dev/null)" != 0 ]]; then
-    echo "proof: $name failed (its output: $OUT/logs/$name.log)" >&2; tail -n 20 "$OUT/logs/$name.log" >&2; exit 1
+    echo "proof: $name did not finish (its output: $OUT/logs/$name.log)" >&2; exit 1
   fi
 done
 for f in "$OUT"/.times/*; do T[$(basename "$f")]=$(cat "$f"); done

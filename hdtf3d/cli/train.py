@@ -151,6 +151,13 @@ def _speeds(text: str) -> tuple[float, ...]:
                                  param_hint="--speeds") from None
     if not values or any(not 0.5 <= v <= 2.0 for v in values):
         raise click.BadParameter(f"{text!r}: speeds between 0.5 and 2", param_hint="--speeds")
+    from hdtf3d.train.features import speed_ratio
+
+    for v in values:
+        try:
+            speed_ratio(v)
+        except ValueError as err:
+            raise click.BadParameter(str(err), param_hint="--speeds") from None
     return values
 
 

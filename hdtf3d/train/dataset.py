@@ -46,7 +46,15 @@ from hdtf3d.shards.layout import ShardLayout
 from hdtf3d.shards.manifest import load_manifest, speaker_of
 from hdtf3d.shards.reader import read_shard
 from hdtf3d.train.config import DataConfig
-from hdtf3d.train.features import clip_mel, model_grid, resample_flags, resample_rows, speed_grid, speed_up
+from hdtf3d.train.features import (
+    clip_mel,
+    model_grid,
+    resample_flags,
+    resample_rows,
+    speed_grid,
+    speed_ratio,
+    speed_up,
+)
 from hdtf3d.train.geometry import all_lip_ids
 from hdtf3d.train.sync import AudioShift, audio_shift
 
@@ -73,7 +81,7 @@ class ClipInfo:
     @property
     def key(self) -> str:
         """The clip's cache key: its id, and its speed when perturbed."""
-        return self.clip_id if self.speed == 1.0 else f"{self.clip_id}@{self.speed:g}"
+        return self.clip_id if self.speed == 1.0 else f"{self.clip_id}@{self.speed!r}"
 
 
 def usable_frames(face_found: np.ndarray, interpolated: np.ndarray, expression: np.ndarray,
@@ -177,6 +185,8 @@ class ShardWindows(Dataset):
         self.speakers = list(speakers)
         self.unknown_style = unknown_style
         speeds = tuple(dict.fromkeys((1.0, *self.config.speeds)))  # the clip as it is, always, first
+        for v in speeds:
+            speed_ratio(v)  # ValueError for a speed the audio resampling cannot match exactly
         self.clips = [self._index(*c, speed=v) for c in all_clips if split == "all" or c[3] == split
                       for v in speeds]
         self.clips = [c for c in self.clips if len(c.starts)]

@@ -50,19 +50,33 @@ def speed_grid(timestamps: np.ndarray, fps: float | None, speed: float) -> np.nd
     return t[0] + np.arange(count, dtype=np.float64) * step
 
 
-def speed_up(samples: np.ndarray, speed: float) -> np.ndarray:
-    """Audio (S,) -> (about S / speed,) at the same sample rate, played ``speed`` times faster
-    (polyphase resampling: ``speed`` as a fraction p/q with q <= 20, anti-aliased)."""
-    if speed == 1.0:
-        return samples
-    if speed <= 0:
-        raise ValueError(f"speed must be positive, not {speed}")
+MAX_SPEED_DENOMINATOR = 20  #: a speed is a fraction p/q with q <= 20 (polyphase resampling by q/p)
+
+
+def speed_ratio(speed: float) -> tuple[int, int]:
+    """A speed -> (p, q) with p / q == speed exactly (to 1e-9), q <= :data:`MAX_SPEED_DENOMINATOR`;
+    ValueError otherwise (the audio is resampled by q/p and the motion grid spaced by ``speed``: they
+    must be the same number, or sound and lips drift apart over the clip)."""
     from fractions import Fraction
 
+    if not speed > 0:
+        raise ValueError(f"speed must be positive, not {speed}")
+    ratio = Fraction(speed).limit_denominator(MAX_SPEED_DENOMINATOR)
+    if abs(float(ratio) - speed) > 1e-9:
+        raise ValueError(f"speed {speed:g} is not a fraction p/q with q <= {MAX_SPEED_DENOMINATOR} "
+                         f"(the nearest is {float(ratio):g}): use e.g. 0.9, 0.95, 1.05, 1.1")
+    return ratio.numerator, ratio.denominator
+
+
+def speed_up(samples: np.ndarray, speed: float) -> np.ndarray:
+    """Audio (S,) -> (about S / speed,) at the same sample rate, played ``speed`` times faster
+    (polyphase resampling by q/p, anti-aliased; ``speed`` = p/q, see :func:`speed_ratio`)."""
+    if speed == 1.0:
+        return samples
+    p, q = speed_ratio(speed)
     from scipy.signal import resample_poly
 
-    ratio = Fraction(speed).limit_denominator(20)
-    out = resample_poly(np.asarray(samples, np.float64), ratio.denominator, ratio.numerator)
+    out = resample_poly(np.asarray(samples, np.float64), q, p)
     return out.astype(np.float32)
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -109,7 +109,8 @@ def _codes(style: torch.Tensor, model: ModelConfig, config: TrainConfig, step: i
 
 def _masked_mel(mel: torch.Tensor, config: TrainConfig, step: int) -> torch.Tensor:
     """mel (B, T, 16, 80) -> the same with, per window, a band of up to ``data.freq_mask`` adjacent mel
-    bins set to 0 (the clip mean of normalised features) over all its frames: SpecAugment's frequency
+    bins set to 0 over all its frames (the clip mean with the default per-clip normalised features; with
+    raw Wav2Lip features, ``--preset paper``, 0 is a mid-level value): SpecAugment's frequency
     masking (Park et al., 2019), so no single band carries the prediction. A pure function of (seed, step)."""
     width_max = config.data.freq_mask
     if width_max <= 0:
@@ -177,12 +178,40 @@ def _resumed(ckpt_path: Path, config: TrainConfig, speakers: list[str]
     saved = ckpt.state["train_config"]
     if any(saved[k] != getattr(config, k) for k in ("stage", "seed", "batch_size")):
         raise ShardError(ckpt_path, "resume needs the same --stage, --seed and --batch-size as the run")
+    differs = _resume_differences(saved, config)
+    if differs:
+        raise ShardError(ckpt_path, "resume needs the run's own " + "; ".join(differs))
     if ckpt.speakers != speakers:
         raise ShardError(ckpt_path, "the shard directory's training speakers differ from the run's")
     optimizer = torch.optim.Adam(ckpt.model.parameters(), lr=config.lr)
     optimizer.load_state_dict(ckpt.state["optimizer"])
     torch.set_rng_state(ckpt.state["torch_rng"])
     return ckpt.model, optimizer, int(ckpt.state["step"])
+
+
+def _resume_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
+    """What of ``config`` differs from the run's saved train config in a way that would change the rest
+    of the run (the learning rate and its schedule, the data order and augmentations; with a cosine
+    schedule the total steps), each as "--flag (the run's value)"; keys an older checkpoint lacks take
+    their defaults."""
+    default = TrainConfig()
+    out = []
+    if saved.get("lr", config.lr) != config.lr:
+        out.append(f"--lr ({saved['lr']:g})")
+    schedule = saved.get("lr_schedule", default.lr_schedule)
+    if schedule != config.lr_schedule:
+        out.append(f"--lr-schedule ({schedule})")
+    elif schedule != "constant" and saved["steps"] != config.steps:
+        out.append(f"--steps ({saved['steps']}: the {schedule} schedule spans them)")
+    data = {**asdict(default.data), **saved.get("data", {})}
+    for key, value in asdict(config.data).items():
+        if json.dumps(data[key]) != json.dumps(value):
+            shown = ",".join(f"{v:g}" for v in data[key]) if key == "speeds" else data[key]
+            out.append(f"{DATA_FLAGS.get(key, 'data ' + key)} ({shown})")
+    return out
+
+
+DATA_FLAGS = {"balance": "--balance", "speeds": "--speeds", "freq_mask": "--freq-mask"}  #: DataConfig -> CLI
 
 
 def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
@@ -245,8 +274,9 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
             batch["mel"] = _masked_mel(batch["mel"], config, step)
             losses = batch_losses(model, batch, config, geometry, offsets,
                                   _codes(batch["style"], model.config, config, step))
-            for group in optimizer.param_groups:
-                group["lr"] = step_lr(config, step)
+            if config.lr_schedule != "constant":
+                for group in optimizer.param_groups:
+                    group["lr"] = step_lr(config, step)
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
             optimizer.step()

@@ -14,7 +14,7 @@ from hdtf3d.cli import main
 from hdtf3d.media.audio import log_mel
 from hdtf3d.train.config import DataConfig, TrainConfig
 from hdtf3d.train.dataset import ShardWindows
-from hdtf3d.train.features import speed_grid, speed_up
+from hdtf3d.train.features import speed_grid, speed_ratio, speed_up
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.offsets import compute_offsets
 from hdtf3d.train.trainer import _masked_mel
@@ -33,8 +33,12 @@ def test_speed_up_scales_length_and_pitch_and_the_grid_spacing() -> None:
     assert abs(len(fast) - SR / 1.1) <= 1 and abs(len(slow) - SR / 0.9) <= 1
     assert _peak_hz(fast) == pytest.approx(484.0, abs=2.0) and _peak_hz(slow) == pytest.approx(396.0, abs=2.0)
     assert speed_up(tone, 1.0) is tone
+    assert speed_ratio(1.1) == (11, 10) and speed_ratio(0.95) == (19, 20)
+    for bad in (0.0, -1.0, 1.03, 1.01, 1.12):  # resampled at the nearest p/q the lips would drift away
+        with pytest.raises(ValueError):
+            speed_ratio(bad)
     with pytest.raises(ValueError):
-        speed_up(tone, 0.0)
+        speed_up(tone, 1.03)
     t = np.arange(50) / 25.0  # 2 s at 25 fps
     grid = speed_grid(t, 25.0, 1.1)
     assert np.allclose(np.diff(grid), 0.044) and grid[0] == 0.0 and grid[-1] <= t[-1] < grid[-1] + 0.044
@@ -56,7 +60,9 @@ def test_speed_perturbed_clips_keep_each_sound_with_its_motion(geometry: FaceGeo
     write_clip(d, "spkA_000", "train", n=96, seed=4, geometry=geometry)
     ds = ShardWindows(d, "train", DataConfig(window=6, stride=1, speeds=(speed,)), fps=25.0,  # + 1 always
                       mel_norm="none", lip_ids=geometry.mouth_ids)
-    assert [c.speed for c in ds.clips] == [1.0, speed] and ds.clips[1].key == f"spkA_000@{speed:g}"
+    assert [c.speed for c in ds.clips] == [1.0, speed] and ds.clips[1].key == f"spkA_000@{speed!r}"
+    with pytest.raises(ValueError, match="not a fraction"):
+        ShardWindows(d, "train", DataConfig(window=6, speeds=(1.03,)), fps=25.0)
     plain, fast = ds.clip_arrays(0), ds.clip_arrays(1)
     frames = len(speed_grid(plain["timestamp_s"], 25.0, speed))
     assert fast["mel"].shape[0] == ds.clips[1].num_frames == frames
@@ -94,6 +100,6 @@ def test_frequency_mask_is_a_seeded_band_of_zeros() -> None:
 
 def test_cli_speeds_option_is_checked(tmp_path: Path) -> None:
     runner = CliRunner()
-    for bad in ("fast", "0.1", ""):
+    for bad in ("fast", "0.1", "", "1.03"):  # 1.03: no p/q with q <= 20, audio and motion would drift
         r = runner.invoke(main, ["train", str(tmp_path), "--out", str(tmp_path / "run"), "--speeds", bad])
         assert r.exit_code == 2 and "--speeds" in r.output

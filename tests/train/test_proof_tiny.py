@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -81,9 +83,48 @@ def test_make_proof_tiny_refit_runs_its_jobs_in_parallel_and_averages_the_seeds(
     doc = json.loads((out / "results.json").read_text())
     assert {"stage1", "calibrate", "refit0_stage1", "refit1_stage2", "ensemble", "training_wall"} <= set(
         doc["timings_s"])
+    spans = {n: [float(v) for v in (out / ".span" / n).read_text().split()] for n in ("heldout", "refit0")}
+    assert spans["refit0"][0] < spans["heldout"][1] and spans["heldout"][0] < spans["refit0"][1]  # at once
     for name in ("heldout", "refit0", "refit1"):
         assert (out / "logs" / f"{name}.log").exists()
     script = str(REPO / "scripts" / "train_proof.sh")
     bad = subprocess.run(["bash", script, str(videos), str(tmp_path / "bad")], cwd=REPO,
                          env={**env, "VAL_SPEAKERS": "5"}, capture_output=True, text=True, timeout=600)
     assert bad.returncode == 1 and "proof: heldout failed" in bad.stderr and "heldout.log" in bad.stderr
+    assert _gone(str(tmp_path / "bad"))  # the refits it had started are stopped
+    # SIGTERM to the proof while its jobs train: it exits 143 and leaves no training process behind
+    stopped = tmp_path / "stopped"
+    long_env = {**env, "STEPS1": "400"}
+    proc = subprocess.Popen(["bash", script, str(videos), str(stopped)], cwd=REPO, env=long_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not _processes_mentioning(str(stopped / "all_seed")) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert _processes_mentioning(str(stopped / "all_seed")), "the refit jobs never started"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=120) == 143
+    finally:
+        proc.kill()
+    assert _gone(str(stopped))
+
+
+def _gone(text: str, timeout_s: float = 30.0) -> bool:
+    """True once no process mentions ``text`` (a stopped process may take a moment to exit)."""
+    deadline = time.monotonic() + timeout_s
+    while _processes_mentioning(text) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    return not _processes_mentioning(text)
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    """Pids of this user's processes whose command line contains ``text`` (Linux /proc)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if text in (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -153,3 +154,22 @@ def test_learning_rate_schedules_known_values() -> None:
     assert all(a > b for a, b in zip(rates, rates[1:], strict=False)) and rates[-1] < 1e-6
     with pytest.raises(ValueError):
         step_lr(TrainConfig(lr_schedule="step"), 0)
+
+
+def test_resume_refuses_another_rate_schedule_or_data_config(shard_dir: Path, tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from hdtf3d.train.config import DataConfig
+
+    config = TrainConfig(steps=4, batch_size=4, lr=1e-3, seed=1, data=DATA, checkpoint_every=2,
+                         lr_schedule="cosine")
+    train(shard_dir, tmp_path / "run", replace(config, steps=2), TINY)
+    cases = {"--steps (2": config,  # a cosine schedule spans the run's own steps
+             "--lr (0.001)": replace(config, steps=2, lr=3e-4),
+             "--lr-schedule (cosine)": replace(config, steps=2, lr_schedule="constant"),
+             "--speeds (1)": replace(config, steps=2, data=DataConfig(window=6, stride=2, speeds=(1.0, 1.1))),
+             "--freq-mask (0)": replace(config, steps=2, data=DataConfig(window=6, stride=2, freq_mask=8))}
+    for message, changed in cases.items():
+        with pytest.raises(ShardError, match=re.escape(message)):
+            train(shard_dir, tmp_path / "run", changed, resume=True)
+    train(shard_dir, tmp_path / "run", replace(config, steps=2), resume=True)  # the run's own: fine

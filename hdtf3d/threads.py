@@ -113,41 +113,48 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], workers: int | None = 
 
 _blas: dict[int, object] = {}  # threadpoolctl controller by _loaded_objects() (a scan costs ~2-8 ms)
 _counter: list[Callable[[], int]] = []  # the shared-object counter, made on first use
+_STATUS = "/proc/self/status"  # its VmLib line: kB of shared-library code mapped (Linux)
+_MAP_FILES = "/proc/self/map_files"  # one entry per file-backed mapping of this process (Linux)
 
 
 def _loaded_objects() -> int:
-    """How many shared objects the dynamic linker has loaded (``dl_iterate_phdr``, ~50 us): a BLAS comes
-    into the process as one (numpy's, scipy's and OpenCV's OpenBLAS each bring their own), however it is
-    loaded (an extension module's dependency, ctypes). Where the C library has no ``dl_iterate_phdr``,
-    ``len(sys.modules)`` (any import may have brought one)."""
+    """A number that changes when a shared object is loaded (~20 us): a BLAS comes into the process as
+    one (numpy's, scipy's and OpenCV's OpenBLAS each bring their own), however it is loaded (an
+    extension module's dependency, ctypes).
+
+    On Linux, the kB of shared-library code this process maps (``VmLib`` in ``/proc/self/status``, a
+    counter the kernel keeps: each shared object maps at least a page of code); where that line is
+    missing or 0, the count of file-backed mappings (``/proc/self/map_files``, ~0.3-1.3 ms). Both are
+    the kernel's view, read without the dynamic loader's lock. Not ``dl_iterate_phdr``: it holds that
+    lock while it calls its callback, and a Python callback needs the GIL, which another thread may
+    hold while it waits in ``dlopen`` for the lock (importing an extension module): a deadlock. Other
+    executable mappings (a JIT's) change the number too: one needless rescan. A shared object unloaded
+    and another of the same code size loaded keep it: rare, extension modules are never unloaded.
+    Elsewhere (no ``/proc``), ``len(sys.modules)``: any import may have brought one."""
     if not _counter:
         _counter.append(_make_counter())
     return _counter[0]()
 
 
+def _library_code_kb() -> int:
+    with open(_STATUS, "rb") as fh:
+        status = fh.read()
+    start = status.index(b"\nVmLib:") + 7
+    return int(status[start : status.index(b"kB", start)])
+
+
+def _count_map_files() -> int:
+    return len(os.listdir(_MAP_FILES))
+
+
 def _make_counter() -> Callable[[], int]:
-    import ctypes
-
-    try:
-        iterate = ctypes.CDLL(None).dl_iterate_phdr
-    except (AttributeError, OSError):  # pragma: no cover - not glibc / musl (macOS, Windows)
-        return lambda: len(sys.modules)
-    seen = [0]
-    lock = threading.Lock()  # ctypes drops the GIL during the call: one count at a time
-
-    def count(info: object, size: int, data: object) -> int:
-        seen[0] += 1
-        return 0
-
-    callback = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)(count)
-
-    def loaded() -> int:
-        with lock:
-            seen[0] = 0
-            iterate(callback, None)
-            return seen[0]
-
-    return loaded
+    for count in (_library_code_kb, _count_map_files):
+        try:
+            if count() > 0:
+                return count
+        except (OSError, ValueError):  # no such file or line (not Linux, a sandbox's /proc)
+            continue
+    return lambda: len(sys.modules)
 
 
 def _controller() -> ThreadpoolController:

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import importlib
+import os
+import subprocess
 import sys
+import textwrap
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -66,3 +69,70 @@ def test_the_blas_controller_is_rescanned_only_when_a_shared_object_was_loaded(t
     importlib.import_module(_unloaded_extension())  # one more shared object: a BLAS could have come
     assert threads._loaded_objects() > before
     assert threads._controller() is not first
+
+
+# A thread counting shared objects while the main thread loads extension modules (fresh copies of one,
+# each a new dlopen). The first counter (dl_iterate_phdr with a Python callback) hung here at once: the
+# callback waits for the GIL under the loader lock, the importing thread holds the GIL in dlopen.
+_HAMMER = textwrap.dedent("""
+    import importlib.util, shutil, sys, tempfile, threading, time
+    from pathlib import Path
+    from hdtf3d import threads
+
+    origin = Path(sys.argv[1])
+    stop = threading.Event()
+    counts = []
+
+    def hammer():
+        while not stop.is_set():
+            counts.append(threads._loaded_objects())
+
+    with tempfile.TemporaryDirectory() as tmp:
+        copies = []
+        for i in range(300):  # made first: the loads below then follow each other at once
+            copies.append(Path(tmp) / str(i) / origin.name)
+            copies[-1].parent.mkdir()
+            shutil.copy(origin, copies[-1])
+        before = threads._loaded_objects()
+        worker = threading.Thread(target=hammer, daemon=True)
+        worker.start()
+        while not counts:  # counting from now on
+            time.sleep(0.001)
+        for copy in copies:
+            spec = importlib.util.spec_from_file_location(sys.argv[2], copy)
+            importlib.util.module_from_spec(spec)  # dlopen (its init function runs; not executed)
+    stop.set()
+    worker.join()
+    assert threads._loaded_objects() > before  # the loads were seen
+    print("loaded", len(copies), "counted", len(counts))
+""")
+
+
+def test_counting_shared_objects_never_deadlocks_with_an_import_in_another_thread(tmp_path: Path) -> None:
+    import importlib.util
+
+    name = _unloaded_extension()
+    spec = importlib.util.find_spec(name)
+    assert spec is not None and spec.origin
+    argv = [sys.executable, "-c", _HAMMER, spec.origin, name]
+    env = {**os.environ, "PYTHONPATH": str(Path(threads.__file__).parents[1])}
+    try:
+        res = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the shared-object counter deadlocked with a concurrent extension-module load")
+    assert res.returncode == 0, res.stderr
+    assert "loaded" in res.stdout
+
+
+def test_the_counter_falls_back_when_proc_cannot_be_read(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:  # fmt: skip
+    if not os.path.exists("/proc/self/status"):
+        pytest.skip("no /proc (not Linux)")
+    assert threads._make_counter() is threads._library_code_kb and threads._library_code_kb() > 0
+    (tmp_path / "status").write_bytes(b"Name:\tpython\nVmRSS:\t  100 kB\n")  # no VmLib line (a sandbox)
+    monkeypatch.setattr(threads, "_STATUS", str(tmp_path / "status"))
+    counter = threads._make_counter()
+    assert counter is threads._count_map_files and counter() > 0
+    monkeypatch.setattr(threads, "_STATUS", "/nonexistent/status")
+    monkeypatch.setattr(threads, "_MAP_FILES", "/nonexistent/map_files")
+    assert threads._make_counter()() == len(sys.modules)  # no /proc (macOS): any import may rescan

@@ -111,11 +111,12 @@ def load(path: Path) -> dict[str, CodeType]:
     """The cached code objects of ``path``; {} when it is absent, not a regular file of this user of
     bounded size, unreadable, of another interpreter, or not what :meth:`CodeCache.save` writes."""
     try:
-        st = os.lstat(path)
-        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.getuid() or st.st_size > MAX_FILE_BYTES:
+        if not _usable(os.lstat(path)):  # not a link, a fifo or a device: opening it could block
             return {}
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
         with os.fdopen(fd, "rb") as fh:
+            if not _usable(os.fstat(fh.fileno())):  # what was opened: it may have been swapped since
+                return {}
             data = marshal.loads(fh.read(MAX_FILE_BYTES + 1))
     except (OSError, EOFError, ValueError, TypeError):
         return {}
@@ -127,6 +128,11 @@ def load(path: Path) -> dict[str, CodeType]:
     if not all(isinstance(k, str) and isinstance(v, CodeType) for k, v in codes.items()):
         return {}
     return codes
+
+
+def _usable(st: os.stat_result) -> bool:
+    """A regular file of this user of bounded size."""
+    return stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and st.st_size <= MAX_FILE_BYTES
 
 
 def install(folder: Path | None, command: str = "") -> CodeCache | None:

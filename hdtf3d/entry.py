@@ -31,10 +31,16 @@ def run() -> None:
 
 def _cache_compiled_dataclasses() -> None:
     """The dataclasses' generated methods from the user cache dir (:mod:`hdtf3d.code_cache`), before the
-    CLI's modules (and the command's, imported when it runs) define theirs."""
+    CLI's modules (and the command's, imported when it runs) define theirs; none when the user cache dir
+    cannot be found or made (every class is then compiled as before)."""
     from hdtf3d import code_cache
     from hdtf3d.assets.registry import cache_root
     from hdtf3d.encoders.ort_cache import private_dir
 
-    if not os.environ.get("HDTF3D_NO_CODE_CACHE"):
-        code_cache.install(private_dir(cache_root(), "code"), sys.argv[1] if len(sys.argv) > 1 else "")
+    if os.environ.get("HDTF3D_NO_CODE_CACHE"):
+        return
+    try:  # no home directory (HOME unset, a uid without a passwd entry: Path.home() raises), an unusable
+        folder = private_dir(cache_root(), "code")  # folder: the command runs without the cache
+        code_cache.install(folder, sys.argv[1] if len(sys.argv) > 1 else "")
+    except (RuntimeError, OSError, KeyError):
+        pass

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -130,15 +131,124 @@ def test_one_file_per_command() -> None:
         assert code_cache.file_name(odd).startswith("other-")
 
 
-def test_an_unsafe_folder_gives_no_cache(tmp_path: Path) -> None:
+def _good_cache_bytes() -> bytes:
+    source = "def __create_fn__():\n def f(self):\n  return 1\n return f"
+    code = compile(source, "<string>", "exec", dont_inherit=True)
+    return marshal.dumps((*code_cache._header(), {source: code}))
+
+
+def _make_unsafe(root: Path, kind: str) -> None:
+    """``root`` (a cache dir) whose ``code`` folder another user could fill or swap."""
+    if kind == "code-world-writable":  # anyone may plant a file (no sticky bit)
+        (root / "code").mkdir(mode=0o700)
+        os.chmod(root / "code", 0o777)
+    elif kind == "code-group-writable":
+        (root / "code").mkdir(mode=0o700)
+        os.chmod(root / "code", 0o770)
+    elif kind == "root-world-writable":  # anyone may rename code away and put their own folder there
+        (root / "code").mkdir(mode=0o700)
+        os.chmod(root, 0o777)
+    elif kind == "code-is-a-link":
+        (root.parent / "elsewhere").mkdir(mode=0o700)
+        (root / "code").symlink_to(root.parent / "elsewhere")
+    elif kind == "code-of-another-owner":
+        if os.geteuid() != 0:
+            pytest.skip("giving a folder to another user needs root")
+        (root / "code").mkdir(mode=0o700)
+        os.chown(root / "code", 12345, 12345)
+    else:  # pragma: no cover
+        raise AssertionError(kind)
+
+
+UNSAFE = ["code-world-writable", "code-group-writable", "root-world-writable", "code-is-a-link",
+          "code-of-another-owner"]  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", UNSAFE)
+def test_an_unsafe_folder_gives_no_cache(tmp_path: Path, kind: str) -> None:
     root = tmp_path / "cache"
     root.mkdir(mode=0o700)
-    (root / "code").mkdir(mode=0o777)
-    os.chmod(root / "code", 0o777)  # writable by anyone (no sticky bit): someone could plant code
-    assert private_dir(root, "code") is None
-    assert code_cache.install(None) is None
-    os.chmod(root / "code", 0o700)
-    assert private_dir(root, "code") == root / "code"
+    _make_unsafe(root, kind)
+    (root / "code" / code_cache.file_name()).write_bytes(_good_cache_bytes())  # planted by someone else
+    assert getattr(dataclasses, "exec", None) is None
+    assert code_cache.install(private_dir(root, "code")) is None  # nothing installed, nothing loaded
+    assert getattr(dataclasses, "exec", None) is None  # the dataclasses module's exec untouched
+    _behaves(*_make_classes(f"unsafe-{kind}"))  # classes compiled as before
+
+
+def test_a_safe_folder_gives_a_cache(tmp_path: Path) -> None:
+    root = tmp_path / "cache"
+    root.mkdir(mode=0o700)
+    (root / "code").mkdir(mode=0o700)
+    (root / "code" / code_cache.file_name()).write_bytes(_good_cache_bytes())
+    cache = code_cache.install(private_dir(root, "code"))
+    assert cache is not None
+    try:
+        assert cache.codes and dataclasses.exec == cache.exec  # type: ignore[attr-defined]
+    finally:
+        code_cache.uninstall(cache)
+
+
+def test_a_file_swapped_after_its_check_is_not_read(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The checks are made again on the open descriptor: a file replaced between ``lstat`` and ``open``
+    (here by an oversized one that starts with a good cache) is not read."""
+    path = tmp_path / code_cache.file_name()
+    path.write_bytes(_good_cache_bytes())
+    assert code_cache.load(path)
+    swap = tmp_path / "swap"
+    swap.write_bytes(_good_cache_bytes())
+    with open(swap, "r+b") as fh:
+        fh.truncate(code_cache.MAX_FILE_BYTES + 1)
+    real_open = os.open
+
+    def open_after_a_swap(file: Any, flags: int, *args: Any) -> int:
+        if Path(file) == path:
+            os.replace(swap, path)
+        return real_open(file, flags, *args)
+
+    monkeypatch.setattr(code_cache.os, "open", open_after_a_swap)
+    assert code_cache.load(path) == {}
+    assert not swap.exists()  # the swap did happen
+
+
+@pytest.mark.parametrize("error", [RuntimeError("Could not determine home directory."), KeyError(12345),
+                                   PermissionError("no cache dir")])  # fmt: skip
+def test_no_home_or_cache_dir_runs_without_the_cache(monkeypatch: pytest.MonkeyPatch, error: Exception
+                                                     ) -> None:  # fmt: skip
+    """HOME unset and a uid without a passwd entry (``docker run --user 12345``): ``Path.home()``
+    raises; the console script then runs without the code cache instead of failing at start."""
+    from hdtf3d import entry
+
+    def no_home() -> Path:
+        raise error
+
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.delenv("HDTF3D_NO_CODE_CACHE", raising=False)
+    monkeypatch.setattr(Path, "home", staticmethod(no_home))
+    with pytest.raises(type(error)):
+        from hdtf3d.assets.registry import cache_root
+
+        cache_root()  # what the cache setup calls
+    entry._cache_compiled_dataclasses()
+    assert getattr(dataclasses, "exec", None) is None  # no cache installed
+
+
+def test_no_home_in_a_real_process_runs_without_the_cache(tmp_path: Path) -> None:
+    """The same in a process with HOME unset and ``pwd`` knowing no entry for this uid."""
+    script = (
+        "import dataclasses, pwd, sys\n"
+        "def no_entry(uid):\n    raise KeyError(f'getpwuid(): uid not found: {uid}')\n"
+        "pwd.getpwuid = no_entry\n"
+        "from hdtf3d import entry\n"
+        "entry._cache_compiled_dataclasses()\n"
+        "assert getattr(dataclasses, 'exec', None) is None\n"
+        "print('ok')\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("HOME", "XDG_CACHE_HOME", "HDTF3D_NO_CODE_CACHE")}
+    env["PYTHONPATH"] = str(REPO)
+    argv = [sys.executable, "-c", script]
+    res = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
 
 
 def test_the_console_script_uses_the_cache_and_can_be_turned_off(tmp_path: Path) -> None:

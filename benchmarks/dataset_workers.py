@@ -3,7 +3,8 @@
 The config is what ``hdtf3d dataset`` runs by default (``--encoders auto``: landmarks only with the demo
 assets). The clips are cut from the demo clip looped, long enough that each worker's start-up and the
 parent's bookkeeping do not dominate; the runs go one after another on the same input, and the three
-output folders must be byte-identical (every shard, wav, the manifest and the card).
+output folders must be byte-identical (every shard, wav, the manifest and the card): a goal row (files
+differing == 0), so a difference is a goal not met in the report.
 """
 
 from __future__ import annotations
@@ -69,6 +70,11 @@ def differences(digests: dict[int, dict[str, str]]) -> list[str]:
     return sorted(n for n in names if any(d.get(n) != first.get(n) for d in digests.values()))
 
 
+def identity_row(diff: list[str]) -> Row:
+    """The goal that the worker counts' folders are byte-identical: no file differs."""
+    return goal_row("files differing between the worker counts' folders", float(len(diff)), "files", "<=", 0)
+
+
 def run(bench: Workbench) -> FamilyResult:
     """Frames/s over all workers for 1, 2 and 4 workers, their ratios, and the outputs compared."""
     s = bench.settings
@@ -99,7 +105,7 @@ def run(bench: Workbench) -> FamilyResult:
         label = f"{w} worker{'s' if w > 1 else ''}, wall per frame"
         res.rows.append(Row(label, per_frame_ms(walls[w], frames[w]), "ms/frame"))
     diff = differences(digests)
-    res.rows.append(Row("files differing between the worker counts' folders", float(len(diff)), "files"))
+    res.rows.append(identity_row(diff))
     res.details["files_compared"] = len(digests[WORKERS[0]])
     res.details["files_differing"] = diff
     res.details["load_avg"] = {"start": load0, "end": load1}

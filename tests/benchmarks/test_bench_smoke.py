@@ -105,3 +105,24 @@ def test_markdown_report_on_stdout(smoke_run: tuple[dict, str]) -> None:
     assert "| benchmark | figure | value | goal | met |" in stdout
     assert "CPU cores" in stdout and "noisy under load" in stdout
     assert "SMOKE" in stdout
+
+
+def test_dataset_folders_identical_is_a_goal(smoke_run: tuple[dict, str]) -> None:
+    record, _ = smoke_run
+    rows = {r["metric"]: r for r in record["families"]["dataset"]["rows"]}
+    row = rows["files differing between the worker counts' folders"]
+    assert row["goal"] == "<= 0" and row["met"] is True and row["value"] == 0
+
+
+def test_a_differing_file_is_a_goal_not_met() -> None:
+    from benchmarks.dataset_workers import differences, identity_row
+
+    same = {"frames/a.parquet": "1", "_manifest.json": "2"}
+    assert identity_row(differences({1: same, 2: same, 4: same})).met is True
+    other = {**same, "frames/a.parquet": "3"}
+    diff = differences({1: same, 2: other, 4: same})
+    assert diff == ["frames/a.parquet"]
+    row = identity_row(diff)
+    assert row.met is False and row.value == 1 and row.goal == "<= 0"
+    missing = {"_manifest.json": "2"}
+    assert identity_row(differences({1: same, 2: same, 4: missing})).met is False  # a file only in some

@@ -214,6 +214,24 @@ def _resume_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]
 DATA_FLAGS = {"balance": "--balance", "speeds": "--speeds", "freq_mask": "--freq-mask"}  #: DataConfig -> CLI
 
 
+def _optimiser_step(model: AnimationNet, optimizer: torch.optim.Optimizer, dataset: ShardWindows,
+                    config: TrainConfig, geometry: FaceGeometry | None, offsets: torch.Tensor | None,
+                    step: int) -> dict[str, float]:
+    """Step ``step`` (0-based) of a run: its batch (augmented), its learning rate, one Adam update;
+    returns the step's losses."""
+    batch = _batch(dataset, step_indices(dataset, config.seed, step, config.batch_size))
+    batch["mel"] = _masked_mel(batch["mel"], config, step)
+    losses = batch_losses(model, batch, config, geometry, offsets,
+                          _codes(batch["style"], model.config, config, step))
+    if config.lr_schedule != "constant":
+        for group in optimizer.param_groups:
+            group["lr"] = step_lr(config, step)
+    optimizer.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    optimizer.step()
+    return {k: float(v.detach()) for k, v in losses.items()}
+
+
 def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
           geometry: FaceGeometry | None = None, resume: bool = False, init: Path | None = None,
           progress: bool = False) -> TrainResult:
@@ -270,17 +288,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                desc=f"train stage {config.stage}")
     with open(log_path, "a") as log:
         for step in bar:
-            batch = _batch(dataset, step_indices(dataset, config.seed, step, config.batch_size))
-            batch["mel"] = _masked_mel(batch["mel"], config, step)
-            losses = batch_losses(model, batch, config, geometry, offsets,
-                                  _codes(batch["style"], model.config, config, step))
-            if config.lr_schedule != "constant":
-                for group in optimizer.param_groups:
-                    group["lr"] = step_lr(config, step)
-            optimizer.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            optimizer.step()
-            last = {k: float(v.detach()) for k, v in losses.items()}
+            last = _optimiser_step(model, optimizer, dataset, config, geometry, offsets, step)
             bar.set_postfix(loss=f"{last['loss']:.4g}")
             done = step + 1
             if done % config.log_every == 0 or done == config.steps:

@@ -36,11 +36,12 @@ def _cache_compiled_dataclasses() -> None:
     from hdtf3d import code_cache
     from hdtf3d.assets.registry import cache_root
     from hdtf3d.encoders.ort_cache import private_dir
+    from hdtf3d.errors import HDTF3DError
 
     if os.environ.get("HDTF3D_NO_CODE_CACHE"):
         return
     try:  # no home directory (HOME unset, a uid without a passwd entry: Path.home() raises), an unusable
         folder = private_dir(cache_root(), "code")  # folder: the command runs without the cache
         code_cache.install(folder, sys.argv[1] if len(sys.argv) > 1 else "")
-    except (RuntimeError, OSError, KeyError):
+    except (RuntimeError, OSError, KeyError, HDTF3DError):
         pass

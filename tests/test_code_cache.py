@@ -225,7 +225,9 @@ def test_no_home_or_cache_dir_runs_without_the_cache(monkeypatch: pytest.MonkeyP
     monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
     monkeypatch.delenv("HDTF3D_NO_CODE_CACHE", raising=False)
     monkeypatch.setattr(Path, "home", staticmethod(no_home))
-    with pytest.raises(type(error)):
+    from hdtf3d.errors import HDTF3DError
+
+    with pytest.raises((type(error), HDTF3DError)):  # no home: the one-line error naming the fix
         from hdtf3d.assets.registry import cache_root
 
         cache_root()  # what the cache setup calls

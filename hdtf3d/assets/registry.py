@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from hdtf3d.checksums import sha256_file  # re-exported
-from hdtf3d.errors import AssetError
+from hdtf3d.errors import AssetError, HDTF3DError
 from hdtf3d.safe_paths import check_name
 
 MANIFEST_NAME = "manifest.json"
@@ -64,9 +64,20 @@ DEFAULT_FIX = {
 BUNDLED_FIX = "hdtf3d assets build-demo"
 
 
+USER_CACHE_TEXT = "$XDG_CACHE_HOME/hdtf3d, default ~/.cache/hdtf3d"  #: cache_root() in words (help texts)
+
+
 def cache_root() -> Path:
-    """``$XDG_CACHE_HOME/hdtf3d`` or ``~/.cache/hdtf3d``."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    """``$XDG_CACHE_HOME/hdtf3d`` or ``~/.cache/hdtf3d``; HDTF3DError (one line, the fix named) when
+    neither is known: XDG_CACHE_HOME and HOME unset and no passwd entry for this user (a container run
+    with an arbitrary ``--user``)."""
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base:
+        try:
+            base = str(Path.home() / ".cache")
+        except (RuntimeError, KeyError):  # Path.home(): HOME unset and pwd has no entry for the uid
+            raise HDTF3DError("$HOME", "no home directory for the user cache (HOME unset and no passwd "
+                                       "entry for this user): set XDG_CACHE_HOME or HOME") from None
     return Path(base) / "hdtf3d"
 
 

@@ -8,13 +8,13 @@ from typing import Any
 
 import click
 
-from hdtf3d.assets.registry import ENV_VAR, AssetSet, resolve_assets, user_assets_dir
+from hdtf3d.assets.registry import ENV_VAR, USER_CACHE_TEXT, AssetSet, resolve_assets
 from hdtf3d.cli.common import assets_option, emit_json, exit_codes, one_line_errors
 from hdtf3d.errors import EXIT_ASSET, EXIT_OK
 
 ORDER_HELP = (
     f"Resolution order, first match per asset: --assets DIR, ${ENV_VAR}, the user cache dir "
-    f"({user_assets_dir()}), the bundled demo assets."
+    f"(assets/ in {USER_CACHE_TEXT}), the bundled demo assets."
 )
 
 
@@ -161,7 +161,7 @@ def parity_cmd(assets_dir: Path | None) -> None:
 @click.option("--embedding", type=click.Path(path_type=Path, dir_okay=False, exists=True),
               help="FLAME's MediaPipe landmark embedding .npz (needed unless DIR has one).")  # fmt: skip
 @click.option("--to", "to", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help=f"Assets folder to install into [default: {user_assets_dir()}].")  # fmt: skip
+              help=f"Assets folder to install into [default: assets/ in {USER_CACHE_TEXT}].")  # fmt: skip
 @click.option("--flame-release", type=click.Choice(["2020", "2023"]), default=None,
               help="Which FLAME release the file is (default: from its name or folder, e.g. "
                    "FLAME2020/generic_model.pkl). EMOCA expects 2020; 2023 gets a warning.")  # fmt: skip

@@ -109,3 +109,35 @@ def test_verification_is_cached_by_size_and_mtime(tmp_path: Path) -> None:
     os.utime(file, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # touched -> re-hashed -> caught
     with pytest.raises(AssetError, match="corrupt"):
         resolve_assets(root).path("iris")
+
+
+NO_HOME_RUNNER = (  # the console script in a process where HOME is unset and pwd knows no entry for the uid
+    "import pwd, sys\n"
+    "def no_entry(uid):\n    raise KeyError(f'getpwuid(): uid not found: {uid}')\n"
+    "pwd.getpwuid = no_entry\n"
+    "sys.argv = ['hdtf3d'] + sys.argv[1:]\n"
+    "from hdtf3d.entry import run\n"
+    "run()\n"
+)
+
+
+def test_no_home_directory_is_one_line_naming_the_fix_and_help_still_works(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("HOME", "XDG_CACHE_HOME")}
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[2])
+
+    def hdtf3d(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-c", NO_HOME_RUNNER, *args], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=300)
+
+    for args in (["--help"], ["assets", "--help"], ["assets", "install-flame", "--help"]):
+        res = hdtf3d(*args)
+        assert res.returncode == 0 and "Usage:" in res.stdout, res.stderr
+    res = hdtf3d("assets", "list")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "$HOME: no home directory for the user cache" in res.stderr
+    assert "set XDG_CACHE_HOME or HOME" in res.stderr
+    env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")  # XDG_CACHE_HOME alone is enough
+    assert hdtf3d("assets", "list").returncode == 0

@@ -10,7 +10,7 @@ decode alone over the same frames with the same decode config; fit and write are
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -72,14 +72,7 @@ class Floors:
         )
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "model_ms": self.model_ms,
-            "decode_ms": self.decode_ms,
-            "decode_frames": self.decode_frames,
-            "threads": self.threads,
-            "mesh_ms_all_cores": self.mesh_ms_all_cores,
-            "cores": self.cores,
-        }
+        return asdict(self)
 
 
 def model_ms(model: Any, calls: int, repeats: int, seed: int = 0) -> float:

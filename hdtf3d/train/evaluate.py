@@ -23,7 +23,10 @@ the posed meshes), and ``mouth_open_r_detected``: the same against the opening o
 MediaPipe landmarks (face-box units, frames with landmarks), which does not depend on how well the
 tracker's parameters fit them. ``lip_sync`` / ``lip_sync_detected``: the same correlations at lags
 -5..5 clip frames (:mod:`hdtf3d.train.lipsync`): r at lag 0, the best r and its lag (> 0: the
-prediction is late). None where undefined (the still mean baseline). ``per_clip`` lists every clip's
+prediction is late). None where undefined (the still mean baseline). The overall r and lip sync leave
+out clips whose face does not articulate (``still_mouth_clips``; per clip ``articulation``, the detected
+opening's p90 - p10, below ``min_articulation``: see :mod:`hdtf3d.train.lipsync`); their distance and
+velocity errors count. ``per_clip`` lists every clip's
 figures; ``postprocess``: the advance/smoothing/shrinkage the checkpoint applies (``hdtf3d calibrate``).
 
 Speaker reference (``reference_s``): a speaker the checkpoint was not trained on has no stored mean
@@ -54,7 +57,7 @@ from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows, manifest_clips, usable_frames
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_names
-from hdtf3d.train.lipsync import MAX_LAG, lag_curve, summarise
+from hdtf3d.train.lipsync import MAX_LAG, MIN_ARTICULATION, articulates, articulation, lag_curve, summarise
 from hdtf3d.train.metrics import pearson_r, window_metrics
 from hdtf3d.train.offsets import Offsets, window_frames
 from hdtf3d.train.postprocess import PostProcess
@@ -229,7 +232,8 @@ def score_clip(ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: in
                                "style": style_names(ckpt)[style],
                                "fps": round(1.0 / float(np.median(np.diff(arrays["timestamp_s"]))), 3),
                                "frames": int(scored.sum()), "windows": len(starts), "scored": scored,
-                               "gt_open": gt_open, "det_open": det_open, "det_ok": det_ok & scored}
+                               "gt_open": gt_open, "det_open": det_open, "det_ok": det_ok & scored,
+                               "articulation": articulation(det_open, det_ok & scored)}
         for name, (e, j) in preds.items():
             pv, pl = _posed(geometry, ident, e, j)
             rows = [window_metrics(pl[s:s + t].numpy(), gl[s:s + t].numpy(), pv[s:s + t].numpy(),
@@ -289,8 +293,12 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
                               "postprocess": PostProcess.from_state(ckpt.state).to_dict(),
                               "skipped_clips": [ds.clips[i].clip_id for i, c in enumerate(scored)
                                                 if c is None]}
-    per_clip: list[dict[str, Any]] = [{k: c[k] for k in ("clip", "speaker", "style", "fps", "frames",
-                                                         "windows", "reference_s")} for c in clips]
+    per_clip: list[dict[str, Any]] = [{**{k: c[k] for k in ("clip", "speaker", "style", "fps", "frames",
+                                                            "windows", "reference_s")},
+                                       "articulation": c["articulation"],
+                                       "lip_sync_scored": articulates(c["articulation"])} for c in clips]
+    result["min_articulation"] = MIN_ARTICULATION
+    result["still_mouth_clips"] = [c["clip"] for c in clips if not articulates(c["articulation"])]
     for name in (*PREDICTORS, *(["ref_mean"] if any("ref_mean" in c for c in clips) else [])):
         having = [(i, c) for i, c in enumerate(clips) if name in c]
         for i, c in having:
@@ -298,7 +306,7 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
         got = [w for _, c in having for w in c[name]["rows"]]
         summary: dict[str, Any] = {k: (float(np.mean([w[k] for w in got])) if got else None)
                                    for k in (got[0] if got else {})}
-        sel = [c for _, c in having]
+        sel = [c for _, c in having if articulates(c["articulation"])]  # lip sync: articulating clips
         summary["mouth_open_r"] = _r([c[name]["open"][c["scored"]] for c in sel],
                                      [c["gt_open"][c["scored"]] for c in sel],
                                      [np.full(int(c["scored"].sum()), i) for i, c in enumerate(sel)])
@@ -344,4 +352,7 @@ def format_table(result: dict[str, Any]) -> list[str]:
                  f"frames, from the {result['mean_baseline_source']}); shifted = ground truth one window "
                  f"later ({result['shifted']['windows']} windows); unseen speakers use style "
                  f"'{result['unseen_style']}'")
+    if result.get("still_mouth_clips"):
+        lines.append(f"not in the overall r and sync (face does not articulate): "
+                     f"{', '.join(result['still_mouth_clips'])}")
     return lines

@@ -7,6 +7,11 @@ prediction is *late* (its frame t + k matches the reference at t); a model in sy
 
 Over clips, each lag's r is the mean of the clips' r at that lag weighted by the pairs they have (clips
 where it is undefined, a constant series, are left out); the best lag is the argmax of that curve.
+
+A clip whose face does not articulate (a closed mouth over a voice-over or music: the detected inner-lip
+opening moves less than :data:`MIN_ARTICULATION` of the face box between its 10th and 90th percentile)
+has no lip sync to measure: its r correlates the prediction with landmark jitter. :func:`articulation`
+measures that spread; ``evaluate`` reports such a clip's r but leaves it out of the overall r and lists it.
 """
 
 from __future__ import annotations
@@ -18,6 +23,25 @@ import numpy as np
 from hdtf3d.train.metrics import pearson_r
 
 MAX_LAG = 5  #: lags -5..5 frames (0.2 s at 25 fps)
+#: the least detected-opening spread (p90 - p10, face-box units) of a clip whose lip sync is scored:
+#: 0.4 % of the face box, ~1 mm; MediaPipe's jitter on a closed mouth is ~0.1 %, speech opens it 1-8 %
+MIN_ARTICULATION = 0.004
+MIN_ARTICULATION_FRAMES = 2 * MAX_LAG + 1  #: fewer detected frames: the spread is not measured (None)
+
+
+def articulation(detected_open: np.ndarray, valid: np.ndarray) -> float | None:
+    """Detected inner-lip opening (N,) face-box units, validity (N,) -> its p90 - p10 (None: too few
+    valid frames to tell)."""
+    x = np.asarray(detected_open, np.float64)[np.asarray(valid, bool)]
+    if len(x) < MIN_ARTICULATION_FRAMES:
+        return None
+    lo, hi = np.percentile(x, [10, 90])
+    return float(hi - lo)
+
+
+def articulates(spread: float | None) -> bool:
+    """Whether a clip with that :func:`articulation` has lip sync to score (unknown spread: yes)."""
+    return spread is None or spread >= MIN_ARTICULATION
 
 
 def lag_curve(pred: np.ndarray, ref: np.ndarray, valid: np.ndarray,

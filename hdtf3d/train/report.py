@@ -77,8 +77,13 @@ def run_markdown(name: str, result: dict[str, Any]) -> list[str]:
         m, mean, sh = c["model"], c["mean"], c.get("shifted") or {}
         lines.append(f"| {c['clip']} | {c['speaker']} | {c['fps']:g} | {c['frames']} | {c['style']} | "
                      f"{_f(m['LDE_mm'], 2)} / {_f(mean['LDE_mm'], 2)} / {_f(sh.get('LDE_mm'), 2)} | "
-                     f"{_f(m['LVE_mm'], 3)} / {_f(mean['LVE_mm'], 3)} | {_f(m['mouth_open_r'], 2)} | "
+                     f"{_f(m['LVE_mm'], 3)} / {_f(mean['LVE_mm'], 3)} | {_f(m['mouth_open_r'], 2)}"
+                     f"{'' if c.get('lip_sync_scored', True) else ' (still mouth)'} | "
                      f"{_sync(m['lip_sync'])} | {_sync(m['lip_sync_detected'])} |")
+    if result.get("still_mouth_clips"):
+        lines += ["", f"Not in the overall mouth r and sync: {', '.join(result['still_mouth_clips'])} (the "
+                  f"detected inner-lip opening spreads less than {result['min_articulation']:g} of the face "
+                  "box: the face does not articulate, so there is no lip sync to measure)"]
     lines += ["", "Checks: " + "; ".join(f"{k}: {'n/a' if v is None else 'yes' if v else 'NO'}"
                                           for k, v in checks(result).items()), ""]
     return lines

@@ -90,9 +90,12 @@ def _targets(num_tones: int) -> tuple[np.ndarray, np.ndarray]:
 
 def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: int,
                geometry: FaceGeometry, nan_tail: int = 0, coarse: bool = True,
-               moving_camera: bool = False, encoders: bool = True, fps: float = FPS) -> None:
+               moving_camera: bool = False, encoders: bool = True, fps: float = FPS,
+               still_mouth: bool = False) -> None:
     """One synthetic clip: audio/<clip_id>.wav + frames/<clip_id>.parquet + its manifest entry.
 
+    still_mouth: the face does not articulate while the audio still speaks (a voice-over): psi and jaw
+    are one tone's plus jitter of 1 % of their spread.
     encoders False: a landmarks-only (``--encoders off``) shard: the encoder columns null, the clip beta
     (non-zero, ``LANDMARK_BETA``) only in the metadata ``identity.shape``, the landmarks made with it."""
     rng = np.random.default_rng(seed)
@@ -108,6 +111,9 @@ def write_clip(directory: Path, clip_id: str, split: str | None, n: int, seed: i
     cols["fit_ok"][:] = True
     cols["num_faces"][:] = 1
     cols["expression"], cols["pose_jaw"] = psi_table[tones], jaw_table[tones].astype(np.float32)
+    if still_mouth:
+        cols["expression"] = (psi_table[0] + rng.normal(0, 0.006, (n, 50))).astype(np.float32)
+        cols["pose_jaw"] = (jaw_table[0] + rng.normal(0, 0.0025, (n, 3)) * [1, 0, 0]).astype(np.float32)
     if coarse:  # E_c's psi (differs from the target on purpose)
         cols["expression_coarse"] = (0.5 * psi_table[tones] + 0.25).astype(np.float32)
     for name in ("shape", "pose_global", "pose_neck", "pose_eye_left", "pose_eye_right", "albedo",

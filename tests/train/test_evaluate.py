@@ -118,3 +118,35 @@ def test_auto_reference_is_off_for_a_model_of_absolute_values(trained_run: Path,
     assert auto["model"] == evaluate(tmp_path / "absolute.pt", shard_dir, geometry, reference_s=0)["model"]
     with pytest.raises(ShardError, match="offset"):  # asked for explicitly: refused, as before
         evaluate(tmp_path / "absolute.pt", shard_dir, geometry, reference_s=0.4)
+
+
+def test_articulation_is_the_detected_openings_spread() -> None:
+    from hdtf3d.train.lipsync import MIN_ARTICULATION_FRAMES, articulates, articulation
+
+    x = np.linspace(0.0, 0.1, 101)  # p10 = 0.01, p90 = 0.09
+    assert articulation(x, np.ones(101, bool)) == pytest.approx(0.08)
+    assert articulation(x, np.arange(101) < MIN_ARTICULATION_FRAMES - 1) is None  # too few to tell
+    assert articulates(None) and articulates(0.004) and not articulates(0.0039)
+
+
+def test_a_clip_whose_face_does_not_articulate_is_left_out_of_the_overall_r(
+        shard_dir: Path, trained_run: Path, geometry: FaceGeometry, tmp_path: Path) -> None:
+    import shutil
+
+    from hdtf3d.train.lipsync import MIN_ARTICULATION
+
+    d = tmp_path / "shards"
+    shutil.copytree(shard_dir, d)
+    write_clip(d, "spkC_000", "test", n=40, seed=7, geometry=geometry, still_mouth=True)  # a voice-over
+    with_still = evaluate(trained_run / "last.pt", d, geometry)
+    alone = evaluate(trained_run / "last.pt", shard_dir, geometry)
+    still = next(c for c in with_still["per_clip"] if c["clip"] == "spkC_000")
+    talking = next(c for c in with_still["per_clip"] if c["clip"] != "spkC_000")
+    assert still["articulation"] is not None and still["articulation"] < MIN_ARTICULATION
+    assert not still["lip_sync_scored"] and still["model"]["mouth_open_r"] is not None  # reported per clip
+    assert talking["lip_sync_scored"] and talking["articulation"] > 10 * MIN_ARTICULATION
+    assert with_still["still_mouth_clips"] == ["spkC_000"] and alone["still_mouth_clips"] == []
+    for key in ("mouth_open_r", "mouth_open_r_detected", "lip_sync", "lip_sync_detected"):
+        assert with_still["model"][key] == alone["model"][key], key  # the overall r: talking clips only
+    assert with_still["model"]["LDE_mm"] != alone["model"]["LDE_mm"]  # its distance errors count
+    assert "face does not articulate): spkC_000" in "\n".join(format_table(with_still))

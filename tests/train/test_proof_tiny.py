@@ -50,12 +50,19 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
     for run in (test, other):
         for name in ("model", "mean"):
             assert run[name]["LDE_mm"] > 0 and run[name]["LVE_mm"] > 0
-        assert run["model"]["lip_sync"]["best_lag"] in range(-5, 6)
+        if run["still_mouth_clips"]:  # lp_s18: a closed mouth over a voice-over has no lip sync to score
+            assert run["still_mouth_clips"] == ["lp_s18_1280x720"]
+            assert run["model"]["lip_sync"]["r_best"] is None
+            assert run["per_clip"][0]["model"]["lip_sync"]["best_lag"] in range(-5, 6)  # per clip: reported
+        else:
+            assert run["model"]["lip_sync"]["best_lag"] in range(-5, 6)
         assert len(run["per_clip"]) == run["clips"]
     assert set(doc["checks"]["test"]) >= {"LDE_mm below both baselines", "best lag within +-1 frame"}
     assert {"dataset", "stage1", "stage2", "evaluate_test", "evaluate_other_ref"} <= set(doc["timings_s"])
     md = (out / "results.md").read_text()
     assert "| model |" in md and "| mean |" in md and "| shifted |" in md and "Checks:" in md
+    still = any(run["still_mouth_clips"] for run in doc["runs"].values())
+    assert still == ("Not in the overall mouth r and sync: lp_s18" in md)
 
 
 @pytest.mark.slow

@@ -136,8 +136,8 @@ def fit_camera(
         focal, source = focal_from_fov(config.fov_deg, width), "fov"
     elif config.focal_mode == "estimate":
         count = min(config.focal_frames, fit_frames.size)
-        sub = fit_frames[np.unique(np.linspace(0, fit_frames.size - 1, count).round().astype(int))] \
-            if count else fit_frames
+        spread = np.linspace(0, fit_frames.size - 1, count).round().astype(int)  # non-decreasing
+        sub = fit_frames[spread[np.diff(spread, prepend=-1) > 0]] if count else fit_frames  # (no np.unique)
         focal, source = estimate_focal(model_points[sub], image_points[sub], w[sub], (width, height), pp,
                                        config)
     else:

@@ -37,6 +37,7 @@ from hdtf3d.fitting.landmark_basis import (
 )
 from hdtf3d.fitting.projection import project_points
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
+from hdtf3d.order_stats import median
 from hdtf3d.stage_timer import StageTimer
 
 
@@ -175,7 +176,7 @@ def _info(mode: str, local: ExpressionFit, num_landmarks: int) -> dict[str, Any]
         if mode == "encoder"
         else "zero-mean priors: the encoders are demo weights or not run, their outputs carry no information",
         "fitted_frames": int(local.ok.sum()),
-        "cost_median_mm2": float(np.median(cost)) if cost.size else float("nan"),
+        "cost_median_mm2": median(cost) if cost.size else float("nan"),
         "landmarks": int(num_landmarks),
     }
 

@@ -19,6 +19,7 @@ from hdtf3d.fitting.config import IdentityConfig
 from hdtf3d.fitting.identity import clip_identity
 from hdtf3d.fitting.lip_metrics import lip_residual_px, lip_signal
 from hdtf3d.fitting.projection import project_points, weak_perspective_full
+from hdtf3d.order_stats import median, percentile
 from hdtf3d.stage_timer import StageTimer
 
 #: shard columns that hold encoder outputs: null when the encoders were not run
@@ -187,8 +188,8 @@ def _stats(
         "low_confidence_frames": int(low_conf.sum()),
         "gated_frames": {"expression": int(g_e.sum()), "jaw": int(g_j.sum()), "cam_rotation": int(g_r.sum()),
                          "cam_translation": int(g_t.sum())},
-        "residual_median_px": float(np.median(ok_res)) if ok_res.size else float("nan"),
-        "residual_p95_px": float(np.percentile(ok_res, 95)) if ok_res.size else float("nan"),
+        "residual_median_px": median(ok_res) if ok_res.size else float("nan"),
+        "residual_p95_px": percentile(ok_res, 95) if ok_res.size else float("nan"),
         "jitter_raw": _frame_jitter(np.nan_to_num(motion), found),
         "jitter_smoothed": _frame_jitter(np.nan_to_num(motion_s), found),
         "jitter_units": "mean L2 norm of frame-to-frame change of [expression, jaw]",
@@ -250,5 +251,5 @@ def _lip_figures(
     lip = np.where(ok, lip_residual_px(proj, detected, emb.landmark_ids), np.nan)
     boxes = meas.det_box_xyxy
     widths = (boxes[:, 2] - boxes[:, 0])[meas.face_found]
-    face_w = float(np.median(widths)) if widths.size else float("nan")
+    face_w = median(widths) if widths.size else float("nan")
     return lip, lip_signal(proj, detected, emb.landmark_ids, ok, face_w)

@@ -243,7 +243,8 @@ def fit_expression(
     priors = data.priors(idx, config)
     beta = beta0.copy()
     pp = np.asarray(principal_point, np.float64)
-    sub = np.unique(np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int))
+    spread = np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int)
+    sub = spread[np.diff(spread, prepend=-1) > 0]  # its distinct values (non-decreasing; no np.unique)
     sub_priors = Priors(
         priors.psi0[sub], priors.jaw0[sub], priors.lam_expression, priors.lam_jaw, priors.lam_eyes
     )

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from hdtf3d.order_stats import median
+
 #: MediaPipe inner-lip loop: upper 78..308 then lower 95..324 (the corners once)
 INNER_LIP = (78, 191, 80, 81, 82, 13, 312, 311, 310, 415, 308, 95, 88, 178, 87, 14, 317, 402, 318, 324)
 
@@ -72,10 +74,10 @@ def lip_signal(
     lip_err = float(res.mean())
     return out | {
         "lip_err_px": lip_err,
-        "lip_err_median_px": float(np.median(res)),
+        "lip_err_median_px": median(res),
         "lip_err_rel": lip_err / face_w_px,
-        "all_err_px": float(np.median(all_err)),
-        "all_err_rel": float(np.median(all_err)) / face_w_px,
+        "all_err_px": median(all_err),
+        "all_err_rel": median(all_err) / face_w_px,
         "lip_r": r,
         "open_mae_px": float(np.mean(np.abs(o_det - o_mod))),
         "lip_acc_model_px": _acc(model_px[:, cols], ok3),

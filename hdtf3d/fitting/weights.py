@@ -38,7 +38,7 @@ IRIS_WEIGHT = 0.0
 def mediapipe_landmark_weights() -> np.ndarray:
     """Relative fit weights of the MediaPipe landmarks, ``(478,)`` float64 in [0, 1] (rule above)."""
     weights = np.ones(NUM_LANDMARKS, dtype=np.float64)
-    oval = np.setdiff1d(np.asarray(FACE_OVAL_IDS), np.asarray(PROCRUSTES_BASIS_IDS))
+    oval = sorted(set(FACE_OVAL_IDS) - set(PROCRUSTES_BASIS_IDS))
     weights[oval] = OVAL_WEIGHT
     weights[list(IRIS_IDS)] = IRIS_WEIGHT
     return weights

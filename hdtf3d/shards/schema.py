@@ -19,7 +19,7 @@ import functools
 import json
 import math
 from dataclasses import dataclass, field
-from importlib.resources import files
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -205,10 +205,18 @@ class FrameSchema:
         return problems
 
 
+def _schema_dir() -> Path:
+    """The ``schemas`` package's folder (a path, not ``importlib.resources``: that import alone costs
+    ~10 ms of every command, and the package is always installed as files)."""
+    import schemas
+
+    return Path(schemas.__file__).parent
+
+
 def available_versions() -> list[int]:
     """Schema versions shipped in the ``schemas`` package."""
     out = []
-    for entry in files("schemas").iterdir():
+    for entry in _schema_dir().iterdir():
         stem = entry.name.removesuffix(".json")
         if entry.name.startswith("frame.v") and entry.name.endswith(".json") and stem[7:].isdigit():
             out.append(int(stem[7:]))
@@ -231,7 +239,7 @@ def _resolve_shape(raw: list[str | int], sizes: dict[str, int], column: str, sou
 def load_schema(version: int = CURRENT_VERSION) -> FrameSchema:
     """Load ``schemas/frame.v<version>.json``; ShardError for an unknown version or a malformed file."""
     source = f"schemas/frame.v{version}.json"
-    resource = files("schemas").joinpath(f"frame.v{version}.json")
+    resource = _schema_dir() / f"frame.v{version}.json"
     if not resource.is_file():
         raise ShardError(source, f"unknown schema version {version} (known: {available_versions()})")
     try:

@@ -70,7 +70,9 @@ def _check_identity(cols: dict[str, np.ndarray], stem: str, out: Problems) -> No
         for value in values[counts > 1]:
             out.add_frames("frame_index", np.flatnonzero(idx == value)[1:], f"duplicate frame_index {value}")
         out.add_mask("frame_index", (idx < 0) | (idx >= n), f"frame_index outside 0..{n - 1}")
-        missing = np.setdiff1d(np.arange(n), idx)
+        present = np.zeros(n, bool)
+        present[idx[(idx >= 0) & (idx < n)]] = True
+        missing = np.flatnonzero(~present)  # not np.setdiff1d: it imports numpy.ma (hdtf3d.order_stats)
         out.add_frames("frame_index", missing, "gap: frame_index missing")
         out.add_frames("frame_index", np.flatnonzero(np.diff(idx) < 0) + 1, "frame_index out of order")
     if "timestamp_s" in cols:

@@ -1,7 +1,9 @@
 """What the commands load (issue 25): the CLI imports no runtime, and a landmarks-only ``track`` (the
 default ``--encoders auto`` with the demo weights) imports neither pandas (pyarrow's ``pa.array`` and
 ``Array.to_numpy`` would), torch, scipy (``Rotation``, ``special``) nor pycolmap (only RANSAC recovery
-needs it), onnxruntime or OpenVINO. Each runs in a fresh interpreter and reads its ``sys.modules``."""
+needs it), onnxruntime or OpenVINO, and on a 1-frame clip neither ``numpy.ma`` (``np.median``,
+``np.percentile``, ``np.unique`` import it: ``hdtf3d.order_stats``) nor ``importlib.resources``, ~10 ms
+each. Each runs in a fresh interpreter and reads its ``sys.modules``."""
 
 from __future__ import annotations
 
@@ -35,5 +37,5 @@ def test_a_landmarks_only_track_loads_no_pandas_torch_scipy_or_pycolmap(tmp_path
         f"res = CliRunner().invoke(main, ['track', {str(video)!r}, '-o', 'out', '--no-progress'])\n"
         "assert res.exit_code == 0, res.output\nassert 'encoders: auto -> off' in res.output, res.output"
     )
-    assert _loaded(code, tmp_path) == []
+    assert _loaded(code, tmp_path, (*HEAVY, "numpy.ma", "importlib.resources")) == []
     assert (tmp_path / "out" / "frames" / "one.parquet").is_file()

@@ -4,10 +4,16 @@
 
 - ``<name>.int8.onnx``: onnxruntime ``quantize_static`` output, QDQ format, per-channel int8 weights,
   uint8 activations calibrated (MinMax) on ``realcrops.calibration_crops()`` (64 real crops from the
-  bundled demo clip, even frames). Only the ResNet backbone is quantised: the regressor head after
-  the last convolution (pooling, the two Linear layers, the split into codes; <1 % of the FLOPs)
-  stays fp32, because one uint8 scale over all 236 coarse outputs (cam scale ~3 next to poses
-  ~0.01) rounds the small codes to zero;
+  bundled demo clip, even frames). Mixed precision: the ResNet backbone is quantised, two parts stay
+  fp32 (:func:`fp32_nodes`):
+
+  - the regressor head after the last convolution (pooling, the two Linear layers, the split into
+    codes; <1 % of the FLOPs), because one uint8 scale over all 236 coarse outputs (cam scale ~3 next
+    to poses ~0.01) rounds the small codes to zero;
+  - the stem, the first convolution (7x7 on the image), the layer whose rounding every later one
+    carries. Measured with OpenVINO on the AVX2 machine (parity crops, demo weights): the coarse
+    encoder's worst rel_rms 0.214 -> 0.142 (tolerance 0.15), at 28 instead of 24 ms/img (fp32: 47);
+    the expression encoder's is 0.080 either way;
 - ``<name>.int8.json``: ``{"format": "hdtf3d-int8/1", "sha256": <int8 file>, "source_sha256": <fp32
   file>, "calibration": {clip, clip_sha256, frames, method}, "onnxruntime": <version>}``.
 
@@ -32,7 +38,7 @@ from hdtf3d.encoders.preprocess import INPUT_NAME, to_model_input
 from hdtf3d.encoders.realcrops import DEMO_CLIP, calibration_crops, describe_clip
 from hdtf3d.errors import AssetError
 
-FORMAT = "hdtf3d-int8/1"
+FORMAT = "hdtf3d-int8/2"  #: /2: fp32 stem + head (/1: fp32 head only; rebuilt by ``FIX``)
 FIX = "hdtf3d assets build-int8"
 
 
@@ -65,7 +71,7 @@ def read_sidecar(fp32: Path) -> dict[str, Any] | None:
         data = json.loads(sidecar_path(fp32).read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return data if isinstance(data, dict) and data.get("format") == FORMAT else None
+    return data if isinstance(data, dict) and str(data.get("format", "")).startswith("hdtf3d-int8/") else None
 
 
 def int8_problem(fp32: Path) -> str | None:
@@ -73,6 +79,8 @@ def int8_problem(fp32: Path) -> str | None:
     record, model = read_sidecar(fp32), int8_path(fp32)
     if record is None or not model.is_file():
         return f"{model}: int8 model not built; fix: {FIX}"
+    if record.get("format") != FORMAT:
+        return f"{model}: built by an older hdtf3d ({record.get('format')}, not {FORMAT}); fix: {FIX}"
     if record.get("source_sha256") != file_sha256(fp32):
         return f"{model}: built from another version of {Path(fp32).name}; fix: {FIX}"
     if record.get("sha256") != file_sha256(model):
@@ -97,13 +105,16 @@ class _Reader:
         self.pos = 0
 
 
-def head_nodes(fp32: Path) -> list[str]:
-    """Names of the graph nodes after the last Conv (the regressor head, kept in fp32)."""
+def fp32_nodes(fp32: Path) -> list[str]:
+    """Names of the graph nodes kept in fp32 (module doc): the first Conv (the stem) and every node
+    after the last Conv (the regressor head)."""
     import onnx
 
     nodes = onnx.load(str(fp32), load_external_data=False).graph.node
-    last = max((i for i, n in enumerate(nodes) if n.op_type == "Conv"), default=-1)
-    return [n.name for n in nodes[last + 1 :] if n.name]
+    convs = [i for i, n in enumerate(nodes) if n.op_type == "Conv"]
+    stem = [nodes[convs[0]].name] if convs and nodes[convs[0]].name else []
+    last = convs[-1] if convs else -1
+    return stem + [n.name for n in nodes[last + 1 :] if n.name]
 
 
 def build_int8(fp32: Path, clip: Path = DEMO_CLIP) -> Path:
@@ -128,7 +139,7 @@ def build_int8(fp32: Path, clip: Path = DEMO_CLIP) -> Path:
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,
             calibrate_method=CalibrationMethod.MinMax,
-            nodes_to_exclude=head_nodes(fp32),
+            nodes_to_exclude=fp32_nodes(fp32),
         )
         os.replace(staged, out)
     record = {
@@ -139,7 +150,7 @@ def build_int8(fp32: Path, clip: Path = DEMO_CLIP) -> Path:
         "source_sha256": sha256_file(fp32),
         "calibration": {
             **describe_clip(clip, frames),
-            "method": "MinMax, QDQ, per-channel s8 weights, u8 activations, fp32 head "
+            "method": "MinMax, QDQ, per-channel s8 weights, u8 activations, fp32 stem and head "
             "(onnxruntime.quantization.quantize_static)",
         },
         "onnxruntime": ort_version,

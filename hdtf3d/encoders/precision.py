@@ -8,13 +8,14 @@ precision  runtime                                     needs
 fp32       onnxruntime (CPU, or CUDA with --device)    nothing (today's reference path)
 bf16       OpenVINO CPU, ``INFERENCE_PRECISION_HINT``  AMX-BF16 or AVX512-BF16 (``/proc/cpuinfo``),
                                                        ``pip install openvino``
-int8       OpenVINO CPU on the static QDQ model        VNNI or AMX-INT8, the int8 model built by
-           (onnxruntime when OpenVINO is absent)       ``hdtf3d assets build-int8``
+int8       OpenVINO CPU on the static QDQ model        AVX2, VNNI or AMX-INT8, the int8 model built
+           (onnxruntime when OpenVINO is absent)       by ``hdtf3d assets build-int8``
 fp16       onnxruntime CUDA provider                   a GPU: ``pip install onnxruntime-gpu``
 =========  ==========================================  =============================================
 
 ``auto`` tries, fastest first, fp16 on a GPU, else int8 then bf16 on the CPU (measured on this
-project's 2-core Xeon: int8 ~8x, bf16 ~5x onnxruntime fp32) and takes the first one that is
+project's 2-core Xeon with AMX: int8 ~8x, bf16 ~5x onnxruntime fp32; on a 2-core AMD EPYC with AVX2
+only, int8 1.7-2.0x per image, the encode stage of a 100-frame track 2.0x) and takes the first one that is
 usable here *and* whose measured parity with fp32 (hdtf3d.encoders.parity) is within tolerance;
 otherwise fp32, with the reasons. Nothing is assumed: a precision whose parity is not within
 tolerance is never chosen by ``auto`` (an explicit ``--precision`` is obeyed and its parity
@@ -32,7 +33,8 @@ PRECISIONS = ("auto", "fp32", "bf16", "int8", "fp16")
 AUTO_ORDER_GPU = ("fp16",)
 AUTO_ORDER_CPU = ("int8", "bf16")
 BF16_FLAGS = ("amx_bf16", "avx512_bf16")
-INT8_FLAGS = ("amx_int8", "avx512_vnni", "avx_vnni")
+#: CPU flags with int8 kernels faster than fp32 (AVX2's 8-bit multiply-add is enough: measured above)
+INT8_FLAGS = ("amx_int8", "avx512_vnni", "avx_vnni", "avx2")
 OPENVINO_PIP = "pip install openvino"
 CUDA_PIP = "pip install onnxruntime-gpu"
 
@@ -110,7 +112,8 @@ def unusable_reason(precision: str, machine: Machine, device: str, int8_problem:
 def auto_candidates(machine: Machine, device: str) -> list[tuple[str, str]]:
     """(precision, why it is not tried) for auto's fast candidates, fastest first; '' = try it.
 
-    int8 is only worth it with VNNI / AMX-INT8 (without them it is slower than fp32).
+    int8 is only worth it with 8-bit SIMD multiply-add (AVX2, VNNI, AMX-INT8): on older CPUs it is not
+    faster than fp32.
     """
     out: list[tuple[str, str]] = []
     if device != "cpu" and machine.has_cuda:
@@ -118,7 +121,7 @@ def auto_candidates(machine: Machine, device: str) -> list[tuple[str, str]]:
         return out
     for p in AUTO_ORDER_CPU:
         if p == "int8" and not machine.flags & set(INT8_FLAGS):
-            out.append((p, f"this CPU has no int8 dot-product instructions ({' / '.join(INT8_FLAGS)})"))
+            out.append((p, f"this CPU has no fast int8 instructions ({' / '.join(INT8_FLAGS)})"))
         else:
             out.append((p, ""))
     return out

@@ -21,7 +21,8 @@ from hdtf3d.types import EncoderCrops
 
 CPU_ONLY = ("CPUExecutionProvider",)
 AMX = Machine(frozenset({"amx_bf16", "amx_int8", "avx512_vnni"}), CPU_ONLY, True)
-OLD_CPU = Machine(frozenset({"avx2"}), CPU_ONLY, True)
+AVX2 = Machine(frozenset({"avx", "avx2", "fma"}), CPU_ONLY, True)  # int8 tried (1.7-2x fp32 there)
+OLD_CPU = Machine(frozenset({"sse4_2"}), CPU_ONLY, True)
 BF16_HERE = openvino_available() and bool(cpu_flags() & {"amx_bf16", "avx512_bf16"})
 
 
@@ -51,7 +52,8 @@ def test_reasons_name_the_missing_piece() -> None:
     assert "GPU only" in str(unusable_reason("fp16", AMX, "cpu", None))
     assert unusable_reason("int8", AMX, "auto", "x: int8 model not built") == "x: int8 model not built"
     assert [p for p, why in auto_candidates(AMX, "auto") if not why] == ["int8", "bf16"]
-    assert "dot-product" in dict(auto_candidates(OLD_CPU, "auto"))["int8"]
+    assert "no fast int8 instructions" in dict(auto_candidates(OLD_CPU, "auto"))["int8"]
+    assert [p for p, why in auto_candidates(AVX2, "auto") if not why] == ["int8", "bf16"]
     gpu = Machine(frozenset(), ("CUDAExecutionProvider", "CPUExecutionProvider"), False)
     assert auto_candidates(gpu, "auto") == [("fp16", "")]
     assert [p for p, _ in auto_candidates(gpu, "cpu")] == ["int8", "bf16"]
@@ -60,7 +62,9 @@ def test_reasons_name_the_missing_piece() -> None:
 def test_auto_on_an_old_cpu_is_fp32_and_says_why(tiny: dict[str, Path]) -> None:
     plan = plan_precision(EncoderConfig(), tiny["coarse"], tiny["expression"], OLD_CPU)
     assert plan.precision == "fp32" and plan.runtime == "onnxruntime" and plan.parity is None
-    assert "no int8 dot-product" in plan.reason and "no bf16 instructions" in plan.reason
+    assert "no fast int8 instructions" in plan.reason and "no bf16 instructions" in plan.reason
+    avx2 = plan_precision(EncoderConfig(), tiny["coarse"], tiny["expression"], AVX2)  # int8 tried, not built
+    assert avx2.precision == "fp32" and "int8 model not built; fix: hdtf3d assets build-int8" in avx2.reason
     with pytest.raises(HDTF3DError, match="--precision bf16: this CPU has no bf16"):
         plan_precision(EncoderConfig(precision="bf16"), tiny["coarse"], tiny["expression"], OLD_CPU)
     with pytest.raises(MissingDependencyError, match="onnxruntime-gpu"):
@@ -116,9 +120,17 @@ def test_int8_build_is_reproducible_and_checked(tiny: dict[str, Path], tmp_path:
     )
     build_int8(fp32)
     assert read_sidecar(fp32)["sha256"] == first["sha256"]  # type: ignore[index]
-    ops = {n.op_type for n in onnx.load(str(out)).graph.node}
-    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    graph = onnx.load(str(out)).graph
+    assert {"QuantizeLinear", "DequantizeLinear"} <= {n.op_type for n in graph.node}
+    made_by = {o: n for n in graph.node for o in n.output}
+    convs = [n for n in graph.node if n.op_type == "Conv"]
+    fed_by = [made_by[i].op_type if i in made_by else "graph input" for i in convs[0].input]
+    assert "DequantizeLinear" not in fed_by  # the stem runs in fp32 (mixed precision)
+    assert all(made_by[i].op_type == "DequantizeLinear" for i in convs[1].input[:2])  # the backbone: int8
     sidecar = json.loads(sidecar_path(fp32).read_text())
+    older = {**sidecar, "format": "hdtf3d-int8/1"}  # built by the recipe before the fp32 stem
+    sidecar_path(fp32).write_text(json.dumps(older))
+    assert "built by an older hdtf3d (hdtf3d-int8/1" in str(int8_problem(fp32))
     sidecar["sha256"] = "0" * 64
     sidecar_path(fp32).write_text(json.dumps(sidecar))
     assert "corrupt" in str(int8_problem(fp32))

@@ -32,9 +32,10 @@ from hdtf3d.media.audio import load_audio
 from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint, write_state
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows
-from hdtf3d.train.evaluate import _openings, _posed, _still, baseline_mean, clip_mean_r
+from hdtf3d.train.evaluate import _detected_openings, _openings, _posed, _still, baseline_mean, clip_mean_r
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style
+from hdtf3d.train.lipsync import articulates, articulation
 from hdtf3d.train.metrics import window_metrics
 from hdtf3d.train.offsets import window_frames
 from hdtf3d.train.postprocess import STATE_KEY, PostProcess
@@ -62,6 +63,8 @@ class _Clip:
             self.gv, self.gl = _posed(geometry, self.ident, self.arrays["expression"],
                                       self.arrays["pose_jaw"])
         self.gt_open = _openings(self.gl, geometry.opening_pairs())
+        det_open, det_ok = _detected_openings(self.arrays, geometry.opening_pairs(geometry.mouth_ids))
+        self.articulates = articulates(articulation(det_open, det_ok & self.scored))  # else r left out
 
     def score(self, expr: np.ndarray, jaw: np.ndarray) -> tuple[list[dict[str, float]], np.ndarray]:
         """(N, 50), (N, 3) -> per-window metrics and the (scored,) predicted opening."""
@@ -74,14 +77,19 @@ class _Clip:
 
 
 def _summary(scores: list[tuple[list[dict[str, float]], np.ndarray]], clips: list[_Clip]) -> dict[str, Any]:
+    """Distance errors over every clip; mouth r over the clips that articulate (as ``evaluate``)."""
     rows = [w for got, _ in scores for w in got]
-    opened = np.concatenate([o for _, o in scores])
-    tracked = np.concatenate([c.gt_open[c.scored] for c in clips])
-    which = np.concatenate([np.full(int(c.scored.sum()), i) for i, c in enumerate(clips)])
+    talk = [(o, c) for (_, o), c in zip(scores, clips, strict=True) if c.articulates]
+    r: float | None = None
+    r_clip: float | None = None
+    if talk:
+        opened = np.concatenate([o for o, _ in talk])
+        tracked = np.concatenate([c.gt_open[c.scored] for _, c in talk])
+        which = np.concatenate([np.full(int(c.scored.sum()), i) for i, (_, c) in enumerate(talk)])
+        r, r_clip = clip_mean_r(opened, tracked, which), clip_mean_r(opened, tracked, which, by_frames=False)
     return {"LDE_mm": float(np.mean([w["LDE_mm"] for w in rows])),
             "LVE_mm": float(np.mean([w["LVE_mm"] for w in rows])),
-            "mouth_open_r": clip_mean_r(opened, tracked, which),
-            "mouth_open_r_clip_mean": clip_mean_r(opened, tracked, which, by_frames=False)}
+            "mouth_open_r": r, "mouth_open_r_clip_mean": r_clip}
 
 
 def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
@@ -133,6 +141,7 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
     post = PostProcess(float(sigma), float(best["shrink"]), lag)
     chosen = {**post.to_dict(), **{k: best[k] for k in ("LDE_mm", "LVE_mm", "mouth_open_r", CHOOSE_BY)}}
     record = {"val_speakers": list(val), "clips": len(clips), "windows": sum(len(c.starts) for c in clips),
+              "still_mouth_clips": [ds.clips[i].clip_id for i, c in enumerate(clips) if not c.articulates],
               "still": still, "r_by_advance": {str(k): v for k, v in lags.items()},
               "r_by_advance_is": CHOOSE_BY, "grid": grid,
               "chosen": chosen}

@@ -19,6 +19,7 @@ from hdtf3d.errors import ShardError
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows, manifest_clips
 from hdtf3d.train.geometry import FaceGeometry
+from hdtf3d.train.lipsync import articulates
 from hdtf3d.train.metrics import pearson_r
 from hdtf3d.train.model import AnimationNet
 from hdtf3d.train.offsets import Offsets
@@ -57,7 +58,7 @@ class Validator:
         try:
             for c in range(len(self.ds.clips)):
                 out = score_clip(ckpt, self.geometry, self.ds, c, mean)
-                if out is None:
+                if out is None or not articulates(out["articulation"]):  # a still mouth: no sync to score
                     continue
                 sel = out["scored"]
                 r = pearson_r(out["model"]["open"][sel], out["gt_open"][sel])

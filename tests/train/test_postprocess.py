@@ -142,6 +142,46 @@ def test_calibration_recovers_a_known_lag_on_synthetic_held_out_clips(
         assert post.shrink < 1
 
 
+def test_calibration_leaves_a_still_mouth_out_of_its_mouth_r(
+        tmp_path: Path, geometry: object, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A held-out clip whose face does not articulate (jitter over speech) is listed and left out of the
+    r that picks the advance: the chosen r equals the one of the talking clips alone."""
+    import shutil
+
+    import hdtf3d.train.inference as inference
+    from hdtf3d.shards.reader import read_shard
+    from hdtf3d.train.calibrate import fit_postprocess
+    from hdtf3d.train.dataset import manifest_clips
+    from tests.train.conftest import TINY, write_clip
+
+    talking, both = tmp_path / "talking", tmp_path / "both"
+    for seed, clip_id in enumerate(("spkV_000", "spkV_001")):
+        write_clip(talking, clip_id, "train", n=60 + 12 * seed, seed=seed + 10, geometry=geometry)  # type: ignore[arg-type]
+    shutil.copytree(talking, both)
+    write_clip(both, "spkV_002", "train", n=96, seed=3, geometry=geometry, still_mouth=True)  # type: ignore[arg-type]
+    truth = {}
+    for _clip, shard, _wav, _split, _spk in manifest_clips(both)[0]:
+        s = read_shard(shard)
+        truth[s.num_frames] = np.concatenate([s.array("expression"), s.array("pose_jaw")], 1)
+
+    def late(model: object, mel: np.ndarray, style: int) -> tuple[np.ndarray, np.ndarray]:
+        x = truth[len(mel)]
+        out = x[np.clip(np.arange(len(x)) - 2, 0, len(x) - 1)]
+        return out[:, :50].astype(np.float32), out[:, 50:].astype(np.float32)
+
+    monkeypatch.setattr(inference, "predict_sequence", late)
+    model = AnimationNet(ModelConfig.from_dict({**TINY.to_dict(), "window": 12, "num_styles": 2}))
+    zeros = torch.zeros(2, 53)
+    ckpt = Checkpoint(model=model, speakers=["spkA"], path=tmp_path / "x.pt",
+                      state={"style_offsets": zeros, "train_mean": zeros[0], "train_frames": 1,
+                             "val_speakers": ["spkV"]})
+    _, alone = fit_postprocess(ckpt, talking, geometry)  # type: ignore[arg-type]
+    post, record = fit_postprocess(ckpt, both, geometry)  # type: ignore[arg-type]
+    assert record["clips"] == 3 and record["still_mouth_clips"] == ["spkV_002"] and post.advance_frames == 2
+    assert alone["still_mouth_clips"] == [] and record["r_by_advance"] == alone["r_by_advance"]
+    assert record["chosen"]["LDE_mm"] != alone["chosen"]["LDE_mm"]  # its distance errors count
+
+
 def test_calibrate_from_copies_the_held_out_runs_postprocess_onto_a_refit(tmp_path: Path) -> None:
     from click.testing import CliRunner
 

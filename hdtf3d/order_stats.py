@@ -1,9 +1,10 @@
 """Median and percentile of a 1-D sample, the same values as numpy's, without importing ``numpy.ma``.
 
 ``np.median``, ``np.percentile`` and ``np.unique`` import ``numpy.ma`` on their first call (they ask
-whether the input is a masked array). That import is 10-20 ms of every process, a twentieth of a 1-frame
-``hdtf3d track`` (issue 25). The per-clip summaries written into every shard (residual median and 95th
-percentile, lip errors, the face width) call these once a clip, so they use this module instead.
+whether the input is a masked array). That import is 10-20 ms, a twentieth of a 1-frame ``hdtf3d track``
+(issue 25; a longer clip still imports it elsewhere, a small part of its run). The per-clip summaries
+written into every shard (residual median and 95th percentile, lip errors, the face width) call these
+once a clip, so they use this module instead.
 
 The values are bit-identical to numpy's defaults (``method="linear"``), for float32 and float64 (tested
 against numpy on random samples): the same order statistics, numpy's mean of the two middle values for

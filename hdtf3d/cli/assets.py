@@ -113,7 +113,7 @@ def _precision_status(found: AssetSet, bad: dict[str, str]) -> dict[str, Any]:
         "<name>.int8.onnx plus <name>.int8.json (sha256 of both files, calibration frames). Calibrated "
         "on 64 real face crops of the bundled demo clip (even frames; parity is checked on odd ones); "
         "the same inputs give the same file. Used by --precision int8 / auto; run by `make setup` "
-        "(about a minute on 2 cores).\n\n" + exit_codes(0, 2, 5)
+        "(about 20 s on 2 cores).\n\n" + exit_codes(0, 2, 5)
     ),
 )
 @assets_option

@@ -14,7 +14,7 @@
     carries. Measured with OpenVINO on the AVX2 machine (parity crops, demo weights): the coarse
     encoder's worst rel_rms 0.214 -> 0.142 (tolerance 0.15), at 28 instead of 24 ms/img (fp32: 47);
     the expression encoder's is 0.080 either way;
-- ``<name>.int8.json``: ``{"format": "hdtf3d-int8/1", "sha256": <int8 file>, "source_sha256": <fp32
+- ``<name>.int8.json``: ``{"format": "hdtf3d-int8/2", "sha256": <int8 file>, "source_sha256": <fp32
   file>, "calibration": {clip, clip_sha256, frames, method}, "onnxruntime": <version>}``.
 
 The same fp32 file, clip and onnxruntime version give the same int8 file (checked by sha256 in
@@ -80,7 +80,7 @@ def int8_problem(fp32: Path) -> str | None:
     if record is None or not model.is_file():
         return f"{model}: int8 model not built; fix: {FIX}"
     if record.get("format") != FORMAT:
-        return f"{model}: built by an older hdtf3d ({record.get('format')}, not {FORMAT}); fix: {FIX}"
+        return f"{model}: built by another hdtf3d version ({record.get('format')}, not {FORMAT}); fix: {FIX}"
     if record.get("source_sha256") != file_sha256(fp32):
         return f"{model}: built from another version of {Path(fp32).name}; fix: {FIX}"
     if record.get("sha256") != file_sha256(model):
@@ -112,9 +112,13 @@ def fp32_nodes(fp32: Path) -> list[str]:
 
     nodes = onnx.load(str(fp32), load_external_data=False).graph.node
     convs = [i for i, n in enumerate(nodes) if n.op_type == "Conv"]
-    stem = [nodes[convs[0]].name] if convs and nodes[convs[0]].name else []
-    last = convs[-1] if convs else -1
-    return stem + [n.name for n in nodes[last + 1 :] if n.name]
+    if not convs:
+        raise AssetError(fp32, "no Conv node: not an EMOCA ResNet encoder, nothing to quantise")
+    kept = [nodes[convs[0]], *nodes[convs[-1] + 1 :]]
+    if any(not n.name for n in kept):  # quantize_static excludes nodes by name: an unnamed one would be int8
+        raise AssetError(fp32, "the stem Conv or a head node has no name, so it cannot be kept in fp32: "
+                               "export the encoder with node names (torch.onnx.export names them)")
+    return [n.name for n in kept]
 
 
 def build_int8(fp32: Path, clip: Path = DEMO_CLIP) -> Path:

@@ -15,7 +15,7 @@ fp16       onnxruntime CUDA provider                   a GPU: ``pip install onnx
 
 ``auto`` tries, fastest first, fp16 on a GPU, else int8 then bf16 on the CPU (measured on this
 project's 2-core Xeon with AMX: int8 ~8x, bf16 ~5x onnxruntime fp32; on a 2-core AMD EPYC with AVX2
-only, int8 1.7-2.0x per image, the encode stage of a 100-frame track 2.0x) and takes the first one that is
+only, int8 1.66x per image, the encode stage of a 100-frame track 1.92x) and takes the first one that is
 usable here *and* whose measured parity with fp32 (hdtf3d.encoders.parity) is within tolerance;
 otherwise fp32, with the reasons. Nothing is assumed: a precision whose parity is not within
 tolerance is never chosen by ``auto`` (an explicit ``--precision`` is obeyed and its parity

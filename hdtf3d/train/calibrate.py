@@ -32,10 +32,10 @@ from hdtf3d.media.audio import load_audio
 from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint, write_state
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows
-from hdtf3d.train.evaluate import _detected_openings, _openings, _posed, _still, baseline_mean, clip_mean_r
+from hdtf3d.train.evaluate import _openings, _posed, _still, baseline_mean, clip_articulation, clip_mean_r
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style
-from hdtf3d.train.lipsync import articulates, articulation
+from hdtf3d.train.lipsync import articulates
 from hdtf3d.train.metrics import window_metrics
 from hdtf3d.train.offsets import window_frames
 from hdtf3d.train.postprocess import STATE_KEY, PostProcess
@@ -63,8 +63,7 @@ class _Clip:
             self.gv, self.gl = _posed(geometry, self.ident, self.arrays["expression"],
                                       self.arrays["pose_jaw"])
         self.gt_open = _openings(self.gl, geometry.opening_pairs())
-        det_open, det_ok = _detected_openings(self.arrays, geometry.opening_pairs(geometry.mouth_ids))
-        self.articulates = articulates(articulation(det_open, det_ok & self.scored))  # else r left out
+        self.articulates = articulates(clip_articulation(self.arrays, geometry))  # else its r is left out
 
     def score(self, expr: np.ndarray, jaw: np.ndarray) -> tuple[list[dict[str, float]], np.ndarray]:
         """(N, 50), (N, 3) -> per-window metrics and the (scored,) predicted opening."""
@@ -109,6 +108,10 @@ def fit_postprocess(ckpt: Checkpoint, shard_dir: Path, geometry: FaceGeometry,
                       lip_ids=geometry.mouth_ids, speaker_filter=(True, frozenset(val)),
                       align_audio=ckpt.model.config.align_audio)
     clips = [_Clip(ckpt, geometry, ds, c) for c in range(len(ds.clips))]
+    if not any(c.articulates for c in clips):
+        raise ShardError(shard_dir, f"no held-out clip of {', '.join(val)} articulates (a closed mouth over "
+                                    "the sound: no lip sync to calibrate on): hold out other speakers "
+                                    "(train --val-speakers K with another --seed)")
     mean_e, mean_j = baseline_mean(ckpt, shard_dir)[:2]
     still = _summary([c.score(*_still(mean_e, mean_j, len(c.scored))) for c in clips], clips)
 

@@ -21,7 +21,7 @@ from hdtf3d.types import EncoderCrops
 
 CPU_ONLY = ("CPUExecutionProvider",)
 AMX = Machine(frozenset({"amx_bf16", "amx_int8", "avx512_vnni"}), CPU_ONLY, True)
-AVX2 = Machine(frozenset({"avx", "avx2", "fma"}), CPU_ONLY, True)  # int8 tried (1.7-2x fp32 there)
+AVX2 = Machine(frozenset({"avx", "avx2", "fma"}), CPU_ONLY, True)  # int8 tried (1.66x fp32 per image there)
 OLD_CPU = Machine(frozenset({"sse4_2"}), CPU_ONLY, True)
 BF16_HERE = openvino_available() and bool(cpu_flags() & {"amx_bf16", "avx512_bf16"})
 
@@ -130,7 +130,7 @@ def test_int8_build_is_reproducible_and_checked(tiny: dict[str, Path], tmp_path:
     sidecar = json.loads(sidecar_path(fp32).read_text())
     older = {**sidecar, "format": "hdtf3d-int8/1"}  # built by the recipe before the fp32 stem
     sidecar_path(fp32).write_text(json.dumps(older))
-    assert "built by an older hdtf3d (hdtf3d-int8/1" in str(int8_problem(fp32))
+    assert "built by another hdtf3d version (hdtf3d-int8/1" in str(int8_problem(fp32))
     sidecar["sha256"] = "0" * 64
     sidecar_path(fp32).write_text(json.dumps(sidecar))
     assert "corrupt" in str(int8_problem(fp32))

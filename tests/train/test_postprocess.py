@@ -180,6 +180,15 @@ def test_calibration_leaves_a_still_mouth_out_of_its_mouth_r(
     assert record["clips"] == 3 and record["still_mouth_clips"] == ["spkV_002"] and post.advance_frames == 2
     assert alone["still_mouth_clips"] == [] and record["r_by_advance"] == alone["r_by_advance"]
     assert record["chosen"]["LDE_mm"] != alone["chosen"]["LDE_mm"]  # its distance errors count
+    only_still = tmp_path / "only_still"
+    write_clip(only_still, "spkV_002", "train", n=96, seed=3, geometry=geometry, still_mouth=True)  # type: ignore[arg-type]
+    with pytest.raises(ShardError, match="no held-out clip of spkV articulates.*hold out other speakers"):
+        fit_postprocess(ckpt, only_still, geometry)  # type: ignore[arg-type]
+    from hdtf3d.train.validation import Validator
+
+    with pytest.raises(ShardError, match="no clip of the held-out speakers spkV articulates"):
+        Validator(only_still, ["spkA"], ["spkV"], geometry, window=12)  # type: ignore[arg-type]
+    Validator(both, ["spkA"], ["spkV"], geometry, window=12)  # type: ignore[arg-type]  # two talk: fine
 
 
 def test_calibrate_from_copies_the_held_out_runs_postprocess_onto_a_refit(tmp_path: Path) -> None:

@@ -50,12 +50,15 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
     for run in (test, other):
         for name in ("model", "mean"):
             assert run[name]["LDE_mm"] > 0 and run[name]["LVE_mm"] > 0
-        if run["still_mouth_clips"]:  # lp_s18: a closed mouth over a voice-over has no lip sync to score
-            assert run["still_mouth_clips"] == ["lp_s18_1280x720"]
-            assert run["model"]["lip_sync"]["r_best"] is None
-            assert run["per_clip"][0]["model"]["lip_sync"]["best_lag"] in range(-5, 6)  # per clip: reported
-        else:
-            assert run["model"]["lip_sync"]["best_lag"] in range(-5, 6)
+        # lp_s18 (a closed mouth over a voice-over) has no lip sync to score, wherever the split puts it;
+        # the other real clips (vrt_face4, the demo clip) talk
+        for clip in run["per_clip"]:
+            assert clip["lip_sync_scored"] == (clip["clip"] != "lp_s18_1280x720"), clip["clip"]
+            assert clip["model"]["lip_sync"]["best_lag"] in range(-5, 6)  # per clip: always reported
+        assert run["still_mouth_clips"] == [c["clip"] for c in run["per_clip"] if not c["lip_sync_scored"]]
+        overall = run["model"]["lip_sync"]["best_lag"]  # one clip per run: none when it is the still one
+        assert (overall is None) == bool(run["still_mouth_clips"])
+        assert overall is None or overall in range(-5, 6)
         assert len(run["per_clip"]) == run["clips"]
     assert set(doc["checks"]["test"]) >= {"LDE_mm below both baselines", "best lag within +-1 frame"}
     assert {"dataset", "stage1", "stage2", "evaluate_test", "evaluate_other_ref"} <= set(doc["timings_s"])

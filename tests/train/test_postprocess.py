@@ -101,25 +101,26 @@ def test_calibrate_cli_refuses_a_checkpoint_without_held_out_speakers(tmp_path: 
     assert not (tmp_path / "cal.pt").exists()
 
 
-@pytest.mark.parametrize("noise", [0.0, 0.5])
-def test_calibration_recovers_a_known_lag_on_synthetic_held_out_clips(
-        tmp_path: Path, geometry: object, noise: float, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A stand-in network whose output is the clip's true psi/jaw two frames late (+ seeded iid noise of
-    0.5 x each column's std): the fit
-    must choose advance 2; without noise nothing else (sigma 0, shrink 1), with noise a shrink < 1."""
-    import hdtf3d.train.inference as inference
-    from hdtf3d.shards.reader import read_shard
-    from hdtf3d.train.calibrate import fit_postprocess
-    from hdtf3d.train.dataset import manifest_clips
-    from tests.train.conftest import TINY, write_clip
+def _talking_clips(folder: Path, geometry: object) -> None:
+    """Two synthetic clips of the held-out speaker spkV (60 and 72 frames)."""
+    from tests.train.conftest import write_clip
 
     for seed, clip_id in enumerate(("spkV_000", "spkV_001")):
-        write_clip(tmp_path, clip_id, "train", n=60 + 12 * seed, seed=seed + 10, geometry=geometry)  # type: ignore[arg-type]
+        write_clip(folder, clip_id, "train", n=60 + 12 * seed, seed=seed + 10, geometry=geometry)  # type: ignore[arg-type]
+
+
+def _late_stand_in(folder: Path, monkeypatch: pytest.MonkeyPatch, noise: float, tmp_path: Path) -> Checkpoint:
+    """A checkpoint (held-out speaker spkV) whose network outputs each clip of ``folder`` its true psi/jaw
+    two frames late, plus seeded iid noise of ``noise`` x each column's std (clips told apart by length)."""
+    import hdtf3d.train.inference as inference
+    from hdtf3d.shards.reader import read_shard
+    from hdtf3d.train.dataset import manifest_clips
+    from tests.train.conftest import TINY
+
     truth = {}
-    for _clip, shard, _wav, _split, _spk in manifest_clips(tmp_path)[0]:
+    for _clip, shard, _wav, _split, _spk in manifest_clips(folder)[0]:
         s = read_shard(shard)
-        x = np.concatenate([s.array("expression"), s.array("pose_jaw")], 1)
-        truth[len(x)] = x
+        truth[s.num_frames] = np.concatenate([s.array("expression"), s.array("pose_jaw")], 1)
     rng = np.random.default_rng(0)
 
     def late(model: object, mel: np.ndarray, style: int) -> tuple[np.ndarray, np.ndarray]:
@@ -130,9 +131,21 @@ def test_calibration_recovers_a_known_lag_on_synthetic_held_out_clips(
     monkeypatch.setattr(inference, "predict_sequence", late)
     model = AnimationNet(ModelConfig.from_dict({**TINY.to_dict(), "window": 12, "num_styles": 2}))
     zeros = torch.zeros(2, 53)
-    ckpt = Checkpoint(model=model, speakers=["spkA"], path=tmp_path / "x.pt",
+    return Checkpoint(model=model, speakers=["spkA"], path=tmp_path / "x.pt",
                       state={"style_offsets": zeros, "train_mean": zeros[0], "train_frames": 1,
                              "val_speakers": ["spkV"]})
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.5])
+def test_calibration_recovers_a_known_lag_on_synthetic_held_out_clips(
+        tmp_path: Path, geometry: object, noise: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stand-in network whose output is the clip's true psi/jaw two frames late (+ seeded iid noise of
+    0.5 x each column's std): the fit
+    must choose advance 2; without noise nothing else (sigma 0, shrink 1), with noise a shrink < 1."""
+    from hdtf3d.train.calibrate import fit_postprocess
+
+    _talking_clips(tmp_path, geometry)
+    ckpt = _late_stand_in(tmp_path, monkeypatch, noise, tmp_path)
     post, record = fit_postprocess(ckpt, tmp_path, geometry)  # type: ignore[arg-type]
     assert record["clips"] == 2 and post.advance_frames == 2
     if noise == 0:
@@ -145,47 +158,27 @@ def test_calibration_recovers_a_known_lag_on_synthetic_held_out_clips(
 def test_calibration_leaves_a_still_mouth_out_of_its_mouth_r(
         tmp_path: Path, geometry: object, monkeypatch: pytest.MonkeyPatch) -> None:
     """A held-out clip whose face does not articulate (jitter over speech) is listed and left out of the
-    r that picks the advance: the chosen r equals the one of the talking clips alone."""
+    r that picks the advance: the chosen r equals the one of the talking clips alone. With only such
+    clips, calibration and --val-speakers validation fail with one line naming the fix."""
     import shutil
 
-    import hdtf3d.train.inference as inference
-    from hdtf3d.shards.reader import read_shard
     from hdtf3d.train.calibrate import fit_postprocess
-    from hdtf3d.train.dataset import manifest_clips
-    from tests.train.conftest import TINY, write_clip
+    from hdtf3d.train.validation import Validator
+    from tests.train.conftest import write_clip
 
-    talking, both = tmp_path / "talking", tmp_path / "both"
-    for seed, clip_id in enumerate(("spkV_000", "spkV_001")):
-        write_clip(talking, clip_id, "train", n=60 + 12 * seed, seed=seed + 10, geometry=geometry)  # type: ignore[arg-type]
+    talking, both, only_still = tmp_path / "talking", tmp_path / "both", tmp_path / "only_still"
+    _talking_clips(talking, geometry)
     shutil.copytree(talking, both)
-    write_clip(both, "spkV_002", "train", n=96, seed=3, geometry=geometry, still_mouth=True)  # type: ignore[arg-type]
-    truth = {}
-    for _clip, shard, _wav, _split, _spk in manifest_clips(both)[0]:
-        s = read_shard(shard)
-        truth[s.num_frames] = np.concatenate([s.array("expression"), s.array("pose_jaw")], 1)
-
-    def late(model: object, mel: np.ndarray, style: int) -> tuple[np.ndarray, np.ndarray]:
-        x = truth[len(mel)]
-        out = x[np.clip(np.arange(len(x)) - 2, 0, len(x) - 1)]
-        return out[:, :50].astype(np.float32), out[:, 50:].astype(np.float32)
-
-    monkeypatch.setattr(inference, "predict_sequence", late)
-    model = AnimationNet(ModelConfig.from_dict({**TINY.to_dict(), "window": 12, "num_styles": 2}))
-    zeros = torch.zeros(2, 53)
-    ckpt = Checkpoint(model=model, speakers=["spkA"], path=tmp_path / "x.pt",
-                      state={"style_offsets": zeros, "train_mean": zeros[0], "train_frames": 1,
-                             "val_speakers": ["spkV"]})
+    for folder in (both, only_still):
+        write_clip(folder, "spkV_002", "train", n=96, seed=3, geometry=geometry, still_mouth=True)  # type: ignore[arg-type]
+    ckpt = _late_stand_in(both, monkeypatch, 0.0, tmp_path)
     _, alone = fit_postprocess(ckpt, talking, geometry)  # type: ignore[arg-type]
     post, record = fit_postprocess(ckpt, both, geometry)  # type: ignore[arg-type]
     assert record["clips"] == 3 and record["still_mouth_clips"] == ["spkV_002"] and post.advance_frames == 2
     assert alone["still_mouth_clips"] == [] and record["r_by_advance"] == alone["r_by_advance"]
     assert record["chosen"]["LDE_mm"] != alone["chosen"]["LDE_mm"]  # its distance errors count
-    only_still = tmp_path / "only_still"
-    write_clip(only_still, "spkV_002", "train", n=96, seed=3, geometry=geometry, still_mouth=True)  # type: ignore[arg-type]
     with pytest.raises(ShardError, match="no held-out clip of spkV articulates.*hold out other speakers"):
         fit_postprocess(ckpt, only_still, geometry)  # type: ignore[arg-type]
-    from hdtf3d.train.validation import Validator
-
     with pytest.raises(ShardError, match="no clip of the held-out speakers spkV articulates"):
         Validator(only_still, ["spkA"], ["spkV"], geometry, window=12)  # type: ignore[arg-type]
     Validator(both, ["spkA"], ["spkV"], geometry, window=12)  # type: ignore[arg-type]  # two talk: fine

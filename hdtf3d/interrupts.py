@@ -7,9 +7,11 @@ remove staging and temp files, stopping child processes) runs to its end. The co
 ``128 + signal``: 130 for SIGINT, 143 for SIGTERM, with one line on stderr and no traceback.
 
 The exception can be lost where Python cannot raise it (inside a ``__del__`` or a callback, which only
-print "Exception ignored"), so the signal is also recorded: code about to make results visible calls
-:func:`check` first (nothing is published after a signal), and the few steps that must not be cut in
-half (the renames that publish a clip) run in :func:`deferred`, which raises at its end instead.
+print "Exception ignored" and a traceback). A signal that lands in a ``__del__`` is therefore not raised
+there but delivered again :data:`REDELIVER_S` later; and the signal is also recorded: code about to
+make results visible calls :func:`check` first (nothing is published after a signal), and the few steps
+that must not be cut in half (the renames that publish a clip) run in :func:`deferred`, which raises at
+its end instead.
 
 Native libraries may install their own handlers: pycolmap (glog) puts a failure-signal handler on
 SIGTERM that prints "*** SIGTERM received ... stack trace" in every process. :func:`reassert` puts
@@ -55,10 +57,33 @@ class _State:
 _state = _State()
 
 
+REDELIVER_S = 0.01  #: a signal that arrived inside a ``__del__`` is delivered again this much later
+
+
+def _in_finalizer(frame: FrameType | None) -> bool:
+    """Whether ``frame`` runs inside a ``__del__``, where a raised exception is only printed ("Exception
+    ignored in ...", with a traceback) and dropped."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _redeliver(signum: int) -> None:
+    with contextlib.suppress(OSError):  # the main thread has ended meanwhile: nothing left to stop
+        signal.pthread_kill(threading.main_thread().ident or 0, signum)
+
+
 def _handler(signum: int, frame: FrameType | None) -> None:
     if _state.received is None:
         _state.received = signum
     if _state.raised or _state.deferred:
+        return
+    if _in_finalizer(frame):  # e.g. a garbage-collected wave.Wave_read closing: raise it outside
+        timer = threading.Timer(REDELIVER_S, _redeliver, (signum,))
+        timer.daemon = True
+        timer.start()
         return
     _state.raised = True
     raise Interrupted(signum)

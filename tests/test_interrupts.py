@@ -79,3 +79,34 @@ def test_on_signal_runs_its_callback_while_the_main_thread_is_blocked() -> None:
                 assert calls == ["written"]
     assert calls == ["written", "removed"]  # the undo ran when the block ended
     assert signal.set_wakeup_fd(-1) == -1  # the wakeup fd was given back
+
+
+_FINALIZER_RUN = """
+import os, signal, sys, time
+from hdtf3d import interrupts
+interrupts.install()
+
+class Closing:
+    def __del__(self):  # like a garbage-collected wave.Wave_read closing itself
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.02)  # the handler runs here, inside __del__
+
+try:
+    Closing()
+    for _ in range(300):
+        time.sleep(0.01)
+    print("not interrupted")
+except interrupts.Interrupted as err:
+    print("interrupted", err.exit_code)
+"""
+
+
+def test_a_signal_inside_a_finalizer_is_raised_after_it_not_printed_and_lost() -> None:
+    """CI once saw "Exception ignored in: <function Wave_read.__del__ ...>" and a traceback on stderr: a
+    SIGTERM had landed while a garbage-collected object closed itself, where Python drops exceptions."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _FINALIZER_RUN], capture_output=True, text=True, timeout=60)
+    assert res.stdout.strip() == f"interrupted {EXIT_TERMINATED}", (res.stdout, res.stderr)
+    assert "Exception ignored" not in res.stderr and "Traceback" not in res.stderr, res.stderr

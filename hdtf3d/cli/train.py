@@ -130,16 +130,18 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
     result = train(shards, run_dir, config, model_config, geometry, resume=resume, init=init,
                    progress=not as_json)
     summary = {"step": result.step, **result.losses, "checkpoint": str(result.checkpoint),
-               "log": str(result.log), "skipped_no_audio": result.skipped_no_audio}
+               "log": str(result.log), "skipped_no_audio": result.skipped_no_audio,
+               "skipped_still_mouth": result.skipped_still_mouth}
     if as_json:
         emit_json(summary)
     else:
         click.echo(f"step {result.step}: " + ", ".join(f"{k} {v:.5g}" for k, v in result.losses.items())
                    + f"; checkpoint {result.checkpoint}")
-        skipped = result.skipped_no_audio
-        if skipped:
-            more = " ..." if len(skipped) > 10 else ""
-            click.echo(f"skipped {len(skipped)} clips without audio: {', '.join(skipped[:10])}{more}")
+        for skipped, why in ((result.skipped_no_audio, "without audio"),
+                             (result.skipped_still_mouth, "whose face does not articulate")):
+            if skipped:
+                more = " ..." if len(skipped) > 10 else ""
+                click.echo(f"skipped {len(skipped)} clips {why}: {', '.join(skipped[:10])}{more}")
 
 
 def _speeds(text: str) -> tuple[float, ...]:

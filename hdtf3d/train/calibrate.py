@@ -32,7 +32,7 @@ from hdtf3d.media.audio import load_audio
 from hdtf3d.train.checkpoints import Checkpoint, load_checkpoint, write_state
 from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows
-from hdtf3d.train.evaluate import _openings, _posed, _still, baseline_mean, clip_articulation, clip_mean_r
+from hdtf3d.train.evaluate import _openings, _posed, _still, baseline_mean, clip_mean_r
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style
 from hdtf3d.train.lipsync import articulates
@@ -63,7 +63,7 @@ class _Clip:
             self.gv, self.gl = _posed(geometry, self.ident, self.arrays["expression"],
                                       self.arrays["pose_jaw"])
         self.gt_open = _openings(self.gl, geometry.opening_pairs())
-        self.articulates = articulates(clip_articulation(self.arrays, geometry))  # else its r is left out
+        self.articulates = articulates(clip.articulation)  # else its r is left out
 
     def score(self, expr: np.ndarray, jaw: np.ndarray) -> tuple[list[dict[str, float]], np.ndarray]:
         """(N, 50), (N, 3) -> per-window metrics and the (scored,) predicted opening."""

@@ -56,6 +56,7 @@ from hdtf3d.train.features import (
     speed_up,
 )
 from hdtf3d.train.geometry import all_lip_ids
+from hdtf3d.train.lipsync import articulates, detected_articulation
 from hdtf3d.train.sync import AudioShift, audio_shift
 
 POSE_IDENTITY = ("pose_neck", "pose_eye_left", "pose_eye_right")  #: from the tracker (always measured)
@@ -77,6 +78,8 @@ class ClipInfo:
     starts: np.ndarray
     grid: np.ndarray | None = None  #: (num_frames,) model-rate frame times when the clip is resampled
     speed: float = 1.0  #: speed perturbation (DataConfig.speeds): grid spaced speed / fps in clip time
+    #: spread of the detected inner-lip opening (:func:`hdtf3d.train.lipsync.detected_articulation`)
+    articulation: float | None = None
 
     @property
     def key(self) -> str:
@@ -163,13 +166,16 @@ class ShardWindows(Dataset):
     speaker is not in the list gets ``unknown_style`` (an error when None). ``lip_ids`` are the MediaPipe
     ids of the ground-truth lip landmarks returned per frame
     (default: all 40 lip ids; pass the face model's ``mouth_ids``, the ones its embedding holds).
+    ``drop_still_mouth`` (training): clips whose face does not articulate (a closed mouth over a
+    voice-over, :mod:`hdtf3d.train.lipsync`) are left out and listed in ``still_mouth_clips``: their audio
+    is not the face's speech. Scoring keeps them (each clip's ``articulation`` says which they are).
     """
 
     def __init__(self, shard_dir: Path, split: str = "train", config: DataConfig | None = None,
                  speakers: list[str] | None = None, unknown_style: int | None = None,
                  lip_ids: np.ndarray | None = None, fps: float | None = None, mel_norm: str = "none",
                  speaker_filter: tuple[bool, frozenset[str]] | None = None,
-                 align_audio: bool = False) -> None:
+                 align_audio: bool = False, drop_still_mouth: bool = False) -> None:
         self.shard_dir = Path(shard_dir)
         self.align_audio = align_audio
         self.shifts: dict[str, AudioShift] = {}  #: clip id -> its audio shift (align_audio; once decoded)
@@ -180,6 +186,7 @@ class ShardWindows(Dataset):
         if speaker_filter is not None:  # (keep, speakers): only those speakers' clips, or all but theirs
             keep, chosen = speaker_filter
             all_clips = [c for c in all_clips if (c[4] in chosen) == keep]
+        given = speakers is not None
         if speakers is None:
             speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
         self.speakers = list(speakers)
@@ -189,10 +196,18 @@ class ShardWindows(Dataset):
             speed_ratio(v)  # ValueError for a speed the audio resampling cannot match exactly
         self.clips = [self._index(*c, speed=v) for c in all_clips if split == "all" or c[3] == split
                       for v in speeds]
-        self.clips = [c for c in self.clips if len(c.starts)]
+        #: clips left out because their face does not articulate (``drop_still_mouth``: training)
+        self.still_mouth_clips = sorted({c.clip_id for c in self.clips if not articulates(c.articulation)}
+                                        if drop_still_mouth else set())
+        if self.still_mouth_clips and not given:  # a speaker seen only in such clips gets no style code
+            talking = {c.speaker for c in self.clips if c.clip_id not in self.still_mouth_clips}
+            self.speakers = [s for s in self.speakers if s in talking]
+        self.clips = [c for c in self.clips if len(c.starts) and c.clip_id not in self.still_mouth_clips]
         if not self.clips:
+            still = (f" ({len(self.still_mouth_clips)} left out: their face does not articulate)"
+                     if self.still_mouth_clips else "")
             raise ShardError(self.shard_dir,
-                             f"no '{split}' clip has {self.config.window} usable frames in a row")
+                             f"no '{split}' clip has {self.config.window} usable frames in a row{still}")
         counts = np.array([len(c.starts) for c in self.clips])
         self._offsets = np.concatenate([[0], np.cumsum(counts)])
         self._cache: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
@@ -207,7 +222,9 @@ class ShardWindows(Dataset):
         if grid is not None:
             usable = resample_flags(times, usable, grid)
         starts = window_starts(usable, self.config.window, self.config.stride)
-        return ClipInfo(clip_id, shard, wav, split, speaker, len(usable), starts, grid, speed)
+        spread = detected_articulation(s.array("landmarks_px"), s.array("det_box_xyxy"),
+                                       s.array("face_found"))
+        return ClipInfo(clip_id, shard, wav, split, speaker, len(usable), starts, grid, speed, spread)
 
     def style_of(self, clip: ClipInfo) -> int:
         """Style index of a clip's speaker (``unknown_style`` for speakers not trained on)."""

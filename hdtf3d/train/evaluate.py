@@ -25,8 +25,8 @@ tracker's parameters fit them. ``lip_sync`` / ``lip_sync_detected``: the same co
 -5..5 clip frames (:mod:`hdtf3d.train.lipsync`): r at lag 0, the best r and its lag (> 0: the
 prediction is late). None where undefined (the still mean baseline). The overall r and lip sync leave
 out clips whose face does not articulate (``still_mouth_clips``; per clip ``articulation``, the detected
-opening's p90 - p10 over the clip, below ``min_articulation``: see :mod:`hdtf3d.train.lipsync`); their
-distance and velocity errors count. ``per_clip`` lists every clip's
+opening's p90 - p10 over the clip's detected landmarks, below ``min_articulation``: see
+:mod:`hdtf3d.train.lipsync`); their distance and velocity errors count. ``per_clip`` lists every clip's
 figures; ``postprocess``: the advance/smoothing/shrinkage the checkpoint applies (``hdtf3d calibrate``).
 
 Speaker reference (``reference_s``): a speaker the checkpoint was not trained on has no stored mean
@@ -57,7 +57,7 @@ from hdtf3d.train.config import DataConfig
 from hdtf3d.train.dataset import ShardWindows, manifest_clips, usable_frames
 from hdtf3d.train.geometry import FaceGeometry
 from hdtf3d.train.inference import NEUTRAL, predict_at, resolve_style, style_names
-from hdtf3d.train.lipsync import MAX_LAG, MIN_ARTICULATION, articulates, articulation, lag_curve, summarise
+from hdtf3d.train.lipsync import MAX_LAG, MIN_ARTICULATION, articulates, lag_curve, summarise
 from hdtf3d.train.metrics import pearson_r, window_metrics
 from hdtf3d.train.offsets import Offsets, window_frames
 from hdtf3d.train.postprocess import PostProcess
@@ -114,14 +114,6 @@ def _detected_openings(arrays: dict[str, np.ndarray], pairs: np.ndarray) -> tupl
     side = np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]).clip(min=1e-6)
     ok = arrays["lip_mask"].astype(bool) & (len(pairs) > 0)
     return _openings(lips, pairs) / side, ok
-
-
-def clip_articulation(arrays: dict[str, np.ndarray], geometry: FaceGeometry) -> float | None:
-    """A clip's :func:`hdtf3d.train.lipsync.articulation`: the spread of its detected inner-lip opening
-    over every frame with landmarks (not only the scored ones, so the reading, the reference and the
-    command do not change it)."""
-    det_open, det_ok = _detected_openings(arrays, geometry.opening_pairs(geometry.mouth_ids))
-    return articulation(det_open, det_ok)
 
 
 def clip_mean_r(pred: np.ndarray, ref: np.ndarray, clip: np.ndarray, by_frames: bool = True) -> float | None:
@@ -241,7 +233,7 @@ def score_clip(ckpt: Checkpoint, geometry: FaceGeometry, ds: ShardWindows, c: in
                                "fps": round(1.0 / float(np.median(np.diff(arrays["timestamp_s"]))), 3),
                                "frames": int(scored.sum()), "windows": len(starts), "scored": scored,
                                "gt_open": gt_open, "det_open": det_open, "det_ok": det_ok & scored,
-                               "articulation": clip_articulation(arrays, geometry)}
+                               "articulation": clip.articulation}
         for name, (e, j) in preds.items():
             pv, pl = _posed(geometry, ident, e, j)
             rows = [window_metrics(pl[s:s + t].numpy(), gl[s:s + t].numpy(), pv[s:s + t].numpy(),

@@ -10,8 +10,10 @@ where it is undefined, a constant series, are left out); the best lag is the arg
 
 A clip whose face does not articulate (a closed mouth over a voice-over or music: the detected inner-lip
 opening moves less than :data:`MIN_ARTICULATION` of the face box between its 10th and 90th percentile)
-has no lip sync to measure: its r correlates the prediction with landmark jitter. :func:`articulation`
-measures that spread; ``evaluate`` reports such a clip's r but leaves it out of the overall r and lists it.
+has no lip sync to measure: its r correlates the prediction with landmark jitter, and its audio is not the
+face's speech. :func:`articulation` measures that spread (:func:`detected_articulation` from a clip's
+detected landmarks); ``evaluate`` reports such a clip's r but leaves it out of the overall r and lists
+it, and training leaves the clip out (``ShardWindows(drop_still_mouth=True)``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from hdtf3d.face_model.landmarks import MP_INNER_LIP_LOWER, MP_INNER_LIP_UPPER
 from hdtf3d.train.metrics import pearson_r
 
 MAX_LAG = 5  #: lags -5..5 frames (0.2 s at 25 fps)
@@ -37,6 +40,22 @@ def articulation(detected_open: np.ndarray, valid: np.ndarray) -> float | None:
         return None
     lo, hi = np.percentile(x, [10, 90])
     return float(hi - lo)
+
+
+def detected_articulation(landmarks_px: np.ndarray, box_xyxy: np.ndarray, found: np.ndarray) -> float | None:
+    """A clip's MediaPipe landmarks (N, 478, 2) px, detection boxes (N, 4) xyxy and face flags (N,) ->
+    the :func:`articulation` of its detected inner-lip opening (the mean distance of the paired inner
+    upper/lower lip points, corners left out, over the box's longer side) on the frames with a face.
+    The detected landmarks only: the face model and the tracker's fit play no part."""
+    pts = np.asarray(landmarks_px, np.float64)
+    box = np.asarray(box_xyxy, np.float64)
+    upper, lower = list(MP_INNER_LIP_UPPER[1:-1]), list(MP_INNER_LIP_LOWER[1:-1])
+    opening = np.linalg.norm(pts[:, upper] - pts[:, lower], axis=-1).mean(-1)
+    side = np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        value = opening / side
+    ok = np.asarray(found, bool) & np.isfinite(value) & (np.nan_to_num(side) > 0)
+    return articulation(value, ok)
 
 
 def articulates(spread: float | None) -> bool:

@@ -50,6 +50,8 @@ class TrainResult:
     checkpoint: Path
     log: Path
     skipped_no_audio: list[str]  #: manifest clips left out because they have no audio
+    #: clips left out because their face does not articulate (a closed mouth over a voice-over)
+    skipped_still_mouth: list[str]
 
 
 def _truncate_log(log: Path, step: int) -> None:
@@ -253,7 +255,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     val = _held_out(shard_dir, config, base)
     dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids, fps=mc.fps, mel_norm=mc.mel_norm,
                            speaker_filter=(False, frozenset(val)) if val else None,
-                           align_audio=mc.align_audio)
+                           align_audio=mc.align_audio, drop_still_mouth=True)
     start = 0
     if resume:
         model, optimizer, start = _resumed(ckpt_path, config, dataset.speakers)
@@ -302,4 +304,5 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     if not last:  # nothing left to do: report the checkpoint's state
         save_checkpoint(ckpt_path, model, optimizer, start, config, dataset.speakers, stats, early.extra)
     return TrainResult(step=max(start, config.steps), loss=last.get("loss", float("nan")), losses=last,
-                       checkpoint=ckpt_path, log=log_path, skipped_no_audio=dataset.skipped_no_audio)
+                       checkpoint=ckpt_path, log=log_path, skipped_no_audio=dataset.skipped_no_audio,
+                       skipped_still_mouth=dataset.still_mouth_clips)

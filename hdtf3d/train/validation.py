@@ -44,10 +44,7 @@ class Validator:
         self.ds = ShardWindows(shard_dir, "train", DataConfig(window=window, stride=window, cache_clips=64),
                                speakers=speakers, unknown_style=len(speakers), lip_ids=geometry.mouth_ids,
                                speaker_filter=(True, frozenset(val_speakers)), align_audio=align_audio)
-        from hdtf3d.train.evaluate import clip_articulation
-
-        if not any(articulates(clip_articulation(self.ds.clip_arrays(c), geometry))
-                   for c in range(len(self.ds.clips))):
+        if not any(articulates(c.articulation) for c in self.ds.clips):
             raise ShardError(shard_dir, f"no clip of the held-out speakers {', '.join(val_speakers)} "
                                         "articulates (a closed mouth over the sound): no lip sync to pick "
                                         "best.pt by; hold out other speakers (--val-speakers K, another "

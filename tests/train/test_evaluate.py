@@ -150,3 +150,30 @@ def test_a_clip_whose_face_does_not_articulate_is_left_out_of_the_overall_r(
         assert with_still["model"][key] == alone["model"][key], key  # the overall r: talking clips only
     assert with_still["model"]["LDE_mm"] != alone["model"]["LDE_mm"]  # its distance errors count
     assert "face does not articulate): spkC_000" in "\n".join(format_table(with_still))
+
+
+def test_training_leaves_out_a_clip_whose_face_does_not_articulate(geometry: FaceGeometry,
+                                                                   tmp_path: Path) -> None:
+    """A voice-over clip teaches "speech -> a still mouth": train skips it and says so; evaluate and a
+    plain ShardWindows keep it (scored, flagged)."""
+    from hdtf3d.train.config import TrainConfig
+    from hdtf3d.train.dataset import ShardWindows
+    from hdtf3d.train.trainer import load_checkpoint, train
+
+    from .conftest import DATA, TINY
+
+    d = tmp_path / "shards"
+    write_clip(d, "spkA_000", "train", n=40, seed=0, geometry=geometry)
+    write_clip(d, "spkB_000", "train", n=40, seed=1, geometry=geometry, still_mouth=True)
+    write_clip(d, "spkC_000", "test", n=36, seed=2, geometry=geometry)
+    kept = ShardWindows(d, "train", DATA)
+    assert [c.clip_id for c in kept.clips] == ["spkA_000", "spkB_000"] and kept.still_mouth_clips == []
+    dropped = ShardWindows(d, "train", DATA, drop_still_mouth=True)
+    assert [c.clip_id for c in dropped.clips] == ["spkA_000"] and dropped.still_mouth_clips == ["spkB_000"]
+    result = train(d, tmp_path / "run", TrainConfig(steps=5, batch_size=4, lr=1e-3, data=DATA,
+                                                    checkpoint_every=1000), TINY)
+    assert result.skipped_still_mouth == ["spkB_000"]
+    assert load_checkpoint(result.checkpoint).speakers == ["spkA"]  # no style for a speaker it never saw
+    with pytest.raises(ShardError, match=r"usable frames in a row \(1 left out: their face does not"):
+        ShardWindows(d, "train", DATA, drop_still_mouth=True,
+                     speaker_filter=(True, frozenset({"spkB"})))

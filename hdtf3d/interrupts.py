@@ -7,8 +7,9 @@ remove staging and temp files, stopping child processes) runs to its end. The co
 ``128 + signal``: 130 for SIGINT, 143 for SIGTERM, with one line on stderr and no traceback.
 
 The exception can be lost where Python cannot raise it (inside a ``__del__`` or a callback, which only
-print "Exception ignored" and a traceback). A signal that lands in a ``__del__`` is therefore not raised
-there but delivered again :data:`REDELIVER_S` later; and the signal is also recorded: code about to
+print "Exception ignored" and a traceback). A signal that lands in a Python ``__del__`` is therefore not
+raised there but delivered again :data:`REDELIVER_S` later (for up to :data:`REDELIVER_MAX_S`: a
+``__del__`` that blocks longer is interrupted in place); and the signal is also recorded: code about to
 make results visible calls :func:`check` first (nothing is published after a signal), and the few steps
 that must not be cut in half (the renames that publish a clip) run in :func:`deferred`, which raises at
 its end instead.
@@ -24,6 +25,7 @@ import contextlib
 import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from types import FrameType
 from typing import Any
@@ -52,12 +54,16 @@ class _State:
     raised = False  #: Interrupted was raised once already
     deferred = 0  #: depth of deferred() blocks
     previous: dict[int, Any] = {}  #: the handlers install() replaced
+    generation = 0  #: bumped by install() / uninstall(): a redelivery scheduled before is dropped
+    pending = False  #: a redelivery is scheduled
+    in_finalizer_since: float | None = None  #: when a signal first landed in a ``__del__`` (monotonic)
 
 
 _state = _State()
 
 
 REDELIVER_S = 0.01  #: a signal that arrived inside a ``__del__`` is delivered again this much later
+REDELIVER_MAX_S = 0.5  #: ...for at most this long: then it is raised there anyway (recorded, checked)
 
 
 def _in_finalizer(frame: FrameType | None) -> bool:
@@ -70,7 +76,10 @@ def _in_finalizer(frame: FrameType | None) -> bool:
     return False
 
 
-def _redeliver(signum: int) -> None:
+def _redeliver(signum: int, generation: int) -> None:
+    _state.pending = False
+    if generation != _state.generation or _state.raised or signal.getsignal(signum) is not _handler:
+        return  # uninstalled or reinstalled meanwhile, or already raised: nothing to deliver
     with contextlib.suppress(OSError):  # the main thread has ended meanwhile: nothing left to stop
         signal.pthread_kill(threading.main_thread().ident or 0, signum)
 
@@ -81,12 +90,24 @@ def _handler(signum: int, frame: FrameType | None) -> None:
     if _state.raised or _state.deferred:
         return
     if _in_finalizer(frame):  # e.g. a garbage-collected wave.Wave_read closing: raise it outside
-        timer = threading.Timer(REDELIVER_S, _redeliver, (signum,))
-        timer.daemon = True
-        timer.start()
-        return
+        now = time.monotonic()
+        since = _state.in_finalizer_since = _state.in_finalizer_since or now
+        if not _state.pending:
+            _state.pending = True
+            timer = threading.Timer(REDELIVER_S, _redeliver, (signum, _state.generation))
+            timer.daemon = True
+            timer.start()
+        if now - since < REDELIVER_MAX_S:
+            return
+        raise Interrupted(signum)  # a __del__ that blocks longer is cut short (Python drops this one)
     _state.raised = True
     raise Interrupted(signum)
+
+
+def _reset() -> None:
+    _state.received, _state.raised, _state.deferred = None, False, 0
+    _state.generation += 1
+    _state.pending, _state.in_finalizer_since = False, None
 
 
 def _main_thread() -> bool:
@@ -97,7 +118,8 @@ def install() -> bool:
     """Handle SIGINT and SIGTERM as the module docstring says (main thread only; False elsewhere)."""
     if not _main_thread():
         return False
-    _state.received, _state.raised, _state.deferred = None, False, 0
+    if not (_state.pending and all(signal.getsignal(sig) is _handler for sig in SIGNALS)):
+        _reset()  # (installed again while a signal from a __del__ waits for its redelivery: it is kept)
     for sig in SIGNALS:
         previous = signal.signal(sig, _handler)
         if previous is not _handler:
@@ -112,7 +134,7 @@ def uninstall() -> None:
     for sig, previous in list(_state.previous.items()):
         signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
     _state.previous.clear()
-    _state.received, _state.raised, _state.deferred = None, False, 0
+    _reset()
 
 
 def reassert() -> None:

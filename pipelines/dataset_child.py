@@ -63,7 +63,9 @@ def _child(fn: TaskFn, payload: bytes, shared: bytes, intra_op: int, conn: Any, 
     stage_timer.enter("start")
     try:
         threads.apply(threads.ThreadBudget(intra_op=intra_op))  # before the task imports a runtime
-        conn.send(fn(payload, shared))
+        result = fn(payload, shared)
+        interrupts.check()  # a signal whose exception was lost (a finalizer) still stops the clip here
+        conn.send(result)
         conn.close()
     except interrupts.Interrupted as err:  # quietly: no traceback from multiprocessing
         sys.exit(err.exit_code)

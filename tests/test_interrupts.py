@@ -110,3 +110,91 @@ def test_a_signal_inside_a_finalizer_is_raised_after_it_not_printed_and_lost() -
     res = subprocess.run([sys.executable, "-c", _FINALIZER_RUN], capture_output=True, text=True, timeout=60)
     assert res.stdout.strip() == f"interrupted {EXIT_TERMINATED}", (res.stdout, res.stderr)
     assert "Exception ignored" not in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+_BLOCKING_FINALIZER = """
+import os, signal, time
+from hdtf3d import interrupts
+interrupts.install()
+
+class Stuck:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(3.0)  # a finalizer that blocks: the signal must not wait for it
+
+t0 = time.monotonic()
+try:
+    Stuck()
+    time.sleep(3.0)
+    print("not interrupted")
+except interrupts.Interrupted as err:
+    print("interrupted", err.exit_code, round(time.monotonic() - t0, 1))
+"""
+
+_UNINSTALLED_MEANWHILE = """
+import os, signal, time
+from hdtf3d import interrupts
+interrupts.install()
+
+class Closing:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.002)
+
+Closing()
+interrupts.uninstall()  # within the redelivery delay: the old signal must not kill the process now
+signal.signal(signal.SIGTERM, signal.SIG_DFL)
+time.sleep(0.1)
+interrupts.install()  # nor interrupt the next run
+time.sleep(0.1)
+print("alive", interrupts.received())
+"""
+
+
+def test_a_blocking_finalizer_is_interrupted_after_the_redelivery_window() -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _BLOCKING_FINALIZER], capture_output=True, text=True,
+                         timeout=60)
+    word, code, seconds = res.stdout.split()
+    assert (word, int(code)) == ("interrupted", EXIT_TERMINATED), res.stderr
+    assert float(seconds) < 3.0  # the 3 s sleep inside __del__ was cut (at ~REDELIVER_MAX_S)
+
+
+def test_a_pending_redelivery_is_dropped_by_uninstall_and_reinstall() -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _UNINSTALLED_MEANWHILE], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0 and res.stdout.strip() == "alive None", (res.returncode, res.stderr)
+
+
+_REINSTALLED_WHILE_PENDING = """
+import os, signal, time
+from hdtf3d import interrupts
+interrupts.install()  # the console script installs the handlers first, the CLI's wrapper again
+
+class Closing:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.002)
+
+try:
+    Closing()
+    interrupts.install()  # within the redelivery delay: the waiting signal must survive it
+    time.sleep(0.5)
+    print("not interrupted")
+except interrupts.Interrupted as err:
+    print("interrupted", err.exit_code)
+"""
+
+
+def test_a_pending_redelivery_survives_installing_the_handlers_again() -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _REINSTALLED_WHILE_PENDING], capture_output=True, text=True,
+                         timeout=60)
+    assert res.stdout.strip() == f"interrupted {EXIT_TERMINATED}", (res.stdout, res.stderr)

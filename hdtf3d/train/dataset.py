@@ -182,6 +182,7 @@ class ShardWindows(Dataset):
         self.config = config or DataConfig()
         self.fps, self.mel_norm = fps, mel_norm
         self.lip_ids = all_lip_ids() if lip_ids is None else np.asarray(lip_ids, np.int64)
+        self._spreads: dict[str, float | None] = {}  #: clip id -> its articulation (ClipInfo.articulation)
         all_clips, self.skipped_no_audio = manifest_clips(self.shard_dir)
         if speaker_filter is not None:  # (keep, speakers): only those speakers' clips, or all but theirs
             keep, chosen = speaker_filter
@@ -199,7 +200,7 @@ class ShardWindows(Dataset):
         #: clips left out because their face does not articulate (``drop_still_mouth``: training)
         self.still_mouth_clips = sorted({c.clip_id for c in self.clips if not articulates(c.articulation)}
                                         if drop_still_mouth else set())
-        if self.still_mouth_clips and not given:  # a speaker seen only in such clips gets no style code
+        if self.still_mouth_clips and not given and split == "train":  # a speaker seen only there: no style
             talking = {c.speaker for c in self.clips if c.clip_id not in self.still_mouth_clips}
             self.speakers = [s for s in self.speakers if s in talking]
         self.clips = [c for c in self.clips if len(c.starts) and c.clip_id not in self.still_mouth_clips]
@@ -222,8 +223,10 @@ class ShardWindows(Dataset):
         if grid is not None:
             usable = resample_flags(times, usable, grid)
         starts = window_starts(usable, self.config.window, self.config.stride)
-        spread = detected_articulation(s.array("landmarks_px"), s.array("det_box_xyxy"),
-                                       s.array("face_found"))
+        if clip_id not in self._spreads:  # once per clip, not per speed
+            self._spreads[clip_id] = detected_articulation(s.array("landmarks_px"), s.array("det_box_xyxy"),
+                                                           s.array("face_found"))
+        spread = self._spreads[clip_id]
         return ClipInfo(clip_id, shard, wav, split, speaker, len(usable), starts, grid, speed, spread)
 
     def style_of(self, clip: ClipInfo) -> int:

@@ -47,14 +47,15 @@ def detected_articulation(landmarks_px: np.ndarray, box_xyxy: np.ndarray, found:
     the :func:`articulation` of its detected inner-lip opening (the mean distance of the paired inner
     upper/lower lip points, corners left out, over the box's longer side) on the frames with a face.
     The detected landmarks only: the face model and the tracker's fit play no part."""
-    pts = np.asarray(landmarks_px, np.float64)
-    box = np.asarray(box_xyxy, np.float64)
     upper, lower = list(MP_INNER_LIP_UPPER[1:-1]), list(MP_INNER_LIP_LOWER[1:-1])
-    opening = np.linalg.norm(pts[:, upper] - pts[:, lower], axis=-1).mean(-1)
+    pts = np.asarray(landmarks_px)
+    up, lo = pts[:, upper].astype(np.float64), pts[:, lower].astype(np.float64)  # 2 x 9 of the 478 points
+    box = np.asarray(box_xyxy, np.float64)
+    opening = np.linalg.norm(up - lo, axis=-1).mean(-1)
     side = np.maximum(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])
     with np.errstate(invalid="ignore", divide="ignore"):
         value = opening / side
-    ok = np.asarray(found, bool) & np.isfinite(value) & (np.nan_to_num(side) > 0)
+    ok = np.asarray(found, bool) & np.isfinite(value) & np.isfinite(side) & (np.nan_to_num(side) > 0)
     return articulation(value, ok)
 
 

@@ -38,6 +38,7 @@ from hdtf3d.train.validation import choose_val_speakers
 CHECKPOINT_NAME = "last.pt"
 BEST_NAME = "best.pt"  #: the step with the best validation mouth r (with TrainConfig.val_speakers)
 LOG_NAME = "metrics.jsonl"
+STILL_KEY = "still_mouth_clips"  #: state key: the clips training left out (their face does not articulate)
 
 
 @dataclass(frozen=True)
@@ -170,7 +171,7 @@ class _EarlyStop:
                             {**self.extra, "val_mouth_r": r})
 
 
-def _resumed(ckpt_path: Path, config: TrainConfig, speakers: list[str]
+def _resumed(ckpt_path: Path, config: TrainConfig, speakers: list[str], still: list[str]
              ) -> tuple[AnimationNet, torch.optim.Optimizer, int]:
     """Model, optimizer and step of the run's checkpoint (``--resume``), with the torch RNG restored;
     ShardError when the checkpoint is missing or was made with another stage, seed, batch or speakers."""
@@ -183,6 +184,9 @@ def _resumed(ckpt_path: Path, config: TrainConfig, speakers: list[str]
     differs = _resume_differences(saved, config)
     if differs:
         raise ShardError(ckpt_path, "resume needs the run's own " + "; ".join(differs))
+    if ckpt.state.get(STILL_KEY, []) != still:  # the clips trained on would differ from the run's
+        raise ShardError(ckpt_path, f"the run's clips left out as not articulating differ from now's "
+                                    f"({still or 'none'}): start a new run")
     if ckpt.speakers != speakers:
         raise ShardError(ckpt_path, "the shard directory's training speakers differ from the run's")
     optimizer = torch.optim.Adam(ckpt.model.parameters(), lr=config.lr)
@@ -258,7 +262,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                            align_audio=mc.align_audio, drop_still_mouth=True)
     start = 0
     if resume:
-        model, optimizer, start = _resumed(ckpt_path, config, dataset.speakers)
+        model, optimizer, start = _resumed(ckpt_path, config, dataset.speakers, dataset.still_mouth_clips)
         _truncate_log(log_path, start)
     else:
         if ckpt_path.exists():
@@ -266,7 +270,10 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
         torch.manual_seed(config.seed)
         if init is not None and base is not None:
             if base.speakers != dataset.speakers:
-                raise ShardError(init, "the shard directory's training speakers differ from the checkpoint's")
+                still = (f" ({', '.join(dataset.still_mouth_clips)} left out: their face does not articulate)"
+                         if dataset.still_mouth_clips else "")
+                raise ShardError(init, "the shard directory's training speakers differ from the checkpoint's"
+                                       + still)
             if base.model.config.window != config.data.window:
                 t_ckpt = base.model.config.window
                 raise ShardError(init, f"checkpoint T={t_ckpt} != window {config.data.window}")
@@ -284,6 +291,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
     offsets = torch.from_numpy(stats.style_offsets) if model.config.target == "offset" else None
     early = _EarlyStop(shard_dir, run_dir, dataset.speakers, val, geometry, model.config.window,
                        model.config.align_audio)
+    early.extra[STILL_KEY] = dataset.still_mouth_clips  # recorded in every checkpoint; --resume compares
     model.train()
     last: dict[str, float] = {}
     bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress,

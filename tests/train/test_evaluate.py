@@ -173,7 +173,12 @@ def test_training_leaves_out_a_clip_whose_face_does_not_articulate(geometry: Fac
     result = train(d, tmp_path / "run", TrainConfig(steps=5, batch_size=4, lr=1e-3, data=DATA,
                                                     checkpoint_every=1000), TINY)
     assert result.skipped_still_mouth == ["spkB_000"]
-    assert load_checkpoint(result.checkpoint).speakers == ["spkA"]  # no style for a speaker it never saw
+    ckpt = load_checkpoint(result.checkpoint)
+    assert ckpt.speakers == ["spkA"] and ckpt.state["still_mouth_clips"] == ["spkB_000"]  # no style for spkB
+    write_clip(d, "spkA_009", "train", n=40, seed=9, geometry=geometry, still_mouth=True)  # the data changed
+    more = TrainConfig(steps=8, batch_size=4, lr=1e-3, data=DATA, checkpoint_every=1000)
+    with pytest.raises(ShardError, match="clips left out as not articulating differ"):
+        train(d, tmp_path / "run", more, TINY, resume=True)
     with pytest.raises(ShardError, match=r"usable frames in a row \(1 left out: their face does not"):
         ShardWindows(d, "train", DATA, drop_still_mouth=True,
                      speaker_filter=(True, frozenset({"spkB"})))

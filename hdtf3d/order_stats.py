@@ -1,4 +1,4 @@
-"""Median and percentile of a 1-D sample, the same values as numpy's, without importing ``numpy.ma``.
+"""Median, percentile and distinct values of a 1-D sample, as numpy's, without importing ``numpy.ma``.
 
 ``np.median``, ``np.percentile`` and ``np.unique`` import ``numpy.ma`` on their first call (they ask
 whether the input is a masked array). That import is 10-20 ms, a twentieth of a 1-frame ``hdtf3d track``
@@ -17,6 +17,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+
+def distinct(x: np.ndarray) -> np.ndarray:
+    """``np.unique(x)`` of a 1-D integer array ``x (N,)``: its distinct values, sorted (N may be 0)."""
+    s = np.sort(np.asarray(x).reshape(-1))
+    return s[np.diff(s, prepend=s[:1] - 1) > 0] if s.size else s
 
 
 def _sorted_sample(x: np.ndarray) -> np.ndarray:

@@ -44,3 +44,14 @@ def test_does_not_import_numpy_ma() -> None:
             "median(np.arange(5.0)); percentile(np.arange(5.0), 95)\nprint('numpy.ma' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_distinct_equals_np_unique() -> None:
+    from hdtf3d.order_stats import distinct
+
+    rng = np.random.default_rng(3)
+    for n in range(0, 60):
+        x = rng.integers(-5, 6, size=n)
+        assert np.array_equal(distinct(x), np.unique(x)) and distinct(x).dtype == np.unique(x).dtype
+    spread = np.linspace(0, 9, 16).round().astype(int)  # the fit's even subsets: non-decreasing, repeats
+    assert distinct(spread).tolist() == list(range(10))

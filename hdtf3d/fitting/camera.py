@@ -37,6 +37,7 @@ from hdtf3d.fitting.projection import (
 )
 from hdtf3d.fitting.rotations import matrix_to_rotvec
 from hdtf3d.fitting.weights import replication_counts
+from hdtf3d.order_stats import distinct
 
 __all__ = [
     "CameraTrack",
@@ -136,8 +137,8 @@ def fit_camera(
         focal, source = focal_from_fov(config.fov_deg, width), "fov"
     elif config.focal_mode == "estimate":
         count = min(config.focal_frames, fit_frames.size)
-        spread = np.linspace(0, fit_frames.size - 1, count).round().astype(int)  # non-decreasing
-        sub = fit_frames[spread[np.diff(spread, prepend=-1) > 0]] if count else fit_frames  # (no np.unique)
+        spread = np.linspace(0, fit_frames.size - 1, count).round().astype(int)
+        sub = fit_frames[distinct(spread)] if count else fit_frames
         focal, source = estimate_focal(model_points[sub], image_points[sub], w[sub], (width, height), pp,
                                        config)
     else:

@@ -33,6 +33,7 @@ from hdtf3d.fitting.lip_metrics import INNER_LIP
 from hdtf3d.fitting.projection import FLIP
 from hdtf3d.fitting.rotations import matrix_to_rotvec, rotvec_to_matrix
 from hdtf3d.fitting.weights import IRIS_IDS, mediapipe_landmark_weights
+from hdtf3d.order_stats import distinct
 
 
 def fit_landmark_weights(
@@ -243,8 +244,7 @@ def fit_expression(
     priors = data.priors(idx, config)
     beta = beta0.copy()
     pp = np.asarray(principal_point, np.float64)
-    spread = np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int)
-    sub = spread[np.diff(spread, prepend=-1) > 0]  # its distinct values (non-decreasing; no np.unique)
+    sub = distinct(np.linspace(0, idx.size - 1, min(config.shape_frames, idx.size)).round().astype(int))
     sub_priors = Priors(
         priors.psi0[sub], priors.jaw0[sub], priors.lam_expression, priors.lam_jaw, priors.lam_eyes
     )

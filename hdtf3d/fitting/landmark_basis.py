@@ -24,6 +24,7 @@ import numpy as np
 from hdtf3d.face_model import lbs
 from hdtf3d.face_model.flame import FaceModelData
 from hdtf3d.face_model.landmarks import LandmarkEmbedding
+from hdtf3d.order_stats import distinct
 
 #: joints with a fitted rotation: jaw, left eye, right eye (FLAME joint ids)
 ROT_JOINTS = (2, 3, 4)
@@ -171,7 +172,7 @@ def grouped_basis(lbar: np.ndarray, q: np.ndarray, rows: tuple[np.ndarray, ...])
     joint j moves) -> one ``BasisGroup`` per set of moving joints, in increasing order of that set."""
     key = _joint_sets(rows, lbar.shape[0])
     groups = []
-    for value in sorted(set(key.tolist())):  # not np.unique: it imports numpy.ma (~15 ms of a 1-frame run)
+    for value in distinct(key).tolist():
         ids = np.flatnonzero(key == value)  # a contiguous range in ``group_order``
         joints = tuple(j for j in range(len(rows)) if value >> j & 1)
         stack = np.ascontiguousarray(np.concatenate([lbar[ids]] + [q[j, ids] for j in joints], axis=1))

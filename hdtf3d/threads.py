@@ -188,12 +188,20 @@ class _Failed:
         self.error = error
 
 
-def prefetch(items: Iterable[T], depth: int = 1, name: str = "hdtf3d-prefetch") -> Iterator[T]:
+def prefetch(
+    items: Iterable[T],
+    depth: int = 1,
+    name: str = "hdtf3d-prefetch",
+    meanwhile: Callable[[], object] | None = None,
+) -> Iterator[T]:
     """Yield ``items`` in order while a background thread computes up to ``depth`` items ahead.
 
     The producer's exception is re-raised here at the same position (after every earlier item), and
     leaving the loop early (break, or an exception in the consumer) stops the producer: at most
     ``depth + 2`` items are alive at once (one being made, ``depth`` queued, one being used).
+    ``meanwhile()``: run once in this thread right after the producer started, before the first item
+    is awaited (work the consumer needs later, done while the producer makes the first item); its
+    exception stops the producer and is raised here.
     """
     box: queue.Queue[object] = queue.Queue(maxsize=max(1, depth))
     stop = threading.Event()
@@ -219,6 +227,8 @@ def prefetch(items: Iterable[T], depth: int = 1, name: str = "hdtf3d-prefetch") 
     thread = threading.Thread(target=work, name=name, daemon=True)
     thread.start()
     try:
+        if meanwhile is not None:
+            meanwhile()
         while True:
             item = box.get()
             if item is _DONE:

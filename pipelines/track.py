@@ -12,6 +12,7 @@ whole sequence.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -58,6 +59,7 @@ from pipelines.track_frames import (
     ProgressFn,
     loaded_models,
     measure_frames,
+    prepare_fit,
 )
 from pipelines.track_shots import Shot, shot_audio, shot_columns, shot_measurements, shot_stats, shots_of
 
@@ -232,7 +234,9 @@ def track_clip(
     enter("load")
     models = loaded_models(assets, config.encoders, config.encoder_session, plan)
     timer = StageTimer()
-    frames = measure_frames(video, spec.start_s, spec.end_s, config.frame_loop(), models, timer, progress)
+    fit_ahead = functools.partial(prepare_fit, models, config.expression_fit.enabled)  # while frame 1 decodes
+    frames = measure_frames(video, spec.start_s, spec.end_s, config.frame_loop(), models, timer, progress,
+                            fit_ahead)  # fmt: skip
     clip, truncated, decode_stats = frames.clip, frames.truncated, frames.decode_stats
     timer.on_stage = on_stage  # the stages after the frame loop are named to the caller
     with timer("shots"):  # cuts and identity switches: neither the smoother nor the clip shape spans one

@@ -22,8 +22,9 @@ from hdtf3d.encoders.choice import ENCODER_ASSETS
 from hdtf3d.encoders.runtime import EmocaEncoders, EncoderConfig, PrecisionPlan
 from hdtf3d.errors import MediaError, NoFaceError
 from hdtf3d.face_model.loaded import FaceAssets, load_face_assets
-from hdtf3d.fitting.clip_measurements import ClipMeasurements, MeasurementsBuilder
+from hdtf3d.fitting.clip_measurements import CODE_WIDTHS, ClipMeasurements, MeasurementsBuilder
 from hdtf3d.fitting.clip_stage import EncoderOutputs
+from hdtf3d.fitting.landmark_basis import shared_landmark_bases
 from hdtf3d.media.decode import DecodeConfig, DecodeStats, TruncatedMediaError, iter_frame_batches
 from hdtf3d.perception.crop import CropConfig, make_encoder_crops
 from hdtf3d.perception.plausibility import rejection_note
@@ -41,7 +42,13 @@ class LoadedModels:
 
     perception: PerceptionModels
     encoders: EmocaEncoders | None  #: None in landmarks-only mode (TrackConfig.encoders False)
-    face: FaceAssets
+    face_files: tuple[Path, Path]  #: the face model and its MediaPipe embedding (``face``)
+
+    @property
+    def face(self) -> FaceAssets:
+        """The face model and embedding, loaded on first use, once per process (the frame loop loads
+        it while its first batch is decoded and perceived: :func:`prepare_fit`)."""
+        return _load_face(*self.face_files)
 
     @property
     def outputs(self) -> EncoderOutputs:
@@ -66,8 +73,23 @@ def _load_models(
     return LoadedModels(
         perception=PerceptionModels.from_paths(p, split.producer),
         encoders=encoders,
-        face=load_face_assets(p["face_model"], p["mediapipe_embedding"]),
+        face_files=(p["face_model"], p["mediapipe_embedding"]),
     )
+
+
+@functools.lru_cache(maxsize=2)
+def _load_face(face_model: Path, embedding: Path) -> FaceAssets:
+    return load_face_assets(face_model, embedding)
+
+
+def prepare_fit(models: LoadedModels, landmark_fit: bool) -> None:
+    """What the whole-clip fit needs and no frame does, made ahead (loaded once per process): the face
+    model, and for the landmark fit its landmark bases and their groupings (``shared_landmark_bases``)."""
+    face = models.face
+    if landmark_fit:
+        widths = CODE_WIDTHS["shape"], CODE_WIDTHS["expression"]
+        bases = shared_landmark_bases(face.data, face.embedding, *widths)
+        bases.expression_groups, bases.shape_groups, bases.group_ordered  # noqa: B018 - made on first use
 
 
 _MODEL_ASSETS = (
@@ -126,8 +148,10 @@ def measure_frames(
     models: LoadedModels,
     timer: StageTimer,
     progress: ProgressFn | None = None,
+    meanwhile: Callable[[], object] | None = None,
 ) -> MeasuredFrames:
-    """Run the frame stages over ``[start_s, end_s)`` of ``video``; ``progress(n)`` after every batch.
+    """Run the frame stages over ``[start_s, end_s)`` of ``video``; ``progress(n)`` after every batch;
+    ``meanwhile()`` once while the first batch is decoded and perceived (e.g. :func:`prepare_fit`).
     Raises MediaError when no frame decodes, NoFaceError with fewer than ``min_face_frames`` faces."""
     tracker = FaceTracker(models.perception, config.perception)  # fresh tracking state per clip
     meas = MeasurementsBuilder()
@@ -158,7 +182,7 @@ def measure_frames(
             yield batch, track, crops
 
     try:  # decode + perception of batch k+1 run in a second thread while batch k is encoded
-        for batch, track, crops in thread_budget.prefetch(perceived(), depth=1):
+        for batch, track, crops in thread_budget.prefetch(perceived(), depth=1, meanwhile=meanwhile):
             codes = None
             if models.encoders is not None and crops is not None:
                 with timer("encode"):

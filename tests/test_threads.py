@@ -136,3 +136,43 @@ def test_the_counter_falls_back_when_proc_cannot_be_read(tmp_path: Path, monkeyp
     monkeypatch.setattr(threads, "_STATUS", "/nonexistent/status")
     monkeypatch.setattr(threads, "_MAP_FILES", "/nonexistent/map_files")
     assert threads._make_counter()() == len(sys.modules)  # no /proc (macOS): any import may rescan
+
+
+def test_prefetch_runs_meanwhile_while_the_producer_makes_the_first_item() -> None:
+    import threading
+
+    started = threading.Event()
+    seen: list[bool] = []
+
+    def items() -> Iterator[int]:
+        started.set()
+        yield from range(3)
+
+    def meanwhile() -> None:  # returns only once the producer has started: it runs beside it
+        seen.append(started.wait(timeout=10))
+
+    assert list(threads.prefetch(items(), meanwhile=meanwhile)) == [0, 1, 2]
+    assert seen == [True]
+
+
+def test_prefetch_meanwhile_error_stops_the_producer() -> None:
+    import threading
+
+    made: list[int] = []
+    stopped = threading.Event()
+
+    def items() -> Iterator[int]:
+        try:
+            for k in range(1000):
+                made.append(k)
+                yield k
+        finally:
+            stopped.set()
+
+    def meanwhile() -> None:
+        raise ValueError("face model: corrupt")
+
+    with pytest.raises(ValueError, match="face model: corrupt"):
+        list(threads.prefetch(items(), meanwhile=meanwhile))
+    assert stopped.wait(timeout=10)  # the producer's generator was closed, not left running
+    assert len(made) <= 3  # depth 1: at most one queued and one being made when it stopped

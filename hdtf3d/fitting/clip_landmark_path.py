@@ -32,8 +32,8 @@ from hdtf3d.fitting.landmark_basis import (
     LandmarkBases,
     apply_shape,
     joint_rotations,
-    landmark_bases,
     landmarks,
+    shared_landmark_bases,
 )
 from hdtf3d.fitting.projection import project_points
 from hdtf3d.fitting.weights import mediapipe_landmark_weights
@@ -132,7 +132,8 @@ def landmark_stage(
     ts = meas.timestamp_s
     emb = face.embedding
     with timer("fit"):
-        bases = landmark_bases(face.data, emb, meas.codes.shape.shape[1], meas.codes.expression.shape[1])
+        n_shape, n_expr = meas.codes.shape.shape[1], meas.codes.expression.shape[1]
+        bases = shared_landmark_bases(face.data, emb, n_shape, n_expr)
         psi0, jaw0, beta0 = prior.expression, prior.jaw, prior.shape
         zeros = np.zeros((n, 3))
         start_pts = model_points(bases, beta0, psi0, jaw0, zeros, zeros)

@@ -120,6 +120,29 @@ def landmark_bases(data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_
     return LandmarkBases(lbar, np.stack(qs), pl, pm, tuple(rows), n_shape, n_expr)
 
 
+#: the bases made last, with the objects they were made from (held, so no other object takes their id)
+_MADE: list[tuple[FaceModelData, LandmarkEmbedding, LandmarkBases]] = []
+_MADE_KEEP = 2  #: bases kept: a process tracks with one face model (two: a test comparing models)
+
+
+def shared_landmark_bases(
+    data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_expr: int
+) -> LandmarkBases:
+    """``landmark_bases``, made once per process for the same ``data`` and ``emb`` objects and sizes
+    (a dataset worker fits many clips with one loaded face model), their arrays read-only: the
+    bases, and the groupings they make on first use, are shared by every clip's fit."""
+    for d, e, bases in _MADE:
+        if d is data and e is emb and (bases.n_shape, bases.n_expr) == (n_shape, n_expr):
+            return bases
+    bases = landmark_bases(data, emb, n_shape, n_expr)
+    for array in (bases.lbar, bases.q, bases.pl, bases.pm, *bases.rows):
+        if array is not None:
+            array.flags.writeable = False
+    _MADE.insert(0, (data, emb, bases))
+    del _MADE[_MADE_KEEP:]
+    return bases
+
+
 def group_order(rows: tuple[np.ndarray, ...], k: int) -> np.ndarray:
     """The permutation ``(K,)`` that makes the landmarks of each ``grouped_basis`` group contiguous."""
     return np.argsort(_joint_sets(rows, k), kind="stable")

@@ -27,6 +27,7 @@ from hdtf3d.fitting.landmark_basis import (
     landmark_bases,
     landmarks,
     permuted,
+    shared_landmark_bases,
 )
 from hdtf3d.fitting.landmark_lm import refine_frames
 from hdtf3d.fitting.lip_metrics import INNER_LIP
@@ -70,6 +71,19 @@ def test_landmark_bases_equal_the_face_model(face: FaceAssets, kind: str) -> Non
     fb = apply_shape(landmark_bases(data, emb, 100, 50), beta)
     got = landmarks(fb, psi, joint_rotations(jaw, eye_l, eye_r))
     assert np.abs(got - ref).max() < 1e-12
+
+
+def test_shared_landmark_bases_are_made_once_per_model_and_read_only(face: FaceAssets) -> None:
+    data, emb = face.data, face.embedding
+    bases = shared_landmark_bases(data, emb, 100, 50)
+    assert shared_landmark_bases(data, emb, 100, 50) is bases  # a second clip's fit reuses them
+    fresh = landmark_bases(data, emb, 100, 50)
+    pairs = (bases.lbar, fresh.lbar), (bases.q, fresh.q), (bases.pl, fresh.pl), (bases.pm, fresh.pm)
+    for got, want in pairs:
+        assert (got is None and want is None) or (np.array_equal(got, want) and not got.flags.writeable)
+    assert shared_landmark_bases(data, emb, 100, 40) is not bases  # other sizes: other bases
+    other_data, other_emb = _flame_like(face)
+    assert shared_landmark_bases(other_data, other_emb, 100, 50) is not bases  # another model
 
 
 def _reference_jacobians(

@@ -213,8 +213,8 @@ def _notes(loop: StageLoop, floors: Floors, procs: Processes, choice: Any, load:
         f"{r.num_frames / r.wall_s:.1f} frames/s (config hash, probe and publish included)",
         floors.calls_note(loop),
         "whole processes: `hdtf3d track --no-progress --json`, fresh children, after one 1-frame warm-up "
-        "run of each mode (bytecode, dataclass code (hdtf3d/code_cache.py), onnxruntime optimised-model "
-        "and parity caches warm); this VM sets "
+        "run of each mode (bytecode, dataclass code (hdtf3d/code_cache.py), onnxruntime optimised-model, "
+        "OpenVINO compiled-model and parity caches warm); this VM sets "
         "PYTHONDONTWRITEBYTECODE=1, so the children run without it and with PYTHONPYCACHEPREFIX in the "
         "harness's temporary folder (an installed package has its .pyc files); walls (s): "
         + "; ".join(f"{k} {', '.join(f'{x:.2f}' for x in v)}" for k, v in procs.walls.items()),

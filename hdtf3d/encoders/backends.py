@@ -130,9 +130,54 @@ def open_onnxruntime(
 
 
 def _onnx_metadata(path: Path) -> dict[str, str]:
-    import onnx
+    from hdtf3d.encoders.onnx_metadata import read_metadata_props
 
-    return {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    try:
+        return read_metadata_props(path)
+    except (OSError, ValueError) as exc:
+        raise AssetError(path, f"not a readable ONNX file ({exc})") from exc
+
+
+def _compiled_openvino(ov: Any, path: Path, precision: str, config: dict[str, Any]) -> Any:
+    """``path`` compiled for OpenVINO's CPU plugin through the compiled-model cache: the blob a first
+    compile exported (``<user cache dir>/openvino/<key>.blob``, the key as onnxruntime's cache makes it,
+    :mod:`hdtf3d.encoders.ort_cache`, with the CPU properties in it) imported, else compiled now and
+    exported for next time (the same outputs bit for bit, tested); without a usable cache folder, or
+    when the blob cannot be written, a plain compile. A blob that does not import is removed and remade."""
+    import io
+    import json
+
+    from hdtf3d.assets.registry import cache_root
+    from hdtf3d.encoders import ort_cache
+    from hdtf3d.encoders.int8 import file_sha256
+
+    core = ov.Core()
+    folder = ort_cache.private_dir(cache_root(), "openvino")
+    if folder is None:
+        return core.compile_model(core.read_model(str(path)), "CPU", config)
+    device = ["openvino:CPU", json.dumps(config, sort_keys=True)]
+    key = ort_cache.cache_key(file_sha256(path), ov.__version__, precision, device)
+    final = folder / f"{key}.blob"
+    if ort_cache.usable_file(final):
+        try:
+            return core.import_model(final.read_bytes(), "CPU", config)
+        except Exception:  # noqa: BLE001 - a damaged blob: removed, remade below
+            final.unlink(missing_ok=True)
+    compiled = core.compile_model(core.read_model(str(path)), "CPU", config)
+    temp = ort_cache.temp_path(folder, key)
+    try:
+        blob = io.BytesIO()
+        compiled.export_model(blob)
+        with open(temp, "xb") as fh:
+            fh.write(blob.getbuffer())
+    except Exception:  # noqa: BLE001 - e.g. a full disk: this compile is used, nothing is cached
+        temp.unlink(missing_ok=True)
+        return compiled
+    except BaseException:
+        temp.unlink(missing_ok=True)
+        raise
+    ort_cache.publish(temp, final)
+    return compiled
 
 
 def openvino_config(precision: str, threads: int) -> dict[str, Any]:
@@ -158,8 +203,7 @@ def open_openvino(path: Path, precision: str, threads: int, required: set[str]) 
     if not Path(path).is_file():
         raise AssetError(path, "encoder ONNX file is missing; fix: hdtf3d assets check")
     try:
-        core = ov.Core()
-        compiled = core.compile_model(core.read_model(str(path)), "CPU", openvino_config(precision, threads))
+        compiled = _compiled_openvino(ov, Path(path), precision, openvino_config(precision, threads))
     except Exception as exc:  # noqa: BLE001 - OpenVINO raises RuntimeError subclasses of many kinds
         raise AssetError(path, f"OpenVINO cannot load this encoder ({type(exc).__name__}: {exc})") from exc
     outputs = [o.get_any_name() for o in compiled.outputs]

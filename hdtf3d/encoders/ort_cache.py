@@ -13,6 +13,9 @@ processes load it. The outputs are the same bit for bit (``tests/encoders/test_o
   nothing is cached (sessions are made as before). A cached file is opened only when it is a regular
   file of this user (not a link) of bounded size; a new one is written under a temp name in that folder
   and renamed into place. A cached file that does not load is removed and remade.
+- OpenVINO's compiled models use the same key (with the CPU properties), folder rules and publishing:
+  ``<user cache dir>/openvino/<key>.blob`` (``hdtf3d.encoders.backends``; 0.41–0.45 s to compile one
+  int8 demo encoder against 0.08–0.11 s to import its blob, on the 2-core EPYC).
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@ default ``--encoders auto`` with the demo weights) imports neither pandas (pyarr
 ``Array.to_numpy`` would), torch, scipy (``Rotation``, ``special``) nor pycolmap (only RANSAC recovery
 needs it), onnxruntime or OpenVINO, and on a 1-frame clip neither ``numpy.ma`` (``np.median``,
 ``np.percentile``, ``np.unique`` import it: ``hdtf3d.order_stats``) nor ``importlib.resources``, ~10 ms
-each. Each runs in a fresh interpreter and reads its ``sys.modules``."""
+each; a ``track --encoders on`` does not import ``onnx``. Each runs in a fresh interpreter and reads its
+``sys.modules``."""
 
 from __future__ import annotations
 
@@ -38,4 +39,17 @@ def test_a_landmarks_only_track_loads_no_pandas_torch_scipy_or_pycolmap(tmp_path
         "assert res.exit_code == 0, res.output\nassert 'encoders: auto -> off' in res.output, res.output"
     )
     assert _loaded(code, tmp_path, (*HEAVY, "numpy.ma", "importlib.resources")) == []
+    assert (tmp_path / "out" / "frames" / "one.parquet").is_file()
+
+
+def test_a_track_with_the_encoders_on_loads_no_onnx_torch_or_pandas(tmp_path: Path) -> None:
+    """The ``onnx`` package (0.75-0.9 s to import) was loaded only to read the encoder files' metadata
+    (:mod:`hdtf3d.encoders.onnx_metadata` reads it now); whichever runtime ``auto`` takes here."""
+    video = encode_rgb_frames(tmp_path / "one.mp4", decoded_frames(DEMO, 0, 1))
+    code = (
+        "from click.testing import CliRunner\nfrom hdtf3d.cli import main\n"
+        f"res = CliRunner().invoke(main, ['track', {str(video)!r}, '-o', 'out', '--no-progress', "
+        "'--encoders', 'on'])\nassert res.exit_code == 0, res.output"
+    )
+    assert _loaded(code, tmp_path, ("onnx", "torch", "pandas")) == []
     assert (tmp_path / "out" / "frames" / "one.parquet").is_file()

@@ -2,8 +2,11 @@
 
 Both run ``track_clip`` on the demo clip's first ``settings.frames`` frames (512x512), alternating
 fp32 / auto for ``settings.e2e_repeats`` rounds so load from other users hits both alike; the fastest
-of each is kept. Every row names the precision, runtime and version it used (the shard's
-``encoder_runtime``), and the notes give auto's reason and its parity with fp32.
+of each is kept. Then the issue's figure: whole ``hdtf3d track --encoders on`` processes of a 10 s clip
+(the demo clip looped, ``settings.short_s``), each precision warmed once on a 1-frame clip (bytecode;
+the model caches are warm from the in-process runs), alternating, fastest of each. Every row names the
+precision, runtime and version it used (the shard's ``encoder_runtime``), and the notes give auto's
+reason and its parity with fp32.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from dataclasses import replace
 from typing import Any
 
 from benchmarks.common import DEMO_CLIP, FamilyResult, Row, goal_row, per_frame_ms
+from benchmarks.media_synth import encode_clip, loop_clip
+from benchmarks.process_runs import ProcessRun, child_env, track_process
 from benchmarks.workbench import Workbench, end_for_frames
 
 PRECISIONS = ("fp32", "auto")
@@ -48,7 +53,15 @@ def run(bench: Workbench) -> FamilyResult:
             )
         )
     speedup = best["auto"].fps / best["fp32"].fps
-    res.rows.append(goal_row("speed-up of --precision auto over fp32, end to end", speedup, "x", ">=", 3.0))
+    res.rows.append(Row("speed-up of --precision auto over fp32, in process", speedup, "x"))
+    whole = _whole_processes(bench)
+    clip_s = f"{bench.settings.short_s:g} s clip"
+    for precision in PRECISIONS:
+        label = f"hdtf3d track --precision {precision}, whole process, {clip_s}"
+        res.rows.append(Row(label, whole[precision].wall_s, "s"))
+    ratio = whole["fp32"].wall_s / whole["auto"].wall_s
+    label = f"speed-up of --precision auto over fp32, whole processes, {clip_s}"
+    res.rows.append(goal_row(label, ratio, "x", ">=", 3.0))
     plan = encoder_plan(_config("auto"), bench.assets)
     res.notes.append(f"auto -> {plan.label}: {plan.reason}")
     if plan.parity is not None:
@@ -63,5 +76,26 @@ def run(bench: Workbench) -> FamilyResult:
         + "; ".join(f"{p} {', '.join(f'{x.wall_s:.1f}' for x in runs[p])}" for p in PRECISIONS)
         + " (first rounds include model loading)"
     )
+    walls = (f"{p} {whole[p].wall_s:.1f} ({whole[p].cpu_s:.1f} CPU)" for p in PRECISIONS)
+    res.notes.append("whole processes, fastest of each (s): " + "; ".join(walls))
     res.details = {p: best[p].to_json() for p in PRECISIONS} | {"plan": plan.describe()}
+    res.details["whole_process"] = {p: whole[p].to_json() for p in PRECISIONS}
     return res
+
+
+def _whole_processes(bench: Workbench) -> dict[str, ProcessRun]:
+    """The fastest whole ``hdtf3d track --encoders on --precision P`` of the looped clip, per precision."""
+    seconds = bench.settings.short_s
+    clip = loop_clip(DEMO_CLIP, bench.tmp / "precision_loop.mp4", seconds)
+    one = encode_clip(DEMO_CLIP, bench.tmp / "precision_1frame.mp4", 0, 1)
+    env = child_env(bench.tmp / "precision_pycache")
+    for precision in PRECISIONS:  # bytecode and the model caches, before anything is timed
+        track_process(one, bench.tmp / f"precision_warm_{precision}", env, "--encoders", "on",
+                      "--precision", precision)  # fmt: skip
+    runs: dict[str, list[ProcessRun]] = {p: [] for p in PRECISIONS}
+    for k in range(max(1, bench.settings.e2e_repeats)):
+        for precision in PRECISIONS:
+            args = ("--encoders", "on", "--precision", precision, "--end", f"{seconds:.6f}")
+            out = bench.tmp / f"precision_whole_{precision}_{k}"
+            runs[precision].append(track_process(clip, out, env, *args))
+    return {p: min(r, key=lambda x: x.wall_s) for p, r in runs.items()}

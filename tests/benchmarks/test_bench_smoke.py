@@ -126,3 +126,13 @@ def test_a_differing_file_is_a_goal_not_met() -> None:
     assert row.met is False and row.value == 1 and row.goal == "<= 0"
     missing = {"_manifest.json": "2"}
     assert identity_row(differences({1: same, 2: same, 4: missing})).met is False  # a file only in some
+
+
+def test_precision_measures_whole_processes(smoke_run: tuple[dict, str]) -> None:
+    record, _ = smoke_run
+    fam = record["families"]["precision"]
+    whole = fam["details"]["whole_process"]
+    assert set(whole) == {"fp32", "auto"}
+    assert all(w["returncode"] == 0 and w["wall_s"] > 0 for w in whole.values())
+    (goal,) = [r for r in fam["rows"] if r["goal"]]
+    assert "whole processes" in goal["metric"]

@@ -84,12 +84,12 @@ def _load_face(face_model: Path, embedding: Path) -> FaceAssets:
 
 def prepare_fit(models: LoadedModels, landmark_fit: bool) -> None:
     """What the whole-clip fit needs and no frame does, made ahead (loaded once per process): the face
-    model, and for the landmark fit its landmark bases and their groupings (``shared_landmark_bases``)."""
+    model, and for the landmark fit its landmark bases and their groupings (``shared_landmark_bases``).
+    The bases are made outside the fit's ``single_thread_blas``: ``landmark_bases`` calls no BLAS
+    (``np.einsum`` without ``optimize``), so they do not depend on the thread budget (tested)."""
     face = models.face
     if landmark_fit:
-        widths = CODE_WIDTHS["shape"], CODE_WIDTHS["expression"]
-        bases = shared_landmark_bases(face.data, face.embedding, *widths)
-        bases.expression_groups, bases.shape_groups, bases.group_ordered  # noqa: B018 - made on first use
+        shared_landmark_bases(face.data, face.embedding, CODE_WIDTHS["shape"], CODE_WIDTHS["expression"])
 
 
 _MODEL_ASSETS = (

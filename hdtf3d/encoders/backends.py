@@ -158,9 +158,10 @@ def _compiled_openvino(ov: Any, path: Path, precision: str, config: dict[str, An
     device = ["openvino:CPU", json.dumps(config, sort_keys=True)]
     key = ort_cache.cache_key(file_sha256(path), ov.__version__, precision, device)
     final = folder / f"{key}.blob"
-    if ort_cache.usable_file(final):
+    cached = ort_cache.read_private(final)
+    if cached is not None:
         try:
-            return core.import_model(final.read_bytes(), "CPU", config)
+            return core.import_model(cached, "CPU", config)
         except Exception:  # noqa: BLE001 - a damaged blob: removed, remade below
             final.unlink(missing_ok=True)
     compiled = core.compile_model(core.read_model(str(path)), "CPU", config)

@@ -21,6 +21,7 @@ from typing import BinaryIO
 
 METADATA_PROPS = 14  #: ModelProto field number of metadata_props
 MAX_ENTRY_BYTES = 1 << 20  #: one key/value entry longer than this is refused (a metadata entry is short)
+MAX_FIELDS = 100_000  #: top-level fields read at most (an exported model has tens; a hostile file is cut off)
 _VARINT, _FIXED64, _LENGTH, _FIXED32 = 0, 1, 2, 5
 
 
@@ -30,7 +31,11 @@ def read_metadata_props(path: Path) -> dict[str, str]:
     size = os.path.getsize(path)
     out: dict[str, str] = {}
     with open(path, "rb") as fh:
+        fields = 0
         while fh.tell() < size:
+            fields += 1
+            if fields > MAX_FIELDS:
+                raise ValueError(f"more than {MAX_FIELDS} top-level fields: not an exported model")
             field, wire = _tag(fh)
             if wire == _LENGTH:
                 length = _varint(fh)
@@ -57,6 +62,8 @@ def read_metadata_props(path: Path) -> dict[str, str]:
 
 def _tag(fh: BinaryIO) -> tuple[int, int]:
     tag = _varint(fh)
+    if tag >> 3 == 0:
+        raise ValueError("a field number 0, which protobuf does not allow")
     return tag >> 3, tag & 7
 
 
@@ -66,12 +73,12 @@ def _varint(fh: BinaryIO) -> int:
         byte = fh.read(1)
         if not byte:
             raise ValueError("the file ends inside a field")
+        if shift == 63 and byte[0] > 1:  # the 10th byte holds bit 63 only
+            raise ValueError("a varint of more than 64 bits")
         value |= (byte[0] & 0x7F) << shift
         if not byte[0] & 0x80:
             return value
         shift += 7
-        if shift > 63:
-            raise ValueError("a varint longer than 10 bytes")
 
 
 def _entry(data: bytes) -> tuple[str, str]:
@@ -88,9 +95,9 @@ def _entry(data: bytes) -> tuple[str, str]:
                 continue
             raise ValueError(f"metadata entry field {field} has wire type {wire}")
         length = _varint(fh)
-        raw = fh.read(length)
-        if len(raw) != length:
+        if length > len(data) - fh.tell():
             raise ValueError("a metadata entry ends early")
+        raw = fh.read(length)
         if field in texts:
             try:
                 texts[field] = raw.decode("utf-8")

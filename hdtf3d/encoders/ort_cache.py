@@ -84,6 +84,28 @@ def usable_file(path: Path) -> bool:
     return stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and 0 < st.st_size <= MAX_MODEL_BYTES
 
 
+def read_private(path: Path) -> bytes | None:
+    """The bytes of ``path`` (in a :func:`private_dir`) when it is a regular file of this user of bounded
+    size, checked on the descriptor it was opened with (a link is not followed, a FIFO never blocks);
+    None otherwise."""
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        return None
+    try:
+        st = os.fstat(fd)
+        if not (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and 0 < st.st_size <= MAX_MODEL_BYTES):
+            return None
+        with os.fdopen(os.dup(fd), "rb") as fh:
+            data = fh.read(st.st_size + 1)
+        return data if len(data) == st.st_size else None  # changed while read: not used
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+
+
 def temp_path(folder: Path, key: str) -> Path:
     """A fresh temp name for a new cached file of ``key`` in ``folder`` (renamed into place when done)."""
     return folder / f".{key}.{os.getpid()}.{os.urandom(4).hex()}.tmp"

@@ -129,18 +129,30 @@ def shared_landmark_bases(
     data: FaceModelData, emb: LandmarkEmbedding, n_shape: int, n_expr: int
 ) -> LandmarkBases:
     """``landmark_bases``, made once per process for the same ``data`` and ``emb`` objects and sizes
-    (a dataset worker fits many clips with one loaded face model), their arrays read-only: the
-    bases, and the groupings they make on first use, are shared by every clip's fit."""
+    (a process that tracks several clips: ``track_clip`` called in a loop, the benchmarks; a ``dataset``
+    clip runs in a fresh child, which makes them once), with every grouping the fit uses made now
+    (``group_ordered`` and the expression and shape groups of both orders) and every array of them
+    read-only: they are shared by every clip's fit, and a write to one raises instead of leaking
+    into the next clip."""
     for d, e, bases in _MADE:
         if d is data and e is emb and (bases.n_shape, bases.n_expr) == (n_shape, n_expr):
             return bases
     bases = landmark_bases(data, emb, n_shape, n_expr)
-    for array in (bases.lbar, bases.q, bases.pl, bases.pm, *bases.rows):
-        if array is not None:
-            array.flags.writeable = False
+    ordered = bases.group_ordered[1]
+    for b in (bases, ordered):
+        _read_only(b.lbar, b.q, b.pl, b.pm, *b.rows)
+        for group in (*b.expression_groups, *b.shape_groups):
+            _read_only(group.ids, group.stack, group.stack32)
+    _read_only(bases.group_ordered[0])
     _MADE.insert(0, (data, emb, bases))
     del _MADE[_MADE_KEEP:]
     return bases
+
+
+def _read_only(*arrays: np.ndarray | None) -> None:
+    for array in arrays:
+        if array is not None:
+            array.flags.writeable = False
 
 
 def group_order(rows: tuple[np.ndarray, ...], k: int) -> np.ndarray:

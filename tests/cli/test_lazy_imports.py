@@ -44,12 +44,20 @@ def test_a_landmarks_only_track_loads_no_pandas_torch_scipy_or_pycolmap(tmp_path
 
 def test_a_track_with_the_encoders_on_loads_no_onnx_torch_or_pandas(tmp_path: Path) -> None:
     """The ``onnx`` package (0.75-0.9 s to import) was loaded only to read the encoder files' metadata
-    (:mod:`hdtf3d.encoders.onnx_metadata` reads it now); whichever runtime ``auto`` takes here."""
+    for OpenVINO (:mod:`hdtf3d.encoders.onnx_metadata` reads it now): int8, which runs there."""
+    import pytest
+
+    from hdtf3d.encoders.precision import INT8_FLAGS, cpu_flags
+
+    pytest.importorskip("openvino")
+    if not cpu_flags() & set(INT8_FLAGS):
+        pytest.skip(f"this CPU has none of {INT8_FLAGS}: int8 is not run here")
     video = encode_rgb_frames(tmp_path / "one.mp4", decoded_frames(DEMO, 0, 1))
     code = (
         "from click.testing import CliRunner\nfrom hdtf3d.cli import main\n"
         f"res = CliRunner().invoke(main, ['track', {str(video)!r}, '-o', 'out', '--no-progress', "
-        "'--encoders', 'on'])\nassert res.exit_code == 0, res.output"
+        "'--encoders', 'on', '--precision', 'int8', '--json'])\nassert res.exit_code == 0, res.output\n"
+        "assert 'openvino' in res.output, res.output"
     )
     assert _loaded(code, tmp_path, ("onnx", "torch", "pandas")) == []
     assert (tmp_path / "out" / "frames" / "one.parquet").is_file()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hdtf3d.encoders.onnx_metadata import read_metadata_props
+from hdtf3d.encoders.onnx_metadata import MAX_FIELDS, read_metadata_props
 
 onnx = pytest.importorskip("onnx")
 DEMO = Path(__file__).resolve().parents[2] / "hdtf3d" / "assets" / "demo" / "encoders"
@@ -65,7 +65,10 @@ def test_malformed_files_fail_with_a_reason(tmp_path: Path) -> None:
         (b"\x0b\x00", "wire type 3"),  # field 1 as a group: not a ModelProto
         (b"\x72\x7f", "past the end"),  # field 14, 127 bytes promised, none there
         (b"\x72\x04\x0a\x02\xff\xfe", "not UTF-8"),  # a key that is not UTF-8
-        (b"\x08" + b"\xff" * 11, "varint"),
+        (b"\x08" + b"\xff" * 11, "64 bits"),
+        (b"\x72\x0b\x0a" + b"\xff" * 9 + b"\x01", "ends early"),  # a 2**63-byte key promised in an entry
+        (b"\x00\x00", "field number 0"),
+        (b"\x08\x00" * (MAX_FIELDS + 1), "top-level fields"),  # valid protobuf, but not a model
     ):
         bad.write_bytes(data)
         with pytest.raises(ValueError, match=reason):

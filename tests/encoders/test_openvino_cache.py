@@ -90,3 +90,18 @@ def test_other_properties_get_another_blob(cache: Path) -> None:
     open_openvino(model, "int8", 2, set()).run(images)
     open_openvino(model, "int8", 1, set()).run(images)  # INFERENCE_NUM_THREADS is in the key
     assert len(list(cache.glob("*.blob"))) == 2
+
+
+def test_read_private_reads_only_a_regular_file_of_this_user(tmp_path: Path) -> None:
+    folder = tmp_path / "c"
+    folder.mkdir(mode=0o700)
+    good = folder / "k.blob"
+    good.write_bytes(b"compiled")
+    assert ort_cache.read_private(good) == b"compiled"
+    secret = tmp_path / "secret"
+    secret.write_bytes(b"x" * 10)
+    (folder / "link.blob").symlink_to(secret)
+    os.mkfifo(folder / "fifo.blob")
+    (folder / "empty.blob").write_bytes(b"")
+    for name in ("link.blob", "fifo.blob", "empty.blob", "missing.blob"):
+        assert ort_cache.read_private(folder / name) is None, name  # a FIFO does not block either

@@ -81,9 +81,34 @@ def test_shared_landmark_bases_are_made_once_per_model_and_read_only(face: FaceA
     pairs = (bases.lbar, fresh.lbar), (bases.q, fresh.q), (bases.pl, fresh.pl), (bases.pm, fresh.pm)
     for got, want in pairs:
         assert (got is None and want is None) or (np.array_equal(got, want) and not got.flags.writeable)
+    ordered = bases.group_ordered[1]
+    groups = (*bases.expression_groups, *bases.shape_groups)
+    groups += (*ordered.expression_groups, *ordered.shape_groups)
+    shared = [*bases.rows, ordered.lbar, ordered.q, *ordered.rows, bases.group_ordered[0]]
+    shared += [a for g in groups for a in (g.ids, g.stack, g.stack32)]
+    assert not any(a.flags.writeable for a in shared)  # what every clip's fit reads: a write raises
+    with pytest.raises(ValueError, match="read-only"):
+        ordered.lbar[0, 0, 0] = 1.0
     assert shared_landmark_bases(data, emb, 100, 40) is not bases  # other sizes: other bases
     other_data, other_emb = _flame_like(face)
-    assert shared_landmark_bases(other_data, other_emb, 100, 50) is not bases  # another model
+    other = shared_landmark_bases(other_data, other_emb, 100, 50)
+    assert other is not bases  # another model
+    assert shared_landmark_bases(other_data, other_emb, 100, 50) is other
+    assert shared_landmark_bases(data, emb, 100, 50) is not bases  # the two made since pushed it out
+
+
+def test_landmark_bases_do_not_depend_on_the_blas_thread_count(face: FaceAssets) -> None:
+    """The track makes them outside the fit's single_thread_blas (while the first batch is perceived)."""
+    before = threads.current()
+    try:
+        threads.apply(threads.ThreadBudget(intra_op=2))
+        many = landmark_bases(face.data, face.embedding, 100, 50)
+        with threads.single_thread_blas():
+            one = landmark_bases(face.data, face.embedding, 100, 50)
+    finally:
+        threads.apply(before)
+    for a, b in ((many.lbar, one.lbar), (many.q, one.q), (many.pl, one.pl), (many.pm, one.pm)):
+        assert (a is None and b is None) or np.array_equal(a, b)
 
 
 def _reference_jacobians(

@@ -12,13 +12,17 @@
 #        held out) and give that model the calibration (hdtf3d calibrate --from): final.pt; 0: final.pt is
 #        the calibrated held-out run (OUT/calibrated.pt either way),
 #        SEEDS = how many seeds (SEED, SEED+1, ...) of that refit final.pt averages (hdtf3d ensemble; default 5),
+#        FINAL = all (default): the test split is scored with that refit (OUT/proof.pt: it never saw a test
+#        speaker), then the same recipe is trained again on every clip, test ones too (train --split all,
+#        SEEDS seeds, the same calibration): final.pt, which scores OTHER; train: final.pt is the refit,
 #        JOBS = training jobs run at once (the held-out run and each refit seed; default: usable cores / THREADS),
 #        DATASET_ARGS = more options of both hdtf3d dataset runs, e.g. "--av-align")
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
 BIN=${BIN:-.venv/bin}; TEST_SPEAKERS=${TEST_SPEAKERS:-6}; SEED=${SEED:-0}
 STEPS1=${STEPS1:-1000}; STEPS2=${STEPS2:-100}; THREADS=${THREADS:-1}; OTHER=${OTHER:-}; REFERENCE_S=${REFERENCE_S:-auto}
-VAL_SPEAKERS=${VAL_SPEAKERS:-3}; REFIT=${REFIT:-1}; SEEDS=${SEEDS:-5}
+VAL_SPEAKERS=${VAL_SPEAKERS:-3}; REFIT=${REFIT:-1}; SEEDS=${SEEDS:-5}; FINAL=${FINAL:-all}
+[[ "$FINAL" == all || "$FINAL" == train ]] || { echo "proof: FINAL must be all or train, not $FINAL" >&2; exit 2; }
 JOBS=${JOBS:-$(( $(nproc 2>/dev/null || echo 1) / THREADS ))}; (( JOBS >= 1 )) || JOBS=1
 pick=${PICK:-last.pt}
 mkdir -p "$OUT"
@@ -68,11 +72,14 @@ heldout() {  # stage 1 + 2 with VAL_SPEAKERS held out, then calibrate on them
       > "$OUT/calibration.json" && cp "$OUT/calibrated.pt" "$OUT/final.pt"
   fi
 }
-refit() {  # K SEED: the same recipe on every training speaker (none held out)
-  step "refit$1_stage1" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$2/s1" --steps "$STEPS1" \
-      --threads "$THREADS" --seed "$2" --json &&
-    step "refit$1_stage2" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/all_seed$2/s2" --stage 2 \
-      --init "$OUT/all_seed$2/s1/last.pt" --steps "$STEPS2" --threads "$THREADS" --seed "$2" --json
+refit() {  # K SEED [NAME DIR SPLIT]: the same recipe on every training speaker (none held out), into
+  #         OUT/DIR$SEED (default all_seed), on the manifest split SPLIT (default train; all: test clips too);
+  #         its steps timed as NAME$K_stage1/2 (default refit)
+  local name=${3:-refit} dir=${4:-all_seed} split=${5:-train}
+  step "$name$1_stage1" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/$dir$2/s1" --steps "$STEPS1" \
+      --threads "$THREADS" --seed "$2" --split "$split" --json &&
+    step "$name$1_stage2" "$BIN/hdtf3d" train "$OUT/shards" --out "$OUT/$dir$2/s2" --stage 2 \
+      --init "$OUT/$dir$2/s1/last.pt" --steps "$STEPS2" --threads "$THREADS" --seed "$2" --split "$split" --json
 }
 first_failed() {  # the first finished job whose status is not 0 (none: status 1)
   local f
@@ -98,11 +105,17 @@ spawn() {  # NAME FUNC ARGS...: FUNC in the background once fewer than JOBS jobs
 t0=$(date +%s)
 jobs_run=(heldout)
 spawn heldout heldout
-members=()
+members=(); release=()
 if [[ "$VAL_SPEAKERS" != 0 && "$REFIT" != 0 ]]; then
   for ((k = 0; k < SEEDS; k++)); do
     spawn "refit$k" refit "$k" $((SEED + k)); jobs_run+=("refit$k"); members+=("$OUT/all_seed$((SEED + k))/s2/last.pt")
   done
+  if [[ "$FINAL" == all ]]; then
+    for ((k = 0; k < SEEDS; k++)); do
+      spawn "release$k" refit "$k" $((SEED + k)) release release_seed all; jobs_run+=("release$k")
+      release+=("$OUT/release_seed$((SEED + k))/s2/last.pt")
+    done
+  fi
 fi
 while (( $(jobs -rp | wc -l) > 0 )) && ! first_failed > /dev/null; do wait -n || true; done
 T[training_wall]=$(( $(date +%s) - t0 ))
@@ -116,30 +129,39 @@ for name in "${jobs_run[@]}"; do
   fi
 done
 for f in "$OUT"/.times/*; do T[$(basename "$f")]=$(cat "$f"); done
-if (( ${#members[@]} )); then  # the refit (mean of its seeds) with the held-out run's calibration: final.pt
-  model=${members[0]}
-  if (( ${#members[@]} > 1 )); then
-    run ensemble "$BIN/hdtf3d" ensemble "${members[@]}" --out "$OUT/ensemble.pt" --json > "$OUT/ensemble.json"
-    model=$OUT/ensemble.pt
+combine() {  # NAME ENSEMBLE OUTFILE MEMBERS...: the mean of the members (one: itself) as OUT/ENSEMBLE.pt,
+  #           with the held-out run's calibration, as OUTFILE (records: OUT/ENSEMBLE.json, OUT/NAME.json)
+  local name=$1 ens=$2 out=$3 model=$4; shift 3
+  if (( $# > 1 )); then
+    run "$ens" "$BIN/hdtf3d" ensemble "$@" --out "$OUT/$ens.pt" --json > "$OUT/$ens.json"
+    model=$OUT/$ens.pt
   fi
-  run copy_calibration "$BIN/hdtf3d" calibrate "$model" --from "$OUT/calibrated.pt" \
-    --out "$OUT/final.pt" --json > "$OUT/refit.json"
+  run "copy_calibration_$name" "$BIN/hdtf3d" calibrate "$model" --from "$OUT/calibrated.pt" --out "$out" --json \
+    > "$OUT/$name.json"
+}
+proof=$OUT/final.pt  # the model the test split is scored with: it never saw a test speaker
+if (( ${#members[@]} )); then  # the refit (mean of its seeds) with the held-out run's calibration
+  if (( ${#release[@]} )); then proof=$OUT/proof.pt; fi
+  combine refit ensemble "$proof" "${members[@]}"
 fi
-echo "$BIN/hdtf3d evaluate $OUT/final.pt $OUT/shards --split test --reference-seconds 0 --json > $OUT/eval_test.json" \
+if (( ${#release[@]} )); then  # every clip, test ones too (train --split all), same calibration: final.pt
+  combine release ensemble_release "$OUT/final.pt" "${release[@]}"
+fi
+echo "$BIN/hdtf3d evaluate $proof $OUT/shards --split test --reference-seconds 0 --json > $OUT/eval_test.json" \
   >> "$OUT/commands.txt"
 t0=$(date +%s)
-"$BIN/hdtf3d" evaluate "$OUT/final.pt" "$OUT/shards" --split test --reference-seconds 0 --json > "$OUT/eval_test.json"
+"$BIN/hdtf3d" evaluate "$proof" "$OUT/shards" --split test --reference-seconds 0 --json > "$OUT/eval_test.json"
 T[evaluate_test]=$(( $(date +%s) - t0 ))
 runs=("test=$OUT/eval_test.json")
-score() {  # NAME SHARDS SPLIT: evaluate final.pt with the speaker reference, add the run
+score() {  # NAME SHARDS SPLIT MODEL: evaluate MODEL with the speaker reference, add the run
   local ref=(); [[ "$REFERENCE_S" == auto ]] || ref=(--reference-seconds "$REFERENCE_S")
-  echo "$BIN/hdtf3d evaluate $OUT/final.pt $2 --split $3 ${ref[*]} --json > $OUT/eval_$1.json" >> "$OUT/commands.txt"
+  echo "$BIN/hdtf3d evaluate $4 $2 --split $3 ${ref[*]} --json > $OUT/eval_$1.json" >> "$OUT/commands.txt"
   local t0; t0=$(date +%s)
-  "$BIN/hdtf3d" evaluate "$OUT/final.pt" "$2" --split "$3" "${ref[@]}" --json > "$OUT/eval_$1.json"
+  "$BIN/hdtf3d" evaluate "$4" "$2" --split "$3" "${ref[@]}" --json > "$OUT/eval_$1.json"
   T[evaluate_$1]=$(( $(date +%s) - t0 ))
   runs+=("$1=$OUT/eval_$1.json")
 }
-[[ "$REFERENCE_S" == 0 ]] || score test_ref "$OUT/shards" test
+[[ "$REFERENCE_S" == 0 ]] || score test_ref "$OUT/shards" test "$proof"
 if [[ -n "$OTHER" ]]; then
   # shellcheck disable=SC2086
   run dataset_other "$BIN/hdtf3d" dataset $OTHER -o "$OUT/other_shards" --workers 1 --encoders off ${DATASET_ARGS:-} \
@@ -151,7 +173,7 @@ if [[ -n "$OTHER" ]]; then
     > "$OUT/eval_other.json"
   T[evaluate_other]=$(( $(date +%s) - t0 ))
   runs+=("other=$OUT/eval_other.json")
-  [[ "$REFERENCE_S" == 0 ]] || score other_ref "$OUT/other_shards" all
+  [[ "$REFERENCE_S" == 0 ]] || score other_ref "$OUT/other_shards" all "$OUT/final.pt"
 fi
 { echo "{"; first=1; for k in "${!T[@]}"; do [[ $first == 1 ]] || echo ","; first=0; printf '"%s": %s' "$k" "${T[$k]}"; done; echo "}"; } > "$OUT/timings.json"
 "$BIN/python" -m hdtf3d.train.report "$OUT" "${runs[@]}"

@@ -71,6 +71,10 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
                    "the neutral style and keep the best step as RUN_DIR/best.pt (early stopping).")
 @click.option("--val-every", type=click.IntRange(min=1), default=100, show_default=True,
               help="Steps between validations (with --val-speakers).")
+@click.option("--split", "split", type=click.Choice(["train", "all"]), default="train", show_default=True,
+              help="Train on the train split, or on every clip of SHARDS, test ones too: a release model, "
+                   "once the test split's figures are taken with a model that never saw them (make proof's "
+                   "final.pt). Not with --val-speakers.")
 @click.option("--stage", type=click.IntRange(1, 2), default=1, show_default=True,
               help="1: regression only; 2: + mouth closure (needs the face model).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds weights, data order, dropout.")
@@ -101,7 +105,7 @@ def _geometry(assets_dir: Path | None) -> tuple[Any, Any]:
 @click.option("--json", "as_json", is_flag=True, help="Print the final step and losses as JSON.")
 @one_line_errors
 def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, lr: float | None,
-              style_dropout: float, val_speakers: int, val_every: int, stage: int,
+              style_dropout: float, val_speakers: int, val_every: int, split: str, stage: int,
               seed: int, resume: bool, init: Path | None, checkpoint_every: int, threads: int | None,
               preset: str, balance: str, lr_schedule: str, speeds: str, freq_mask: int,
               align_audio: bool | None, assets_dir: Path | None, as_json: bool) -> None:
@@ -112,6 +116,9 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
 
     if resume and init is not None:
         raise click.UsageError("--resume and --init exclude each other")
+    if split == "all" and val_speakers:
+        raise click.UsageError("--split all trains on every speaker: none is left to hold out "
+                               "(--val-speakers needs --split train)")
     if batch_size is None:
         batch_size = PRESET_BATCH[preset][stage]
     if threads is not None:
@@ -122,6 +129,7 @@ def train_cmd(shards: Path, run_dir: Path, steps: int, batch_size: int | None, l
                          lr_schedule=lr_schedule,
                          stage=stage, seed=seed, checkpoint_every=checkpoint_every,
                          style_dropout=style_dropout, val_speakers=val_speakers, val_every=val_every,
+                         split=split,
                          data=DataConfig(balance=balance, speeds=_speeds(speeds), freq_mask=freq_mask))
     geometry = _geometry(assets_dir)[0] if stage == 2 or val_speakers else None
     model_config = preset_model(preset)

@@ -108,6 +108,9 @@ class TrainConfig:
     val_speakers: int = 0  #: training speakers held out (seeded) to pick the best step by their mouth r
     val_every: int = 100  #: steps between validations (with val_speakers > 0)
     seed: int = 0  #: seeds the weights, the data order and dropout
+    #: the manifest split trained on: "train", or "all" (every clip, test ones too: a release model
+    #: trained once the held-out figures are taken, e.g. ``make proof``'s final.pt)
+    split: str = "train"
     checkpoint_every: int = 100  #: steps between checkpoints (one is always written at the end)
     log_every: int = 1  #: steps between metrics.jsonl lines
     data: DataConfig = field(default_factory=DataConfig)  #: windowing

@@ -188,8 +188,8 @@ class ShardWindows(Dataset):
             keep, chosen = speaker_filter
             all_clips = [c for c in all_clips if (c[4] in chosen) == keep]
         given = speakers is not None
-        if speakers is None:
-            speakers = sorted({c[4] for c in all_clips if c[3] == "train"})
+        if speakers is None:  # the style codes: the training speakers (every speaker with split "all")
+            speakers = sorted({c[4] for c in all_clips if c[3] == "train" or split == "all"})
         self.speakers = list(speakers)
         self.unknown_style = unknown_style
         speeds = tuple(dict.fromkeys((1.0, *self.config.speeds)))  # the clip as it is, always, first
@@ -200,7 +200,7 @@ class ShardWindows(Dataset):
         #: clips left out because their face does not articulate (``drop_still_mouth``: training)
         self.still_mouth_clips = sorted({c.clip_id for c in self.clips if not articulates(c.articulation)}
                                         if drop_still_mouth else set())
-        if self.still_mouth_clips and not given and split == "train":  # a speaker seen only there: no style
+        if self.still_mouth_clips and not given and split in ("train", "all"):  # seen only there: no style
             talking = {c.speaker for c in self.clips if c.clip_id not in self.still_mouth_clips}
             self.speakers = [s for s in self.speakers if s in talking]
         self.clips = [c for c in self.clips if len(c.starts) and c.clip_id not in self.still_mouth_clips]

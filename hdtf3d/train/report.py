@@ -89,6 +89,32 @@ def run_markdown(name: str, result: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _models_said(doc: dict[str, Any]) -> list[str]:
+    """Which checkpoint scored which run: the refit (or the held-out run) the test split, and with
+    ``FINAL=all`` the release model (every clip, test speakers too) the other folders."""
+    cal = doc["calibration"]
+    if not cal:
+        return []
+    ch = cal["chosen"]
+
+    def seeds(key: str) -> str:
+        return f" (the mean of {len(doc[key]['members'])} seeds)" if doc[key] else ""
+
+    name = "proof.pt (scores the test split)" if doc["release"] else "final.pt"
+    refit = f"{name}: the same recipe refitted on every training speaker{seeds('ensemble')}, with the " \
+            "calibration of the run that held out"
+    model = refit if doc["refit"] else f"{name} calibrated on held-out training speakers"
+    lines = [f"{model} {', '.join(cal['val_speakers'])} ({cal['windows']} windows): advance "
+             f"{ch['advance_frames']} frames, smoothing sigma {ch['smooth_frames']:g} frames, shrink "
+             f"{ch['shrink']:g}", ""]
+    if doc["release"]:
+        lines += [f"final.pt (scores the other folders): the same recipe trained on every clip, the test "
+                  f"speakers' too (train --split all){seeds('ensemble_release')}, with the same "
+                  "calibration; the test split's figures above it come from proof.pt, which never saw a "
+                  "test speaker", ""]
+    return lines
+
+
 def main(argv: list[str]) -> int:
     """OUT NAME=EVAL.json ... -> OUT/results.json, OUT/results.md."""
     if len(argv) < 2 or any("=" not in a for a in argv[1:]):
@@ -99,7 +125,8 @@ def main(argv: list[str]) -> int:
     doc: dict[str, Any] = {"runs": runs, "checks": {k: checks(v) for k, v in runs.items()}}
     for key, name in (("timings_s", "timings.json"), ("commands", "commands.txt"),
                       ("calibration", "calibration.json"), ("refit", "refit.json"),
-                      ("ensemble", "ensemble.json")):
+                      ("ensemble", "ensemble.json"), ("release", "release.json"),
+                      ("ensemble_release", "ensemble_release.json")):
         path = out / name
         if not path.exists():
             doc[key] = None
@@ -107,16 +134,7 @@ def main(argv: list[str]) -> int:
             text = path.read_text()
             doc[key] = json.loads(text) if name.endswith(".json") else text.splitlines()
     lines = ["# make proof: results", ""]
-    cal = doc["calibration"]
-    if cal:
-        ch = cal["chosen"]
-        seeds = f" (the mean of {len(doc['ensemble']['members'])} seeds)" if doc["ensemble"] else ""
-        refit = (f"final.pt: the same recipe refitted on every training speaker{seeds}, with the calibration "
-                 "of the run that held out")
-        model = refit if doc["refit"] else "final.pt calibrated on held-out training speakers"
-        lines += [f"{model} {', '.join(cal['val_speakers'])} "
-                  f"({cal['windows']} windows): advance {ch['advance_frames']} frames, smoothing sigma "
-                  f"{ch['smooth_frames']:g} frames, shrink {ch['shrink']:g}", ""]
+    lines += _models_said(doc)
     for name, result in runs.items():
         lines += run_markdown(name, result)
     if doc["timings_s"]:

@@ -202,6 +202,8 @@ def _resume_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]
     their defaults."""
     default = TrainConfig()
     out = []
+    if saved.get("split", default.split) != config.split:
+        out.append(f"--split ({saved.get('split', default.split)})")
     if saved.get("lr", config.lr) != config.lr:
         out.append(f"--lr ({saved['lr']:g})")
     schedule = saved.get("lr_schedule", default.lr_schedule)
@@ -241,7 +243,7 @@ def _optimiser_step(model: AnimationNet, optimizer: torch.optim.Optimizer, datas
 def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
           geometry: FaceGeometry | None = None, resume: bool = False, init: Path | None = None,
           progress: bool = False) -> TrainResult:
-    """Train (or resume) a run in ``run_dir`` on the train split of ``shard_dir``.
+    """Train (or resume) a run in ``run_dir`` on the train split of ``shard_dir`` (``config.split``).
 
     model_config: network sizes (num_styles and window are set from the data); ignored on resume.
     geometry: face model + landmark embedding, required for stage 2 (mouth closure).
@@ -257,8 +259,8 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                                  "use one of its members")
     mc = base.model.config if base is not None else (model_config or ModelConfig())
     val = _held_out(shard_dir, config, base)
-    dataset = ShardWindows(shard_dir, "train", config.data, lip_ids=lip_ids, fps=mc.fps, mel_norm=mc.mel_norm,
-                           speaker_filter=(False, frozenset(val)) if val else None,
+    dataset = ShardWindows(shard_dir, config.split, config.data, lip_ids=lip_ids, fps=mc.fps,
+                           mel_norm=mc.mel_norm, speaker_filter=(False, frozenset(val)) if val else None,
                            align_audio=mc.align_audio, drop_still_mouth=True)
     start = 0
     if resume:

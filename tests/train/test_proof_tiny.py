@@ -70,8 +70,10 @@ def test_make_proof_tiny_on_real_clips(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_make_proof_tiny_refit_runs_its_jobs_in_parallel_and_averages_the_seeds(tmp_path: Path) -> None:
-    """The default path: a held-out run + calibration and two refit seeds as parallel jobs, their mean
-    given the held-out calibration (final.pt); a failing job stops the proof with its log named."""
+    """The default path: a held-out run + calibration, two refit seeds and two release seeds (every
+    clip, test ones too) as parallel jobs; the refit's mean with the held-out calibration scores the test
+    split (proof.pt), the release's (final.pt) the other folders; a failing job stops the proof with its
+    log named."""
     from tests.conftest import shared_media
 
     videos = tmp_path / "videos"
@@ -88,11 +90,21 @@ def test_make_proof_tiny_refit_runs_its_jobs_in_parallel_and_averages_the_seeds(
     import torch
 
     final = torch.load(out / "final.pt", weights_only=True)
-    assert len(final["members"]) == 1 and len(final["ensemble_of"]) == 2  # the mean of the two refit seeds
-    assert final["postprocess"] == torch.load(out / "calibrated.pt", weights_only=True)["postprocess"]
+    proof = torch.load(out / "proof.pt", weights_only=True)
+    calibrated = torch.load(out / "calibrated.pt", weights_only=True)["postprocess"]
+    for model, seeds in ((proof, "all_seed"), (final, "release_seed")):  # each the mean of its two seeds
+        assert len(model["members"]) == 1 and len(model["ensemble_of"]) == 2
+        assert all(f"/{seeds}" in str(m) for m in model["ensemble_of"]), model["ensemble_of"]
+        assert model["postprocess"] == calibrated
+    manifest = json.loads((out / "shards" / "_manifest.json").read_text())
+    test_speakers = {c["speaker"] for c in manifest["clips"].values() if c["split"] == "test"}
+    assert test_speakers and test_speakers <= set(final["speakers"])  # final.pt saw them...
+    assert not test_speakers & set(proof["speakers"])  # ...the model that scores them did not
     doc = json.loads((out / "results.json").read_text())
-    assert {"stage1", "calibrate", "refit0_stage1", "refit1_stage2", "ensemble", "training_wall"} <= set(
-        doc["timings_s"])
+    assert {"stage1", "calibrate", "refit0_stage1", "refit1_stage2", "ensemble", "release0_stage1",
+            "ensemble_release", "training_wall"} <= set(doc["timings_s"])
+    assert any(f"evaluate {out}/proof.pt {out}/shards --split test" in c for c in doc["commands"])
+    assert "proof.pt (scores the test split)" in (out / "results.md").read_text()
     spans = {n: [float(v) for v in (out / ".span" / n).read_text().split()] for n in ("heldout", "refit0")}
     assert spans["refit0"][0] < spans["heldout"][1] and spans["heldout"][0] < spans["refit0"][1]  # at once
     for name in ("heldout", "refit0", "refit1"):

@@ -25,7 +25,7 @@ from hdtf3d.train.losses import (
 )
 from hdtf3d.train.trainer import load_checkpoint, train
 
-from .conftest import DATA, TINY
+from .conftest import DATA, TINY, write_clip
 
 
 def _losses(log: Path) -> list[float]:
@@ -173,3 +173,26 @@ def test_resume_refuses_another_rate_schedule_or_data_config(shard_dir: Path, tm
         with pytest.raises(ShardError, match=re.escape(message)):
             train(shard_dir, tmp_path / "run", changed, resume=True)
     train(shard_dir, tmp_path / "run", replace(config, steps=2), resume=True)  # the run's own: fine
+
+
+def test_split_all_trains_on_the_test_clips_too(geometry: FaceGeometry, tmp_path: Path) -> None:
+    """``train --split all`` (make proof's release model): every clip, the test speaker's too, is
+    trained on and its speaker gets a style; --resume refuses the other split; --val-speakers cannot go
+    with it."""
+    from dataclasses import replace
+
+    shards = tmp_path / "shards"
+    shards.mkdir()
+    clips = {"spkA_000": "train", "spkB_000": "train", "spkC_000": "test"}
+    for seed, (clip_id, split) in enumerate(clips.items()):
+        write_clip(shards, clip_id, split, n=40, seed=seed, geometry=geometry)
+    config = TrainConfig(steps=2, batch_size=4, lr=1e-3, data=DATA, checkpoint_every=2)
+    only_train = train(shards, tmp_path / "train", config, TINY)
+    every = train(shards, tmp_path / "all", replace(config, split="all"), TINY)
+    assert load_checkpoint(only_train.checkpoint).speakers == ["spkA", "spkB"]
+    assert load_checkpoint(every.checkpoint).speakers == ["spkA", "spkB", "spkC"]  # the test speaker's style
+    with pytest.raises(ShardError, match=re.escape("--split (all)")):
+        train(shards, tmp_path / "all", replace(config, steps=4), resume=True)
+    r = CliRunner().invoke(main, ["train", str(shards), "--out", str(tmp_path / "v"), "--split", "all",
+                                  "--val-speakers", "1"])
+    assert r.exit_code == 2 and "--val-speakers needs --split train" in r.output

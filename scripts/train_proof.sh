@@ -9,13 +9,15 @@
 #        the advance + smoothing + shrinkage of final.pt fitted on them (hdtf3d calibrate; default 3, 0: none),
 #        PICK = which checkpoint of each stage is kept: last.pt (default) or best.pt,
 #        REFIT = 1 (default): after calibrating, train the same recipe again on every training speaker (none
-#        held out) and give that model the calibration (hdtf3d calibrate --from): final.pt; 0: final.pt is
+#        held out) and give that model the calibration (hdtf3d calibrate --from): the refit; 0: final.pt is
 #        the calibrated held-out run (OUT/calibrated.pt either way),
-#        SEEDS = how many seeds (SEED, SEED+1, ...) of that refit final.pt averages (hdtf3d ensemble; default 5),
-#        FINAL = all (default): the test split is scored with that refit (OUT/proof.pt: it never saw a test
+#        SEEDS = how many seeds (SEED, SEED+1, ...) the refit averages (hdtf3d ensemble; default 5),
+#        FINAL = all (default): the test split is scored with the refit (OUT/proof.pt: it never saw a test
 #        speaker), then the same recipe is trained again on every clip, test ones too (train --split all,
-#        SEEDS seeds, the same calibration): final.pt, which scores OTHER; train: final.pt is the refit,
-#        JOBS = training jobs run at once (the held-out run and each refit seed; default: usable cores / THREADS),
+#        SEEDS seeds, the same calibration): final.pt, which scores OTHER; train: final.pt is the refit and
+#        scores both (so does it, as there is nothing to release, with REFIT=0 or VAL_SPEAKERS=0),
+#        JOBS = training jobs run at once (the held-out run, each refit seed and each release seed; default:
+#        usable cores / THREADS),
 #        DATASET_ARGS = more options of both hdtf3d dataset runs, e.g. "--av-align")
 set -euo pipefail
 VIDEOS=${1:?VIDEOS}; OUT=${2:?OUT}
@@ -50,6 +52,8 @@ run dataset "$BIN/hdtf3d" dataset "$VIDEOS" -o "$OUT/shards" --workers 1 --encod
 # run JOBS at a time (default: the usable cores); each job's output in OUT/logs/NAME.log.
 mkdir -p "$OUT/logs" "$OUT/.times" "$OUT/.status" "$OUT/.span"
 rm -f "$OUT"/.times/* "$OUT"/.status/* "$OUT"/.span/*
+rm -f "$OUT"/{proof,final,calibrated,ensemble,ensemble_release}.pt \
+      "$OUT"/{calibration,refit,release,ensemble,ensemble_release}.json  # an earlier run's: never reported
 step() {  # NAME CMD...: one timed, logged step of a background job (its status returned, never exits)
   local name=$1 t0 rc=0; shift
   echo "$*" >> "$OUT/commands.txt"

@@ -116,5 +116,11 @@ class TrainConfig:
     data: DataConfig = field(default_factory=DataConfig)  #: windowing
     loss: LossConfig = field(default_factory=LossConfig)  #: loss weights
 
+    def __post_init__(self) -> None:
+        if self.split not in ("train", "all"):
+            raise ValueError(f"split must be 'train' or 'all', not {self.split!r}")
+        if self.split == "all" and self.val_speakers:
+            raise ValueError("split 'all' trains on every speaker: none is left to hold out (val_speakers)")
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -161,9 +161,10 @@ class ShardWindows(Dataset):
     """Windows of T frames over the clips of one split (``train``, ``test`` or ``all``) of a shard directory.
 
     ``speakers`` fixes the style order (pass the checkpoint's list at evaluation); default: the sorted
-    speakers of the train split. ``speaker_filter`` (keep, speakers): only those speakers' clips (keep
-    True) or every clip but theirs (False), e.g. validation speakers held out of training. A clip whose
-    speaker is not in the list gets ``unknown_style`` (an error when None). ``lip_ids`` are the MediaPipe
+    speakers of the train split (of every clip with ``split="all"``). ``speaker_filter`` (keep,
+    speakers): only those speakers' clips (keep True) or every clip but theirs (False), e.g. validation
+    speakers held out of training. A clip whose speaker is not in the list gets ``unknown_style`` (an
+    error when None). ``lip_ids`` are the MediaPipe
     ids of the ground-truth lip landmarks returned per frame
     (default: all 40 lip ids; pass the face model's ``mouth_ids``, the ones its embedding holds).
     ``drop_still_mouth`` (training): clips whose face does not articulate (a closed mouth over a

@@ -268,6 +268,11 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
     if split not in SPLITS:
         raise ValueError(f"split {split!r} not one of {SPLITS}")
     ckpt = load_checkpoint(checkpoint)
+    trained_on = ckpt.state.get("train_config", {}).get("split", "train")
+    if trained_on == "all" and split == "test":  # its own folder's test clips were trained on
+        raise ShardError(checkpoint, "was trained on every clip, test ones too (train --split all): it "
+                                     "cannot score a test split; use a model of the train split (make "
+                                     "proof's proof.pt), and this one on other folders (--split all)")
     t = ckpt.model.config.window
     unknown = resolve_style(ckpt, style)
     in_split = [c for c in manifest_clips(shard_dir)[0] if split == "all" or c[3] == split]

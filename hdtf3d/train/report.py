@@ -108,10 +108,11 @@ def _models_said(doc: dict[str, Any]) -> list[str]:
              f"{ch['advance_frames']} frames, smoothing sigma {ch['smooth_frames']:g} frames, shrink "
              f"{ch['shrink']:g}", ""]
     if doc["release"]:
-        lines += [f"final.pt (scores the other folders): the same recipe trained on every clip, the test "
-                  f"speakers' too (train --split all){seeds('ensemble_release')}, with the same "
-                  "calibration; the test split's figures above it come from proof.pt, which never saw a "
-                  "test speaker", ""]
+        scores = "scores the other folders" if any(k.startswith("other") for k in doc["runs"]) else \
+            "no other folder scored here"
+        lines += [f"final.pt ({scores}): the same recipe trained on every clip, the test speakers' too "
+                  f"(train --split all){seeds('ensemble_release')}, with the same calibration; the test "
+                  "split's figures below come from proof.pt, which never saw a test speaker", ""]
     return lines
 
 

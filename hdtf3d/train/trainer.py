@@ -243,7 +243,8 @@ def _optimiser_step(model: AnimationNet, optimizer: torch.optim.Optimizer, datas
 def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: ModelConfig | None = None,
           geometry: FaceGeometry | None = None, resume: bool = False, init: Path | None = None,
           progress: bool = False) -> TrainResult:
-    """Train (or resume) a run in ``run_dir`` on the train split of ``shard_dir`` (``config.split``).
+    """Train (or resume) a run in ``run_dir`` on ``config.split`` of ``shard_dir`` (the train split, or
+    every clip).
 
     model_config: network sizes (num_styles and window are set from the data); ignored on resume.
     geometry: face model + landmark embedding, required for stage 2 (mouth closure).
@@ -259,6 +260,14 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                                  "use one of its members")
     mc = base.model.config if base is not None else (model_config or ModelConfig())
     val = _held_out(shard_dir, config, base)
+    if base is not None and not resume:  # --init: the weights' clips must be those of this run's split
+        base_split = base.state.get("train_config", {}).get("split", "train")
+        if base_split != config.split:
+            raise ShardError(init, f"was trained with --split {base_split}: start a --split {config.split} "
+                                   "run from a checkpoint of the same split")
+    if config.split == "all" and val:
+        raise ShardError(init, f"holds out {', '.join(val)} for validation: a --split all run trains on "
+                               "every speaker (start it from a checkpoint without --val-speakers)")
     dataset = ShardWindows(shard_dir, config.split, config.data, lip_ids=lip_ids, fps=mc.fps,
                            mel_norm=mc.mel_norm, speaker_filter=(False, frozenset(val)) if val else None,
                            align_audio=mc.align_audio, drop_still_mouth=True)

@@ -196,3 +196,28 @@ def test_split_all_trains_on_the_test_clips_too(geometry: FaceGeometry, tmp_path
     r = CliRunner().invoke(main, ["train", str(shards), "--out", str(tmp_path / "v"), "--split", "all",
                                   "--val-speakers", "1"])
     assert r.exit_code == 2 and "--val-speakers needs --split train" in r.output
+
+
+def test_a_split_all_model_never_scores_a_test_split_or_starts_a_train_split_run(
+    geometry: FaceGeometry, shard_dir: Path, tmp_path: Path
+) -> None:
+    """Its own folder's test clips were trained on: evaluate refuses their split (other folders: --split
+    all); --init across splits and TrainConfig(split="all", val_speakers=...) are refused."""
+    from dataclasses import replace
+
+    from hdtf3d.train.evaluate import evaluate
+
+    config = TrainConfig(steps=2, batch_size=4, lr=1e-3, data=DATA, checkpoint_every=2)
+    every = train(shard_dir, tmp_path / "all", replace(config, split="all"), TINY)
+    with pytest.raises(ShardError, match="cannot score a test split"):
+        evaluate(every.checkpoint, shard_dir, geometry, split="test")
+    assert evaluate(every.checkpoint, shard_dir, geometry, split="all")["clips"] > 0
+    with pytest.raises(ShardError, match="was trained with --split all"):
+        train(shard_dir, tmp_path / "s2", config, init=every.checkpoint)
+    only_train = train(shard_dir, tmp_path / "train", config, TINY)
+    with pytest.raises(ShardError, match="was trained with --split train"):
+        train(shard_dir, tmp_path / "s2b", replace(config, split="all"), init=only_train.checkpoint)
+    with pytest.raises(ValueError, match="none is left to hold out"):
+        TrainConfig(split="all", val_speakers=1)
+    with pytest.raises(ValueError, match="split must be"):
+        TrainConfig(split="test")

@@ -13,6 +13,7 @@ import pytest
 from hdtf3d.encoders import ort_cache
 from hdtf3d.encoders.backends import open_openvino, openvino_config
 from hdtf3d.encoders.int8 import file_sha256
+from tests.encoders.cache_checks import assert_a_damaged_file_is_remade
 
 pytest.importorskip("openvino")
 
@@ -59,12 +60,7 @@ def test_an_imported_blob_gives_the_same_outputs_bit_for_bit(
 
 def test_a_damaged_blob_is_remade(cache: Path) -> None:
     model = _int8_model()
-    images = np.zeros((1, 3, 224, 224), dtype=np.float32)
-    expected = _outputs(model, images)
-    (saved,) = cache.glob("*.blob")
-    saved.write_bytes(b"not a compiled model")
-    assert all(np.array_equal(v, expected[k]) for k, v in _outputs(model, images).items())
-    assert saved.stat().st_size > 1000  # remade
+    assert_a_damaged_file_is_remade(cache, "*.blob", lambda images: _outputs(model, images))
 
 
 def test_a_planted_link_is_replaced_not_followed(cache: Path, tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ import pytest
 
 from hdtf3d.encoders import ort_cache
 from hdtf3d.encoders.backends import open_onnxruntime
+from tests.encoders.cache_checks import assert_a_damaged_file_is_remade
 
 DEMO = Path(__file__).resolve().parents[2] / "hdtf3d" / "assets" / "demo" / "encoders"
 CPU = ["CPUExecutionProvider"]
@@ -58,12 +59,7 @@ def test_cached_graphs_give_the_same_outputs_bit_for_bit(cache: Path, monkeypatc
 
 def test_a_damaged_cached_file_is_remade(cache: Path) -> None:
     model = _models()[0]
-    images = np.zeros((1, 3, 224, 224), dtype=np.float32)
-    expected = _outputs(model, images)
-    (saved,) = cache.glob("*.onnx")
-    saved.write_bytes(b"not an onnx graph")
-    assert all(np.array_equal(v, expected[k]) for k, v in _outputs(model, images).items())
-    assert saved.stat().st_size > 1000  # remade
+    assert_a_damaged_file_is_remade(cache, "*.onnx", lambda images: _outputs(model, images))
 
 
 def test_a_hostile_cache_folder_or_file_is_never_used(tmp_path: Path,

@@ -144,6 +144,20 @@ def _held_out(shard_dir: Path, config: TrainConfig, base: Checkpoint | None) -> 
     return choose_val_speakers(shard_dir, config.val_speakers, config.seed) if config.val_speakers else None
 
 
+def _check_split(config: TrainConfig, base: Checkpoint | None, init: Path | None,
+                 val: list[str] | None) -> None:
+    """A run starts from weights of its own split (``base``: the --init checkpoint), and a ``--split
+    all`` run holds nobody out (``val``: the validation speakers it would inherit)."""
+    if base is not None:
+        base_split = base.state.get("train_config", {}).get("split", "train")
+        if base_split != config.split:
+            raise ShardError(init, f"was trained with --split {base_split}: start a --split {config.split} "
+                                   "run from a checkpoint of the same split")
+    if config.split == "all" and val:
+        raise ShardError(init, f"holds out {', '.join(val)} for validation: a --split all run trains on "
+                               "every speaker (start it from a checkpoint without --val-speakers)")
+
+
 class _EarlyStop:
     """Validation on held-out speakers (:mod:`hdtf3d.train.validation`): writes ``best.pt``."""
 
@@ -260,14 +274,7 @@ def train(shard_dir: Path, run_dir: Path, config: TrainConfig, model_config: Mod
                                  "use one of its members")
     mc = base.model.config if base is not None else (model_config or ModelConfig())
     val = _held_out(shard_dir, config, base)
-    if base is not None and not resume:  # --init: the weights' clips must be those of this run's split
-        base_split = base.state.get("train_config", {}).get("split", "train")
-        if base_split != config.split:
-            raise ShardError(init, f"was trained with --split {base_split}: start a --split {config.split} "
-                                   "run from a checkpoint of the same split")
-    if config.split == "all" and val:
-        raise ShardError(init, f"holds out {', '.join(val)} for validation: a --split all run trains on "
-                               "every speaker (start it from a checkpoint without --val-speakers)")
+    _check_split(config, None if resume else base, init, val)
     dataset = ShardWindows(shard_dir, config.split, config.data, lip_ids=lip_ids, fps=mc.fps,
                            mel_norm=mc.mel_norm, speaker_filter=(False, frozenset(val)) if val else None,
                            align_audio=mc.align_audio, drop_still_mouth=True)

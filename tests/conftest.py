@@ -2,10 +2,21 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+
+# Every cache a test fills (onnxruntime's and OpenVINO's compiled models, parity records, the code cache,
+# the checksum memo) goes into a folder of this test session, never the user's ~/.cache/hdtf3d: a record
+# left there by another version, or real assets installed there, cannot change a result, and nothing is
+# left behind. Subprocesses inherit it; a test that needs a cache of its own still sets XDG_CACHE_HOME.
+_SESSION_CACHE = tempfile.mkdtemp(prefix="hdtf3d-test-cache-")
+os.environ["XDG_CACHE_HOME"] = _SESSION_CACHE
+atexit.register(shutil.rmtree, _SESSION_CACHE, True)
 
 # Every Ray cluster a test starts (tests/pipelines/test_dataset_ray.py) binds and talks on loopback only:
 # Ray reads this before import and then uses 127.0.0.1 as every node's address instead of the machine's

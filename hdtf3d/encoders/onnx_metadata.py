@@ -15,6 +15,7 @@ costs a few reads.
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 from typing import BinaryIO
@@ -83,8 +84,6 @@ def _varint(fh: BinaryIO) -> int:
 
 def _entry(data: bytes) -> tuple[str, str]:
     """(key, value) of one serialised StringStringEntryProto."""
-    import io
-
     fh = io.BytesIO(data)
     texts = {1: "", 2: ""}
     while fh.tell() < len(data):

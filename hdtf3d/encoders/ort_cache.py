@@ -78,9 +78,13 @@ def usable_file(path: Path) -> bool:
     """``path`` (in a :func:`private_dir`) is a regular file of this user, not a link, of bounded size:
     onnxruntime may open it (only this user can change that folder)."""
     try:
-        st = os.lstat(path)
+        return _own_bounded_file(os.lstat(path))
     except OSError:
         return False
+
+
+def _own_bounded_file(st: os.stat_result) -> bool:
+    """A regular file (not a link, a FIFO, a device) of this user, not empty, of at most MAX_MODEL_BYTES."""
     return stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and 0 < st.st_size <= MAX_MODEL_BYTES
 
 
@@ -95,7 +99,7 @@ def read_private(path: Path) -> bytes | None:
         return None
     try:
         st = os.fstat(fd)
-        if not (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and 0 < st.st_size <= MAX_MODEL_BYTES):
+        if not _own_bounded_file(st):
             return None
         with os.fdopen(os.dup(fd), "rb") as fh:
             data = fh.read(st.st_size + 1)

@@ -40,6 +40,12 @@ class Checkpoint:
         """Every network whose outputs inference averages: the model, then the members."""
         return [self.model, *self.members]
 
+    @property
+    def trained_split(self) -> str:
+        """The manifest split its run trained on (``TrainConfig.split``): "train" or "all" (an older
+        checkpoint, from before the option: "train")."""
+        return str((self.state.get("train_config") or {}).get("split", "train"))
+
 
 def save_checkpoint(path: Path, model: AnimationNet, optimizer: torch.optim.Optimizer, step: int,
                     config: TrainConfig, speakers: list[str], stats: Offsets,

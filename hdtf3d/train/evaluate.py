@@ -268,8 +268,7 @@ def evaluate(checkpoint: Path, shard_dir: Path, geometry: FaceGeometry, split: s
     if split not in SPLITS:
         raise ValueError(f"split {split!r} not one of {SPLITS}")
     ckpt = load_checkpoint(checkpoint)
-    trained_on = ckpt.state.get("train_config", {}).get("split", "train")
-    if trained_on == "all" and split == "test":  # its own folder's test clips were trained on
+    if ckpt.trained_split == "all" and split == "test":  # its own folder's test clips were trained on
         raise ShardError(checkpoint, "was trained on every clip, test ones too (train --split all): it "
                                      "cannot score a test split; use a model of the train split (make "
                                      "proof's proof.pt), and this one on other folders (--split all)")

@@ -148,11 +148,9 @@ def _check_split(config: TrainConfig, base: Checkpoint | None, init: Path | None
                  val: list[str] | None) -> None:
     """A run starts from weights of its own split (``base``: the --init checkpoint), and a ``--split
     all`` run holds nobody out (``val``: the validation speakers it would inherit)."""
-    if base is not None:
-        base_split = base.state.get("train_config", {}).get("split", "train")
-        if base_split != config.split:
-            raise ShardError(init, f"was trained with --split {base_split}: start a --split {config.split} "
-                                   "run from a checkpoint of the same split")
+    if base is not None and base.trained_split != config.split:
+        raise ShardError(init, f"was trained with --split {base.trained_split}: start a --split "
+                               f"{config.split} run from a checkpoint of the same split")
     if config.split == "all" and val:
         raise ShardError(init, f"holds out {', '.join(val)} for validation: a --split all run trains on "
                                "every speaker (start it from a checkpoint without --val-speakers)")
